@@ -1,0 +1,45 @@
+# Two commands on a fresh machine: `make demo` and `make test`. Both build .venv first (idempotent).
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+# DDS isolation for everything started from here (DESIGN.md); tests pick their own random ROS_DOMAIN_ID.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export MPLBACKEND ?= Agg
+
+.PHONY: venv test lint unit integration demo bench colcon clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.lock setup.py setup.cfg package.xml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+lint: venv
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+# pytest exits 5 when it collects no test: make treats that as a failure, as it should.
+test: lint
+	$(VENV)/bin/pytest
+
+unit: venv
+	$(VENV)/bin/pytest -m "not integration"
+
+integration: venv
+	$(VENV)/bin/pytest -m integration
+
+demo: venv
+	$(VENV)/bin/airdamper demo
+
+bench: venv
+	$(PY) -m bench.run
+
+colcon: venv
+	rm -rf build/colcon install/colcon log/colcon
+	$(VENV)/bin/colcon --log-base log/colcon build --base-paths . --build-base build/colcon --install-base install/colcon
+
+clean:
+	rm -rf build install log .pytest_cache .ruff_cache runs

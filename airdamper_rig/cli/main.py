@@ -1,0 +1,54 @@
+"""`airdamper <verb> ...`: dispatch to one module per verb.
+
+Each verb module in airdamper_rig/cli/ provides ``add_arguments(parser)`` and ``run(args) -> int`` and imports
+its heavy dependencies (rclpy, matplotlib, rosbags) inside ``run`` so that ``--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# verb -> (module, one-line help)
+VERBS: dict[str, tuple[str, str]] = {
+    "demo": ("airdamper_rig.cli.demo", "the default simulated sweep: whole graph, sweep, curve (make demo)"),
+    "theory": ("airdamper_rig.cli.theory", "the model's tables and curves (Table 3, H-infinity, figures)"),
+    "up": ("airdamper_rig.cli.up", "start the whole graph, one process per node (like ros2 launch)"),
+    "run": ("airdamper_rig.cli.run", "start one node, resolved like ros2 run"),
+    "param": ("airdamper_rig.cli.param", "get/set/list/describe/dump/load parameters (like ros2 param)"),
+    "bag": ("airdamper_rig.cli.bag", "record/play/info/replay rosbag2 bags (like ros2 bag)"),
+    "sweep": (
+        "airdamper_rig.cli.sweep",
+        "the experiment: set zeta_a, step lambda, measure Mt1, write the curve",
+    ),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="airdamper", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
+    for verb, (module_name, help_text) in VERBS.items():
+        module = importlib.import_module(module_name)
+        verb_parser = sub.add_parser(verb, help=help_text, description=help_text)
+        module.add_arguments(verb_parser)
+        verb_parser.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["run"]:
+        # `airdamper run <exe> --ros-args ...`: everything after the executable is passed through verbatim.
+        from airdamper_rig.cli import run as run_verb
+
+        return run_verb.main(argv[1:])
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Thin rclpy nodes, one module per executable; they wire ROS to the pure layers and hold no physics."""

@@ -1,0 +1,1 @@
+"""Benchmarks (`make bench`): each bench_<topic>.py has run() -> dict; results go to bench/results/."""

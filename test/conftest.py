@@ -1,0 +1,165 @@
+"""Shared fixtures: DDS isolation per test, real node processes, and an in-test rclpy probe.
+
+Integration tests start the real executables from the venv as separate processes over DDS; nothing at the
+ROS level is mocked. Every test that touches ROS gets its own random ROS_DOMAIN_ID.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+VENV_BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config"
+
+
+@pytest.fixture
+def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
+    """A random ROS_DOMAIN_ID (1..101) and localhost-only discovery for this test and its children."""
+    domain = random.SystemRandom().randint(1, 101)
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("PYTHONUNBUFFERED", "1")
+    return domain
+
+
+class NodeProcesses:
+    """Starts executables as real processes; stops them (SIGINT, then SIGKILL) at teardown."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.started: list[tuple[str, subprocess.Popen, Path]] = []
+
+    def start(self, executable: str, *args: str, name: str | None = None) -> subprocess.Popen:
+        """Start ``.venv/bin/<executable> args...``; output goes to ``<log_dir>/<name>.log``."""
+        name = name or executable
+        log_path = self.log_dir / f"{name}.log"
+        log = open(log_path, "wb")  # noqa: SIM115 - closed by the process lifetime
+        proc = subprocess.Popen(
+            [str(VENV_BIN / executable), *args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=os.environ.copy(),
+            start_new_session=True,
+        )
+        self.started.append((name, proc, log_path))
+        return proc
+
+    def log(self, name: str) -> str:
+        for n, _, path in self.started:
+            if n == name:
+                return path.read_text(errors="replace")
+        raise KeyError(name)
+
+    def stop(self, proc: subprocess.Popen, timeout_s: float = 10.0) -> int:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+        return proc.returncode
+
+    def stop_all(self) -> None:
+        for _, proc, _ in reversed(self.started):
+            self.stop(proc)
+
+    def dump_logs(self) -> str:
+        return "\n".join(
+            f"----- {n} -----\n{p.read_text(errors='replace')[-4000:]}" for n, _, p in self.started
+        )
+
+
+@pytest.fixture
+def processes(ros_domain: int, tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[NodeProcesses]:
+    group = NodeProcesses(tmp_path)
+    yield group
+    group.stop_all()
+    report = getattr(request.node, "rep_call", None)
+    if report is not None and report.failed:
+        print(group.dump_logs())
+
+
+@pytest.hookimpl(tryfirst=True, hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Iterator[None]:
+    outcome = yield
+    rep = outcome.get_result()
+    setattr(item, f"rep_{rep.when}", rep)
+
+
+class RosProbe:
+    """An rclpy node inside the test process, spun in a background thread, for observing a live graph."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("test_probe", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        with contextlib.suppress(ExternalShutdownException, Exception):
+            self.executor.spin()
+
+    def collect(self, topic: str, msg_type: Any, qos: Any = 100) -> list[Any]:
+        """Subscribe and return the live list the messages are appended to."""
+        received: list[Any] = []
+        self.node.create_subscription(msg_type, topic, received.append, qos)
+        return received
+
+    def parameter_client(self, node_name: str) -> Any:
+        from rclpy.parameter_client import AsyncParameterClient
+
+        return AsyncParameterClient(self.node, node_name)
+
+    def call(self, future: Any, timeout_s: float = 10.0) -> Any:
+        """Wait for a future completed by the background executor."""
+        deadline = time.monotonic() + timeout_s
+        while not future.done():
+            if time.monotonic() > deadline:
+                raise TimeoutError("service call timed out")
+            time.sleep(0.01)
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        self._thread.join(5)
+
+
+@pytest.fixture
+def ros_probe(ros_domain: int) -> Iterator[RosProbe]:
+    probe = RosProbe()
+    yield probe
+    probe.close()
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float, interval_s: float = 0.05) -> bool:
+    """Poll ``predicate`` until it is true or the timeout passes; returns its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval_s)
+    return bool(predicate())
