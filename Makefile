@@ -34,7 +34,9 @@ integration: venv
 demo: venv
 	$(VENV)/bin/airdamper demo
 
+# Peers that must stay out of the runtime deps (e.g. sdynpy pulls PyQt5/vtk) go in with --no-deps here.
 bench: venv
+	test ! -s bench/requirements-nodeps.txt || $(PY) -m pip install --quiet --no-deps -r bench/requirements-nodeps.txt
 	$(PY) -m bench.run
 
 colcon: venv
