@@ -152,3 +152,69 @@ def plan_pressure_target(
 def check_zeta_a_array(zeta_a: float | np.ndarray) -> np.ndarray:
     """Validate an array of zeta_a values (finite, > 0)."""
     return check_positive("zeta_a", check_finite("zeta_a", zeta_a))
+
+
+@dataclass(frozen=True)
+class DesignPoint:
+    """What reaches a target (k, zeta_a): pi/Nt, the pressure at a tank ratio, the capillary dimensions."""
+
+    k: float
+    zeta_a: float
+    pi_over_nt_pa: float
+    tank_volume_ratio: float
+    pressure_pa: float  # pi = Nt (pi/Nt), absolute
+    pipe_length_over_d4_per_m3: float  # l_pipe / d_pipe^4 that gives zeta_a at pi/Nt (eq 9)
+    pipe_length_m: float  # given l_pipe
+    pipe_diameter_m: float  # given d_pipe
+    pipe_diameter_for_length_m: float  # d_pipe that reaches the point with the given l_pipe
+    pipe_length_for_diameter_m: float  # l_pipe that reaches the point with the given d_pipe
+    dashpot_n_s_per_m: float  # c_a needed
+    q2: float  # zeta_a sqrt(k) of the designed geometry
+
+
+def design_point(
+    geom: RigGeometry,
+    k: float,
+    zeta_a: float,
+    *,
+    pipe_length_m: float | None = None,
+    pipe_diameter_m: float | None = None,
+    pressure_pa: float | None = None,
+) -> DesignPoint:
+    """Invert the design equations for a target (k, zeta_a) on the cylinder of ``geom``.
+
+    pi/Nt = k k1 / (2 n s^2 / v_c) (eq 4); l/d^4 = zeta_a sqrt(pi/Nt) / Q1 (eq 9). Gives d_pipe for the
+    given l_pipe and l_pipe for the given d_pipe (defaults: those of ``geom``), and the pressure at the
+    geometry's Nt, or the Nt for ``pressure_pa`` when given.
+    """
+    k_ = float(check_positive("k", k))
+    z = float(check_positive("zeta_a", zeta_a))
+    length = float(
+        check_positive("pipe_length_m", geom.pipe_length_m if pipe_length_m is None else pipe_length_m)
+    )
+    diameter = float(
+        check_positive(
+            "pipe_diameter_m", geom.pipe_diameter_m if pipe_diameter_m is None else pipe_diameter_m
+        )
+    )
+    pi_over_nt = k_ * geom.spring_rate_n_per_m / spring_per_pi_over_nt_m(geom)
+    if pressure_pa is None:
+        nt, pressure = geom.tank_volume_ratio, geom.tank_volume_ratio * pi_over_nt
+    else:
+        pressure = float(check_positive("pressure_pa", pressure_pa))
+        nt = pressure / pi_over_nt
+    l_over_d4 = z * math.sqrt(pi_over_nt) / q1_coefficient(geom)
+    return DesignPoint(
+        k=k_,
+        zeta_a=z,
+        pi_over_nt_pa=pi_over_nt,
+        tank_volume_ratio=nt,
+        pressure_pa=pressure,
+        pipe_length_over_d4_per_m3=l_over_d4,
+        pipe_length_m=length,
+        pipe_diameter_m=diameter,
+        pipe_diameter_for_length_m=(length / l_over_d4) ** 0.25,
+        pipe_length_for_diameter_m=l_over_d4 * diameter**4,
+        dashpot_n_s_per_m=2.0 * z * math.sqrt(k_) * math.sqrt(geom.spring_rate_n_per_m * geom.sprung_mass_kg),
+        q2=z * math.sqrt(k_),
+    )

@@ -74,15 +74,52 @@ def mt1_eq15_corrected(
     frequency_ratio: float | np.ndarray, k: float, zeta_a: float, zeta1: float
 ) -> np.ndarray:
     """|X1/U| by the paper's eq 15 with its two typos fixed (a2 = 2 zeta1, delta = sqrt(k) / (2 zeta_a))."""
+    return _mt1_eq15(frequency_ratio, k, zeta_a, zeta1, printed=False)
+
+
+def mt1_eq15_printed(
+    frequency_ratio: float | np.ndarray, k: float, zeta_a: float, zeta1: float
+) -> np.ndarray:
+    """|X1/U| by eq 15 as printed (a2 = 2 (zeta1 + sqrt(k) zeta_a), delta = sqrt(k) / zeta_a): wrong."""
+    return _mt1_eq15(frequency_ratio, k, zeta_a, zeta1, printed=True)
+
+
+def _mt1_eq15(
+    frequency_ratio: float | np.ndarray, k: float, zeta_a: float, zeta1: float, *, printed: bool
+) -> np.ndarray:
     lam = check_non_negative("frequency_ratio", frequency_ratio)
     k_, z_ = _check_damper(k, zeta_a)
     z1 = float(check_non_negative("zeta1", zeta1))
-    delta = np.sqrt(k_) / (2.0 * z_)
-    a0, a1, a2 = delta, 2.0 * z1 * delta + 1.0 + k_, 2.0 * z1
+    delta = np.sqrt(k_) / z_ if printed else np.sqrt(k_) / (2.0 * z_)
+    a2 = 2.0 * (z1 + np.sqrt(k_) * z_) if printed else 2.0 * z1
+    a0, a1 = delta, 2.0 * z1 * delta + 1.0 + k_
     b0, b1, b2, b3 = delta, 2.0 * z1 * delta + 1.0 + k_, delta + 2.0 * z1, 1.0
     num = (a0 - a2 * lam**2) ** 2 + (a1 * lam) ** 2
     den = (b0 - b2 * lam**2) ** 2 + (b1 * lam - b3 * lam**3) ** 2
     return np.sqrt(num / den)
+
+
+MODELS = ("case1", "paper", "physical")
+
+
+def frf_model(
+    model: str,
+    frequency_ratio: float | np.ndarray,
+    k: float,
+    zeta_a: float,
+    zeta1: float,
+    tank_volume_ratio: float | None = None,
+) -> np.ndarray:
+    """X1/U by model name: "case1" (no damper), "paper" (Maxwell), "physical" (three-element, needs Nt)."""
+    if model == "case1":
+        return frf_case1(frequency_ratio, zeta1)
+    if model == "paper":
+        return frf_maxwell(frequency_ratio, k, zeta_a, zeta1)
+    if model == "physical":
+        if tank_volume_ratio is None:
+            raise ValueError("tank_volume_ratio is required for model 'physical'")
+        return frf_three_element(frequency_ratio, k, zeta_a, zeta1, tank_volume_ratio)
+    raise ValueError(f"model must be one of {MODELS}, got {model!r}")
 
 
 def magnitude_and_phase_deg(frf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

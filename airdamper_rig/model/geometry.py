@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -168,6 +169,30 @@ class RigGeometry:
     def frequency_hz(self, frequency_ratio: Any) -> np.ndarray:
         """Excitation frequency [Hz] for a frequency ratio lambda."""
         return np.asarray(frequency_ratio, dtype=float) * self.natural_frequency_hz
+
+
+def geometry_from_params_file(path: str | Path, node_name: str | None = None) -> RigGeometry:
+    """RigGeometry from a ROS 2 parameter file: the ``/**`` section, then ``node_name``'s section if given.
+
+    Raises ValueError naming the file (unreadable, not YAML, or a bad geometry value).
+    """
+    import yaml
+
+    file = Path(path)
+    try:
+        data = yaml.safe_load(file.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f"cannot read parameter file {file}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"parameter file {file} is not a mapping of node sections")
+    values: dict[str, Any] = {}
+    for section in ["/**", *([node_name] if node_name else [])]:
+        params = (data.get(section) or {}).get("ros__parameters") or {}
+        values.update(params)
+    try:
+        return RigGeometry.from_mapping(values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"parameter file {file}: {exc}") from exc
 
 
 DEFAULT_GEOMETRY = RigGeometry()

@@ -1,0 +1,1 @@
+"""Report figures and tables drawn from the model (matplotlib, Agg)."""
