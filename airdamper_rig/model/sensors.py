@@ -1,0 +1,119 @@
+"""Sensor physics applied before a sample reaches a board emulator (pure; randomness from a seeded Generator).
+
+LVDT: first-order bandwidth (exact discretisation for a piecewise-linear input), 0.25 % FS cubic
+nonlinearity, offset, white noise; the board then quantises to its 12-bit ADC.
+Pressure transducer: offset, white noise, clamp to its 0..full-scale range, and failure modes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from airdamper_rig.model.geometry import check_non_negative, check_positive
+
+PRESSURE_FAILURES = ("", "zero", "stuck", "silent")
+_CUBIC_PEAK = 1.5 * math.sqrt(3.0)  # max |xi^3 - xi| on [-1, 1] is 2 / (3 sqrt 3)
+
+
+class FirstOrderLowPass:
+    """y' = (x - y) / tau sampled exactly, assuming x linear between samples (first-order hold)."""
+
+    def __init__(self, bandwidth_hz: float) -> None:
+        check_non_negative("bandwidth_hz", bandwidth_hz)
+        self.tau_s = 1.0 / (2.0 * math.pi * bandwidth_hz) if bandwidth_hz > 0.0 else 0.0
+        self._t: float | None = None
+        self._x = 0.0
+        self._y = 0.0
+
+    def step(self, t_s: float, x: float) -> float:
+        """Filter output at time ``t_s`` for input ``x`` (the first sample passes through)."""
+        if self._t is None or self.tau_s == 0.0 or t_s <= self._t:
+            self._t, self._x, self._y = t_s, x, x
+            return x
+        h = t_s - self._t
+        a = math.exp(-h / self.tau_s)
+        slope = (x - self._x) / h
+        self._y = a * self._y + x - a * self._x - self.tau_s * slope * (1.0 - a)
+        self._t, self._x = t_s, x
+        return self._y
+
+
+@dataclass(frozen=True)
+class LvdtSensorConfig:
+    """LVDT and signal conditioning (SI). Nonlinearity: max deviation from the endpoint line / full scale."""
+
+    noise_rms_m: float = 7.0e-6
+    bandwidth_hz: float = 250.0
+    nonlinearity_fs: float = 0.0025
+    full_scale_m: float = 25.0e-3
+    offset_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_non_negative("noise_rms_m", self.noise_rms_m)
+        check_non_negative("bandwidth_hz", self.bandwidth_hz)
+        check_non_negative("nonlinearity_fs", self.nonlinearity_fs)
+        check_positive("full_scale_m", self.full_scale_m)
+        if not math.isfinite(self.offset_m):
+            raise ValueError(f"offset_m must be finite, got {self.offset_m!r}")
+
+
+class LvdtSensor:
+    """True position -> the voltage-equivalent position the LVDT board digitises [m]."""
+
+    def __init__(self, config: LvdtSensorConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self._rng = rng
+        self._filter = FirstOrderLowPass(config.bandwidth_hz)
+
+    def measure(self, t_s: float, position_m: float) -> float:
+        c = self.config
+        y = self._filter.step(t_s, position_m)
+        xi = max(-1.0, min(1.0, y / c.full_scale_m))
+        y += c.nonlinearity_fs * c.full_scale_m * _CUBIC_PEAK * (xi * xi * xi - xi)
+        return y + c.offset_m + c.noise_rms_m * float(self._rng.standard_normal())
+
+
+@dataclass(frozen=True)
+class PressureSensorConfig:
+    """Absolute pressure transducer 0..full scale (SI): offset and white noise."""
+
+    noise_rms_pa: float = 250.0
+    offset_pa: float = 0.0
+    full_scale_pa: float = 1.0e6
+
+    def __post_init__(self) -> None:
+        check_non_negative("noise_rms_pa", self.noise_rms_pa)
+        check_positive("full_scale_pa", self.full_scale_pa)
+        if not math.isfinite(self.offset_pa):
+            raise ValueError(f"offset_pa must be finite, got {self.offset_pa!r}")
+
+
+class PressureTransducer:
+    """True pressure -> transducer reading [Pa abs]; ``failure`` in PRESSURE_FAILURES ('' = healthy)."""
+
+    def __init__(self, config: PressureSensorConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self._rng = rng
+        self.failure = ""
+        self._last = float("nan")
+
+    def set_failure(self, failure: str) -> None:
+        if failure not in PRESSURE_FAILURES:
+            raise ValueError(f"pressure sensor failure must be one of {PRESSURE_FAILURES}, got {failure!r}")
+        self.failure = failure
+
+    def measure(self, pressure_pa: float) -> float | None:
+        """The reading, or None when the sensor is silent (no frame at all)."""
+        if self.failure == "silent":
+            return None
+        if self.failure == "zero":
+            return 0.0
+        if self.failure == "stuck" and math.isfinite(self._last):
+            return self._last
+        c = self.config
+        reading = pressure_pa + c.offset_pa + c.noise_rms_pa * float(self._rng.standard_normal())
+        self._last = min(max(reading, 0.0), c.full_scale_pa)
+        return self._last
