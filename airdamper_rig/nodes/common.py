@@ -17,6 +17,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -150,7 +151,7 @@ def _format_value(value: Any) -> str:
 def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Entry point body of every executable: init, build the node, spin until Ctrl-C/SIGTERM, clean up.
 
-    A ValueError while building the node (bad parameters) is printed as a one-line error, exit code 2.
+    A ValueError or ParameterException (bad parameters) is printed as a one-line error, exit code 2.
     """
     ensure_dds_isolation()
     rclpy.init(args=sys.argv if args is None else args)
@@ -162,9 +163,14 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    except Exception as exc:
+        if not rclpy.ok():
+            pass  # a callback caught mid-publish by Ctrl-C/SIGTERM sees an invalid context: a clean stop
+        elif isinstance(exc, ValueError | ParameterException):
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        else:
+            raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)
