@@ -16,28 +16,50 @@
     polytropic_index: 1.4
     air_viscosity_pa_s: 1.81e-5
 
-cam_motor:
+cam_motor:            # docs/hardware_nodes.md
   ros__parameters:
     port: /dev/ttyUSB0
-    excitation_hz: 0.0
+    excitation_hz: 0.0        # dynamic; 0 stops
     max_excitation_hz: 6.0
+    ramp_hz_per_s: 0.5        # dynamic
+    sample_rate_hz: 100.0     # encoder feedback
 
 lvdt_base:
   ros__parameters:
     port: /dev/ttyUSB1
     joint_name: base
+    meters_per_count: 1.220703125e-05   # 12-bit ADC over +/-25 mm
+    offset_m: 0.0
+    sample_rate_hz: 250.0
 
 lvdt_sprung:
   ros__parameters:
     port: /dev/ttyUSB2
     joint_name: sprung_mass
+    meters_per_count: 1.220703125e-05
+    offset_m: 0.0
+    sample_rate_hz: 250.0
 
 pressure_controller:
   ros__parameters:
     port: /dev/ttyUSB3
-    target_zeta_a: 0.33
+    target_zeta_a: 0.33       # dynamic; -> 2 bar abs with the default geometry
     pressure_min_pa: 101325.0
     pressure_max_pa: 600000.0
+    kp: 1.5e-05               # valve command per Pa (dynamic, bumpless)
+    ki: 5.0e-08               # per Pa s
+    kd: 0.0                   # s per Pa, on the filtered pressure
+    filter_cutoff_hz: 0.3     # 2nd-order low-pass before the PID (tank ripple at the excitation)
+    pressure_timeout_s: 0.5   # no pressure frame this long (steady clock) -> valve closed, hold
+    sample_rate_hz: 100.0
 
 transmissibility_estimator:
-  ros__parameters: {}
+  ros__parameters:
+    target_rel_std: 0.002       # a point is done when mt1_std / mt1 reaches this
+    max_dwell_s: 60.0           # ... or when its measuring window is this long [s]
+    min_cycles: 10.0            # shortest measuring window [cycles]
+    harmonics: 5                # harmonics 2..5 fitted as nuisance columns
+    steady_cycles: 8.0          # steady-state test window [cycles]
+    steady_tolerance: 0.001     # per-cycle relative change regarded as steady
+    max_settle_s: 60.0          # measure anyway (steady = 0) after settling this long [s]
+    frequency_step_rel: 0.01    # cam frequency change that starts a new point

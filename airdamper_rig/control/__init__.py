@@ -1,0 +1,1 @@
+"""Pure control: PID, low-pass filters, rate limiter (no ROS)."""

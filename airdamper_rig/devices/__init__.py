@@ -1,0 +1,1 @@
+"""Serial boards: line protocol, pyserial drivers, device-time mapping and pty emulators (no ROS)."""

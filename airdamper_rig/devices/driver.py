@@ -1,0 +1,279 @@
+"""pyserial driver for one board: read thread, reconnect with backoff, drop detection, device-time mapping.
+
+``port`` is anything ``serial.serial_for_url`` accepts (a device path, a pty symlink, ``socket://...``).
+Every valid frame reaches ``on_frame(frame, stamp_s)`` from the read thread; for samples ``stamp_s`` is the
+sample instant mapped from device time to host time (:class:`ClockMapper`), for other frames the receipt
+time. Garbage never reaches ``on_frame``: it is only counted. While ``host_time_s()`` returns None (a sim
+clock not yet received) frames cannot be stamped and are discarded (counted as ``unclocked``). The driver
+re-sends its keepalive command (the last actuator command, else ``PING``) every ``keepalive_s`` so the
+board's watchdog stays quiet.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import serial
+
+from airdamper_rig.devices.clock_mapping import ClockMapper
+from airdamper_rig.devices.protocol import (
+    SEQ_MODULUS,
+    CamSample,
+    Command,
+    DeviceFrame,
+    Fault,
+    Identify,
+    IdentifyQuery,
+    LineParser,
+    LvdtSample,
+    Nak,
+    Ping,
+    PressureSample,
+    encode,
+)
+
+SAMPLE_TYPES = (LvdtSample, CamSample, PressureSample)
+
+
+class SequenceTracker:
+    """Counts samples lost from 16-bit sequence gaps; a jump back to 0 is a device restart, not a loss."""
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        self.dropped = 0
+        self.restarts = 0
+
+    def reset(self) -> None:
+        self.last = None
+
+    def update(self, seq: int) -> bool:
+        """Account for one sample; return True when it shows a device restart."""
+        last, self.last = self.last, seq
+        if last is None:
+            return False
+        gap = (seq - last - 1) % SEQ_MODULUS
+        if gap == 0:
+            return False
+        if seq == 0 or gap > SEQ_MODULUS // 2:  # restarted, or an old/duplicated frame
+            self.restarts += seq == 0
+            return seq == 0
+        self.dropped += gap
+        return False
+
+
+@dataclass
+class DriverStats:
+    """A snapshot of a driver's health (what the nodes put on /diagnostics)."""
+
+    port: str
+    connected: bool
+    frames: int
+    samples: int
+    dropped: int
+    restarts: int
+    clock_resets: int
+    reconnects: int
+    write_errors: int
+    unclocked: int
+    parse_errors: dict[str, int] = field(default_factory=dict)
+    last_parse_error: str = ""
+    last_nak: str = ""
+    last_fault: str = ""
+    last_error: str = ""
+    identity: Identify | None = None
+    seconds_since_data: float = float("inf")  # steady clock
+
+    @property
+    def parse_error_count(self) -> int:
+        return sum(self.parse_errors.values())
+
+
+class BoardDriver:
+    """Owns the serial port of one board; see the module docstring."""
+
+    def __init__(
+        self,
+        port: str,
+        on_frame: Callable[[DeviceFrame, float], None],
+        *,
+        host_time_s: Callable[[], float | None] = time.time,
+        setup: Sequence[Command] = (),
+        baudrate: int = 115200,
+        keepalive_s: float = 0.2,
+        read_timeout_s: float = 0.05,
+        backoff_initial_s: float = 0.1,
+        backoff_max_s: float = 2.0,
+        clock_quantile: float = 0.01,
+    ) -> None:
+        if not port:
+            raise ValueError("port must name a serial device or pyserial URL, got ''")
+        self.port = port
+        self._on_frame = on_frame
+        self._host_time_s = host_time_s
+        self._setup = list(setup)
+        self._baudrate = baudrate
+        self._keepalive_s = keepalive_s
+        self._read_timeout_s = read_timeout_s
+        self._backoff = (backoff_initial_s, backoff_max_s)
+        self._keepalive: Command = Ping()
+        self._serial: serial.SerialBase | None = None
+        self._write_lock = threading.Lock()
+        self._stats_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._parser = LineParser("device")
+        self.mapper = ClockMapper(quantile=clock_quantile)
+        self.sequence = SequenceTracker()
+        self._frames = self._samples = self._reconnects = self._write_errors = self._unclocked = 0
+        self._last_data = -float("inf")
+        self._last_write = -float("inf")
+        self._last_nak = self._last_fault = self._last_error = ""
+        self._identity: Identify | None = None
+        self._thread = threading.Thread(target=self._run, name=f"driver {port}", daemon=True)
+
+    # ---- public API --------------------------------------------------------------------------------------
+    def start(self) -> BoardDriver:
+        self._thread.start()
+        return self
+
+    def close(self, final: Command | None = None) -> None:
+        """Stop the read thread; send ``final`` (e.g. STOP) first if connected."""
+        if final is not None:
+            self.send(final)
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+        self._close_port()
+
+    @property
+    def connected(self) -> bool:
+        return self._serial is not None
+
+    def set_setup(self, commands: Sequence[Command]) -> None:
+        """Commands sent after every (re)connect, e.g. the sample rate."""
+        self._setup = list(commands)
+
+    def set_keepalive(self, command: Command) -> None:
+        """The command re-sent every ``keepalive_s`` (the current actuator setpoint)."""
+        self._keepalive = command
+
+    def send(self, command: Command) -> bool:
+        """Write one command now; False when not connected or the write failed (counted)."""
+        ser = self._serial
+        if ser is None:
+            return False
+        try:
+            with self._write_lock:
+                ser.write(encode(command))
+                self._last_write = time.monotonic()
+            return True
+        except (serial.SerialException, OSError) as exc:
+            self._write_errors += 1
+            self._last_error = f"write: {exc}"[:120]
+            return False
+
+    def stats(self) -> DriverStats:
+        with self._stats_lock:
+            return DriverStats(
+                port=self.port,
+                connected=self.connected,
+                frames=self._frames,
+                samples=self._samples,
+                dropped=self.sequence.dropped,
+                restarts=self.sequence.restarts,
+                clock_resets=self.mapper.resets,
+                reconnects=self._reconnects,
+                write_errors=self._write_errors,
+                unclocked=self._unclocked,
+                parse_errors=dict(self._parser.errors),
+                last_parse_error=self._parser.last_error,
+                last_nak=self._last_nak,
+                last_fault=self._last_fault,
+                last_error=self._last_error,
+                identity=self._identity,
+                seconds_since_data=time.monotonic() - self._last_data,
+            )
+
+    # ---- read thread -------------------------------------------------------------------------------------
+    def _run(self) -> None:
+        delay = self._backoff[0]
+        first = True
+        while not self._stop.is_set():
+            if not self._open(first):
+                self._stop.wait(delay)
+                delay = min(2 * delay, self._backoff[1])
+                continue
+            first = False
+            delay = self._backoff[0]
+            self._read_until_error()
+            self._close_port()
+
+    def _open(self, first: bool) -> bool:
+        try:
+            ser = serial.serial_for_url(
+                self.port, baudrate=self._baudrate, timeout=self._read_timeout_s, write_timeout=0.5
+            )
+            ser.reset_input_buffer()
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self._last_error = f"open: {exc}"[:160]
+            return False
+        if not first:
+            self._reconnects += 1
+        self._serial = ser
+        self._parser.feed(b"\n")  # drop any partial line from before
+        self.sequence.reset()
+        self.mapper.reset(count=False)
+        for command in [IdentifyQuery(), *self._setup, self._keepalive]:
+            self.send(command)
+        return True
+
+    def _read_until_error(self) -> None:
+        ser = self._serial
+        while ser is not None and not self._stop.is_set():
+            try:
+                data = ser.read(max(1, ser.in_waiting))
+            except (serial.SerialException, OSError, TypeError) as exc:
+                self._last_error = f"read: {exc}"[:160]
+                return
+            now = time.monotonic()
+            if data:
+                self._handle(data, self._host_time_s())
+                self._last_data = now
+            if now - self._last_write >= self._keepalive_s:
+                self.send(self._keepalive)
+
+    def _handle(self, data: bytes, host_time_s: float | None) -> None:
+        with self._stats_lock:
+            frames = self._parser.feed(data)
+        for frame in frames:
+            self._frames += 1
+            is_sample = isinstance(frame, SAMPLE_TYPES)
+            restarted = is_sample and self.sequence.update(frame.seq)
+            if host_time_s is None:
+                self._unclocked += 1
+                continue
+            stamp = host_time_s
+            if is_sample:
+                self._samples += 1
+                if restarted:
+                    self.mapper.reset()
+                stamp = self.mapper.map(frame.device_time_us, host_time_s)
+            elif isinstance(frame, Identify):
+                self._identity = frame
+            elif isinstance(frame, Nak):
+                self._last_nak = f"{frame.command}: {frame.reason}"
+            elif isinstance(frame, Fault):
+                self._last_fault = f"{frame.code}: {frame.text}"
+            try:
+                self._on_frame(frame, stamp)
+            except Exception as exc:  # a consumer bug must not kill the read thread
+                self._last_error = f"on_frame: {exc!r}"[:160]
+
+    def _close_port(self) -> None:
+        ser, self._serial = self._serial, None
+        if ser is not None:
+            with contextlib.suppress(Exception):
+                ser.close()

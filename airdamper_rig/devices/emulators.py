@@ -1,0 +1,406 @@
+"""Emulated serial boards on pseudo-terminals, speaking the real line protocol (what the sim plant exposes).
+
+Each board owns a pty pair: the non-blocking master side is the board, the slave side (raw mode, reached
+through ``port``, a stable symlink when ``link_path`` is given) is what the host driver opens with pyserial.
+The plant calls ``emit`` at the board's sample instants (plant time) and ``service`` every tick; the board
+quantises, stamps with its own :class:`DeviceClock`, numbers, checksums and injects faults. Writes never
+block: lines a connected host does not read are queued (``backlog_lines``, bounded); with no host
+listening they are dropped, as a UART does, so a host that connects late gets fresh frames.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import math
+import os
+import random
+import termios
+import time
+import tty
+from collections import deque
+from pathlib import Path
+
+from airdamper_rig.devices.protocol import (
+    COMMAND_TAGS,
+    Ack,
+    CamSample,
+    Command,
+    Identify,
+    IdentifyQuery,
+    LineParser,
+    LvdtSample,
+    Nak,
+    Ping,
+    PressureSample,
+    Sample,
+    SetRate,
+    SetSpeed,
+    SetValve,
+    Stop,
+    encode,
+)
+
+FAULTS = ("garbage", "drop", "bad_checksum", "silence", "disconnect", "restart")
+FIRMWARE = "emu-1.0"
+MAX_BACKLOG_LINES = 20000
+
+
+class DeviceClock:
+    """A board's free-running microsecond counter as a function of plant time ``t_s`` [s].
+
+    ``offset_s``: counter value [s] at plant time 0; ``drift_ppm``: rate error; ``seed``: with
+    ``jitter_us`` > 0, seeds a Gaussian stamp jitter (a board latching its counter late).
+    ``restart`` zeroes the counter.
+    """
+
+    def __init__(
+        self, offset_s: float = 0.0, drift_ppm: float = 0.0, seed: int | None = None, jitter_us: float = 0.0
+    ) -> None:
+        if not (math.isfinite(offset_s) and math.isfinite(drift_ppm) and abs(drift_ppm) < 1e5):
+            raise ValueError(
+                f"DeviceClock needs finite offset_s and |drift_ppm| < 1e5, got {offset_s}, {drift_ppm}"
+            )
+        if not (math.isfinite(jitter_us) and jitter_us >= 0):
+            raise ValueError(f"jitter_us must be finite and >= 0, got {jitter_us}")
+        self.offset_s = offset_s
+        self.drift_ppm = drift_ppm
+        self.jitter_us = jitter_us
+        self._rng = random.Random(seed)
+        self._epoch_s = 0.0  # plant time at which the counter read offset_s
+
+    def device_time_us(self, t_s: float) -> int:
+        """Counter value [us] at plant time ``t_s`` (unbounded; the protocol wraps it at 2^32)."""
+        elapsed = (t_s - self._epoch_s) * (1.0 + self.drift_ppm * 1e-6) + self.offset_s
+        jitter = self._rng.gauss(0.0, self.jitter_us) if self.jitter_us > 0 else 0.0
+        return max(0, round(elapsed * 1e6 + jitter))
+
+    def restart(self, t_s: float) -> None:
+        """Board reset: the counter restarts at 0 at plant time ``t_s``."""
+        self._epoch_s = t_s
+        self.offset_s = 0.0
+
+
+class _Pty:
+    """A pty pair: non-blocking master (the board), raw slave kept open so the link always exists."""
+
+    def __init__(self, link_path: Path | None) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave, termios.TCSANOW)
+        attrs = termios.tcgetattr(self.slave)
+        attrs[3] &= ~termios.ECHO
+        termios.tcsetattr(self.slave, termios.TCSANOW, attrs)
+        os.set_blocking(self.master, False)
+        self.slave_path = os.ttyname(self.slave)
+        self.link_path = link_path
+        if link_path is not None:
+            link_path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = link_path.with_name(f".{link_path.name}.{os.getpid()}.tmp")
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+            tmp.symlink_to(self.slave_path)
+            os.replace(tmp, link_path)
+
+    def close(self) -> None:
+        if self.link_path is not None:
+            with contextlib.suppress(OSError):
+                if os.readlink(self.link_path) == self.slave_path:
+                    self.link_path.unlink()
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+class BoardEmulator:
+    """One emulated board on a pty. Subclasses define the sample frames and the commands they accept."""
+
+    board_kind = "generic"
+    default_rate_hz = 100.0
+    rate_range_hz = (1.0, 2000.0)
+
+    def __init__(
+        self,
+        name: str,
+        *,
+        clock: DeviceClock | None = None,
+        link_path: str | os.PathLike | None = None,
+        sample_rate_hz: float | None = None,
+        watchdog_s: float = 1.0,
+        seed: int | None = None,
+    ) -> None:
+        rate = self.default_rate_hz if sample_rate_hz is None else float(sample_rate_hz)
+        if not self.rate_range_hz[0] <= rate <= self.rate_range_hz[1]:
+            raise ValueError(f"{name}: sample_rate_hz must be in {list(self.rate_range_hz)}, got {rate}")
+        self.name = name
+        self.clock = clock if clock is not None else DeviceClock()
+        self.boot_rate_hz = rate
+        self.sample_rate_hz = rate
+        self.watchdog_s = watchdog_s
+        self.host_connected = False
+        self.lines_sent = 0
+        self.lines_lost = 0
+        self.commands: list[Command] = []  # every valid command received, in order (for tests/inspection)
+        self._link = Path(link_path) if link_path is not None else None
+        self._pty: _Pty | None = _Pty(self._link)
+        self._parser = LineParser("host")
+        self._backlog: deque[bytes] = deque()
+        self._seq = 0
+        self._last_command_s = -math.inf
+        self._rng = random.Random(seed)
+        self._faults: dict[str, dict] = {}
+        self._restart_pending = False
+        self._closed = False
+
+    # ---- public API --------------------------------------------------------------------------------------
+    @property
+    def port(self) -> str:
+        if self._link is not None:
+            return str(self._link)
+        return self._pty.slave_path if self._pty is not None else ""
+
+    @property
+    def backlog_lines(self) -> int:
+        return len(self._backlog)
+
+    def service(self) -> None:
+        """Non-blocking: answer pending host commands, apply the host-silence watchdog, flush the backlog."""
+        if self._pty is None:
+            return
+        for command in self._parser.feed(self._read_available()):
+            self._last_command_s = time.monotonic()
+            if not self.host_connected:
+                self._drop_backlog()  # a host that just (re)connected gets fresh frames, not stale ones
+            self.host_connected = True
+            self.commands.append(command)
+            self._handle(command)
+        if self.host_connected and time.monotonic() - self._last_command_s > self.watchdog_s:
+            self.host_connected = False
+            self._on_host_silent()
+        self._flush()
+
+    def inject_fault(self, fault: str, **options: float) -> None:
+        """Start a fault: ``garbage`` (random bytes; ``probability`` per frame, ``length``), ``drop``
+        (``probability``, or ``count`` next frames), ``bad_checksum`` (same options), ``silence`` (no output),
+        ``disconnect`` (pty and link vanish, as an unplugged cable), ``restart`` (board reset at next emit).
+        ``clear_faults`` ends them (and re-plugs after ``disconnect``)."""
+        if fault not in FAULTS:
+            raise ValueError(f"unknown fault {fault!r}; choose one of {', '.join(FAULTS)}")
+        if fault == "restart":
+            self._restart_pending = True
+            return
+        if fault == "disconnect":
+            self._unplug()
+        self._faults[fault] = {"probability": 1.0, **options}
+
+    def clear_faults(self) -> None:
+        self._faults.clear()
+        if self._pty is None and not self._closed:
+            self._pty = _Pty(self._link)
+            self._parser = LineParser("host")
+            self.host_connected = False
+
+    def close(self) -> None:
+        self._closed = True
+        self._unplug()
+
+    # ---- for subclasses ----------------------------------------------------------------------------------
+    def _emit_sample(self, t_s: float, build) -> None:
+        """Stamp and number a sample (``build(seq, device_time_us)``) and send it."""
+        if self._pty is None:
+            return
+        if self._restart_pending:
+            self._restart(t_s)
+        frame: Sample = build(self._seq, self.clock.device_time_us(t_s))
+        self._seq = (self._seq + 1) % (1 << 16)
+        self._send(frame, sample=True)
+
+    def _accepts(self, command: Command) -> bool:
+        return isinstance(command, IdentifyQuery | SetRate | Stop | Ping)
+
+    def _apply(self, command: Command) -> str:
+        """Apply an accepted command; return a NAK reason or ''."""
+        if isinstance(command, SetRate):
+            lo, hi = self.rate_range_hz
+            if not lo <= command.sample_rate_hz <= hi:
+                return f"rate outside [{lo:g}, {hi:g}] Hz"
+            self.sample_rate_hz = command.sample_rate_hz
+        return ""
+
+    def _on_host_silent(self) -> None:
+        """Watchdog: the host went silent; boards with actuators make them safe."""
+
+    # ---- internals ---------------------------------------------------------------------------------------
+    def _identity(self) -> Identify:
+        return Identify(self.board_kind, self.name, FIRMWARE, self.sample_rate_hz)
+
+    def _handle(self, command: Command) -> None:
+        tag = COMMAND_TAGS[type(command)]
+        if not self._accepts(command):
+            self._send(Nak(tag, f"unsupported by {self.board_kind}"))
+            return
+        reason = self._apply(command)
+        if reason:
+            self._send(Nak(tag, reason))
+        elif isinstance(command, IdentifyQuery):
+            self._send(self._identity())
+        else:
+            self._send(Ack(tag))
+
+    def _restart(self, t_s: float) -> None:
+        self._restart_pending = False
+        self.clock.restart(t_s)
+        self._seq = 0
+        self.sample_rate_hz = self.boot_rate_hz
+        self._on_host_silent()
+        self._backlog.clear()
+        self._send(self._identity())
+
+    def _chance(self, fault: str) -> bool:
+        spec = self._faults.get(fault)
+        if spec is None:
+            return False
+        if "count" in spec:
+            if spec["count"] <= 0:
+                return False
+            spec["count"] -= 1
+            return True
+        return self._rng.random() < spec["probability"]
+
+    def _send(self, frame, sample: bool = False) -> None:
+        if self._pty is None or "silence" in self._faults:
+            self.lines_lost += 1
+            return
+        if sample and self._chance("drop"):
+            self.lines_lost += 1
+            return
+        line = encode(frame)
+        if self._chance("bad_checksum"):
+            line = line[:-4] + (b"00" if not line.endswith(b"*00\r\n") else b"FF") + b"\r\n"
+        if self._chance("garbage"):
+            length = int(self._faults["garbage"].get("length", 24))
+            junk = bytes(self._rng.randrange(256) for _ in range(length))
+            line = junk + line if self._rng.random() < 0.5 else junk + b"\n" + line
+        self._backlog.append(line)
+        while len(self._backlog) > MAX_BACKLOG_LINES:
+            self._backlog.popleft()
+            self.lines_lost += 1
+        self.lines_sent += 1
+        self._flush()
+
+    def _flush(self) -> None:
+        while self._backlog and self._pty is not None:
+            line = self._backlog[0]
+            try:
+                written = os.write(self._pty.master, line)
+            except BlockingIOError:
+                if not self.host_connected:  # nobody listening: the frames fall on the floor, as on a UART
+                    self._drop_backlog()
+                return
+            except OSError as exc:
+                if exc.errno in (errno.EIO, errno.EAGAIN):
+                    return
+                raise
+            if written < len(line):
+                self._backlog[0] = line[written:]
+                return
+            self._backlog.popleft()
+
+    def _drop_backlog(self) -> None:
+        self.lines_lost += len(self._backlog)
+        self._backlog.clear()
+
+    def _read_available(self) -> bytes:
+        chunks = []
+        while self._pty is not None:
+            try:
+                data = os.read(self._pty.master, 4096)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                if exc.errno == errno.EIO:
+                    break
+                raise
+            if not data:
+                break
+            chunks.append(data)
+        return b"".join(chunks)
+
+    def _unplug(self) -> None:
+        if self._pty is not None:
+            self._pty.close()
+            self._pty = None
+        self._backlog.clear()
+        self.host_connected = False
+        self._on_host_silent()
+
+
+class LvdtBoard(BoardEmulator):
+    """LVDT conditioner + 12-bit ADC over +/-25 mm."""
+
+    board_kind = "lvdt"
+    default_rate_hz = 250.0
+    meters_per_count = 50e-3 / 4096
+
+    def emit(self, t_s: float, position_m: float) -> None:
+        """Quantise ``position_m`` [m] to counts (clamped to [-2048, 2047]) and send a stamped sample."""
+        counts = round(position_m / self.meters_per_count) if math.isfinite(position_m) else 0
+        counts = min(2047, max(-2048, counts))
+        self._emit_sample(t_s, lambda seq, t_us: LvdtSample(seq, t_us, counts))
+
+
+class CamMotorBoard(BoardEmulator):
+    """Cam motor controller: takes a speed command [rev/s], reports encoder angle and speed."""
+
+    board_kind = "cam_motor"
+    default_rate_hz = 100.0
+
+    def __init__(self, name: str, **kwargs) -> None:
+        self.commanded_speed_hz = 0.0
+        super().__init__(name, **kwargs)
+
+    def emit(self, t_s: float, angle_rad: float, speed_rad_s: float) -> None:
+        """Send an encoder feedback frame: angle [rad] (wrapped to [0, 2 pi)), speed [rad/s]."""
+        self._emit_sample(t_s, lambda seq, t_us: CamSample(seq, t_us, angle_rad, speed_rad_s))
+
+    def _accepts(self, command: Command) -> bool:
+        return super()._accepts(command) or isinstance(command, SetSpeed)
+
+    def _apply(self, command: Command) -> str:
+        if isinstance(command, SetSpeed):
+            self.commanded_speed_hz = command.speed_hz
+        elif isinstance(command, Stop):
+            self.commanded_speed_hz = 0.0
+        return super()._apply(command)
+
+    def _on_host_silent(self) -> None:
+        self.commanded_speed_hz = 0.0
+
+
+class PressureBoard(BoardEmulator):
+    """Pressure transducer (0-10 bar abs) with the fill/vent valve driver."""
+
+    board_kind = "pressure"
+    default_rate_hz = 100.0
+
+    def __init__(self, name: str, **kwargs) -> None:
+        self.valve_command = 0.0
+        super().__init__(name, **kwargs)
+
+    def emit(self, t_s: float, pressure_pa: float) -> None:
+        """Send a transducer frame [Pa absolute] with the valve command being applied."""
+        p = min(2e6, max(0.0, pressure_pa)) if math.isfinite(pressure_pa) else 0.0
+        valve = self.valve_command
+        self._emit_sample(t_s, lambda seq, t_us: PressureSample(seq, t_us, p, valve))
+
+    def _accepts(self, command: Command) -> bool:
+        return super()._accepts(command) or isinstance(command, SetValve)
+
+    def _apply(self, command: Command) -> str:
+        if isinstance(command, SetValve):
+            self.valve_command = command.command
+        elif isinstance(command, Stop):
+            self.valve_command = 0.0
+        return super()._apply(command)
+
+    def _on_host_silent(self) -> None:
+        self.valve_command = 0.0
