@@ -1,0 +1,1 @@
+"""The simulated rig loop: plant + sensor models + board emulators + real-time pacing (no rclpy)."""

@@ -1,0 +1,318 @@
+"""The simulated rig: plant ODE + sensor models + the four emulated boards (contract C1), no rclpy.
+
+Each ``step(dt_s)`` reads the host commands (``service``), integrates the plant over the chunk with its
+states at every board's sample instants (plant time, at each board's current ``sample_rate_hz``), applies the
+sensor models and emits the frames, and returns ground-truth samples at ``ground_truth_rate_hz``.
+The pressure board reports the tank-1 port pressure (Pa abs, with its ripple); the operating pressure of
+the theory is the static mean of both tanks (ground truth ``operating_pressure``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from airdamper_rig.devices.emulators import (
+    BoardEmulator,
+    CamMotorBoard,
+    DeviceClock,
+    LvdtBoard,
+    PressureBoard,
+)
+from airdamper_rig.model.geometry import check_non_negative, check_positive
+from airdamper_rig.model.plant import (
+    ANGLE,
+    OMEGA,
+    PC1,
+    PC2,
+    PT1,
+    PT2,
+    TT1,
+    TT2,
+    V1,
+    X1,
+    Plant,
+    PlantConfig,
+    PlantInputs,
+    Y,
+)
+from airdamper_rig.model.sensors import (
+    PRESSURE_FAILURES,
+    LvdtSensor,
+    LvdtSensorConfig,
+    PressureSensorConfig,
+    PressureTransducer,
+)
+from airdamper_rig.sim.horizon import Horizon, Schedule
+
+PLANT_QUANTUM_S = 1e-3  # chunk boundaries fall on multiples of this (restarts are exact there)
+HORIZON_S = 0.25  # integrate this far ahead while inputs stay constant
+BOARD_NAMES = ("cam_motor", "lvdt_base", "lvdt_sprung", "pressure")
+LVDT_DROPOUTS = ("", "base", "sprung", "both")
+GROUND_TRUTH_NAMES = (
+    "base",
+    "sprung_mass",
+    "cam",
+    "chamber_1_pressure",
+    "chamber_2_pressure",
+    "tank_1_pressure",
+    "tank_2_pressure",
+    "operating_pressure",
+    "tank_1_temperature",
+    "tank_2_temperature",
+    "valve_opening",
+    "maxwell_node",
+)
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything the simulated rig needs besides its boards (SI units)."""
+
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    initial_pressure_pa: float = 2.0e5
+    seed: int = 0
+    lvdt_base: LvdtSensorConfig = field(default_factory=LvdtSensorConfig)
+    lvdt_sprung: LvdtSensorConfig = field(default_factory=LvdtSensorConfig)
+    pressure: PressureSensorConfig = field(default_factory=PressureSensorConfig)
+    lvdt_clock_drift_ppm: float = 30.0  # each LVDT board draws its drift uniformly in +/- this
+    lvdt_sample_rate_hz: float = 500.0
+    cam_sample_rate_hz: float = 100.0
+    pressure_sample_rate_hz: float = 100.0
+    ground_truth_rate_hz: float = 100.0
+    garbage_probability: float = 0.05
+
+    def __post_init__(self) -> None:
+        check_positive("initial_pressure_pa", self.initial_pressure_pa)
+        check_non_negative("lvdt_clock_drift_ppm", self.lvdt_clock_drift_ppm)
+        for name in ("lvdt_sample_rate_hz", "cam_sample_rate_hz", "pressure_sample_rate_hz"):
+            check_positive(name, getattr(self, name))
+        check_positive("ground_truth_rate_hz", self.ground_truth_rate_hz)
+        if not 0.0 < self.garbage_probability <= 1.0:
+            raise ValueError(f"garbage_probability must be in (0, 1], got {self.garbage_probability!r}")
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Injected faults (all off by default); settable at run time."""
+
+    lvdt_dropout: str = ""  # LVDT_DROPOUTS: the sensor signal is lost, its board sends nothing
+    valve_stuck: bool = False  # the valve freezes at its current opening, whatever the host commands
+    pressure_sensor: str = ""  # PRESSURE_FAILURES: reads 0, freezes, or the board goes silent
+    serial_garbage: str = ""  # comma-separated board names (or "all"): random bytes on those lines
+    motor_stall: bool = False  # the cam jams: speed falls to 0 within ~20 ms whatever the command
+
+    def __post_init__(self) -> None:
+        if self.lvdt_dropout not in LVDT_DROPOUTS:
+            raise ValueError(f"lvdt_dropout must be one of {LVDT_DROPOUTS}, got {self.lvdt_dropout!r}")
+        if self.pressure_sensor not in PRESSURE_FAILURES:
+            raise ValueError(
+                f"pressure_sensor must be one of {PRESSURE_FAILURES}, got {self.pressure_sensor!r}"
+            )
+        garbage_boards(self.serial_garbage)
+
+    def lvdt_silent(self, board: str) -> bool:
+        return self.lvdt_dropout == "both" or board == f"lvdt_{self.lvdt_dropout}"
+
+
+def garbage_boards(spec: str) -> frozenset[str]:
+    """Parse a serial-garbage spec ('', 'all' or comma-separated board names); raise naming a bad name."""
+    names = {n.strip() for n in spec.split(",") if n.strip()}
+    if names == {"all"}:
+        return frozenset(BOARD_NAMES)
+    unknown = sorted(names - set(BOARD_NAMES))
+    if unknown:
+        raise ValueError(f"serial_garbage: unknown board(s) {unknown}; use 'all' or any of {BOARD_NAMES}")
+    return frozenset(names)
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """True plant values at one instant: ``positions`` and ``velocities`` follow GROUND_TRUTH_NAMES."""
+
+    t_s: float
+    positions: tuple[float, ...]
+    velocities: tuple[float, ...]
+
+
+def open_boards(config: SimConfig, device_dir: Path | None = None) -> dict[str, BoardEmulator]:
+    """Create the four boards (links ``<device_dir>/<board>`` when given); LVDT clocks drift per seed."""
+    rng = np.random.default_rng([config.seed, 1])
+    drift = config.lvdt_clock_drift_ppm
+
+    def link(name: str) -> Path | None:
+        return None if device_dir is None else Path(device_dir) / name
+
+    def lvdt_clock() -> DeviceClock:
+        return DeviceClock(
+            offset_s=float(rng.uniform(0.0, 10.0)), drift_ppm=float(rng.uniform(-drift, drift))
+        )
+
+    boards: dict[str, BoardEmulator] = {}
+    try:
+        boards["cam_motor"] = CamMotorBoard(
+            "cam_motor", link_path=link("cam_motor"), sample_rate_hz=config.cam_sample_rate_hz
+        )
+        for name in ("lvdt_base", "lvdt_sprung"):
+            boards[name] = LvdtBoard(
+                name, clock=lvdt_clock(), link_path=link(name), sample_rate_hz=config.lvdt_sample_rate_hz
+            )
+        boards["pressure"] = PressureBoard(
+            "pressure", link_path=link("pressure"), sample_rate_hz=config.pressure_sample_rate_hz
+        )
+    except Exception:
+        for board in boards.values():
+            board.close()
+        raise
+    return boards
+
+
+class SimRig:
+    """Plant + sensors + boards, advanced chunk by chunk in plant time."""
+
+    def __init__(self, config: SimConfig, boards: Mapping[str, BoardEmulator]) -> None:
+        missing = sorted(set(BOARD_NAMES) - set(boards))
+        if missing:
+            raise ValueError(f"SimRig needs boards {BOARD_NAMES}; missing {missing}")
+        self.config = config
+        self.boards = dict(boards)
+        self.plant = Plant(config.plant, config.initial_pressure_pa)
+        rng = np.random.default_rng([config.seed, 2])
+        streams = rng.spawn(3)
+        self._lvdt = {
+            "lvdt_base": LvdtSensor(config.lvdt_base, streams[0]),
+            "lvdt_sprung": LvdtSensor(config.lvdt_sprung, streams[1]),
+        }
+        self._pressure = PressureTransducer(config.pressure, streams[2])
+        self._schedules = {name: Schedule(self.boards[name].sample_rate_hz) for name in BOARD_NAMES}
+        self._truth_schedule = Schedule(config.ground_truth_rate_hz)
+        self._quanta = 0
+        self.horizon = Horizon(self.plant, PLANT_QUANTUM_S, HORIZON_S)
+        self.faults = Faults()
+        self.valve_opening = 0.0
+        self.samples_emitted = dict.fromkeys(BOARD_NAMES, 0)
+
+    @property
+    def t_s(self) -> float:
+        """Plant time of the loop [s] (a multiple of PLANT_QUANTUM_S; the integrator may be ahead)."""
+        return self._quanta * PLANT_QUANTUM_S
+
+    @property
+    def state(self) -> np.ndarray:
+        """Plant state at ``t_s``."""
+        return self.horizon.state_at(self.t_s)
+
+    def operating_pressure_pa(self) -> float:
+        return float(self.plant.operating_pressure_pa(self.state))
+
+    def set_faults(self, faults: Faults) -> None:
+        """Apply a new fault set (board-level garbage is switched on the emulators)."""
+        old = garbage_boards(self.faults.serial_garbage)
+        new = garbage_boards(faults.serial_garbage)
+        for name in old - new:
+            self.boards[name].clear_faults()
+        for name in new - old:
+            self.boards[name].inject_fault("garbage", probability=self.config.garbage_probability)
+        self._pressure.set_failure(faults.pressure_sensor)
+        self.faults = faults
+
+    def update_faults(self, **changes: object) -> None:
+        self.set_faults(replace(self.faults, **changes))
+
+    def host_backlog_lines(self) -> int:
+        """Largest backlog of frames queued for a connected host that is not reading."""
+        return max((b.backlog_lines for b in self.boards.values() if b.host_connected), default=0)
+
+    def service(self) -> None:
+        for board in self.boards.values():
+            board.service()
+
+    def inputs(self) -> PlantInputs:
+        """Plant inputs from the host commands the boards hold (and the faults)."""
+        cam: CamMotorBoard = self.boards["cam_motor"]  # type: ignore[assignment]
+        valve: PressureBoard = self.boards["pressure"]  # type: ignore[assignment]
+        if not self.faults.valve_stuck:
+            self.valve_opening = max(-1.0, min(1.0, float(valve.valve_command)))
+        return PlantInputs(
+            cam_speed_command_rad_s=TWO_PI * float(cam.commanded_speed_hz),
+            valve_command=self.valve_opening,
+            motor_stalled=self.faults.motor_stall,
+        )
+
+    def step(self, dt_s: float) -> list[GroundTruth]:
+        """Read commands, advance ``dt_s`` of plant time (rounded to the quantum), emit every sample due."""
+        self.service()
+        inputs = self.inputs()
+        for name, schedule in self._schedules.items():
+            schedule.set_rate(self.boards[name].sample_rate_hz)
+        quanta = self._quanta + round(float(check_non_negative("dt_s", dt_s)) / PLANT_QUANTUM_S)
+        if quanta == self._quanta:
+            return []
+        t_now, t_end = self.t_s, quanta * PLANT_QUANTUM_S
+        schedules = [*self._schedules.values(), self._truth_schedule]
+        key = (inputs, tuple(s.rate_hz for s in schedules))
+        self.horizon.prepare(t_now, t_end, inputs, key, schedules)
+        for name, schedule in self._schedules.items():
+            times = schedule.take(t_end)
+            if times.size:
+                self._emit(name, times, self.horizon.states(times))
+        truth_times = self._truth_schedule.take(t_end)
+        truth_rows = self.horizon.states(truth_times)
+        self._quanta = quanta
+        return [self._ground_truth(t, row) for t, row in zip(truth_times.tolist(), truth_rows, strict=True)]
+
+    def _emit(self, name: str, times: np.ndarray, states: np.ndarray) -> None:
+        board = self.boards[name]
+        emitted = 0
+        if name == "cam_motor":
+            for t, angle, omega in zip(
+                times.tolist(), states[:, ANGLE].tolist(), states[:, OMEGA].tolist(), strict=True
+            ):
+                board.emit(t, angle % TWO_PI, omega)  # type: ignore[attr-defined]
+                emitted += 1
+        elif name == "pressure":
+            for t, p in zip(times.tolist(), states[:, PT1].tolist(), strict=True):
+                reading = self._pressure.measure(p)
+                if reading is not None:
+                    board.emit(t, reading)  # type: ignore[attr-defined]
+                    emitted += 1
+        else:
+            positions = self.plant.base_position_m(states) if name == "lvdt_base" else states[:, X1]
+            sensor = self._lvdt[name]
+            silent = self.faults.lvdt_silent(name)
+            for t, x in zip(times.tolist(), positions.tolist(), strict=True):
+                value = sensor.measure(t, x)  # the sensor keeps filtering and drawing noise while silent
+                if not silent:
+                    board.emit(t, value)  # type: ignore[attr-defined]
+                    emitted += 1
+        self.samples_emitted[name] += emitted
+
+    def _ground_truth(self, t_s: float, row: np.ndarray) -> GroundTruth:
+        base = float(self.plant.base_position_m(row))
+        base_velocity = float(self.plant.base_velocity_m_s(row))
+        operating = float(self.plant.operating_pressure_pa(row))
+        positions = (
+            base,
+            row[X1],
+            row[ANGLE] % TWO_PI,
+            row[PC1],
+            row[PC2],
+            row[PT1],
+            row[PT2],
+            operating,
+            row[TT1],
+            row[TT2],
+            self.valve_opening,
+            row[Y],
+        )
+        velocities = (base_velocity, row[V1], row[OMEGA], *([0.0] * 9))
+        return GroundTruth(t_s, tuple(float(v) for v in positions), tuple(float(v) for v in velocities))
+
+    def close(self) -> None:
+        for board in self.boards.values():
+            board.close()
