@@ -27,8 +27,11 @@ CONFIG = REPO / "config"
 
 @pytest.fixture
 def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
-    """A random ROS_DOMAIN_ID (1..101) and localhost-only discovery for this test and its children."""
-    domain = random.SystemRandom().randint(1, 101)
+    """A random ROS_DOMAIN_ID and localhost-only discovery for this test and its children.
+
+    Drawn from the domains whose DDS ports stay clear of Linux's ephemeral range (1..101 and 215..232).
+    """
+    domain = random.SystemRandom().choice([*range(1, 102), *range(215, 233)])
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("PYTHONUNBUFFERED", "1")

@@ -19,10 +19,13 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry
+
+RCLError = rclpy_implementation.RCLError
 
 DIAGNOSTIC_LEVELS = {
     "OK": DiagnosticStatus.OK,
@@ -154,7 +157,11 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
     A ValueError or ParameterException (bad parameters) is printed as a one-line error, exit code 2.
     """
     ensure_dds_isolation()
-    rclpy.init(args=sys.argv if args is None else args)
+    try:
+        rclpy.init(args=sys.argv if args is None else args)
+    except RCLError as exc:  # e.g. an unparsable --ros-args
+        print(f"error: {exc}".splitlines()[0], file=sys.stderr)
+        return 2
     node: Node | None = None
     executor = SingleThreadedExecutor()
     try:
