@@ -1,15 +1,112 @@
-"""`airdamper up`: placeholder until its issue lands."""
+"""`airdamper up [--sim] [--params FILE ...]`: start the whole graph, one process per node (like ros2 launch).
+
+Loads config/rig.yaml (shared geometry under /**), with --sim config/sim.yaml, then each --params FILE (later
+files win). Waits until every node is visible and answers its parameter services, prefixes each node's output
+with its name, keeps per-node logs in the run folder, restarts crashed nodes (bounded, with backoff) and stops
+everything on Ctrl-C or SIGTERM.
+"""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from airdamper_rig.bringup.graph import Graph
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rest", nargs=argparse.REMAINDER)
+    parser.add_argument("--sim", action="store_true", help="add sim_plant and point every node at its boards")
+    parser.add_argument(
+        "--params",
+        action="append",
+        default=[],
+        type=Path,
+        metavar="FILE",
+        help="extra ros2 params file (repeat)",
+    )
+    parser.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        help="run folder (default: runs/<UTC timestamp> in the current dir)",
+    )
+    parser.add_argument("--restart-limit", type=int, default=3, help="restarts per node before giving up (3)")
+    parser.add_argument(
+        "--timeout", type=float, default=60.0, help="seconds to wait for the graph to be up (60)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="do not echo node output (logs are still kept)")
+
+
+def default_run_dir() -> Path:
+    """runs/<UTC timestamp> (with a suffix if that folder exists already)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    path = Path("runs") / stamp
+    n = 1
+    while path.exists():
+        path, n = Path("runs") / f"{stamp}-{n}", n + 1
+    return path
 
 
 def run(args: argparse.Namespace) -> int:
-    print("airdamper up: not implemented yet", file=sys.stderr)
-    return 2
+    from airdamper_rig.bringup.ament import ExecutableNotFoundError
+    from airdamper_rig.bringup.graph import Graph, GraphError
+    from airdamper_rig.nodes.common import ensure_dds_isolation
+
+    if args.restart_limit < 0:
+        print("error: --restart-limit must be >= 0", file=sys.stderr)
+        return 2
+    ensure_dds_isolation()
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    run_dir = args.run_dir or default_run_dir()
+    try:
+        graph = Graph(
+            run_dir,
+            sim=args.sim,
+            params_files=args.params,
+            restart_limit=args.restart_limit,
+            echo=not args.quiet,
+        )
+    except (GraphError, ExecutableNotFoundError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return _supervise(graph, stop, args.timeout)
+
+
+def _supervise(graph: Graph, stop: threading.Event, timeout_s: float) -> int:
+    """Start, wait for the graph in the background, run until a signal or a node gives up, then stop."""
+    errors: list[str] = []
+    graph.start()
+    try:
+        threading.Thread(target=_wait_up, args=(graph, timeout_s, stop, errors), daemon=True).start()
+        while not stop.wait(0.2) and not errors:
+            if graph.supervisor.failed:
+                errors.append(f"{', '.join(graph.supervisor.failed)} gave up")
+    finally:
+        for error in errors:
+            graph.report(f"error: {error}; stopping the graph")
+        graph.report("stopping the graph")
+        graph.stop()
+        graph.report(f"stopped; logs in {graph.logs_dir}")
+    return 1 if errors else 0
+
+
+def _wait_up(graph: Graph, timeout_s: float, stop: threading.Event, errors: list[str]) -> None:
+    from airdamper_rig.bringup.graph import GraphError
+
+    started = time.monotonic()
+    try:
+        graph.wait_until_up(timeout_s)
+    except GraphError as exc:
+        if not stop.is_set() and not graph.supervisor.failed:
+            errors.append(str(exc))
+        return
+    names = ", ".join(graph.node_names)
+    graph.report(f"graph up in {time.monotonic() - started:.1f} s: {names} (run folder {graph.run_dir})")

@@ -1,0 +1,1 @@
+"""Bring-up of the node graph without the ros2 CLI: executable resolution, process supervision, the graph."""

@@ -1,0 +1,248 @@
+"""The node graph (contract C5): which nodes, with which parameter files, started and supervised together.
+
+``graph_nodes()`` is the single source for ``airdamper up`` and ``launch/rig.launch.py``. ``Graph`` starts
+each node as its own process (own process group), keeps per-node logs in ``run_dir/logs/<node>.log``,
+restarts a node that crashes (bounded, with backoff, reported), waits until every node is in the ROS graph
+with its parameter services answering, and stops everything cleanly.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from airdamper_rig.bringup.ament import config_file, resolve_executable
+from airdamper_rig.bringup.supervisor import ManagedProcess, Reporter, RestartPolicy, Supervisor, stop_all
+
+# hardware node -> the board (device link name under run_dir/devices/) its `port` points at in simulation
+SIM_BOARDS: dict[str, str] = {
+    "cam_motor": "cam_motor",
+    "lvdt_base": "lvdt_base",
+    "lvdt_sprung": "lvdt_sprung",
+    "pressure_controller": "pressure",
+}
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph: its node name, the executable and extra command-line arguments."""
+
+    name: str
+    executable: str
+    extra_args: tuple[str, ...] = ()
+
+
+def graph_nodes(sim: bool) -> list[NodeSpec]:
+    """The graph in start order: sim_plant first (sim only: it creates the device links), then the nodes."""
+    nodes = [NodeSpec("sim_plant", "sim_plant")] if sim else []
+    nodes += [
+        NodeSpec("cam_motor", "cam_motor"),
+        NodeSpec("lvdt_base", "lvdt_publisher", ("--ros-args", "-r", "__node:=lvdt_base")),
+        NodeSpec("lvdt_sprung", "lvdt_publisher", ("--ros-args", "-r", "__node:=lvdt_sprung")),
+        NodeSpec("pressure_controller", "pressure_controller"),
+        NodeSpec("transmissibility_estimator", "transmissibility_estimator"),
+    ]
+    return nodes
+
+
+def default_params_files(sim: bool) -> list[Path]:
+    """config/rig.yaml, then (sim) config/sim.yaml: later files win."""
+    return [config_file("rig.yaml")] + ([config_file("sim.yaml")] if sim else [])
+
+
+def sim_device_parameters(device_dir: Path) -> dict[str, dict[str, Any]]:
+    """Per-node parameters that point sim_plant and every hardware node at the boards in ``device_dir``."""
+    params: dict[str, dict[str, Any]] = {"sim_plant": {"device_dir": str(device_dir)}}
+    for node, board in SIM_BOARDS.items():
+        params[node] = {"port": str(device_dir / board)}
+    return params
+
+
+def merge_parameters(*layers: Mapping[str, Mapping[str, object]]) -> dict[str, dict[str, object]]:
+    """Merge node -> {parameter: value} mappings; later layers win parameter by parameter."""
+    merged: dict[str, dict[str, object]] = {}
+    for layer in layers:
+        for node, values in layer.items():
+            merged.setdefault(node, {}).update(values)
+    return merged
+
+
+def write_params_file(parameters: Mapping[str, Mapping[str, object]], path: Path) -> Path:
+    """Write node -> {parameter: value} as a ros2 parameter YAML file (``node: {ros__parameters: ...}``)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {node: {"ros__parameters": dict(values)} for node, values in parameters.items()}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def node_command(spec: NodeSpec, params_files: Sequence[Path]) -> tuple[list[str], dict[str, str]]:
+    """argv and environment for one node: the resolved executable, its extra args, then the params files."""
+    resolved = resolve_executable(spec.executable)
+    ros_args = ["--ros-args"]
+    for path in params_files:
+        ros_args += ["--params-file", str(path)]
+    env = resolved.environment()
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    return [*resolved.argv, *spec.extra_args, *ros_args], env
+
+
+def _stderr_reporter(message: str) -> None:
+    print(f"[graph] {message}", file=sys.stderr, flush=True)
+
+
+def parameters_answer(client: Any, node_name: str, timeout_s: float = 2.0) -> bool:
+    """True when ``node_name``'s parameter services exist and list_parameters answers (client: RosClient)."""
+    params = client.parameter_client(f"/{node_name.lstrip('/')}")
+    if not params.services_are_ready():
+        return False
+    try:
+        client.wait_for(params.list_parameters(), timeout_s)
+    except TimeoutError:
+        return False
+    return True
+
+
+class GraphError(RuntimeError):
+    """The graph could not be brought up (missing executable, node gave up, timeout)."""
+
+
+class Graph:
+    """Context manager: start every node of ``graph_nodes(sim)`` as its own process, supervise, stop."""
+
+    def __init__(
+        self,
+        run_dir: Path,
+        *,
+        sim: bool = True,
+        params_files: Sequence[Path] = (),
+        overrides: Mapping[str, Mapping[str, object]] = {},
+        restart_limit: int = 3,
+        echo: bool = False,
+        report: Reporter | None = None,
+        stop_grace_s: float = 10.0,
+    ) -> None:
+        self.run_dir = Path(run_dir).resolve()
+        self.sim = sim
+        self.nodes = graph_nodes(sim)
+        self.report = report or _stderr_reporter
+        self.stop_grace_s = stop_grace_s
+        if restart_limit < 0:
+            raise GraphError(f"restart_limit must be >= 0, got {restart_limit}")
+        for path in params_files:
+            if not Path(path).is_file():
+                raise GraphError(f"params file not found: {path}")
+        unknown = sorted(set(overrides) - {n.name for n in self.nodes} - {"/**"})
+        if unknown:
+            raise GraphError(f"overrides name nodes not in the graph: {', '.join(unknown)}")
+        generated = merge_parameters(sim_device_parameters(self.devices_dir) if sim else {}, overrides)
+        self.params_files = [*default_params_files(sim), *(Path(p).resolve() for p in params_files)]
+        if generated:
+            self.params_files.append(write_params_file(generated, self.run_dir / "params" / "graph.yaml"))
+        self._lock = threading.Lock()
+        self.processes: list[ManagedProcess] = []
+        for spec in self.nodes:
+            argv, env = node_command(spec, self.params_files)
+            self.processes.append(
+                ManagedProcess(
+                    spec.name, argv, env, self.logs_dir / f"{spec.name}.log", echo=echo, echo_lock=self._lock
+                )
+            )
+        self.supervisor = Supervisor(self.processes, RestartPolicy(limit=restart_limit), self.report)
+
+    @property
+    def logs_dir(self) -> Path:
+        return self.run_dir / "logs"
+
+    @property
+    def devices_dir(self) -> Path:
+        return self.run_dir / "devices"
+
+    @property
+    def node_names(self) -> list[str]:
+        return [n.name for n in self.nodes]
+
+    def process(self, name: str) -> ManagedProcess:
+        for p in self.processes:
+            if p.name == name:
+                return p
+        raise KeyError(f"no node {name!r} in the graph (nodes: {', '.join(self.node_names)})")
+
+    def start(self) -> None:
+        """Start every node (sim_plant first, giving it a moment to create the device links) and supervise.
+
+        Children get SIGTERM if the thread calling start() dies (PR_SET_PDEATHSIG): call it from a thread
+        that lives as long as the graph (normally the main thread). If a start fails, what runs is stopped.
+        """
+        self.logs_dir.mkdir(parents=True, exist_ok=True)
+        if self.sim:
+            self.devices_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            for p in self.processes:
+                p.start()
+                self.report(f"started {p.name} (pid {p.pid}), log {p.log_path}")
+                if p.name == "sim_plant":
+                    self._wait_for_devices(p, timeout_s=30.0)
+        except OSError as exc:
+            self.stop()
+            raise GraphError(f"cannot start {p.name}: {exc}") from exc
+        self.supervisor.start()
+
+    def _wait_for_devices(self, plant: ManagedProcess, timeout_s: float) -> None:
+        """Wait until sim_plant created every board link, so drivers open them on their first try."""
+        links = [self.devices_dir / board for board in SIM_BOARDS.values()]
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and plant.alive():
+            if all(os.path.exists(link) for link in links):
+                return
+            time.sleep(0.1)
+        missing = [link.name for link in links if not os.path.exists(link)]
+        if missing:
+            self.report(
+                f"sim_plant has not created device links {', '.join(missing)} yet; starting nodes anyway"
+            )
+
+    def wait_until_up(self, timeout_s: float = 60.0) -> None:
+        """Block until every node is in the ROS graph and answers its parameter services.
+
+        Raises GraphError naming the nodes still missing (or given up) when ``timeout_s`` passes.
+        """
+        from airdamper_rig.rosclient import RosClient
+
+        with RosClient(f"airdamper_up_{os.getpid()}") as probe:
+            deadline = time.monotonic() + timeout_s
+            waiting = list(self.node_names)
+            while waiting:
+                if self.supervisor.failed:
+                    raise GraphError(
+                        "nodes gave up: " + "; ".join(f"{n}: {w}" for n, w in self.supervisor.failed.items())
+                    )
+                if time.monotonic() > deadline:
+                    raise GraphError(
+                        f"graph not up after {timeout_s:.0f} s; waiting for: {', '.join(waiting)}"
+                    )
+                visible = {name for name, _ in probe.node.get_node_names_and_namespaces()}
+                waiting = [n for n in waiting if not (n in visible and parameters_answer(probe, n, 2.0))]
+                if waiting:
+                    time.sleep(0.25)
+
+    def stop(self) -> None:
+        """Stop supervising, then SIGINT every node's process group, SIGKILL what is left after the grace."""
+        self.supervisor.stop()
+        stop_all(list(reversed(self.processes)), grace_s=self.stop_grace_s, report=self.report)
+
+    def __enter__(self) -> Graph:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

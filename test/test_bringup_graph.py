@@ -1,0 +1,293 @@
+"""The whole graph through `airdamper up --sim`, as real processes over DDS on a random domain.
+
+A foreign process (this test, via an rclpy probe, and `airdamper param` subprocesses) sees every node, sets
+target_zeta_a and watches /damper/pressure settle to the inversion value; a refused target leaves the old one
+in force; both LVDT streams flow with the contract names and increasing stamps; kill -9 of a node makes `up`
+restart it; SIGINT (and SIGTERM) to `up` leaves no process and no node behind.
+
+One graph is shared by the tests of this module, in file order; the last one stops it with SIGINT.
+Skipped, naming the module, while any node of the graph is not written yet.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import os
+import random
+import re
+import signal
+import subprocess
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import CONFIG, VENV_BIN, RosProbe, wait_until
+
+from airdamper_rig.bringup.graph import NodeSpec, graph_nodes
+from airdamper_rig.model.damper import plan_pressure_target
+from airdamper_rig.model.geometry import RigGeometry
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+SIM_NODES = graph_nodes(sim=True)
+UP_TIMEOUT_S = 180.0  # a loaded 2-core machine starts six Python/DDS processes slowly
+
+
+def missing_node_modules(nodes: list[NodeSpec]) -> list[str]:
+    modules = {f"airdamper_rig.nodes.{n.executable}" for n in nodes}
+    return sorted(m for m in modules if importlib.util.find_spec(m) is None)
+
+
+MISSING = missing_node_modules(SIM_NODES)
+needs_graph = pytest.mark.skipif(bool(MISSING), reason=f"node modules not written yet: {', '.join(MISSING)}")
+
+
+@dataclass
+class UpProcess:
+    proc: subprocess.Popen[bytes]
+    run_dir: Path
+    output: Path
+    domain: int
+
+    def text(self) -> str:
+        return self.output.read_text(errors="replace")
+
+    def pids(self) -> dict[str, list[int]]:
+        """Every pid `up` reported per node (started and restarted)."""
+        found: dict[str, list[int]] = {}
+        pattern = r"started (\w+) \(pid (\d+)\)|(\w+) restarted \(pid (\d+)\)"
+        for started, pid, restarted, new_pid in re.findall(pattern, self.text()):
+            found.setdefault(started or restarted, []).append(int(pid or new_pid))
+        return found
+
+    def latest_pid(self, node: str) -> int:
+        return self.pids()[node][-1]
+
+
+def start_up(tmp: Path, *extra: str) -> UpProcess:
+    output = tmp / "up.out"
+    run_dir = tmp / "run"
+    with open(output, "wb") as out:
+        proc = subprocess.Popen(
+            [str(VENV_BIN / "airdamper"), "up", "--sim", "--run-dir", str(run_dir), *extra],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=os.environ.copy(),
+            start_new_session=True,
+        )
+    return UpProcess(proc, run_dir, output, int(os.environ["ROS_DOMAIN_ID"]))
+
+
+def wait_graph_up(up: UpProcess) -> None:
+    ok = wait_until(lambda: "graph up in" in up.text() or up.proc.poll() is not None, UP_TIMEOUT_S, 0.5)
+    assert ok and "graph up in" in up.text(), f"graph did not come up:\n{up.text()[-6000:]}"
+
+
+def stop_up(up: UpProcess, sig: int = signal.SIGINT, timeout_s: float = 90.0) -> int | None:
+    if up.proc.poll() is None:
+        up.proc.send_signal(sig)
+        try:
+            up.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(up.proc.pid, signal.SIGKILL)
+            up.proc.wait(10)
+            return None
+    return up.proc.returncode
+
+
+def our_processes(up: UpProcess) -> list[tuple[int, str]]:
+    """Processes of this graph: our ROS_DOMAIN_ID in the environment and the run folder on the command line
+    (every node gets run_dir/params/graph.yaml), so another test on the same domain is never counted."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            environ = (entry / "environ").read_bytes().split(b"\0")
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if f"ROS_DOMAIN_ID={up.domain}".encode() in environ and str(up.run_dir) in cmdline:
+            found.append((int(entry.name), cmdline))
+    return found
+
+
+def kill_leftovers(up: UpProcess) -> None:
+    for pid, _ in our_processes(up):
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(pid, signal.SIGKILL)
+
+
+def airdamper(*args: str) -> subprocess.CompletedProcess[str]:
+    """A CLI call with generous service timeouts (the machine may be heavily loaded)."""
+    argv = [str(VENV_BIN / "airdamper"), *args]
+    if args[:1] == ("param",):
+        argv += ["--timeout", "60"]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=180)
+
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[UpProcess, RosProbe]]:
+    if MISSING:
+        pytest.skip(f"node modules not written yet: {', '.join(MISSING)}")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 101)))
+        mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        mp.setenv("PYTHONUNBUFFERED", "1")
+        up = start_up(tmp_path_factory.mktemp("graph"))
+        probe = RosProbe()
+        try:
+            wait_graph_up(up)
+            yield up, probe
+        finally:
+            probe.close()
+            stop_up(up)
+            kill_leftovers(up)
+
+
+def visible(probe: RosProbe) -> set[str]:
+    return {name for name, _ in probe.node.get_node_names_and_namespaces()}
+
+
+@needs_graph
+def test_foreign_process_sees_every_node(graph) -> None:
+    up, probe = graph
+    names = [n.name for n in SIM_NODES]
+    assert wait_until(lambda: set(names) <= visible(probe), 60), visible(probe)
+    for name in names:
+        assert (up.run_dir / "logs" / f"{name}.log").is_file()
+    assert sorted(up.pids()) == sorted(names)
+    for board in ("cam_motor", "lvdt_base", "lvdt_sprung", "pressure"):
+        assert os.path.exists(up.run_dir / "devices" / board), board
+    # the params files reached the nodes: rig.yaml's joint name, the run's own device link
+    joint = airdamper("param", "get", "lvdt_sprung", "joint_name", "--hide-type")
+    assert joint.returncode == 0 and joint.stdout.strip() == "sprung_mass", joint
+    port = airdamper("param", "get", "lvdt_sprung", "port", "--hide-type")
+    assert port.stdout.strip() == str(up.run_dir / "devices" / "lvdt_sprung"), port
+
+
+def lvdt_qos():
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def stamps_s(msgs) -> np.ndarray:
+    return np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs])
+
+
+@needs_graph
+def test_both_lvdt_streams_flow_with_contract_names(graph) -> None:
+    from sensor_msgs.msg import JointState
+
+    _, probe = graph
+    base = probe.collect("/lvdt/base", JointState, lvdt_qos())
+    sprung = probe.collect("/lvdt/sprung", JointState, lvdt_qos())
+    assert wait_until(lambda: len(base) >= 200 and len(sprung) >= 200, 120), (len(base), len(sprung))
+    for msgs, joint in ((list(base), "base"), (list(sprung), "sprung_mass")):
+        assert all(list(m.name) == [joint] and len(m.position) == 1 for m in msgs)
+        t = stamps_s(msgs)
+        assert np.all(np.diff(t) > 0), f"{joint} stamps not increasing"
+        assert np.all(np.isfinite([m.position[0] for m in msgs]))
+
+
+def _rig_parameters() -> tuple[RigGeometry, float, float]:
+    doc = yaml.safe_load((CONFIG / "rig.yaml").read_text())
+    controller = doc["pressure_controller"]["ros__parameters"]
+    geometry = RigGeometry.from_mapping(doc["/**"]["ros__parameters"])
+    return geometry, float(controller["pressure_min_pa"]), float(controller["pressure_max_pa"])
+
+
+@needs_graph
+def test_target_zeta_a_sets_pressure_and_refusal_keeps_old(graph) -> None:
+    from sensor_msgs.msg import FluidPressure
+
+    _, probe = graph
+    geometry, p_min, p_max = _rig_parameters()
+    target = plan_pressure_target(geometry, 0.25, p_min, p_max)
+    assert target.reachable, target.reason
+    pressure = probe.collect("/damper/pressure", FluidPressure, 50)
+    done = airdamper("param", "set", "pressure_controller", "target_zeta_a", "0.25")
+    assert done.returncode == 0, done.stderr
+
+    def settled() -> bool:
+        recent = [m.fluid_pressure for m in pressure[-20:]]
+        return len(recent) == 20 and abs(np.mean(recent) - target.pressure_pa) < 0.02 * target.pressure_pa
+
+    assert wait_until(settled, 180, 0.5), (target.pressure_pa, [m.fluid_pressure for m in pressure[-5:]])
+    unreachable = plan_pressure_target(geometry, 5.0, p_min, p_max)
+    assert not unreachable.reachable
+    refused = airdamper("param", "set", "pressure_controller", "target_zeta_a", "5.0")
+    assert refused.returncode == 1 and refused.stderr.startswith("Setting parameter failed:"), refused
+    kept = airdamper("param", "get", "pressure_controller", "target_zeta_a", "--hide-type")
+    assert kept.stdout.strip() == "0.25"
+    time.sleep(2.0)
+    recent = [m.fluid_pressure for m in pressure[-20:]]
+    assert abs(np.mean(recent) - target.pressure_pa) < 0.02 * target.pressure_pa
+
+
+@needs_graph
+def test_kill_9_node_is_restarted(graph) -> None:
+    from sensor_msgs.msg import JointState
+
+    up, probe = graph
+    victim = up.latest_pid("lvdt_sprung")
+    os.kill(victim, signal.SIGKILL)
+    assert wait_until(lambda: "lvdt_sprung killed by signal 9; restarting" in up.text(), 30), up.text()[
+        -3000:
+    ]
+    assert wait_until(lambda: up.latest_pid("lvdt_sprung") != victim, 60), up.text()[-3000:]
+    new_pid = up.latest_pid("lvdt_sprung")
+    sprung = probe.collect("/lvdt/sprung", JointState, lvdt_qos())
+    assert wait_until(lambda: len(sprung) >= 50, 120), up.text()[-3000:]
+    assert Path(f"/proc/{new_pid}").exists()
+    assert up.proc.poll() is None
+
+
+def _assert_nothing_left(up: UpProcess, probe: RosProbe | None) -> None:
+    all_pids = [pid for pids in up.pids().values() for pid in pids]
+    assert all_pids
+    assert wait_until(lambda: not our_processes(up), 30), our_processes(up)
+    for pid in all_pids:
+        assert not Path(f"/proc/{pid}").exists() or "Z" in Path(f"/proc/{pid}/stat").read_text().split()[2]
+    if probe is not None:
+        names = {n.name for n in SIM_NODES}
+        assert wait_until(lambda: not names & visible(probe), 30), names & visible(probe)
+
+
+@needs_graph
+def test_sigint_leaves_no_process_and_no_node(graph) -> None:
+    up, probe = graph
+    assert up.proc.poll() is None
+    assert len(our_processes(up)) >= len(SIM_NODES), our_processes(up)  # the check below can see them
+    code = stop_up(up, signal.SIGINT)
+    assert code == 0, up.text()[-3000:]
+    assert "stopping the graph" in up.text() and "stopped; logs in" in up.text()
+    _assert_nothing_left(up, probe)
+
+
+@needs_graph
+def test_sigterm_stops_a_fresh_graph_cleanly(ros_domain, ros_probe, tmp_path: Path) -> None:
+    up = start_up(tmp_path, "--quiet")
+    try:
+        wait_graph_up(up)
+        assert stop_up(up, signal.SIGTERM) == 0, up.text()[-3000:]
+        _assert_nothing_left(up, ros_probe)
+    finally:
+        stop_up(up)
+        kill_leftovers(up)
+
+
+def test_up_reports_bad_params_file_without_traceback(ros_domain, tmp_path: Path) -> None:
+    done = subprocess.run(
+        [str(VENV_BIN / "airdamper"), "up", "--sim", "--run-dir", str(tmp_path), "--params", "/nope/x.yaml"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert "params file not found: /nope/x.yaml" in done.stderr and "Traceback" not in done.stderr
