@@ -1,0 +1,448 @@
+"""Streaming transmissibility estimator: frequency step -> settle -> measure to a target uncertainty -> point.
+
+Feed samples of the base u, sprung mass x (each on its own sample times, seconds of any monotonic time base),
+optionally the cam speed and the operating point, and call :meth:`TransmissibilityPipeline.poll`. The live
+node and offline bag replay both drive this one class, so the same samples give the same numbers.
+
+States: ``idle`` (no excitation, or the point at this frequency is done), ``settling`` (a new frequency:
+waiting for the steady-state test), ``measuring`` (accumulating one window until mt1_std / mt1 reaches
+``target_rel_std`` or ``max_dwell_s`` passes).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from airdamper_rig.estimation.curve import TransmissibilityPoint
+from airdamper_rig.estimation.sinefit import (
+    SineFit,
+    coarse_frequency_hz,
+    fit_sine,
+    n_parameters,
+    refine_frequency,
+    transfer,
+)
+from airdamper_rig.estimation.steady_state import cycle_estimates, steady_state_test
+
+CLOCK_RESTART_S = 1.0
+"""A stream going back in time by more than this [s] is a restarted clock: everything is reset."""
+
+
+@dataclass
+class EstimatorConfig:
+    """Estimator settings (SI). Only the natural frequency has no default."""
+
+    natural_frequency_hz: float
+    target_rel_std: float = 2e-3  # a point is done when mt1_std / mt1 reaches this [-]
+    max_dwell_s: float = 60.0  # ... or when its window is this long [s]
+    min_cycles: float = 10.0  # shortest measured window [cycles]
+    harmonics: int = 5  # highest harmonic fitted (2..harmonics are nuisance columns)
+    steady_cycles: float = 8.0  # steady-state test window [cycles]
+    steady_tolerance: float = 1e-3  # per-cycle relative change regarded as steady [-]
+    max_settle_s: float = 60.0  # measure anyway (steady = 0) after settling this long [s]
+    frequency_step_rel: float = 0.01  # relative change of the excitation frequency that starts a new point
+    min_frequency_hz: float = 0.2  # below this the excitation is off [Hz]
+    max_frequency_hz: float = 20.0  # search limit when the frequency comes from u alone [Hz]
+    min_base_amplitude_m: float = 5e-5  # below this base amplitude the excitation is off [m]
+    update_period_s: float = 0.5  # data time between evaluations [s]
+    cam_window_s: float = 1.0  # cam speed median window [s]
+    cam_timeout_s: float = 3.0  # cam data older than this: frequency from u alone [s]
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
+                raise ValueError(f"{f.name} must be a finite number, got {value!r}")
+            if value <= 0:
+                raise ValueError(f"{f.name} must be > 0, got {value!r}")
+        if int(self.harmonics) != self.harmonics:
+            raise ValueError(f"harmonics must be an integer, got {self.harmonics!r}")
+        if self.min_frequency_hz >= self.max_frequency_hz:
+            raise ValueError(
+                f"min_frequency_hz ({self.min_frequency_hz}) must be below max_frequency_hz "
+                f"({self.max_frequency_hz})"
+            )
+        if self.steady_cycles < 4:
+            raise ValueError(
+                f"steady_cycles must be >= 4 (the test needs 4 blocks), got {self.steady_cycles}"
+            )
+
+
+class _Stream:
+    """Time-ordered samples of one signal; arrays are built lazily and cached."""
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.v: list[float] = []
+        self._arrays: tuple[np.ndarray, np.ndarray] | None = None
+        self.dropped = 0
+
+    @property
+    def last_t(self) -> float:
+        return self.t[-1] if self.t else math.nan
+
+    def append(self, t: np.ndarray, v: np.ndarray) -> None:
+        keep = np.empty(t.size, dtype=bool)
+        last = self.t[-1] if self.t else -math.inf
+        for i, ti in enumerate(t):  # out-of-order and duplicate samples are dropped
+            keep[i] = ti > last
+            last = max(last, ti)
+        self.dropped += int(t.size - keep.sum())
+        self.t.extend(t[keep].tolist())
+        self.v.extend(v[keep].tolist())
+        self._arrays = None
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._arrays is None:
+            self._arrays = (np.asarray(self.t, dtype=float), np.asarray(self.v, dtype=float))
+        return self._arrays
+
+    def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        t, v = self.arrays()
+        lo, hi = np.searchsorted(t, t0), np.searchsorted(t, t1, side="right")
+        return t[lo:hi], v[lo:hi]
+
+    def discard_before(self, t0: float) -> None:
+        i = bisect.bisect_left(self.t, t0)
+        if i:
+            del self.t[:i], self.v[:i]
+            self._arrays = None
+
+    def clear(self) -> None:
+        self.t.clear()
+        self.v.clear()
+        self._arrays = None
+
+
+def _stream_arrays(name: str, t_s: ArrayLike, values: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    t = np.atleast_1d(np.asarray(t_s, dtype=float)).ravel()
+    v = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+    if t.shape != v.shape:
+        raise ValueError(f"{name}: times and values differ in length ({t.size} vs {v.size})")
+    ok = np.isfinite(t) & np.isfinite(v)
+    return t[ok], v[ok]
+
+
+class TransmissibilityPipeline:
+    """Turns base/sprung displacement streams into transmissibility points (contract C2)."""
+
+    def __init__(self, config: EstimatorConfig) -> None:
+        config.validate()
+        self.config = config
+        self._base, self._sprung, self._cam = _Stream(), _Stream(), _Stream()
+        self._ops: list[tuple[float, float, float, float]] = []  # (t, pressure, zeta_a, k), NaN = absent
+        self._pending: list[TransmissibilityPoint] = []
+        self.status: dict[str, Any] = {}
+        self.points_emitted = 0
+        self._reset_point(math.nan, math.nan)
+        self._next_eval = -math.inf
+
+    # ----- input -----
+    def add_base(self, t_s: ArrayLike, u_m: ArrayLike) -> None:
+        """Base displacement u [m] at sample times t_s [s]."""
+        self._add(self._base, "base", t_s, u_m)
+
+    def add_sprung(self, t_s: ArrayLike, x_m: ArrayLike) -> None:
+        """Sprung-mass displacement x1 [m] at sample times t_s [s]."""
+        self._add(self._sprung, "sprung", t_s, x_m)
+
+    def add_cam(self, t_s: ArrayLike, speed_rad_s: ArrayLike) -> None:
+        """Cam speed [rad/s]; excitation frequency = |speed| / 2 pi."""
+        self._add(self._cam, "cam", t_s, speed_rad_s)
+
+    def add_operating_point(
+        self,
+        t_s: float | None,
+        pressure_pa: float | None = None,
+        zeta_a: float | None = None,
+        k: float | None = None,
+    ) -> None:
+        """Operating point sample; ``t_s`` None stamps it with the latest base sample time."""
+        if t_s is None:
+            t_s = self._base.last_t if self._base.t else -math.inf
+        values = [math.nan if v is None else float(v) for v in (pressure_pa, zeta_a, k)]
+        values = [v if math.isfinite(v) else math.nan for v in values]
+        if math.isfinite(float(t_s)) or t_s == -math.inf:
+            self._ops.append((float(t_s), *values))
+
+    def _add(self, stream: _Stream, name: str, t_s: ArrayLike, values: ArrayLike) -> None:
+        t, v = _stream_arrays(name, t_s, values)
+        if t.size == 0:
+            return
+        if stream.t and t[0] < stream.last_t - CLOCK_RESTART_S:
+            self.reset()
+        stream.append(t, v)
+
+    def reset(self) -> None:
+        """Forget all samples and the current point (e.g. a clock restart)."""
+        for s in (self._base, self._sprung, self._cam):
+            s.clear()
+        self._ops.clear()
+        self._reset_point(math.nan, math.nan)
+        self._next_eval = -math.inf
+
+    # ----- output -----
+    def poll(self) -> list[TransmissibilityPoint]:
+        """Points completed since the last poll.
+
+        Evaluations run at data times on a fixed grid (multiples of ``update_period_s``), each on the samples
+        up to its grid time, so the result does not depend on how the samples were chunked or when poll was
+        called: live and offline replay give the same numbers.
+        """
+        now = self._data_time()
+        period = self.config.update_period_s
+        while math.isfinite(now):
+            t_eval = max(self._next_eval, math.ceil(self._first_t / period) * period)
+            t_eval = self._skip_pause(t_eval, period)
+            if t_eval > now:
+                break
+            self._next_eval = t_eval + period
+            self._evaluate(t_eval)
+            self._next_eval = period * math.ceil(self._next_eval / period - 1e-9)
+        return self.poll_pending()
+
+    def _skip_pause(self, t_eval: float, period: float) -> float:
+        """After a pause in the base stream, jump to the grid time of its next sample (data-determined)."""
+        t, _ = self._base.arrays()
+        i = int(np.searchsorted(t, t_eval - period))
+        if i < t.size and t[i] > t_eval + period:
+            return math.ceil(t[i] / period) * period
+        return t_eval
+
+    def finish(self) -> list[TransmissibilityPoint]:
+        """End of data: run the remaining evaluations, then close a measuring window with enough cycles."""
+        self.poll()
+        now = self._data_time(final=True)
+        if math.isfinite(now) and self.state == "measuring" and now - self._t_start >= self._min_window_s():
+            try:
+                self._emit(self._measure(self._t_start, now))
+            except (ValueError, np.linalg.LinAlgError) as exc:  # e.g. one stream has no samples left
+                self.status.update(reason=f"finish: {exc}")
+        return self.poll_pending()
+
+    def poll_pending(self) -> list[TransmissibilityPoint]:
+        out, self._pending = self._pending, []
+        return out
+
+    # ----- state machine -----
+    def _reset_point(self, frequency_hz: float, t_reset: float) -> None:
+        self.state = "idle" if not math.isfinite(frequency_hz) else "settling"
+        self._f_point = frequency_hz
+        self._t_reset = t_reset
+        self._t_start = math.nan
+        self._steady = True
+        self._done = False
+
+    @property
+    def _first_t(self) -> float:
+        return max(self._base.t[0], self._sprung.t[0])
+
+    def _data_time(self, final: bool = False) -> float:
+        """Time up to which every live stream has samples (the cam counts while it is fresh)."""
+        if not self._base.t or not self._sprung.t:
+            return math.nan
+        now = min(self._base.last_t, self._sprung.last_t)
+        if not final and self._cam.t and self._cam.last_t >= now - self.config.cam_timeout_s:
+            now = min(now, self._cam.last_t)
+        return now
+
+    def _min_window_s(self) -> float:
+        return self.config.min_cycles / self._f_point
+
+    def _steady_window_s(self, f: float) -> float:
+        return self.config.steady_cycles / f
+
+    def _evaluate(self, now: float) -> None:
+        f_now = self._excitation_frequency(now)
+        if f_now is None:
+            self._reset_point(math.nan, math.nan)
+            self._trim(now - 5.0)
+            return
+        if not math.isfinite(self._f_point) or abs(f_now - self._f_point) > (
+            self.config.frequency_step_rel * self._f_point
+        ):
+            self._reset_point(f_now, now)
+            self.status.update(reason=f"frequency step to {f_now:.4g} Hz")
+        if self._done:
+            self.state = "idle"
+            self._trim(now - 2.0 * self._steady_window_s(self._f_point))
+            return
+        if self.state == "settling":
+            self._settle(now)
+        if self.state == "measuring":
+            self._check_measurement(now)
+        self.status.update(state=self.state, frequency_hz=self._f_point)
+
+    def _excitation_frequency(self, now: float) -> float | None:
+        cfg = self.config
+        if self._cam.t and self._cam.last_t >= now - cfg.cam_timeout_s:
+            _, speed = self._cam.window(now - cfg.cam_window_s, now)
+            if speed.size == 0:  # a slow cam stream: its last sample before now
+                _, speed = self._cam.window(-math.inf, now)
+                speed = speed[-1:]
+            if speed.size == 0:
+                return None
+            f = abs(float(np.median(speed))) / (2.0 * math.pi)
+            self.status.update(frequency_source="cam")
+            return f if f >= cfg.min_frequency_hz else None
+        self.status.update(frequency_source="base")
+        span = max(3.0, self._steady_window_s(self._f_point) if math.isfinite(self._f_point) else 0.0)
+        t, u = self._base.window(now - span, now)
+        if t.size < 4 * n_parameters(cfg.harmonics) or t[-1] - t[0] < 0.5 * span:
+            return None
+        try:
+            fit = None
+            if math.isfinite(self._f_point):  # cheap path: the frequency has not moved far
+                fit = self._frequency_fit(t, u, self._f_point)
+            if fit is None or fit.residual_rms_m > 0.2 * fit.amplitude_m:
+                fit = self._frequency_fit(
+                    t, u, coarse_frequency_hz(t, u, cfg.min_frequency_hz, cfg.max_frequency_hz)
+                )
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        f = fit.frequency_hz
+        if (
+            fit.amplitude_m < cfg.min_base_amplitude_m
+            or not cfg.min_frequency_hz <= f <= cfg.max_frequency_hz
+        ):
+            return None
+        return f
+
+    def _frequency_fit(self, t: np.ndarray, u: np.ndarray, f0: float) -> SineFit:
+        f, _ = refine_frequency(t, u, f0, self.config.harmonics)
+        return fit_sine(t, u, f, harmonics=self.config.harmonics)
+
+    def _settle(self, now: float) -> None:
+        cfg = self.config
+        span = self._steady_window_s(self._f_point)
+        t0 = now - span
+        self._trim(t0 - 1.0)
+        if t0 < self._t_reset:
+            self.status.update(reason="settling: collecting cycles after the frequency step")
+            return
+        tu, u = self._base.window(t0, now)
+        tx, x = self._sprung.window(t0, now)
+        try:
+            f, _ = refine_frequency(tu, u, self._f_point, cfg.harmonics)
+            est = cycle_estimates(tu, u, tx, x, f, t0, now, cfg.harmonics)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            self.status.update(reason=f"settling: {exc}")
+            return
+        if est.base_amplitude_m.size and float(np.median(est.base_amplitude_m)) < cfg.min_base_amplitude_m:
+            self.status.update(reason="settling: base amplitude below min_base_amplitude_m")
+            return
+        result = steady_state_test(est, cfg.steady_tolerance)
+        self.status.update(steady_trend_z=result.trend_z, steady_chi2=result.chi2_per_dof)
+        if result.steady or now - self._t_reset > cfg.max_settle_s:
+            self.state, self._t_start, self._steady = "measuring", now, result.steady
+            self.status.update(reason="measuring" if result.steady else f"settle timeout: {result.reason}")
+        else:
+            self.status.update(reason=f"settling: {result.reason}")
+
+    def _check_measurement(self, now: float) -> None:
+        cfg = self.config
+        elapsed = now - self._t_start
+        if elapsed < min(self._min_window_s(), cfg.max_dwell_s):
+            return
+        try:
+            point = self._measure(self._t_start, now)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            self.status.update(reason=f"measuring: {exc}")
+            return
+        rel = point.mt1_std / point.mt1
+        self.status.update(mt1_rel_std=rel)
+        if point.converged or elapsed >= cfg.max_dwell_s:
+            self._emit(point)
+            return
+        # rel std falls as 1/sqrt(T): skip evaluations until the target is about to be reached
+        needed = elapsed * (rel / cfg.target_rel_std) ** 2
+        self._next_eval = max(
+            self._next_eval, min(self._t_start + 0.9 * needed, self._t_start + cfg.max_dwell_s)
+        )
+
+    def _emit(self, point: TransmissibilityPoint) -> None:
+        self._pending.append(point)
+        self.points_emitted += 1
+        self._done = True
+        self.state = "idle"
+        self.status.update(state="idle", reason=f"point at {point.frequency_hz:.4g} Hz done")
+
+    # ----- measurement -----
+    def _measure(self, t0: float, t1: float) -> TransmissibilityPoint:
+        cfg = self.config
+        tu, u = self._base.window(t0, t1)
+        tx, x = self._sprung.window(t0, t1)
+        f, f_std = refine_frequency(tu, u, self._f_point, cfg.harmonics)
+        t_ref = 0.5 * (t0 + t1)
+        fu = fit_sine(tu, u, f, t_ref, cfg.harmonics)
+        fx = fit_sine(tx, x, f, t_ref, cfg.harmonics)
+        tr = transfer(fu, fx)
+        low, high = tr.ratio_ci95
+        pressure, zeta_a, k = self._operating_point(t0, t1)
+        self.status.update(snr_base_db=fu.snr_db, snr_sprung_db=fx.snr_db, thd_base=fu.thd, thd_sprung=fx.thd)
+        return TransmissibilityPoint(
+            frequency_hz=f,
+            lambda_=f / cfg.natural_frequency_hz,
+            mt1=tr.ratio,
+            phase_deg=math.degrees(tr.phase_rad),
+            mt1_std=tr.ratio_std,
+            phase_std_deg=math.degrees(tr.phase_std_rad),
+            mt1_ci95_low=low,
+            mt1_ci95_high=high,
+            thd_base=fu.thd,
+            thd_sprung=fx.thd,
+            snr_base_db=fu.snr_db,
+            snr_sprung_db=fx.snr_db,
+            n_base=float(fu.n_samples),
+            n_sprung=float(fx.n_samples),
+            t_start_s=t0,
+            t_end_s=t1,
+            k=k,
+            zeta_a=zeta_a,
+            pressure_pa=pressure,
+            frequency_std_hz=f_std,
+            steady=float(self._steady),
+            converged=float(tr.ratio_std / tr.ratio <= cfg.target_rel_std),
+        )
+
+    def _operating_point(self, t0: float, t1: float) -> tuple[float, float, float]:
+        """Mean of each quantity over [t0, t1]; else its last value before t1; else NaN."""
+        if not self._ops:
+            return math.nan, math.nan, math.nan
+        ops = np.array(self._ops, dtype=float)
+        out = []
+        for col in (1, 2, 3):
+            finite = np.isfinite(ops[:, col])
+            inside = finite & (ops[:, 0] >= t0) & (ops[:, 0] <= t1)
+            before = finite & (ops[:, 0] <= t1)
+            if inside.any():
+                out.append(float(np.mean(ops[inside, col])))
+            elif before.any():
+                out.append(float(ops[np.flatnonzero(before)[-1], col]))
+            else:
+                out.append(math.nan)
+        return out[0], out[1], out[2]
+
+    def _trim(self, t_keep: float) -> None:
+        """Drop samples before t_keep; operating points before it collapse into one carried record."""
+        if not math.isfinite(t_keep):
+            return
+        for s in (self._base, self._sprung, self._cam):
+            s.discard_before(t_keep)
+        old = [op for op in self._ops if op[0] < t_keep]
+        if len(old) > 1:
+            carried = [t_keep]
+            for col in (1, 2, 3):
+                vals = [op[col] for op in old if math.isfinite(op[col])]
+                carried.append(vals[-1] if vals else math.nan)
+            self._ops = [tuple(carried), *(op for op in self._ops if op[0] >= t_keep)]

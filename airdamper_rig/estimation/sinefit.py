@@ -1,0 +1,238 @@
+"""Least-squares sine fits on each stream's own sample times (no resampling), and the transfer ratio.
+
+Model of one stream, with tau = t - t_ref and w = 2 pi f:
+  y(t) = a1 cos(w tau) + b1 sin(w tau) + c + d tau + sum_{h=2..H} (a_h cos(h w tau) + b_h sin(h w tau)),
+i.e. the fundamental is A cos(w tau + phi) with a1 = A cos phi, b1 = -A sin phi. With white noise the fit
+attains the Cramer-Rao bound var(A)/A^2 = 2 sigma^2 / (N A^2) (PHYSICS.md); the covariance below is
+sigma_hat^2 (X^T X)^-1 with sigma_hat^2 = RSS / (N - p).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from airdamper_rig.model.geometry import check_finite, check_positive
+
+Z95 = 1.959963984540054
+"""Two-sided 95% quantile of the standard normal distribution."""
+
+
+@dataclass(frozen=True)
+class SineFit:
+    """Fundamental (and harmonics) of one stream at a known frequency, with the fit covariance."""
+
+    frequency_hz: float
+    t_ref_s: float
+    amplitude_m: float  # A of the fundamental
+    phase_rad: float  # phi: y = A cos(w (t - t_ref) + phi)
+    amplitude_var_m2: float
+    phase_var_rad2: float
+    harmonic_amplitudes_m: np.ndarray  # A_2 .. A_H
+    offset_m: float
+    drift_m_per_s: float
+    residual_rms_m: float
+    n_samples: int
+
+    @property
+    def thd(self) -> float:
+        """Total harmonic distortion sqrt(sum A_h^2) / A_1 over harmonics 2..H [-]."""
+        return float(np.sqrt(np.sum(self.harmonic_amplitudes_m**2)) / self.amplitude_m)
+
+    @property
+    def snr_db(self) -> float:
+        """Fundamental power over residual power, 10 log10((A^2 / 2) / sigma^2) [dB]."""
+        noise = max(self.residual_rms_m, 1e-300)
+        return float(10.0 * math.log10(0.5 * self.amplitude_m**2 / noise**2))
+
+
+@dataclass(frozen=True)
+class Transfer:
+    """Ratio and phase of stream x over stream u at one frequency, with standard deviations."""
+
+    frequency_hz: float
+    ratio: float  # A_x / A_u
+    phase_rad: float  # phi_x - phi_u, wrapped to (-pi, pi]
+    ratio_std: float
+    phase_std_rad: float
+
+    @property
+    def ratio_ci95(self) -> tuple[float, float]:
+        """Normal 95% interval of the ratio."""
+        return self.ratio - Z95 * self.ratio_std, self.ratio + Z95 * self.ratio_std
+
+
+def _as_stream(t_s: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    t = check_finite("t_s", t_s).ravel()
+    v = check_finite("samples", y).ravel()
+    if t.shape != v.shape:
+        raise ValueError(f"t_s and samples must have the same length, got {t.size} and {v.size}")
+    return t, v
+
+
+def design_matrix(tau_s: np.ndarray, frequency_hz: float, harmonics: int, drift: bool = True) -> np.ndarray:
+    """Columns cos h w tau, sin h w tau for h = 1..harmonics, then 1 and (if drift) tau [s]."""
+    h = np.arange(1, harmonics + 1)
+    arg = 2.0 * math.pi * frequency_hz * np.outer(tau_s, h)
+    cols = [np.cos(arg), np.sin(arg), np.ones((tau_s.size, 1))]
+    if drift:
+        cols.append(tau_s[:, None])
+    return np.hstack(cols)
+
+
+def n_parameters(harmonics: int, drift: bool = True) -> int:
+    """Number of fitted parameters of :func:`design_matrix`."""
+    return 2 * harmonics + 1 + int(drift)
+
+
+def _solve(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """beta, (X^T X)^-1 and RSS by the normal equations, columns scaled to unit norm first.
+
+    The columns (cos/sin at distinct harmonics, 1, tau) are close to orthogonal over whole cycles, so the
+    scaled Gram matrix is well conditioned and this is much cheaper than a QR of the N x p matrix.
+    """
+    norms = np.sqrt(np.einsum("ij,ij->j", x, x))
+    xs = x / norms
+    gram_inv = np.linalg.inv(xs.T @ xs)
+    beta_s = gram_inv @ (xs.T @ y)
+    resid = y - xs @ beta_s
+    return beta_s / norms, gram_inv / np.outer(norms, norms), float(resid @ resid)
+
+
+def fit_sine(
+    t_s: ArrayLike,
+    y: ArrayLike,
+    frequency_hz: float,
+    t_ref_s: float | None = None,
+    harmonics: int = 5,
+    drift: bool = True,
+) -> SineFit:
+    """Fit the fundamental at ``frequency_hz`` [Hz], harmonics 2..``harmonics``, offset and drift.
+
+    ``t_ref_s`` is the phase reference (default: the middle of the samples); use one common reference for
+    streams whose phases are compared.
+    """
+    t, v = _as_stream(t_s, y)
+    f = float(check_positive("frequency_hz", frequency_hz))
+    if harmonics < 1:
+        raise ValueError(f"harmonics must be >= 1, got {harmonics}")
+    p = n_parameters(harmonics, drift)
+    if t.size <= p + 1:
+        raise ValueError(f"need more than {p + 1} samples for a fit with {p} parameters, got {t.size}")
+    t_ref = 0.5 * (t.min() + t.max()) if t_ref_s is None else float(t_ref_s)
+    tau = t - t_ref
+    beta, xtx_inv, rss = _solve(design_matrix(tau, f, harmonics, drift), v)
+    sigma2 = rss / (t.size - p)
+    a, b = beta[0], beta[harmonics]
+    amp = math.hypot(a, b)
+    if amp == 0.0:
+        raise ValueError(f"no component at {f} Hz in the samples (amplitude is exactly zero)")
+    idx = [0, harmonics]
+    cov = sigma2 * xtx_inv[np.ix_(idx, idx)]
+    j_amp = np.array([a, b]) / amp
+    j_phase = np.array([b, -a]) / amp**2
+    harm = np.hypot(beta[1:harmonics], beta[harmonics + 1 : 2 * harmonics])
+    return SineFit(
+        frequency_hz=f,
+        t_ref_s=t_ref,
+        amplitude_m=amp,
+        phase_rad=math.atan2(-b, a),
+        amplitude_var_m2=float(j_amp @ cov @ j_amp),
+        phase_var_rad2=float(j_phase @ cov @ j_phase),
+        harmonic_amplitudes_m=harm,
+        offset_m=float(beta[2 * harmonics]),
+        drift_m_per_s=float(beta[2 * harmonics + 1]) if drift else 0.0,
+        residual_rms_m=math.sqrt(sigma2),
+        n_samples=int(t.size),
+    )
+
+
+def wrap_phase_rad(phase_rad: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    return float(-((-phase_rad + math.pi) % (2.0 * math.pi) - math.pi))
+
+
+def transfer(fit_u: SineFit, fit_x: SineFit) -> Transfer:
+    """x over u: ratio A_x/A_u and phase phi_x - phi_u; variances add (independent streams)."""
+    if not math.isclose(fit_u.frequency_hz, fit_x.frequency_hz, rel_tol=1e-12):
+        raise ValueError(
+            f"fits at different frequencies: {fit_u.frequency_hz} Hz and {fit_x.frequency_hz} Hz"
+        )
+    if fit_u.t_ref_s != fit_x.t_ref_s:
+        raise ValueError(f"fits with different phase references: {fit_u.t_ref_s} s and {fit_x.t_ref_s} s")
+    ratio = fit_x.amplitude_m / fit_u.amplitude_m
+    rel_var = fit_x.amplitude_var_m2 / fit_x.amplitude_m**2 + fit_u.amplitude_var_m2 / fit_u.amplitude_m**2
+    return Transfer(
+        frequency_hz=fit_u.frequency_hz,
+        ratio=ratio,
+        phase_rad=wrap_phase_rad(fit_x.phase_rad - fit_u.phase_rad),
+        ratio_std=ratio * math.sqrt(rel_var),
+        phase_std_rad=math.sqrt(fit_u.phase_var_rad2 + fit_x.phase_var_rad2),
+    )
+
+
+def coarse_frequency_hz(
+    t_s: ArrayLike, y: ArrayLike, min_hz: float = 0.2, max_hz: float | None = None
+) -> float:
+    """Frequency of the strongest sinusoid: peak of a direct (non-uniform) periodogram on a fine grid."""
+    t, v = _as_stream(t_s, y)
+    if t.size < 8:
+        raise ValueError(f"need at least 8 samples to find a frequency, got {t.size}")
+    span = float(t.max() - t.min())
+    if span <= 0.0:
+        raise ValueError("samples span no time")
+    if max_hz is None:
+        max_hz = 0.5 * (t.size - 1) / span
+    if not 0.0 < min_hz < max_hz:
+        raise ValueError(f"empty frequency range [{min_hz}, {max_hz}] Hz")
+    grid = np.arange(min_hz, max_hz, 0.25 / span)
+    tau = t - t.mean()
+    v = v - v.mean()
+    power = np.empty(grid.size)
+    for i in range(0, grid.size, 256):  # chunks bound the memory: 256 x N complex
+        e = np.exp(-2j * math.pi * np.outer(grid[i : i + 256], tau))
+        power[i : i + 256] = np.abs(e @ v) ** 2
+    return float(grid[int(np.argmax(power))])
+
+
+def refine_frequency(
+    t_s: ArrayLike, y: ArrayLike, frequency_hz: float, harmonics: int = 5, iterations: int = 6
+) -> tuple[float, float]:
+    """Gauss-Newton frequency fit of the sine model around ``frequency_hz``: (f [Hz], its std [Hz]).
+
+    Steps are limited to a quarter of the resolution 1/T, and a step that raises the residual is halved, so
+    a start within about 1/(4 T) of the truth converges.
+    """
+    t, v = _as_stream(t_s, y)
+    f = float(check_positive("frequency_hz", frequency_hz))
+    tau = t - 0.5 * (t.min() + t.max())
+    span = float(tau.max() - tau.min())
+    p = n_parameters(harmonics) + 1
+    if t.size <= p + 1 or span <= 0.0:
+        raise ValueError(f"need more than {p + 1} samples over a positive time span to fit a frequency")
+    h = np.arange(1, harmonics + 1)
+    f_std = math.inf
+    rss_best = _solve(design_matrix(tau, f, harmonics), v)[2]
+    for _ in range(iterations):
+        x = design_matrix(tau, f, harmonics)
+        beta, _, _ = _solve(x, v)
+        arg = 2.0 * math.pi * f * np.outer(tau, h)
+        a, b = beta[:harmonics], beta[harmonics : 2 * harmonics]
+        deriv = 2.0 * math.pi * tau * ((-np.sin(arg) * a + np.cos(arg) * b) @ h)
+        beta_aug, cov_aug, rss = _solve(np.hstack([x, deriv[:, None]]), v)
+        f_std = math.sqrt(max(rss, 0.0) / (t.size - p) * cov_aug[-1, -1])
+        step = float(np.clip(beta_aug[-1], -0.25 / span, 0.25 / span))
+        for _halving in range(8):
+            rss_new = _solve(design_matrix(tau, f + step, harmonics), v)[2]
+            if rss_new <= rss_best:
+                break
+            step *= 0.5
+        else:
+            break
+        f, rss_best = f + step, rss_new
+        if abs(step) < 1e-3 * f_std or abs(step) < 1e-12 * f:
+            break
+    return f, f_std

@@ -1,0 +1,263 @@
+"""Pure tests of the estimation layer on synthetic records with known truth."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from airdamper_rig.estimation.curve import (
+    CURVE_COLUMNS,
+    TransmissibilityPoint,
+    read_curve_csv,
+    write_curve_csv,
+)
+from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
+from airdamper_rig.estimation.plot import operating_point, plot_curve
+from airdamper_rig.estimation.sinefit import (
+    coarse_frequency_hz,
+    fit_sine,
+    refine_frequency,
+    transfer,
+    wrap_phase_rad,
+)
+from airdamper_rig.estimation.steady_state import cycle_estimates, steady_state_test
+from airdamper_rig.estimation.synthetic import StreamSpec, sdof_step_record, steady_record
+from airdamper_rig.model.geometry import RigGeometry
+
+F1_HZ = RigGeometry().natural_frequency_hz
+DIRTY_BASE = StreamSpec(rate_hz=500.0, drift_m_per_s=5e-6, offset_m=2e-4, harmonics={2: 0.02, 3: 0.01})
+DIRTY_SPRUNG = StreamSpec(
+    rate_hz=480.0, clock_offset_s=1.3e-3, clock_drift_ppm=60.0, drift_m_per_s=-4e-6, harmonics={3: 0.015}
+)
+
+
+def _transfer(rec, f_hz=None, drift=True):
+    f = rec.frequency_hz if f_hz is None else f_hz
+    t_ref = 0.5 * (rec.tu[0] + rec.tu[-1])
+    return transfer(
+        fit_sine(rec.tu, rec.u, f, t_ref, drift=drift), fit_sine(rec.tx, rec.x, f, t_ref, drift=drift)
+    )
+
+
+def test_noise_free_fit_is_exact_with_harmonics_drift_offset_gaps_and_two_clocks() -> None:
+    clean = dict(noise_m=0.0, lsb_m=0.0)
+    base = StreamSpec(**clean, drift_m_per_s=2e-5, offset_m=1e-3, harmonics={2: 0.05, 5: 0.01})
+    sprung = StreamSpec(
+        **clean, rate_hz=333.0, clock_offset_s=2.1e-3, harmonics={3: 0.03}, gaps_s=((2.0, 3.5), (6.0, 6.2))
+    )
+    rec = steady_record(np.random.default_rng(0), base=base, sprung=sprung, ratio=2.5, phase_rad=-2.0)
+    tr = _transfer(rec)
+    assert tr.ratio == pytest.approx(2.5, rel=1e-9)
+    assert tr.phase_rad == pytest.approx(-2.0, abs=1e-9)
+    fu = fit_sine(rec.tu, rec.u, rec.frequency_hz)
+    assert fu.thd == pytest.approx(math.hypot(0.05, 0.01), rel=1e-6)
+    assert fu.offset_m == pytest.approx(1e-3 + 2e-5 * (fu.t_ref_s - rec.tu[0]), rel=1e-6)
+    assert fu.drift_m_per_s == pytest.approx(2e-5, rel=1e-6)
+
+
+def test_covariance_attains_the_cramer_rao_bound_and_intervals_cover() -> None:
+    rng = np.random.default_rng(1)
+    est, std, phases, inside = [], [], [], 0
+    trials = 300
+    for _ in range(trials):
+        rec = steady_record(rng, duration_s=4.0, base=DIRTY_BASE, sprung=DIRTY_SPRUNG)
+        tr = _transfer(rec)
+        est.append(tr.ratio)
+        std.append(tr.ratio_std)
+        phases.append(tr.phase_rad)
+        low, high = tr.ratio_ci95
+        inside += low <= rec.ratio <= high
+    crb = rec.crb_rel_var()
+    est, std = np.array(est), np.array(std)
+    # reported std equals the bound (deterministic up to the residual-variance estimate)
+    assert np.mean(std / rec.ratio) == pytest.approx(math.sqrt(crb), rel=0.03)
+    # the scatter over trials matches it (300 trials: the variance ratio has about 8% spread)
+    assert 0.75 < np.var(est) / rec.ratio**2 / crb < 1.3
+    assert 0.75 < np.var(phases) / crb < 1.3
+    assert abs(np.mean(est) / rec.ratio - 1.0) < 4.0 * math.sqrt(crb / trials)
+    assert 0.91 <= inside / trials <= 0.99
+
+
+def test_drift_column_removes_the_drift_bias() -> None:
+    drift = StreamSpec(noise_m=0.0, lsb_m=0.0, drift_m_per_s=1e-4)
+    rec = steady_record(
+        np.random.default_rng(2), frequency_hz=1.03, duration_s=7.3, base=drift,
+        sprung=StreamSpec(noise_m=0.0, lsb_m=0.0, drift_m_per_s=-1e-4, clock_offset_s=0.4e-3),
+    )  # fmt: skip
+    assert abs(_transfer(rec).ratio / rec.ratio - 1.0) < 1e-9
+    assert abs(_transfer(rec, drift=False).ratio / rec.ratio - 1.0) > 1e-4
+
+
+def test_own_timestamps_handle_clock_offset_that_index_alignment_gets_wrong() -> None:
+    sprung = StreamSpec(clock_offset_s=1.5e-3, rate_hz=500.0)
+    rec = steady_record(np.random.default_rng(3), frequency_hz=6.0, base=StreamSpec(), sprung=sprung)
+    tr = _transfer(rec)
+    assert abs(tr.phase_rad - rec.phase_rad) < 4.0 * tr.phase_std_rad
+    n = min(rec.tu.size, rec.tx.size)
+    naive = _transfer(rec.__class__(**{**rec.__dict__, "tx": rec.tu[:n], "x": rec.x[:n]}))
+    skew_rad = 2.0 * math.pi * 6.0 * 1.5e-3
+    assert abs(naive.phase_rad - rec.phase_rad) == pytest.approx(skew_rad, rel=0.05)
+
+
+def test_frequency_from_coarse_search_and_refinement() -> None:
+    rec = steady_record(np.random.default_rng(4), frequency_hz=3.217, duration_s=6.0, base=DIRTY_BASE)
+    f0 = coarse_frequency_hz(rec.tu, rec.u, 0.2, 20.0)
+    assert abs(f0 - 3.217) < 0.05
+    f, f_std = refine_frequency(rec.tu, rec.u, f0)
+    assert 0 < f_std < 1e-4
+    assert abs(f - 3.217) < 5 * f_std
+
+
+def test_bad_input_is_named() -> None:
+    with pytest.raises(ValueError, match="same length"):
+        fit_sine([0.0, 1.0], [1.0], 1.0)
+    with pytest.raises(ValueError, match="frequency_hz"):
+        fit_sine(np.arange(100.0), np.ones(100), -1.0)
+    with pytest.raises(ValueError, match="samples must be finite"):
+        fit_sine(np.arange(100.0), np.full(100, np.nan), 1.0)
+    with pytest.raises(ValueError, match="target_rel_std"):
+        EstimatorConfig(natural_frequency_hz=2.5, target_rel_std=0.0)
+    with pytest.raises(ValueError, match="max_frequency_hz"):
+        EstimatorConfig(natural_frequency_hz=2.5, min_frequency_hz=30.0)
+    assert wrap_phase_rad(3.5 * math.pi) == pytest.approx(-0.5 * math.pi)
+
+
+def test_steady_state_test_rejects_a_transient_and_accepts_steady_state() -> None:
+    rec, _ = sdof_step_record(np.random.default_rng(5), frequencies_hz=[1.5, 2.6], dwell_s=[20.0, 20.0])
+    t0 = 1000.0
+
+    def verdict(a: float, b: float) -> bool:
+        est = cycle_estimates(rec.tu, rec.u, rec.tx, rec.x, 2.6, t0 + a, t0 + b)
+        return steady_state_test(est).steady
+
+    assert not verdict(20.5, 23.5)  # right after the step: ringing at the natural frequency
+    assert verdict(36.0, 39.0)
+
+
+def _feed(pipeline, rec, chunk=125, cam_hz=None):
+    points = []
+    for i in range(0, max(rec.tu.size, rec.tx.size), chunk):
+        pipeline.add_base(rec.tu[i : i + chunk], rec.u[i : i + chunk])
+        pipeline.add_sprung(rec.tx[i : i + chunk], rec.x[i : i + chunk])
+        if cam_hz is not None and i < rec.tu.size:
+            t = rec.tu[i : i + chunk : 10]
+            pipeline.add_cam(t, 2.0 * math.pi * cam_hz(t))
+        points += pipeline.poll()
+    return points + pipeline.finish()
+
+
+@pytest.mark.parametrize("with_cam", [True, False])
+def test_pipeline_waits_out_transients_and_meets_each_step(with_cam: bool) -> None:
+    freqs, dwell = [1.5, 2.6, 3.5], [25.0, 30.0, 20.0]
+    gappy = StreamSpec(**{**DIRTY_SPRUNG.__dict__, "gaps_s": ((12.0, 12.3), (36.0, 36.4), (66.5, 66.7))})
+    rec, truth = sdof_step_record(
+        np.random.default_rng(6), frequencies_hz=freqs, dwell_s=dwell, base=DIRTY_BASE, sprung=gappy
+    )
+    edges = 1000.0 + np.cumsum([0.0, *dwell])
+    cam = (lambda t: np.asarray(freqs)[np.searchsorted(edges[1:-1], t, side="right")]) if with_cam else None
+    pipe = TransmissibilityPipeline(EstimatorConfig(natural_frequency_hz=2.478))
+    points = _feed(pipe, rec, cam_hz=cam)
+    assert [round(p.frequency_hz, 3) for p in points] == freqs
+    for p, h, t_step in zip(points, truth, edges[:-1], strict=True):
+        assert p.steady == 1.0 and p.converged == 1.0
+        assert p.mt1_std / p.mt1 <= 2e-3
+        assert abs(p.mt1 - abs(h)) < 4.5 * p.mt1_std, (p, abs(h))
+        assert abs(math.radians(p.phase_deg) - np.angle(h)) < 4.5 * math.radians(p.phase_std_deg)
+        assert p.t_start_s > t_step + 3.0  # waited for the ringing (tau = 1.3 s) to die out
+        assert p.lambda_ == pytest.approx(p.frequency_hz / 2.478)
+    # measuring right after the step instead would be far off: the test above can fail
+    t_step = edges[1]
+    su, sx = (rec.tu > t_step) & (rec.tu < t_step + 3.0), (rec.tx > t_step) & (rec.tx < t_step + 3.0)
+    early = transfer(
+        fit_sine(rec.tu[su], rec.u[su], 2.6, t_step), fit_sine(rec.tx[sx], rec.x[sx], 2.6, t_step)
+    )
+    assert abs(early.ratio - abs(truth[1])) > 10 * early.ratio_std
+
+
+def test_live_chunking_and_offline_batch_give_identical_points() -> None:
+    rec, _ = sdof_step_record(np.random.default_rng(8), frequencies_hz=[2.0, 3.0], dwell_s=[22.0, 18.0])
+    cfg = EstimatorConfig(natural_frequency_hz=2.478)
+    live = _feed(TransmissibilityPipeline(cfg), rec, chunk=7)
+    batch_pipe = TransmissibilityPipeline(cfg)
+    batch_pipe.add_base(rec.tu, rec.u)
+    batch_pipe.add_sprung(rec.tx, rec.x)
+    batch = batch_pipe.poll() + batch_pipe.finish()
+    assert len(live) == 2
+    assert [p.as_row() for p in live] == [p.as_row() for p in batch]
+
+
+def test_timeout_finish_operating_point_and_clock_restart() -> None:
+    rec = steady_record(np.random.default_rng(9), duration_s=12.0, base=StreamSpec(noise_m=2e-4))
+    cfg = EstimatorConfig(natural_frequency_hz=2.478, target_rel_std=1e-5, max_dwell_s=4.0)
+    pipe = TransmissibilityPipeline(cfg)
+    for t in np.arange(1000.0, 1012.0, 0.5):
+        pipe.add_operating_point(t, pressure_pa=2e5 + (t - 1000.0) * 100.0, zeta_a=0.33, k=0.4)
+    points = _feed(pipe, rec)
+    (p,) = points  # dwell timeout, then idle at the same frequency (finish adds nothing)
+    assert p.converged == 0.0 and p.t_end_s - p.t_start_s == pytest.approx(4.0, abs=0.6)
+    window = np.arange(1000.0, 1012.0, 0.5)
+    window = window[(window >= p.t_start_s) & (window <= p.t_end_s)]
+    assert p.pressure_pa == pytest.approx(2e5 + np.mean(window - 1000.0) * 100.0)
+    assert (p.zeta_a, p.k) == (0.33, 0.4)
+    assert pipe.state == "idle"
+    # finish() closes an unconverged measuring window
+    short = TransmissibilityPipeline(EstimatorConfig(natural_frequency_hz=2.478, target_rel_std=1e-6))
+    (q,) = _feed(short, steady_record(np.random.default_rng(10), duration_s=12.0))
+    assert q.converged == 0.0 and q.t_end_s == pytest.approx(1012.0, abs=0.01)
+    assert math.isnan(q.pressure_pa)
+    # a stream jumping back in time (board restart) resets everything
+    short.add_base([5.0], [0.0])
+    assert short.state == "idle" and short.poll() == []
+
+
+def test_curve_csv_roundtrip_and_errors(tmp_path: Path) -> None:
+    row = {c: float(i) + 0.5 for i, c in enumerate(CURVE_COLUMNS)}
+    point = TransmissibilityPoint.from_row(row)
+    assert point.lambda_ == row["lambda"] and point.as_row() == row
+    path = tmp_path / "run" / "curve.csv"
+    write_curve_csv([point], path)
+    assert path.read_text().splitlines()[0] == ",".join(CURVE_COLUMNS)
+    assert read_curve_csv(path) == [row]
+    bad = tmp_path / "bad.csv"
+    bad.write_text("frequency_hz,lambda,mt1,phase_deg,mt1_std\n1,2,x,4,5\n")
+    with pytest.raises(ValueError, match=r"bad.csv:2: column 'mt1'"):
+        read_curve_csv(bad)
+    bad.write_text("frequency_hz,mt1\n1,2\n")
+    with pytest.raises(ValueError, match="missing column"):
+        read_curve_csv(bad)
+    with pytest.raises(ValueError, match="lacks column 'lambda'"):
+        TransmissibilityPoint.from_row({"frequency_hz": 1.0})
+
+
+def test_plot_curve_draws_measured_against_theory(tmp_path: Path) -> None:
+    geometry = RigGeometry()
+    rows = []
+    for lam in (0.6, 1.0, 1.4):
+        r = {c: math.nan for c in CURVE_COLUMNS}
+        r.update({"lambda": lam, "frequency_hz": lam * F1_HZ, "mt1": 1.2, "phase_deg": -30.0, "mt1_std": 0.01,
+                  "phase_std_deg": 0.5, "pressure_pa": 2.0e5})  # fmt: skip
+        rows.append(r)
+    k, z = operating_point(rows, geometry)  # from the pressure by the design equations
+    assert k == pytest.approx(0.4, rel=0.05) and z == pytest.approx(0.33, rel=0.05)
+    path = tmp_path / "curve.png"
+    plot_curve(rows, geometry, path, title="test")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
+    plot_curve([], geometry, tmp_path / "empty.png")
+    assert (tmp_path / "empty.png").exists()
+
+
+def test_message_layouts_roundtrip() -> None:
+    from airdamper_rig.nodes.transmissibility_msgs import curve_to_msg, msg_to_rows, point_to_msg
+
+    a = TransmissibilityPoint.from_row({c: float(i) for i, c in enumerate(CURVE_COLUMNS)})
+    b = TransmissibilityPoint.from_row({c: float(-i) for i, c in enumerate(CURVE_COLUMNS)})
+    assert msg_to_rows(point_to_msg(a)) == [a.as_row()]
+    assert msg_to_rows(curve_to_msg([a, b])) == [a.as_row(), b.as_row()]
+    assert msg_to_rows(curve_to_msg([])) == []
+    broken = curve_to_msg([a])
+    broken.data = list(broken.data)[:-1]
+    with pytest.raises(ValueError, match="values"):
+        msg_to_rows(broken)
