@@ -1,15 +1,391 @@
-"""`airdamper sweep`: placeholder until its issue lands."""
+"""`airdamper sweep`: the paper's experiment in one command.
+
+Sets target_zeta_a, waits for the damper pressure to settle, steps the cam through the lambda list, waits
+for each converged transmissibility point, records a bag of the run, and writes curve.csv, curve.png,
+params.yaml and a summary (peak and lambda at peak against theory at the measured operating point) into the
+run folder.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import signal
+import subprocess
 import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+# lambda = w / w1: 0.5 .. 2.0, denser near resonance
+DEFAULT_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.4, 1.6, 1.8, 2.0)
+RECORDED_TOPICS = (
+    "/lvdt/base",
+    "/lvdt/sprung",
+    "/cam/joint_state",
+    "/damper/pressure",
+    "/damper/pressure_setpoint",
+    "/damper/valve_command",
+    "/damper/zeta_a",
+    "/damper/k",
+    "/transmissibility/point",
+    "/transmissibility/curve",
+    "/sim/ground_truth",
+    "/clock",
+    "/diagnostics",
+)
+
+
+def parse_lambdas(text: str) -> list[float]:
+    """'0.8,1.0,1.2' or 'START:STOP:STEP' (inclusive) -> frequency ratios; ValueError on bad input."""
+    text = text.strip()
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            if not step > 0 or stop < start:
+                raise ValueError
+            count = math.floor((stop - start) / step + 1e-9) + 1
+            values = [round(start + i * step, 10) for i in range(count)]
+        else:
+            values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"--lambda must be a list '0.8,1.0' or START:STOP:STEP, got {text!r}") from None
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"--lambda values must be finite and > 0, got {text!r}")
+    return values
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rest", nargs=argparse.REMAINDER)
+    parser.add_argument(
+        "--sim", action="store_true", help="bring up the whole graph against the simulated plant"
+    )
+    parser.add_argument(
+        "--lambda",
+        dest="lambdas",
+        default=",".join(str(v) for v in DEFAULT_LAMBDAS),
+        help="frequency ratios: list '0.8,1.0,1.2' or START:STOP:STEP (default 0.5-2.0)",
+    )
+    parser.add_argument(
+        "--zeta-a", type=float, default=0.33, help="commanded air damping ratio (default 0.33)"
+    )
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/sweep-<timestamp>)")
+    parser.add_argument(
+        "--params",
+        type=Path,
+        action="append",
+        default=[],
+        help="extra ROS parameter file(s) for the graph (after rig.yaml and sim.yaml)",
+    )
+    parser.add_argument(
+        "--real-time-factor",
+        type=float,
+        default=None,
+        help="sim only: plant speed relative to wall time (default: config/sim.yaml)",
+    )
+    parser.add_argument("--no-record", action="store_true", help="do not record a bag of the run")
+    parser.add_argument(
+        "--point-timeout",
+        type=float,
+        default=120.0,
+        help="wall seconds to wait for one converged point before giving up on it",
+    )
+    parser.add_argument(
+        "--settle-timeout",
+        type=float,
+        default=180.0,
+        help="wall seconds to wait for the damper pressure to settle",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    print("airdamper sweep: not implemented yet", file=sys.stderr)
-    return 2
+    try:
+        lambdas = parse_lambdas(args.lambdas)
+        if not (math.isfinite(args.zeta_a) and args.zeta_a > 0):
+            raise ValueError(f"--zeta-a must be finite and > 0, got {args.zeta_a}")
+    except ValueError as exc:
+        print(f"airdamper sweep: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    return Sweep(args, lambdas, out.resolve()).execute()
+
+
+@dataclass
+class SweepObserver:
+    """What the sweep hears from the graph: pressure, setpoint and transmissibility points."""
+
+    pressure: list[tuple[float, float]] = field(default_factory=list)  # (stamp s, Pa)
+    setpoint_pa: float = math.nan
+    points: list[dict[str, float]] = field(default_factory=list)
+
+    def on_pressure(self, msg: Any) -> None:
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self.pressure.append((stamp, msg.fluid_pressure))
+        del self.pressure[:-2000]
+
+    def on_setpoint(self, msg: Any) -> None:
+        self.setpoint_pa = msg.fluid_pressure
+
+    def on_point(self, msg: Any) -> None:
+        from airdamper_rig.nodes.transmissibility_msgs import msg_to_rows
+
+        self.points.extend(msg_to_rows(msg))
+
+    def pressure_settled(self, window_s: float, rel_tol: float) -> bool:
+        """True when all pressure samples of the last window_s (stamp time) are within rel_tol of setpoint."""
+        if not self.pressure or not math.isfinite(self.setpoint_pa):
+            return False
+        newest = self.pressure[-1][0]
+        if newest - self.pressure[0][0] < window_s:
+            return False
+        recent = [p for t, p in self.pressure if t >= newest - window_s]
+        return all(abs(p - self.setpoint_pa) <= rel_tol * self.setpoint_pa for p in recent)
+
+
+class Progress:
+    """A one-line progress bar on a terminal, plain lines otherwise."""
+
+    def __init__(self, total: int, stream: Any = sys.stderr) -> None:
+        self.total, self.done, self.stream = total, 0, stream
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def update(self, message: str, advance: bool = False) -> None:
+        self.done += int(advance)
+        width = 24
+        filled = int(width * self.done / max(self.total, 1))
+        line = f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} {message}"
+        if self.tty:
+            self.stream.write("\r" + line.ljust(100)[:120])
+            if self.done == self.total and advance:
+                self.stream.write("\n")
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+class Sweep:
+    """One sweep run: optional sim graph and recorder, the measurement loop, the run-folder outputs."""
+
+    def __init__(self, args: argparse.Namespace, lambdas: Sequence[float], out: Path) -> None:
+        self.args, self.lambdas, self.out = args, list(lambdas), out
+        self.observer = SweepObserver()
+        self.recorder: subprocess.Popen | None = None
+
+    def execute(self) -> int:
+        from airdamper_rig.rosclient import RosClient
+
+        graph = self._start_graph() if self.args.sim else None
+        try:
+            with RosClient("airdamper_sweep") as client:
+                self._subscribe(client)
+                geometry = self._geometry(client)
+                if not self.args.no_record:
+                    self.recorder = self._start_recorder()
+                status = self._measure(client, geometry)
+                self._write_params(client)
+        except (TimeoutError, RuntimeError, ValueError) as exc:
+            print(f"\nairdamper sweep: {exc}", file=sys.stderr)
+            status = 1
+        finally:
+            self._stop_recorder()
+            if graph is not None:
+                graph.stop()
+        if self.observer.points:
+            self._write_outputs(geometry)
+        return status
+
+    # -- graph, recorder ---------------------------------------------------------------------------------
+    def _start_graph(self) -> Any:
+        from airdamper_rig.bringup.graph import Graph
+
+        overrides: dict[str, dict[str, object]] = {}
+        if self.args.real_time_factor is not None:
+            overrides["sim_plant"] = {"real_time_factor": float(self.args.real_time_factor)}
+        graph = Graph(self.out, sim=True, params_files=self.args.params, overrides=overrides)
+        print(f"starting the simulated graph (logs in {self.out / 'logs'}) ...", file=sys.stderr)
+        graph.start()
+        graph.wait_until_up(timeout_s=90.0)
+        return graph
+
+    def _start_recorder(self) -> subprocess.Popen:
+        from airdamper_rig.bringup.ament import resolve_executable
+
+        bag = self.out / "bag"
+        recorder = resolve_executable("bag_recorder")
+        topics = "[" + ",".join(f"'{t}'" for t in RECORDED_TOPICS) + "]"
+        sim_time = "true" if self.args.sim else "false"
+        cmd = [
+            *recorder.argv,
+            "--ros-args",
+            "-r",
+            "__node:=sweep_recorder",
+            "-p",
+            f"output:={bag}",
+            "-p",
+            f"topics:={topics}",
+            "-p",
+            f"use_sim_time:={sim_time}",
+        ]
+        log = open(self.out / "recorder.log", "wb")  # noqa: SIM115 - lives as long as the recorder
+        print(f"recording to {bag}", file=sys.stderr)
+        return subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=recorder.environment()
+        )
+
+    def _stop_recorder(self) -> None:
+        if self.recorder is None or self.recorder.poll() is not None:
+            return
+        self.recorder.send_signal(signal.SIGINT)
+        try:
+            self.recorder.wait(15)
+        except subprocess.TimeoutExpired:
+            self.recorder.kill()
+            self.recorder.wait(5)
+
+    # -- measurement ---------------------------------------------------------------------------------------
+    def _subscribe(self, client: Any) -> None:
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import FluidPressure
+        from std_msgs.msg import Float64MultiArray
+
+        client.subscribe("/damper/pressure", FluidPressure, self.observer.on_pressure)
+        client.subscribe("/damper/pressure_setpoint", FluidPressure, self.observer.on_setpoint)
+        reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        client.subscribe("/transmissibility/point", Float64MultiArray, self.observer.on_point, reliable)
+
+    def _geometry(self, client: Any) -> Any:
+        from airdamper_rig.model.geometry import RigGeometry
+
+        values = client.dump_parameters("/pressure_controller", timeout_s=30.0)
+        return RigGeometry.from_mapping(values)
+
+    def _measure(self, client: Any, geometry: Any) -> int:
+        reasons = client.set_parameters("/pressure_controller", {"target_zeta_a": float(self.args.zeta_a)})
+        if reasons[0]:
+            raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused: {reasons[0]}")
+        progress = Progress(len(self.lambdas))
+        self._wait_pressure(progress)
+        missing = 0
+        for lam in self.lambdas:
+            frequency_hz = float(geometry.frequency_hz(lam))
+            progress.update(f"lambda {lam:.3f} ({frequency_hz:.3f} Hz): measuring")
+            point = self._measure_point(client, frequency_hz)
+            if point is None:
+                missing += 1
+                progress.update(
+                    f"lambda {lam:.3f}: no converged point in {self.args.point_timeout:.0f} s", advance=True
+                )
+            else:
+                progress.update(
+                    f"lambda {lam:.3f}: Mt1 {point['mt1']:.4f} +/- {point['mt1_std']:.1e}", advance=True
+                )
+        client.set_parameters("/cam_motor", {"excitation_hz": 0.0})
+        if missing:
+            print(
+                f"airdamper sweep: {missing} of {len(self.lambdas)} points did not converge", file=sys.stderr
+            )
+        return 1 if missing else 0
+
+    def _wait_pressure(self, progress: Progress) -> None:
+        deadline = time.monotonic() + self.args.settle_timeout
+        while not self.observer.pressure_settled(window_s=2.0, rel_tol=0.01):
+            if time.monotonic() > deadline:
+                last = self.observer.pressure[-1][1] if self.observer.pressure else math.nan
+                raise TimeoutError(
+                    f"damper pressure did not settle to {self.observer.setpoint_pa:.6g} Pa "
+                    f"(last {last:.6g} Pa) in {self.args.settle_timeout:.0f} s"
+                )
+            progress.update(f"pressure {self._last_pressure():.4g} Pa -> {self.observer.setpoint_pa:.4g} Pa")
+            time.sleep(0.5)
+
+    def _last_pressure(self) -> float:
+        return self.observer.pressure[-1][1] if self.observer.pressure else math.nan
+
+    def _measure_point(self, client: Any, frequency_hz: float) -> dict[str, float] | None:
+        seen = len(self.observer.points)
+        reasons = client.set_parameters("/cam_motor", {"excitation_hz": frequency_hz})
+        if reasons[0]:
+            raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused by cam_motor: {reasons[0]}")
+        deadline = time.monotonic() + self.args.point_timeout
+        while time.monotonic() < deadline:
+            for point in self.observer.points[seen:]:
+                if abs(point["frequency_hz"] - frequency_hz) <= 0.02 * frequency_hz:
+                    return point
+            time.sleep(0.1)
+        return None
+
+    # -- outputs -------------------------------------------------------------------------------------------
+    def _write_params(self, client: Any) -> None:
+        import yaml
+
+        dump: dict[str, Any] = {}
+        from airdamper_rig.bringup.graph import graph_nodes
+
+        for name in [spec.name for spec in graph_nodes(sim=self.args.sim)]:
+            try:
+                dump[name] = {"ros__parameters": client.dump_parameters(f"/{name}", timeout_s=5.0)}
+            except TimeoutError:
+                continue
+        (self.out / "params.yaml").write_text(yaml.safe_dump(dump, sort_keys=False))
+
+    def _write_outputs(self, geometry: Any) -> None:
+        from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
+        from airdamper_rig.estimation.plot import plot_curve
+
+        points = [TransmissibilityPoint.from_row(r) for r in self._unique_points()]
+        write_curve_csv(points, self.out / "curve.csv")
+        plot_curve(
+            points, geometry, self.out / "curve.png", title=f"Sweep at target zeta_a = {self.args.zeta_a:g}"
+        )
+        print(summary_text(points, geometry))
+        print(f"run folder: {self.out}")
+
+    def _unique_points(self) -> list[dict[str, float]]:
+        """The converged point per commanded frequency (the first that matched), in sweep order."""
+        chosen: list[dict[str, float]] = []
+        for lam in self.lambdas:
+            for row in self.observer.points:
+                target = lam
+                if abs(row["lambda"] - target) <= 0.02 * target and row not in chosen:
+                    chosen.append(row)
+                    break
+        return chosen
+
+
+def summary_text(points: Sequence[Any], geometry: Any) -> str:
+    """Peak and lambda at peak, measured vs physical and paper theory at the mean operating point."""
+    import numpy as np
+
+    from airdamper_rig.model import frf
+
+    rows = [p.as_row() for p in points]
+    lam = np.array([r["lambda"] for r in rows])
+    mt1 = np.array([r["mt1"] for r in rows])
+    k = float(np.nanmean([r["k"] for r in rows]))
+    zeta_a = float(np.nanmean([r["zeta_a"] for r in rows]))
+    zeta1, nt = geometry.system_damping_ratio, geometry.tank_volume_ratio
+    lines = [
+        f"operating point (mean of the rows): k = {k:.4f}, zeta_a = {zeta_a:.4f}",
+        " lambda   Mt1 meas  +/- std    physical  error    paper",
+    ]
+    for r in rows:
+        phys = float(np.abs(frf.frf_three_element(r["lambda"], r["k"], r["zeta_a"], zeta1, nt)))
+        paper = float(np.abs(frf.frf_maxwell(r["lambda"], r["k"], r["zeta_a"], zeta1)))
+        lines.append(
+            f" {r['lambda']:6.3f}  {r['mt1']:8.4f}  {r['mt1_std']:8.1e}  {phys:8.4f}  "
+            f"{100 * (r['mt1'] / phys - 1):+6.2f}%  {paper:7.4f}"
+        )
+    grid = np.linspace(0.3, 2.5, 4401)
+    phys_curve = np.abs(frf.frf_three_element(grid, k, zeta_a, zeta1, nt))
+    paper_curve = np.abs(frf.frf_maxwell(grid, k, zeta_a, zeta1))
+    i = int(np.argmax(mt1))
+    lines.append(f"peak measured: Mt1 = {mt1[i]:.4f} at lambda = {lam[i]:.3f} (of the swept points)")
+    lines.append(
+        f"peak physical theory: Mt1 = {phys_curve.max():.4f} at lambda = {grid[phys_curve.argmax()]:.3f}"
+    )
+    lines.append(
+        f"peak paper theory:    Mt1 = {paper_curve.max():.4f} at lambda = {grid[paper_curve.argmax()]:.3f}"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,99 @@
+"""A foreign rclpy client for command-line verbs: one node in its own context, spun in a background thread.
+
+Used by `airdamper sweep` (and anything else that observes or steers a running graph from outside).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from airdamper_rig.nodes.common import ensure_dds_isolation
+
+
+class RosClient:
+    """Context manager owning an rclpy context, a node and a background executor."""
+
+    def __init__(self, node_name: str, *, use_sim_time: bool = False) -> None:
+        ensure_dds_isolation()
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(
+            node_name,
+            context=self.context,
+            parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)],
+        )
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name=f"{node_name}-spin", daemon=True)
+        self._thread.start()
+        self._param_clients: dict[str, Any] = {}
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        with contextlib.suppress(ExternalShutdownException):
+            self.executor.spin()
+
+    def __enter__(self) -> RosClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the executor and wait for its thread before destroying the node (no use-after-destroy)."""
+        self.executor.shutdown()
+        self._thread.join(5)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+    def subscribe(self, topic: str, msg_type: Any, callback: Callable[[Any], None], qos: Any = 100) -> Any:
+        return self.node.create_subscription(msg_type, topic, callback, qos)
+
+    def parameter_client(self, node_name: str) -> Any:
+        from rclpy.parameter_client import AsyncParameterClient
+
+        if node_name not in self._param_clients:
+            self._param_clients[node_name] = AsyncParameterClient(self.node, node_name)
+        return self._param_clients[node_name]
+
+    def wait_for(self, future: Any, timeout_s: float) -> Any:
+        """Block until a future completed by the background executor is done; TimeoutError otherwise."""
+        deadline = time.monotonic() + timeout_s
+        while not future.done():
+            if time.monotonic() > deadline:
+                raise TimeoutError("no answer from the graph in time")
+            time.sleep(0.01)
+        return future.result()
+
+    def wait_for_parameter_services(self, node_name: str, timeout_s: float) -> None:
+        client = self.parameter_client(node_name)
+        if not client.wait_for_services(timeout_sec=timeout_s):
+            raise TimeoutError(f"parameter services of {node_name} are not available")
+
+    def set_parameters(self, node_name: str, values: Mapping[str, Any], timeout_s: float = 10.0) -> list[str]:
+        """Set parameters on a remote node; returns the refusal reasons ('' where accepted), in order."""
+        from rclpy.parameter import Parameter
+
+        self.wait_for_parameter_services(node_name, timeout_s)
+        params = [Parameter(name, value=value) for name, value in values.items()]
+        response = self.wait_for(self.parameter_client(node_name).set_parameters(params), timeout_s)
+        return ["" if r.successful else (r.reason or "refused") for r in response.results]
+
+    def dump_parameters(self, node_name: str, timeout_s: float = 10.0) -> dict[str, Any]:
+        """All parameters of a remote node as {name: python value}."""
+        from rclpy.parameter import parameter_value_to_python
+
+        client = self.parameter_client(node_name)
+        self.wait_for_parameter_services(node_name, timeout_s)
+        names = self.wait_for(client.list_parameters([], 0), timeout_s).result.names
+        values = self.wait_for(client.get_parameters(list(names)), timeout_s).values
+        return {n: parameter_value_to_python(v) for n, v in sorted(zip(names, values, strict=True))}
