@@ -1,0 +1,306 @@
+"""Offline replay: a bag's LVDT streams through the live estimator's pipeline -> curve.csv + curve.png.
+
+Needs ``/lvdt/base`` and ``/lvdt/sprung`` (sensor_msgs/JointState, sample time in header.stamp); uses
+``/cam/joint_state`` (velocity [rad/s] -> excitation frequency), ``/damper/pressure`` (FluidPressure),
+``/damper/zeta_a`` and ``/damper/k`` (Float64) when present. Samples are decoded in bulk
+(:mod:`airdamper_rig.bag.cdr`) and fed in bag (arrival) order in slices of ``FEED_PERIOD_S`` of bag
+time, polling after each slice, as the live node sees them arrive.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from rosbags.interfaces import Connection
+from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.storage_mcap import McapReader
+
+from airdamper_rig.bag.cdr import (
+    CdrError,
+    JointStateColumns,
+    decode_float64,
+    decode_joint_state_rows,
+    decode_joint_states,
+    decode_stamped_float64,
+)
+from airdamper_rig.bag.errors import BagError
+from airdamper_rig.bag.fastread import NotIndexedError, Payloads, read_mcap_topics
+from airdamper_rig.bag.reader import messages, open_bag
+from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
+from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
+from airdamper_rig.model.geometry import RigGeometry
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+REQUIRED_TOPICS = {"/lvdt/base": JOINT_STATE, "/lvdt/sprung": JOINT_STATE}
+OPTIONAL_TOPICS = {
+    "/cam/joint_state": JOINT_STATE,
+    "/damper/pressure": "sensor_msgs/msg/FluidPressure",
+    "/damper/zeta_a": "std_msgs/msg/Float64",
+    "/damper/k": "std_msgs/msg/Float64",
+}
+FEED_PERIOD_S = 0.5  # = the pipeline's update period; its grid evaluation makes the result independent of it
+
+
+@dataclass
+class Stream:
+    """One topic's decoded samples: sample time [s], value, and arrival (bag) time [ns]."""
+
+    t_s: np.ndarray
+    value: np.ndarray
+    bag_ns: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.t_s.size)
+
+
+@dataclass
+class BagStreams:
+    """Everything replay uses from a bag; optional streams are None when the topic is absent."""
+
+    base: Stream
+    sprung: Stream
+    cam: Stream | None = None
+    operating: dict[str, Stream] = field(default_factory=dict)  # "pressure_pa", "zeta_a", "k"
+
+    @property
+    def n_samples(self) -> int:
+        """LVDT samples (base + sprung)."""
+        return self.base.size + self.sprung.size
+
+
+def _check_topics(bag: Path, types: dict[str, set[str]]) -> None:
+    for topic, expected in {**REQUIRED_TOPICS, **OPTIONAL_TOPICS}.items():
+        found = types.get(topic)
+        if found and expected not in found:
+            raise BagError(
+                f"bag {bag}: topic {topic} has type {', '.join(sorted(found))}, expected {expected}"
+            )
+    missing = [t for t in REQUIRED_TOPICS if t not in types]
+    if missing:
+        have = ", ".join(sorted(types)) or "no topics"
+        raise BagError(
+            f"bag {bag} lacks {' and '.join(missing)} (sensor_msgs/JointState); replay needs /lvdt/base "
+            f"and /lvdt/sprung, the bag has: {have}"
+        )
+
+
+@dataclass
+class _Raw:
+    """One topic's serialized messages: a list of bytes (generic reader) or bulk payloads (MCAP fast path)."""
+
+    bag_ns: np.ndarray
+    payloads: list[bytes] | Payloads
+
+    @property
+    def size(self) -> int:
+        return int(self.bag_ns.size)
+
+    def joint_states(self) -> JointStateColumns:
+        if isinstance(self.payloads, list):
+            return decode_joint_states(self.payloads)
+        n = self.size
+        stamp, pos, vel = np.empty(n), np.empty(n), np.empty(n)
+        for where, rows in self.payloads.groups:
+            cols = decode_joint_state_rows(rows)
+            stamp[where], pos[where], vel[where] = cols.stamp_s, cols.position, cols.velocity
+        return JointStateColumns(stamp, pos, vel)
+
+    def as_bytes(self) -> list[bytes]:
+        if isinstance(self.payloads, list):
+            return self.payloads
+        out: list[bytes] = [b""] * self.size
+        for where, rows in self.payloads.groups:
+            for i, row in zip(where.tolist(), rows, strict=True):
+                out[i] = row.tobytes()
+        return out
+
+
+def _generic(reader: Reader, connections: list[Connection]) -> dict[str, _Raw]:
+    data: dict[str, list[bytes]] = {c.topic: [] for c in connections}
+    stamps: dict[str, list[int]] = {c.topic: [] for c in connections}
+    for connection, timestamp, raw in messages(reader, connections):
+        data[connection.topic].append(raw)
+        stamps[connection.topic].append(timestamp)
+    return {t: _Raw(np.asarray(stamps[t], dtype=np.int64), data[t]) for t in data}
+
+
+def _fast(reader: Reader, connections: list[Connection]) -> dict[str, _Raw] | None:
+    """The MCAP bulk path, when every file is an indexed MCAP file and the counts check out."""
+    storage = reader.storage
+    storages = getattr(storage, "storages", None) or [storage]
+    if getattr(getattr(storage, "metadata", None), "compression_mode", None) == "message":
+        return None
+    if not all(isinstance(s, McapReader) for s in storages):
+        return None
+    keys = {(c.topic, c.msgtype) for c in connections}
+    merged = {c.topic: Payloads() for c in connections}
+    for s in storages:
+        channels = {c.id: c.topic for c in s.connections if (c.topic, c.msgtype) in keys}
+        try:
+            part = read_mcap_topics(Path(s.path), channels, merged)
+        except (NotIndexedError, ValueError, IndexError, struct.error):
+            return None
+        expected: dict[str, int] = {}
+        for c in s.connections:
+            if c.id in channels:
+                expected[c.topic] = expected.get(c.topic, 0) + c.msgcount
+        if any(part[t].count != n for t, n in expected.items()):
+            return None  # a chunk without message indexes: let the generic reader see everything
+        for topic, payloads in part.items():
+            merged[topic].add(
+                np.concatenate(payloads.bag_ns) if payloads.bag_ns else np.empty(0, np.int64),
+                [(where, rows) for where, rows in payloads.groups],
+            )
+    out = {}
+    for topic, payloads in merged.items():
+        ns = np.concatenate(payloads.bag_ns) if payloads.bag_ns else np.empty(0, dtype=np.int64)
+        if ns.size > 1 and np.any(np.diff(ns) < 0):
+            return None  # files overlap in time: keep the generic reader's merged order
+        out[topic] = _Raw(ns, payloads)
+    return out
+
+
+def load_streams(bag: Path | str, *, fast: bool = True) -> BagStreams:
+    """Read and decode the replay topics of a bag (any storage, any extra topics).
+
+    ``fast`` uses the MCAP bulk path when the bag allows it (same result as the generic reader).
+    """
+    bag = Path(bag)
+    wanted = {**REQUIRED_TOPICS, **OPTIONAL_TOPICS}
+    with open_bag(bag) as reader:
+        types: dict[str, set[str]] = {}
+        for c in reader.connections:
+            types.setdefault(c.topic, set()).add(c.msgtype)
+        _check_topics(bag, types)
+        connections = [c for c in reader.connections if c.topic in wanted and c.msgtype == wanted[c.topic]]
+        raw = (_fast(reader, connections) if fast else None) or _generic(reader, connections)
+    for topic in REQUIRED_TOPICS:
+        if topic not in raw or not raw[topic].size:
+            raise BagError(f"bag {bag}: topic {topic} has no messages; replay needs samples on it")
+    try:
+        return _decode(raw)
+    except CdrError as exc:
+        raise BagError(f"bag {bag}: undecodable message: {exc}") from None
+
+
+def _joint_stream(raw: _Raw, column: str) -> Stream:
+    """Valid samples only, as the live node keeps them (stamp > 0, a finite value present)."""
+    cols = raw.joint_states()
+    value = getattr(cols, column)
+    keep = (cols.stamp_s > 0.0) & np.isfinite(value)
+    return Stream(cols.stamp_s[keep], value[keep], raw.bag_ns[keep])
+
+
+def _latest_base_time(base: Stream, bag_ns: np.ndarray) -> np.ndarray:
+    """Sample time of the latest base sample that had arrived at each ``bag_ns`` (-inf before the first)."""
+    i = np.searchsorted(base.bag_ns, bag_ns, side="right") - 1
+    return np.where(i >= 0, base.t_s[np.maximum(i, 0)], -math.inf)
+
+
+def _decode(raw: dict[str, _Raw]) -> BagStreams:
+    streams = BagStreams(
+        base=_joint_stream(raw["/lvdt/base"], "position"),
+        sprung=_joint_stream(raw["/lvdt/sprung"], "position"),
+    )
+    present = {t: r for t, r in raw.items() if r.size}
+    if "/cam/joint_state" in present:
+        streams.cam = _joint_stream(present["/cam/joint_state"], "velocity")
+    if "/damper/pressure" in present:
+        bag_ns = present["/damper/pressure"].bag_ns
+        t, p = decode_stamped_float64(present["/damper/pressure"].as_bytes())
+        t = np.where(t > 0.0, t, _latest_base_time(streams.base, bag_ns))  # unstamped: as live
+        streams.operating["pressure_pa"] = Stream(t, p, bag_ns)
+    for topic, key in (("/damper/zeta_a", "zeta_a"), ("/damper/k", "k")):
+        if topic in present:
+            bag_ns = present[topic].bag_ns  # Float64 has no stamp: the latest base sample time, as live
+            value = decode_float64(present[topic].as_bytes())
+            streams.operating[key] = Stream(_latest_base_time(streams.base, bag_ns), value, bag_ns)
+    return streams
+
+
+def _slices(bag_ns: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    return np.searchsorted(bag_ns, edges, side="left")
+
+
+def run_pipeline(
+    streams: BagStreams, config: EstimatorConfig, feed_period_s: float = FEED_PERIOD_S
+) -> list[TransmissibilityPoint]:
+    """Feed the streams to a TransmissibilityPipeline in arrival order; all points, finish() included."""
+    pipeline = TransmissibilityPipeline(config)
+    step = int(feed_period_s * 1e9)
+    all_ns = [s.bag_ns for s in (streams.base, streams.sprung, streams.cam) if s is not None]
+    all_ns += [s.bag_ns for s in streams.operating.values()]
+    first = min(int(a[0]) for a in all_ns if a.size)
+    last = max(int(a[-1]) for a in all_ns if a.size)
+    edges = np.arange(first + step, last + 2 * step, step, dtype=np.int64)
+    feeds: list[tuple[Stream, Callable[[np.ndarray, np.ndarray], None]]] = [
+        (streams.base, pipeline.add_base),
+        (streams.sprung, pipeline.add_sprung),
+    ]
+    if streams.cam is not None:
+        feeds.append((streams.cam, pipeline.add_cam))
+    cuts = [(s, add, _slices(s.bag_ns, edges)) for s, add in feeds]
+    op_cuts = [(key, s, _slices(s.bag_ns, edges)) for key, s in streams.operating.items()]
+    points: list[TransmissibilityPoint] = []
+    lo = {id(s): 0 for s, _ in feeds} | {key: 0 for key in streams.operating}
+    for k in range(edges.size):
+        for s, add, cut in cuts:
+            a, b = lo[id(s)], int(cut[k])
+            if b > a:
+                add(s.t_s[a:b], s.value[a:b])
+                lo[id(s)] = b
+        for key, s, cut in op_cuts:
+            a, b = lo[key], int(cut[k])
+            for j in range(a, b):
+                pipeline.add_operating_point(float(s.t_s[j]), **{key: float(s.value[j])})
+            lo[key] = b
+        points.extend(pipeline.poll())
+    points.extend(pipeline.finish())
+    return points
+
+
+def recorded_points(bag: Path | str) -> list[dict[str, float]]:
+    """The live estimator's points recorded on /transmissibility/point (contract C3: ``layout.dim[0].label``
+    = comma-joined columns, ``data`` in that order), in recording order; [] when the topic is absent."""
+    from airdamper_rig.bag.types import typestore
+
+    rows = []
+    with open_bag(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == "/transmissibility/point"]
+        if not conns:
+            return []
+        for c, _, data in messages(reader, conns):
+            msg = typestore().deserialize_cdr(data, c.msgtype)
+            labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
+            rows.append(dict(zip(labels, (float(v) for v in msg.data), strict=False)))
+    return rows
+
+
+def replay_bag(
+    bag: Path,
+    out_dir: Path,
+    geometry: RigGeometry | None = None,
+    config: EstimatorConfig | None = None,
+) -> list[TransmissibilityPoint]:
+    """Replay a bag offline: returns the points and writes ``out_dir``/curve.csv and curve.png."""
+    geometry = geometry or RigGeometry()
+    config = config or EstimatorConfig(natural_frequency_hz=geometry.natural_frequency_hz)
+    streams = load_streams(bag)
+    points = run_pipeline(streams, config)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_curve_csv(points, out_dir / "curve.csv")
+    _plot(points, geometry, out_dir / "curve.png", title=f"replay of {Path(bag).name}")
+    return points
+
+
+def _plot(points: list[TransmissibilityPoint], geometry: RigGeometry, path: Path, title: str) -> None:
+    from airdamper_rig.estimation.plot import plot_curve
+
+    plot_curve(points, geometry, path, title=title)

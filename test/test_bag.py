@@ -1,0 +1,292 @@
+"""Bag layer without ROS: crash-safe writer, reader errors, bulk CDR, play timing, offline replay."""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import Reader
+
+from airdamper_rig.bag.cdr import CdrError, decode_joint_states, encode_joint_states, joint_state_layout
+from airdamper_rig.bag.errors import BagError
+from airdamper_rig.bag.play import PlayOptions, bag_time_ns, schedule
+from airdamper_rig.bag.reader import bag_info, format_info
+from airdamper_rig.bag.replay import load_streams, recorded_points, replay_bag, run_pipeline
+from airdamper_rig.bag.synthetic import qos, write_sweep_bag
+from airdamper_rig.bag.types import message_definition, typestore
+from airdamper_rig.bag.writer import BagWriter
+from airdamper_rig.estimation.pipeline import EstimatorConfig
+
+AIRDAMPER = [sys.executable, "-m", "airdamper_rig.cli.main"]
+JS = "sensor_msgs/msg/JointState"
+FN_HZ = 2.478
+
+
+def _airdamper(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*AIRDAMPER, *args], capture_output=True, text=True, timeout=120)
+
+
+def _js_writer(path: Path, storage: str, **kw: float) -> tuple[BagWriter, object]:
+    writer = BagWriter(path, storage=storage, **kw)
+    msgdef, rihs01 = message_definition(JS)
+    conn = writer.add_topic("/lvdt/base", JS, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=[qos()])
+    return writer, conn
+
+
+def _read_all(path: Path) -> list[tuple[str, int, bytes]]:
+    with Reader(path) as reader:
+        return [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_writer_is_readable_after_each_flush_without_close(tmp_path: Path, storage: str) -> None:
+    writer, conn = _js_writer(tmp_path / "bag", storage)
+    raw = encode_joint_states(np.arange(300) * 1e-3, "base", np.arange(300) * 1e-6)
+    for i, data in enumerate(raw[:200]):
+        writer.write(conn, 10**9 + i * 10**6, data)
+    writer.flush()
+    for i, data in enumerate(raw[200:], start=200):
+        writer.write(conn, 10**9 + i * 10**6, data)  # not flushed: a SIGKILL now loses only these
+    got = _read_all(tmp_path / "bag")  # the writer is still open, as after a SIGKILL
+    assert [d for _, _, d in got] == raw[:200]
+    assert bag_info(tmp_path / "bag").message_count == 200
+    writer.close()
+    got = _read_all(tmp_path / "bag")
+    assert [d for _, _, d in got] == raw
+    with Reader(tmp_path / "bag") as reader:
+        (c,) = reader.connections
+        assert c.msgcount == 300 and c.ext.offered_qos_profiles == [qos()]
+        assert c.digest.startswith("RIHS01_") and "float64[] position" in c.msgdef.data
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.parametrize("split", [{"max_bag_duration_s": 0.25}, {"max_bag_size_bytes": 4000}])
+def test_writer_splits_by_duration_or_size(tmp_path: Path, storage: str, split: dict) -> None:
+    writer, conn = _js_writer(tmp_path / "bag", storage, **split)
+    raw = encode_joint_states(np.arange(1000) * 1e-3, "base", np.arange(1000) * 1e-6)
+    for i, data in enumerate(raw):
+        writer.write(conn, 10**9 + i * 10**6, data)
+        if i % 100 == 0:
+            writer.flush()
+    writer.close()
+    files = sorted(p.name for p in (tmp_path / "bag").iterdir() if p.suffix in {".mcap", ".db3"})
+    assert len(files) >= 4, files
+    assert [d for _, _, d in _read_all(tmp_path / "bag")] == raw
+    assert bag_info(tmp_path / "bag").message_count == 1000
+
+
+def test_writer_refuses_existing_dir_and_bad_storage(tmp_path: Path) -> None:
+    with pytest.raises(BagError, match="exists already"):
+        BagWriter(tmp_path)
+    with pytest.raises(BagError, match="storage must be one of"):
+        BagWriter(tmp_path / "x", storage="rosbag1")
+
+
+def test_writer_clamps_time_going_backwards(tmp_path: Path) -> None:
+    writer, conn = _js_writer(tmp_path / "bag", "mcap")
+    raw = encode_joint_states(np.arange(3.0), "base", np.zeros(3))
+    for ts, data in zip((5, 3, 7), raw, strict=True):
+        writer.write(conn, ts * 10**9, data)
+    writer.flush()  # unindexed reading needs time order
+    assert [t for _, t, _ in _read_all(tmp_path / "bag")] == [5 * 10**9, 5 * 10**9, 7 * 10**9]
+    writer.close()
+
+
+def _rosbags_joint_state(
+    stamp: float, frame: str, names: list[str], pos: list[float], vel: list[float]
+) -> bytes:
+    store = typestore()
+    T, H, J = (store.types[n] for n in ("builtin_interfaces/msg/Time", "std_msgs/msg/Header", JS))
+    sec, nsec = divmod(round(stamp * 1e9), 10**9)
+    msg = J(
+        header=H(stamp=T(sec=sec, nanosec=nsec), frame_id=frame),
+        name=names,
+        position=np.array(pos, dtype=float),
+        velocity=np.array(vel, dtype=float),
+        effort=np.array([], dtype=float),
+    )
+    return bytes(store.serialize_cdr(msg, JS))
+
+
+def test_bulk_decode_matches_rosbags_for_any_layout() -> None:
+    cases = [
+        (1.25, "", ["base"], [1e-3], []),
+        (2.5, "lab", ["cam"], [0.5], [12.5]),
+        (3.75, "x", ["a", "bb"], [1.0, 2.0], [4.0, 5.0]),
+        (4.0, "", [], [], []),
+        (5.5, "", ["bas"], [2e-3], []),  # same length as "base"... structure differs: fallback path
+        (6.5, "", ["base"], [3e-3], []),
+    ]
+    raw = [_rosbags_joint_state(*c) for c in cases]
+    cols = decode_joint_states(raw)
+    np.testing.assert_allclose(cols.stamp_s, [c[0] for c in cases])
+    np.testing.assert_array_equal(cols.position, [c[3][0] if c[3] else np.nan for c in cases])
+    np.testing.assert_array_equal(cols.velocity, [c[4][0] if c[4] else np.nan for c in cases])
+    store = typestore()
+    ours = encode_joint_states(np.array([7.125]), "cam", np.array([0.25]), np.array([-3.0]), frame_id="f")
+    msg = store.deserialize_cdr(ours[0], JS)
+    assert (msg.name, msg.header.frame_id, msg.position[0], msg.velocity[0]) == (["cam"], "f", 0.25, -3.0)
+    assert msg.header.stamp.sec == 7 and msg.header.stamp.nanosec == 125_000_000
+    with pytest.raises(CdrError, match="little-endian CDR"):
+        joint_state_layout(b"\x00\x00" + raw[0][2:])
+    with pytest.raises(CdrError, match="truncated"):
+        decode_joint_states([raw[0][:20]])
+
+
+def test_play_schedule_keeps_recorded_spacing() -> None:
+    records = [("c", ns, b"") for ns in (10_000_000_000, 10_100_000_000, 10_600_000_000, 11_000_000_000)]
+    due = list(schedule(records, 10_000_000_000, PlayOptions(rate=2.0, start_offset_s=0.1)))
+    assert [round(d.wall_offset_s, 9) for d in due] == [0.0, 0.25, 0.45]
+    assert bag_time_ns(0.25, 10_000_000_000, PlayOptions(rate=2.0, start_offset_s=0.1)) == 10_600_000_000
+    with pytest.raises(ValueError, match="--rate"):
+        PlayOptions(rate=0.0)
+    with pytest.raises(ValueError, match="--start-offset"):
+        PlayOptions(start_offset_s=-1.0)
+
+
+@pytest.fixture(scope="module")
+def sweep_bags(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Path], list[complex]]:
+    """The same synthetic sweep in both storages, written by rosbags' Writer (a foreign bag)."""
+    root = tmp_path_factory.mktemp("sweep")
+    bags = {}
+    for storage, version in (("mcap", 9), ("sqlite3", 8)):
+        bags[storage] = root / storage
+        _, truth = write_sweep_bag(bags[storage], storage=storage, version=version)
+    return bags, truth
+
+
+def test_replay_recovers_the_true_transmissibility(sweep_bags: tuple, tmp_path: Path) -> None:
+    bags, truth = sweep_bags
+    points = replay_bag(bags["mcap"], tmp_path / "out")
+    assert len(points) == len(truth)
+    for p, h in zip(sorted(points, key=lambda q: q.frequency_hz), truth, strict=True):
+        assert p.mt1 == pytest.approx(abs(h), rel=3e-3)
+        assert p.phase_deg == pytest.approx(math.degrees(np.angle(h)), abs=0.5)
+        assert p.lambda_ == pytest.approx(p.frequency_hz / FN_HZ, rel=1e-3)
+    rows = (tmp_path / "out" / "curve.csv").read_text().splitlines()
+    assert rows[0].startswith("frequency_hz,lambda,mt1,phase_deg,mt1_std") and len(rows) == 1 + len(truth)
+    assert (tmp_path / "out" / "curve.png").stat().st_size > 10_000
+
+
+def test_replay_same_numbers_from_both_storages_and_without_cam(sweep_bags: tuple, tmp_path: Path) -> None:
+    bags, truth = sweep_bags
+    config = EstimatorConfig(natural_frequency_hz=FN_HZ)
+    a = run_pipeline(load_streams(bags["mcap"]), config)
+    b = run_pipeline(load_streams(bags["sqlite3"]), config)
+    assert [p.as_row() for p in a] == [p.as_row() for p in b]
+    no_cam = tmp_path / "nocam"
+    write_sweep_bag(no_cam, cam=False, extra_topics=False)
+    c = run_pipeline(load_streams(no_cam), config)  # frequency found from u itself
+    assert len(c) == len(truth)
+    for p, h in zip(sorted(c, key=lambda q: q.frequency_hz), truth, strict=True):
+        assert p.mt1 == pytest.approx(abs(h), rel=5e-3)
+
+
+def test_info_lists_topics_types_counts_rates(sweep_bags: tuple) -> None:
+    bags, _ = sweep_bags
+    info = bag_info(bags["sqlite3"])
+    by_name = {t.name: t for t in info.topics}
+    assert info.storage == "sqlite3" and set(by_name) >= {"/lvdt/base", "/lvdt/sprung", "/chatter"}
+    assert by_name["/lvdt/base"].msgtype == JS and by_name["/lvdt/base"].count == 23000
+    assert by_name["/lvdt/base"].rate_hz == pytest.approx(500.0, rel=1e-2)
+    assert (
+        by_name["/chatter"].reliability == "best_effort"
+        and by_name["/chatter"].durability == "transient_local"
+    )
+    assert re.search(
+        r"/lvdt/sprung +sensor_msgs/msg/JointState +count=22998 +rate=(499.9|500.0)", format_info(info)
+    )
+    out = _airdamper("bag", "info", str(bags["mcap"]))
+    assert out.returncode == 0 and "count=23000" in out.stdout and "mcap" in out.stdout
+
+
+def _truncated_copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    (data,) = [p for p in dst.iterdir() if p.suffix == ".mcap"]
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    return dst
+
+
+def _foreign_bag(path: Path, topics: dict[str, str]) -> Path:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for name, msgtype in topics.items():
+            conn = writer.add_connection(name, msgtype, typestore=typestore())
+            writer.write(
+                conn, 1, bytes(typestore().serialize_cdr(typestore().types[msgtype](data=1.0), msgtype))
+            )
+    return path
+
+
+def test_bad_inputs_give_clear_errors(sweep_bags: tuple, tmp_path: Path) -> None:
+    bags, _ = sweep_bags
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    cases = {
+        "missing": (tmp_path / "nope", "does not exist"),
+        "empty": (tmp_path / "empty", "has no metadata.yaml"),
+        "junk": (tmp_path / "junk.mcap", "cannot open bag"),
+        "truncated": (_truncated_copy(bags["mcap"], tmp_path / "cut"), "cannot open bag"),
+        "no lvdt": (
+            _foreign_bag(tmp_path / "nolvdt", {"/damper/k": "std_msgs/msg/Float64"}),
+            "lacks /lvdt/base and /lvdt/sprung",
+        ),
+        "wrong type": (
+            _foreign_bag(tmp_path / "wrong", {"/lvdt/base": "std_msgs/msg/Float64"}),
+            "has type std_msgs/msg/Float64, expected sensor_msgs/msg/JointState",
+        ),
+    }
+    for name, (path, reason) in cases.items():
+        with pytest.raises(BagError, match=reason):
+            load_streams(path)
+        out = _airdamper("bag", "replay", str(path), "--out", str(tmp_path / f"out_{name}"))
+        assert out.returncode == 2, (name, out.stderr)
+        assert reason.split(" (")[0] in out.stderr and "Traceback" not in out.stderr, (name, out.stderr)
+    out = _airdamper("bag", "info", str(tmp_path / "empty"))
+    assert out.returncode == 2 and "no metadata.yaml" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_mcap_bulk_path_equals_generic_reader(sweep_bags: tuple, tmp_path: Path) -> None:
+    bags, _ = sweep_bags
+    # our writer, split into files and never closed (as after SIGKILL): chunks + indexes, no summary
+    writer = BagWriter(tmp_path / "ours", storage="mcap", max_bag_duration_s=10.0)
+    with Reader(bags["mcap"]) as reader:
+        conns = {c.topic: writer.add_topic(c.topic, c.msgtype) for c in reader.connections}
+        for c, t, data in reader.messages():
+            writer.write(conns[c.topic], t, data)
+    writer.flush()
+    assert len([p for p in (tmp_path / "ours").iterdir() if p.suffix == ".mcap"]) >= 4
+    for bag in (bags["mcap"], tmp_path / "ours"):
+        fast, generic = load_streams(bag), load_streams(bag, fast=False)
+        for name in ("base", "sprung", "cam"):
+            a, b = getattr(fast, name), getattr(generic, name)
+            np.testing.assert_array_equal(a.t_s, b.t_s)
+            np.testing.assert_array_equal(a.value, b.value)
+            np.testing.assert_array_equal(a.bag_ns, b.bag_ns)
+    writer.close()
+
+
+SAMPLE_BAG = Path(__file__).resolve().parents[1] / "bags" / "sim_sweep"
+
+
+@pytest.mark.skipif(not SAMPLE_BAG.is_dir(), reason="bags/sim_sweep not recorded: bags/make_sample_bag.py")
+def test_sample_bag_replays_from_the_cli(tmp_path: Path) -> None:
+    assert sum(p.stat().st_size for p in SAMPLE_BAG.iterdir()) < 2_000_000
+    out = _airdamper("bag", "replay", str(SAMPLE_BAG), "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    rows = (tmp_path / "curve.csv").read_text().splitlines()
+    assert len(rows) >= 3  # header + a few dwell points
+    # the live estimator's points, recorded in the same bag: replay gives the same numbers
+    live = recorded_points(SAMPLE_BAG)
+    replayed = sorted(replay_bag(SAMPLE_BAG, tmp_path / "again"), key=lambda p: p.frequency_hz)
+    assert len(live) == len(replayed) >= 2
+    for row, point in zip(sorted(live, key=lambda r: r["frequency_hz"]), replayed, strict=True):
+        for column in ("frequency_hz", "mt1", "phase_deg", "mt1_std", "n_base", "n_sprung", "t_start_s"):
+            assert point.as_row()[column] == pytest.approx(row[column], rel=1e-9, abs=1e-12), column
