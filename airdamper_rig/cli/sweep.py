@@ -172,12 +172,14 @@ class Sweep:
         self.args, self.lambdas, self.out = args, list(lambdas), out
         self.observer = SweepObserver()
         self.recorder: subprocess.Popen | None = None
+        self.graph: Any = None
 
     def execute(self) -> int:
         from airdamper_rig.rosclient import RosClient
 
-        graph = self._start_graph() if self.args.sim else None
+        geometry = None
         try:
+            self.graph = self._start_graph() if self.args.sim else None
             with RosClient("airdamper_sweep") as client:
                 self._subscribe(client)
                 geometry = self._geometry(client)
@@ -190,9 +192,9 @@ class Sweep:
             status = 1
         finally:
             self._stop_recorder()
-            if graph is not None:
-                graph.stop()
-        if self.observer.points:
+            if self.graph is not None:
+                self.graph.stop()
+        if self.observer.points and geometry is not None:
             self._write_outputs(geometry)
         return status
 
@@ -288,9 +290,20 @@ class Sweep:
             )
         return 1 if missing else 0
 
+    def _check_graph(self) -> None:
+        """Give up at once when the supervised graph lost a node for good (no point in waiting on it)."""
+        failed = getattr(getattr(self.graph, "supervisor", None), "failed", None)
+        if failed:
+            raise RuntimeError(
+                "the graph lost node(s): "
+                + "; ".join(f"{n}: {w}" for n, w in failed.items())
+                + f" (logs in {self.out / 'logs'})"
+            )
+
     def _wait_pressure(self, progress: Progress) -> None:
         deadline = time.monotonic() + self.args.settle_timeout
         while not self.observer.pressure_settled(window_s=2.0, rel_tol=0.01):
+            self._check_graph()
             if time.monotonic() > deadline:
                 last = self.observer.pressure[-1][1] if self.observer.pressure else math.nan
                 raise TimeoutError(
@@ -310,6 +323,7 @@ class Sweep:
             raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused by cam_motor: {reasons[0]}")
         deadline = time.monotonic() + self.args.point_timeout
         while time.monotonic() < deadline:
+            self._check_graph()
             for point in self.observer.points[seen:]:
                 if abs(point["frequency_hz"] - frequency_hz) <= 0.02 * frequency_hz:
                     return point

@@ -2,7 +2,7 @@
 
 One frame per line: ``$BODY*HH\\r\\n``; ``BODY`` is comma-separated printable ASCII, ``HH`` the XOR of the
 BODY bytes as two hex digits (NMEA style). Samples carry a 16-bit device sequence number and a 32-bit
-device timestamp in microseconds (both wrap). See docs/protocol.md for the frame table.
+device timestamp in microseconds (both wrap). The frame table is in README.md ("Serial line protocol").
 """
 
 from __future__ import annotations
