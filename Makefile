@@ -13,8 +13,11 @@ venv: $(STAMP)
 
 $(STAMP): requirements.lock setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check pip==26.3
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
-	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	# PEP 660 editable install: console scripts land in .venv/bin (setup.py develop would honour setup.cfg's
+	# colcon script_dir and put them in .venv/lib/airdamper_rig instead)
+	$(PY) -m pip install --quiet --disable-pip-version-check --use-pep517 --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
 lint: venv
