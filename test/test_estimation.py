@@ -261,3 +261,45 @@ def test_message_layouts_roundtrip() -> None:
     broken.data = list(broken.data)[:-1]
     with pytest.raises(ValueError, match="values"):
         msg_to_rows(broken)
+
+
+@pytest.mark.parametrize("with_cam", [True, False])
+def test_frequency_step_before_convergence_emits_the_point_unconverged(with_cam: bool) -> None:
+    freqs, dwell = [2.0, 3.0], [20.0, 14.0]
+    rec, truth = sdof_step_record(np.random.default_rng(12), frequencies_hz=freqs, dwell_s=dwell)
+    t_step = 1000.0 + dwell[0]
+    cam = (lambda t: np.where(t < t_step, freqs[0], freqs[1])) if with_cam else None
+    never = dict(natural_frequency_hz=2.478, target_rel_std=1e-6)  # no point converges before the step
+    pipe = TransmissibilityPipeline(EstimatorConfig(**never))
+    points = _feed(pipe, rec, cam_hz=cam)
+    assert [round(p.frequency_hz, 3) for p in points] == freqs  # the first point is not lost
+    p = points[0]
+    assert p.converged == 0.0 and p.steady == 1.0
+    assert p.t_end_s - p.t_start_s >= 10 / 2.0  # min_cycles whole cycles
+    assert t_step - 5.0 < p.t_end_s <= t_step  # ends before the step (no sample at 3 Hz in the window)
+    assert abs(p.mt1 - abs(truth[0])) < 4.5 * p.mt1_std, (p, abs(truth[0]))
+    assert abs(math.radians(p.phase_deg) - np.angle(truth[0])) < 4.5 * math.radians(p.phase_std_deg)
+    assert pipe.points_discarded == 0 and pipe.status["points_discarded"] == 0
+    # a window shorter than min_cycles (30 cycles = 15 s, the dwell leaves less) is discarded and counted
+    short = TransmissibilityPipeline(EstimatorConfig(**never, min_cycles=30.0))
+    points = _feed(short, rec, cam_hz=cam)
+    assert all(round(q.frequency_hz, 3) != freqs[0] for q in points)
+    assert short.points_discarded == 1 and short.status["points_discarded"] == 1
+
+
+def test_stream_buffer_drops_out_of_order_samples_and_stays_bounded() -> None:
+    from airdamper_rig.estimation.pipeline import _Stream
+
+    s = _Stream()
+    s.append(np.array([1.0, 2.0, 3.0]), np.array([10.0, 20.0, 30.0]))
+    s.append(np.array([2.5, 4.0, 3.5, 4.0, 5.0]), np.arange(5.0))
+    t, v = s.arrays()
+    assert t.tolist() == [1.0, 2.0, 3.0, 4.0, 5.0] and v.tolist() == [10.0, 20.0, 30.0, 1.0, 4.0]
+    assert s.dropped == 3
+    # a long live run in small chunks: the buffers keep only what open points need
+    rec = steady_record(np.random.default_rng(13), duration_s=120.0)
+    pipe = TransmissibilityPipeline(EstimatorConfig(natural_frequency_hz=2.478))
+    (p,) = _feed(pipe, rec, chunk=250)
+    assert p.converged == 1.0
+    for stream in (pipe._base, pipe._sprung):
+        assert len(stream) < 10_000 and stream._t.size < 30_000  # of 60_000 samples fed

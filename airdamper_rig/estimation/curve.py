@@ -6,7 +6,7 @@ thd_base, thd_sprung (harmonics 2..H over the fundamental), snr_base_db, snr_spr
 residual), n_base, n_sprung (samples used), t_start_s, t_end_s (the measured window, input time base),
 k, zeta_a, pressure_pa (operating point averaged over the window; NaN when not received), frequency_std_hz,
 steady (1 when the steady-state test passed before measuring), converged (1 when mt1_std / mt1 reached the
-target before the dwell timeout).
+target before the dwell timeout or a frequency step).
 """
 
 from __future__ import annotations

@@ -6,12 +6,11 @@ node and offline bag replay both drive this one class, so the same samples give 
 
 States: ``idle`` (no excitation, or the point at this frequency is done), ``settling`` (a new frequency:
 waiting for the steady-state test), ``measuring`` (accumulating one window until mt1_std / mt1 reaches
-``target_rel_std`` or ``max_dwell_s`` passes).
+``target_rel_std`` or ``max_dwell_s`` passes; a frequency step before that emits it unconverged).
 """
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, fields
 from typing import Any
@@ -79,58 +78,101 @@ class EstimatorConfig:
 
 
 class _Stream:
-    """Time-ordered samples of one signal; arrays are built lazily and cached."""
+    """Time-ordered samples of one signal in a growable numpy buffer; windows are views, never copies.
+
+    Appends go after the live region ``[lo, hi)``; :meth:`discard_before` only moves ``lo``. When the
+    buffer is full the live samples move to a new buffer of twice their size (amortised O(1) per sample,
+    memory bounded by what the pipeline keeps). Live data is never overwritten in place, so a window
+    taken before an append stays valid.
+    """
+
+    MIN_CAPACITY = 4096
 
     def __init__(self) -> None:
-        self.t: list[float] = []
-        self.v: list[float] = []
-        self._arrays: tuple[np.ndarray, np.ndarray] | None = None
         self.dropped = 0
+        self.clear()
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    @property
+    def first_t(self) -> float:
+        return float(self._t[self._lo]) if self._hi > self._lo else math.nan
 
     @property
     def last_t(self) -> float:
-        return self.t[-1] if self.t else math.nan
+        return float(self._t[self._hi - 1]) if self._hi > self._lo else math.nan
 
     def append(self, t: np.ndarray, v: np.ndarray) -> None:
-        keep = np.empty(t.size, dtype=bool)
-        last = self.t[-1] if self.t else -math.inf
-        for i, ti in enumerate(t):  # out-of-order and duplicate samples are dropped
-            keep[i] = ti > last
-            last = max(last, ti)
-        self.dropped += int(t.size - keep.sum())
-        self.t.extend(t[keep].tolist())
-        self.v.extend(v[keep].tolist())
-        self._arrays = None
+        """Append samples; out-of-order and duplicate ones (not after all earlier times) are dropped."""
+        last = self._t[self._hi - 1] if self._hi > self._lo else -math.inf
+        if t[0] > last and (t.size == 1 or (t[1:] > t[:-1]).all()):
+            keep = None  # the usual case: all in order
+        elif t.size == 1:
+            keep = t > last
+        else:
+            previous = np.empty_like(t)
+            previous[0] = last
+            np.maximum(np.maximum.accumulate(t[:-1]), last, out=previous[1:])
+            keep = t > previous
+        n_keep = t.size if keep is None else int(np.count_nonzero(keep))
+        if n_keep < t.size:
+            self.dropped += t.size - n_keep
+            t, v = t[keep], v[keep]
+        if self._hi + n_keep > self._t.size:
+            self._regrow(n_keep)
+        self._t[self._hi : self._hi + n_keep] = t
+        self._v[self._hi : self._hi + n_keep] = v
+        self._hi += n_keep
+
+    def _regrow(self, extra: int) -> None:
+        n = len(self)
+        capacity = max(self.MIN_CAPACITY, 2 * (n + extra))
+        t, v = np.empty(capacity), np.empty(capacity)
+        t[:n], v[:n] = self._t[self._lo : self._hi], self._v[self._lo : self._hi]
+        self._t, self._v, self._lo, self._hi = t, v, 0, n
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._arrays is None:
-            self._arrays = (np.asarray(self.t, dtype=float), np.asarray(self.v, dtype=float))
-        return self._arrays
+        """All kept samples (views)."""
+        return self._t[self._lo : self._hi], self._v[self._lo : self._hi]
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """Samples with t0 <= t <= t1 (views)."""
         t, v = self.arrays()
         lo, hi = np.searchsorted(t, t0), np.searchsorted(t, t1, side="right")
         return t[lo:hi], v[lo:hi]
 
+    def last_before(self, t1: float) -> tuple[float, float] | None:
+        """(time, value) of the last sample with t <= t1, or None."""
+        t, v = self.arrays()
+        i = int(np.searchsorted(t, t1, side="right")) - 1
+        return (float(t[i]), float(v[i])) if i >= 0 else None
+
     def discard_before(self, t0: float) -> None:
-        i = bisect.bisect_left(self.t, t0)
-        if i:
-            del self.t[:i], self.v[:i]
-            self._arrays = None
+        t, _ = self.arrays()
+        self._lo += int(np.searchsorted(t, t0))
 
     def clear(self) -> None:
-        self.t.clear()
-        self.v.clear()
-        self._arrays = None
+        self._t, self._v = np.empty(0), np.empty(0)
+        self._lo = self._hi = 0
+
+
+def _median(x: np.ndarray) -> float:
+    """np.median of a 1-D finite array (same result), without its overhead on short arrays."""
+    s = np.sort(x)
+    n = s.size
+    return float(s[n // 2]) if n % 2 else float((s[n // 2 - 1] + s[n // 2]) / 2)
 
 
 def _stream_arrays(name: str, t_s: ArrayLike, values: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    t = np.atleast_1d(np.asarray(t_s, dtype=float)).ravel()
-    v = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+    """1-D float arrays of the samples whose time and value are both finite."""
+    t = np.asarray(t_s, dtype=float).ravel()
+    v = np.asarray(values, dtype=float).ravel()
     if t.shape != v.shape:
         raise ValueError(f"{name}: times and values differ in length ({t.size} vs {v.size})")
-    ok = np.isfinite(t) & np.isfinite(v)
-    return t[ok], v[ok]
+    ok = np.isfinite(t)
+    ok &= np.isfinite(v)
+    return (t, v) if ok.all() else (t[ok], v[ok])
 
 
 class TransmissibilityPipeline:
@@ -144,6 +186,8 @@ class TransmissibilityPipeline:
         self._pending: list[TransmissibilityPoint] = []
         self.status: dict[str, Any] = {}
         self.points_emitted = 0
+        self.points_discarded = 0  # measuring points lost to a frequency step before min_cycles
+        self.status["points_discarded"] = 0
         self._reset_point(math.nan, math.nan)
         self._next_eval = -math.inf
 
@@ -169,7 +213,7 @@ class TransmissibilityPipeline:
     ) -> None:
         """Operating point sample; ``t_s`` None stamps it with the latest base sample time."""
         if t_s is None:
-            t_s = self._base.last_t if self._base.t else -math.inf
+            t_s = self._base.last_t if len(self._base) else -math.inf
         values = [math.nan if v is None else float(v) for v in (pressure_pa, zeta_a, k)]
         values = [v if math.isfinite(v) else math.nan for v in values]
         if math.isfinite(float(t_s)) or t_s == -math.inf:
@@ -179,7 +223,7 @@ class TransmissibilityPipeline:
         t, v = _stream_arrays(name, t_s, values)
         if t.size == 0:
             return
-        if stream.t and t[0] < stream.last_t - CLOCK_RESTART_S:
+        if len(stream) and t[0] < stream.last_t - CLOCK_RESTART_S:
             self.reset()
         stream.append(t, v)
 
@@ -240,19 +284,21 @@ class TransmissibilityPipeline:
         self._f_point = frequency_hz
         self._t_reset = t_reset
         self._t_start = math.nan
+        self._t_confirmed = math.nan  # the frequency was last confirmed on data from this time on [s]
+        self._measure_at = -math.inf  # measurements are skipped before this grid time [s]
         self._steady = True
         self._done = False
 
     @property
     def _first_t(self) -> float:
-        return max(self._base.t[0], self._sprung.t[0])
+        return max(self._base.first_t, self._sprung.first_t)
 
     def _data_time(self, final: bool = False) -> float:
         """Time up to which every live stream has samples (the cam counts while it is fresh)."""
-        if not self._base.t or not self._sprung.t:
+        if not len(self._base) or not len(self._sprung):
             return math.nan
         now = min(self._base.last_t, self._sprung.last_t)
-        if not final and self._cam.t and self._cam.last_t >= now - self.config.cam_timeout_s:
+        if not final and len(self._cam) and self._cam.last_t >= now - self.config.cam_timeout_s:
             now = min(now, self._cam.last_t)
         return now
 
@@ -263,38 +309,44 @@ class TransmissibilityPipeline:
         return self.config.steady_cycles / f
 
     def _evaluate(self, now: float) -> None:
-        f_now = self._excitation_frequency(now)
-        if f_now is None:
+        found = self._excitation_frequency(now)
+        if found is None:
+            self._close_interrupted(now, "excitation off")
             self._reset_point(math.nan, math.nan)
             self._trim(now - 5.0)
             return
+        f_now, t_seen = found
         if not math.isfinite(self._f_point) or abs(f_now - self._f_point) > (
             self.config.frequency_step_rel * self._f_point
         ):
-            self._reset_point(f_now, now)
             self.status.update(reason=f"frequency step to {f_now:.4g} Hz")
+            self._close_interrupted(now, f"frequency step to {f_now:.4g} Hz")
+            self._reset_point(f_now, now)
+        else:
+            self._t_confirmed = t_seen
         if self._done:
             self.state = "idle"
             self._trim(now - 2.0 * self._steady_window_s(self._f_point))
             return
         if self.state == "settling":
             self._settle(now)
-        if self.state == "measuring":
+        if self.state == "measuring" and now >= self._measure_at:
             self._check_measurement(now)
         self.status.update(state=self.state, frequency_hz=self._f_point)
 
-    def _excitation_frequency(self, now: float) -> float | None:
+    def _excitation_frequency(self, now: float) -> tuple[float, float] | None:
+        """(frequency [Hz], start of the data it was found from [s]) at ``now``; None = excitation off."""
         cfg = self.config
-        if self._cam.t and self._cam.last_t >= now - cfg.cam_timeout_s:
-            _, speed = self._cam.window(now - cfg.cam_window_s, now)
-            if speed.size == 0:  # a slow cam stream: its last sample before now
-                _, speed = self._cam.window(-math.inf, now)
-                speed = speed[-1:]
-            if speed.size == 0:
-                return None
-            f = abs(float(np.median(speed))) / (2.0 * math.pi)
+        last_cam = self._cam.last_before(now)
+        if last_cam is not None and last_cam[0] >= now - cfg.cam_timeout_s:
+            t_seen = now - cfg.cam_window_s
+            _, speed = self._cam.window(t_seen, now)
+            if speed.size:
+                f = abs(_median(speed)) / (2.0 * math.pi)
+            else:  # a slow cam stream: its last sample before now
+                t_seen, f = last_cam[0], abs(last_cam[1]) / (2.0 * math.pi)
             self.status.update(frequency_source="cam")
-            return f if f >= cfg.min_frequency_hz else None
+            return (f, t_seen) if f >= cfg.min_frequency_hz else None
         self.status.update(frequency_source="base")
         span = max(3.0, self._steady_window_s(self._f_point) if math.isfinite(self._f_point) else 0.0)
         t, u = self._base.window(now - span, now)
@@ -316,7 +368,7 @@ class TransmissibilityPipeline:
             or not cfg.min_frequency_hz <= f <= cfg.max_frequency_hz
         ):
             return None
-        return f
+        return f, float(t[0])
 
     def _frequency_fit(self, t: np.ndarray, u: np.ndarray, f0: float) -> SineFit:
         f, _ = refine_frequency(t, u, f0, self.config.harmonics)
@@ -364,11 +416,37 @@ class TransmissibilityPipeline:
         if point.converged or elapsed >= cfg.max_dwell_s:
             self._emit(point)
             return
-        # rel std falls as 1/sqrt(T): skip evaluations until the target is about to be reached
+        # rel std falls as 1/sqrt(T): skip measurements (not the frequency checks) until the target is
+        # about to be reached; the next measurement is at the first grid time at or after that
         needed = elapsed * (rel / cfg.target_rel_std) ** 2
-        self._next_eval = max(
-            self._next_eval, min(self._t_start + 0.9 * needed, self._t_start + cfg.max_dwell_s)
-        )
+        target = min(self._t_start + 0.9 * needed, self._t_start + cfg.max_dwell_s)
+        period = cfg.update_period_s
+        self._measure_at = period * math.ceil(target / period - 1e-9)
+
+    def _close_interrupted(self, now: float, reason: str) -> None:
+        """The excitation changed while measuring: emit the point as measured so far (converged = 0 unless
+        it just got there) on a window that ends where the data of the last check that still found the
+        point's frequency begins; discard it and count it when that window is shorter than ``min_cycles``."""
+        if self.state != "measuring" or self._done:
+            return
+        t0, t1 = self._t_start, self._t_confirmed
+        window = t1 - t0 if math.isfinite(t1) else 0.0
+        why = f"{reason} after {now - t0:.3g} s of measuring"
+        if window < self._min_window_s():
+            self._discard(f"{why}: {max(window, 0.0):.3g} s of usable window < min_cycles")
+            return
+        try:
+            point = self._measure(t0, t1)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            self._discard(f"{why}: {exc}")
+            return
+        self._emit(point)
+        state = "converged" if point.converged else "unconverged"
+        self.status.update(reason=f"{why}: point at {point.frequency_hz:.4g} Hz emitted {state}")
+
+    def _discard(self, reason: str) -> None:
+        self.points_discarded += 1
+        self.status.update(points_discarded=self.points_discarded, reason=f"point discarded: {reason}")
 
     def _emit(self, point: TransmissibilityPoint) -> None:
         self._pending.append(point)

@@ -65,7 +65,8 @@ class Transfer:
         return self.ratio - Z95 * self.ratio_std, self.ratio + Z95 * self.ratio_std
 
 
-def _as_stream(t_s: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def as_stream(t_s: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Sample times [s] and values as finite 1-D float arrays of one length (ValueError otherwise)."""
     t = check_finite("t_s", t_s).ravel()
     v = check_finite("samples", y).ravel()
     if t.shape != v.shape:
@@ -75,12 +76,18 @@ def _as_stream(t_s: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
 
 def design_matrix(tau_s: np.ndarray, frequency_hz: float, harmonics: int, drift: bool = True) -> np.ndarray:
     """Columns cos h w tau, sin h w tau for h = 1..harmonics, then 1 and (if drift) tau [s]."""
-    h = np.arange(1, harmonics + 1)
-    arg = 2.0 * math.pi * frequency_hz * np.outer(tau_s, h)
-    cols = [np.cos(arg), np.sin(arg), np.ones((tau_s.size, 1))]
+    arg = 2.0 * math.pi * frequency_hz * tau_s
+    x = np.empty((n_parameters(harmonics, drift), tau_s.size))  # rows, transposed at the end
+    c, s = x[:harmonics], x[harmonics : 2 * harmonics]
+    np.cos(arg, out=c[0])
+    np.sin(arg, out=s[0])
+    for k in range(1, harmonics):  # angle addition: cos/sin of (k+1) w tau from k w tau (to ~k ulp)
+        np.subtract(c[k - 1] * c[0], s[k - 1] * s[0], out=c[k])
+        np.add(s[k - 1] * c[0], c[k - 1] * s[0], out=s[k])
+    x[2 * harmonics] = 1.0
     if drift:
-        cols.append(tau_s[:, None])
-    return np.hstack(cols)
+        x[2 * harmonics + 1] = tau_s
+    return x.T
 
 
 def n_parameters(harmonics: int, drift: bool = True) -> int:
@@ -89,17 +96,22 @@ def n_parameters(harmonics: int, drift: bool = True) -> int:
 
 
 def _solve(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """beta, (X^T X)^-1 and RSS by the normal equations, columns scaled to unit norm first.
+    """beta, (X^T X)^-1 and RSS by the normal equations, the Gram matrix scaled to unit diagonal to invert.
 
     The columns (cos/sin at distinct harmonics, 1, tau) are close to orthogonal over whole cycles, so the
     scaled Gram matrix is well conditioned and this is much cheaper than a QR of the N x p matrix.
     """
-    norms = np.sqrt(np.einsum("ij,ij->j", x, x))
-    xs = x / norms
-    gram_inv = np.linalg.inv(xs.T @ xs)
-    beta_s = gram_inv @ (xs.T @ y)
-    resid = y - xs @ beta_s
-    return beta_s / norms, gram_inv / np.outer(norms, norms), float(resid @ resid)
+    beta, gram_inv = _normal_solve(x.T @ x, x.T @ y)
+    resid = y - x @ beta
+    return beta, gram_inv, float(resid @ resid)
+
+
+def _normal_solve(gram: np.ndarray, xty: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """beta and (X^T X)^-1 from X^T X and X^T y (inverted scaled to unit diagonal)."""
+    norms = np.sqrt(np.diagonal(gram))
+    scale = np.outer(norms, norms)
+    gram_inv = np.linalg.inv(gram / scale) / scale
+    return gram_inv @ xty, gram_inv
 
 
 def fit_sine(
@@ -115,7 +127,7 @@ def fit_sine(
     ``t_ref_s`` is the phase reference (default: the middle of the samples); use one common reference for
     streams whose phases are compared.
     """
-    t, v = _as_stream(t_s, y)
+    t, v = as_stream(t_s, y)
     f = float(check_positive("frequency_hz", frequency_hz))
     if harmonics < 1:
         raise ValueError(f"harmonics must be >= 1, got {harmonics}")
@@ -150,6 +162,65 @@ def fit_sine(
     )
 
 
+@dataclass(frozen=True)
+class BlockFits:
+    """The fundamental of each block fitted by :func:`fit_blocks` (one array element per block)."""
+
+    amplitude_m: np.ndarray
+    phase_rad: np.ndarray
+    amplitude_var_m2: np.ndarray
+    phase_var_rad2: np.ndarray
+
+
+def fit_blocks(
+    t: np.ndarray,
+    y: np.ndarray,
+    starts: np.ndarray,
+    stops: np.ndarray,
+    frequency_hz: float,
+    t_ref_s: float,
+    harmonics: int = 5,
+) -> BlockFits:
+    """The fundamental of :func:`fit_sine` (with drift) on every block ``t[starts[i]:stops[i]]`` at once:
+    one design matrix, zero-padded stacks and batched solves instead of one small fit per block.
+
+    ``t``, ``y`` are checked (:func:`as_stream`), ``frequency_hz`` [Hz] > 0, ``t_ref_s`` [s] the common
+    phase reference.
+    """
+    counts = np.asarray(stops, dtype=np.int64) - np.asarray(starts, dtype=np.int64)
+    p = n_parameters(harmonics)
+    if counts.size and counts.min() <= p + 1:
+        raise ValueError(f"need more than {p + 1} samples in every block for a fit with {p} parameters")
+    n_blocks, total = counts.size, int(counts.sum())
+    first = np.cumsum(counts) - counts  # where each block starts among the selected rows
+    block = np.repeat(np.arange(n_blocks), counts)
+    pos = np.arange(total) - first[block]
+    rows = pos + np.repeat(np.asarray(starts, dtype=np.int64), counts)
+    x = design_matrix(t[rows] - t_ref_s, frequency_hz, harmonics)
+    xs = np.zeros((n_blocks, int(counts.max(initial=0)), p))
+    ys = np.zeros(xs.shape[:2])
+    xs[block, pos], ys[block, pos] = x, y[rows]
+    gram = np.matmul(xs.transpose(0, 2, 1), xs)
+    norms = np.sqrt(np.diagonal(gram, axis1=1, axis2=2))
+    scale = norms[:, :, None] * norms[:, None, :]  # unit diagonal to invert, as in _solve
+    gram_inv = np.linalg.inv(gram / scale) / scale
+    beta = np.einsum("bij,bj->bi", gram_inv, np.einsum("bni,bn->bi", xs, ys))
+    resid = ys - np.einsum("bni,bi->bn", xs, beta)  # padding rows are 0 - 0
+    sigma2 = np.einsum("bn,bn->b", resid, resid) / (counts - p)
+    k = harmonics
+    a, b = beta[:, 0], beta[:, k]
+    c_aa, c_ab, c_bb = gram_inv[:, 0, 0], gram_inv[:, 0, k], gram_inv[:, k, k]
+    amp2 = a * a + b * b
+    if np.any(amp2 == 0.0):
+        raise ValueError(f"no component at {frequency_hz} Hz in a block (amplitude is exactly zero)")
+    return BlockFits(
+        amplitude_m=np.hypot(a, b),
+        phase_rad=np.arctan2(-b, a),
+        amplitude_var_m2=sigma2 * (a * a * c_aa + 2.0 * a * b * c_ab + b * b * c_bb) / amp2,
+        phase_var_rad2=sigma2 * (b * b * c_aa - 2.0 * a * b * c_ab + a * a * c_bb) / amp2**2,
+    )
+
+
 def wrap_phase_rad(phase_rad: float) -> float:
     """Wrap an angle to (-pi, pi]."""
     return float(-((-phase_rad + math.pi) % (2.0 * math.pi) - math.pi))
@@ -178,7 +249,7 @@ def coarse_frequency_hz(
     t_s: ArrayLike, y: ArrayLike, min_hz: float = 0.2, max_hz: float | None = None
 ) -> float:
     """Frequency of the strongest sinusoid: peak of a direct (non-uniform) periodogram on a fine grid."""
-    t, v = _as_stream(t_s, y)
+    t, v = as_stream(t_s, y)
     if t.size < 8:
         raise ValueError(f"need at least 8 samples to find a frequency, got {t.size}")
     span = float(t.max() - t.min())
@@ -198,6 +269,17 @@ def coarse_frequency_hz(
     return float(grid[int(np.argmax(power))])
 
 
+class _Model:
+    """The sine model at one frequency fitted to (tau, v): design matrix, normal equations, solution."""
+
+    def __init__(self, tau: np.ndarray, v: np.ndarray, frequency_hz: float, harmonics: int) -> None:
+        self.x = design_matrix(tau, frequency_hz, harmonics)
+        self.gram, self.xty = self.x.T @ self.x, self.x.T @ v
+        self.beta, _ = _normal_solve(self.gram, self.xty)
+        resid = v - self.x @ self.beta
+        self.rss = float(resid @ resid)
+
+
 def refine_frequency(
     t_s: ArrayLike, y: ArrayLike, frequency_hz: float, harmonics: int = 5, iterations: int = 6
 ) -> tuple[float, float]:
@@ -206,7 +288,7 @@ def refine_frequency(
     Steps are limited to a quarter of the resolution 1/T, and a step that raises the residual is halved, so
     a start within about 1/(4 T) of the truth converges.
     """
-    t, v = _as_stream(t_s, y)
+    t, v = as_stream(t_s, y)
     f = float(check_positive("frequency_hz", frequency_hz))
     tau = t - 0.5 * (t.min() + t.max())
     span = float(tau.max() - tau.min())
@@ -215,24 +297,27 @@ def refine_frequency(
         raise ValueError(f"need more than {p + 1} samples over a positive time span to fit a frequency")
     h = np.arange(1, harmonics + 1)
     f_std = math.inf
-    rss_best = _solve(design_matrix(tau, f, harmonics), v)[2]
+    model = _Model(tau, v, f, harmonics)  # at f, reused from the accepted step of each iteration
     for _ in range(iterations):
-        x = design_matrix(tau, f, harmonics)
-        beta, _, _ = _solve(x, v)
-        arg = 2.0 * math.pi * f * np.outer(tau, h)
-        a, b = beta[:harmonics], beta[harmonics : 2 * harmonics]
-        deriv = 2.0 * math.pi * tau * ((-np.sin(arg) * a + np.cos(arg) * b) @ h)
-        beta_aug, cov_aug, rss = _solve(np.hstack([x, deriv[:, None]]), v)
-        f_std = math.sqrt(max(rss, 0.0) / (t.size - p) * cov_aug[-1, -1])
+        x, beta, q = model.x, model.beta, p - 1
+        # d model / d f: sum_h 2 pi h tau (b_h cos h w tau - a_h sin h w tau)
+        weights = np.concatenate([beta[harmonics : 2 * harmonics] * h, -beta[:harmonics] * h])
+        deriv = 2.0 * math.pi * tau * (x[:, : 2 * harmonics] @ weights)
+        gram = np.empty((p, p))  # the model's Gram matrix bordered by the derivative column
+        gram[:q, :q], gram[q, q] = model.gram, deriv @ deriv
+        gram[:q, q] = gram[q, :q] = x.T @ deriv
+        beta_aug, cov_aug = _normal_solve(gram, np.append(model.xty, deriv @ v))
+        resid = v - x @ beta_aug[:q] - deriv * beta_aug[q]
+        f_std = math.sqrt(max(float(resid @ resid), 0.0) / (t.size - p) * cov_aug[-1, -1])
         step = float(np.clip(beta_aug[-1], -0.25 / span, 0.25 / span))
         for _halving in range(8):
-            rss_new = _solve(design_matrix(tau, f + step, harmonics), v)[2]
-            if rss_new <= rss_best:
+            trial = _Model(tau, v, f + step, harmonics)
+            if trial.rss <= model.rss:
                 break
             step *= 0.5
         else:
             break
-        f, rss_best = f + step, rss_new
+        f, model = f + step, trial
         if abs(step) < 1e-3 * f_std or abs(step) < 1e-12 * f:
             break
     return f, f_std

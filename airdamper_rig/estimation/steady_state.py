@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from airdamper_rig.estimation.sinefit import fit_sine, n_parameters, transfer
+from airdamper_rig.estimation.sinefit import as_stream, fit_blocks, n_parameters
 
 
 @dataclass(frozen=True)
@@ -50,32 +50,37 @@ def cycle_estimates(
     harmonics: int = 5,
 ) -> CycleEstimates:
     """Fit every block of whole cycles in [t_start, t_end]; blocks hold enough samples for the fit."""
+    tu, u = as_stream(tu, u)
+    tx, x = as_stream(tx, x)
+    if not (math.isfinite(frequency_hz) and frequency_hz > 0) or harmonics < 1:
+        raise ValueError(f"need frequency_hz > 0 and harmonics >= 1, got {frequency_hz} and {harmonics}")
+    frequency_hz = float(frequency_hz)
     period = 1.0 / frequency_hz
     n_cycles = math.floor((t_end_s - t_start_s) * frequency_hz + 1e-9)
     rate = min(_rate_hz(tu), _rate_hz(tx))
     needed = 3 * n_parameters(harmonics)
     per_block = max(1, math.ceil(needed / max(rate * period, 1e-9)))
-    t_ref = 0.5 * (t_start_s + t_end_s)
-    rows = []
-    for k in range(0, n_cycles - per_block + 1, per_block):
-        lo, hi = t_start_s + k * period, t_start_s + (k + per_block) * period
-        su, sx = _select(tu, lo, hi), _select(tx, lo, hi)
-        if su.stop - su.start < needed or sx.stop - sx.start < needed:
-            continue  # a gap: too few samples in this block
-        fu = fit_sine(tu[su], u[su], frequency_hz, t_ref, harmonics)
-        fx = fit_sine(tx[sx], x[sx], frequency_hz, t_ref, harmonics)
-        tr = transfer(fu, fx)
-        rows.append(
-            (
-                0.5 * (lo + hi),
-                math.log(tr.ratio),
-                tr.phase_rad,
-                tr.ratio_std / tr.ratio,
-                tr.phase_std_rad,
-                fu.amplitude_m,
-            )
-        )
-    arr = np.array(rows, dtype=float).reshape(-1, 6)
+    t_ref = float(0.5 * (t_start_s + t_end_s))
+    k = np.arange(0, n_cycles - per_block + 1, per_block)
+    lo, hi = t_start_s + k * period, t_start_s + (k + per_block) * period
+    u0, u1 = np.searchsorted(tu, lo), np.searchsorted(tu, hi)
+    x0, x1 = np.searchsorted(tx, lo), np.searchsorted(tx, hi)
+    ok = (u1 - u0 >= needed) & (x1 - x0 >= needed)  # a gap: too few samples in a block
+    fu = fit_blocks(tu, u, u0[ok], u1[ok], frequency_hz, t_ref, harmonics)
+    fx = fit_blocks(tx, x, x0[ok], x1[ok], frequency_hz, t_ref, harmonics)
+    ratio = fx.amplitude_m / fu.amplitude_m  # as sinefit.transfer
+    rel_std = np.sqrt(fx.amplitude_var_m2 / fx.amplitude_m**2 + fu.amplitude_var_m2 / fu.amplitude_m**2)
+    phase = -((-(fx.phase_rad - fu.phase_rad) + math.pi) % (2.0 * math.pi) - math.pi)
+    arr = np.column_stack(
+        [
+            0.5 * (lo[ok] + hi[ok]),
+            np.log(ratio),
+            phase,
+            rel_std,
+            np.sqrt(fu.phase_var_rad2 + fx.phase_var_rad2),
+            fu.amplitude_m,
+        ]
+    )
     if arr.shape[0] > 1:  # unwrap the phase around the first block
         arr[:, 2] = arr[0, 2] + np.angle(np.exp(1j * (arr[:, 2] - arr[0, 2])))
     return CycleEstimates(*(arr[:, i] for i in range(6)))
@@ -85,10 +90,6 @@ def _rate_hz(t: np.ndarray) -> float:
     if t.size < 2 or t[-1] <= t[0]:
         return 0.0
     return (t.size - 1) / float(t[-1] - t[0])
-
-
-def _select(t: np.ndarray, lo: float, hi: float) -> slice:
-    return slice(int(np.searchsorted(t, lo)), int(np.searchsorted(t, hi)))
 
 
 def _trend_and_chi2(t: np.ndarray, y: np.ndarray, var: np.ndarray) -> tuple[float, float]:
