@@ -6,13 +6,11 @@ ROS level is mocked. Every test that touches ROS gets its own random ROS_DOMAIN_
 
 from __future__ import annotations
 
-import contextlib
 import os
 import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -20,18 +18,22 @@ from typing import Any
 
 import pytest
 
+from airdamper_rig.rosclient import RosClient
+
 VENV_BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
 
 
+def random_domain_id() -> int:
+    """A ROS_DOMAIN_ID whose DDS ports stay clear of Linux's ephemeral range (1..101 and 215..232)."""
+    return random.SystemRandom().choice([*range(1, 102), *range(215, 233)])
+
+
 @pytest.fixture
 def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
-    """A random ROS_DOMAIN_ID and localhost-only discovery for this test and its children.
-
-    Drawn from the domains whose DDS ports stay clear of Linux's ephemeral range (1..101 and 215..232).
-    """
-    domain = random.SystemRandom().choice([*range(1, 102), *range(215, 233)])
+    """A random ROS_DOMAIN_ID and localhost-only discovery for this test and its children."""
+    domain = random_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("PYTHONUNBUFFERED", "1")
@@ -103,52 +105,21 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Itera
     setattr(item, f"rep_{rep.when}", rep)
 
 
-class RosProbe:
-    """An rclpy node inside the test process, spun in a background thread, for observing a live graph."""
+class RosProbe(RosClient):
+    """The project's foreign client (RosClient) as a test probe: one node, spun in a background thread."""
 
     def __init__(self) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("test_probe", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        with contextlib.suppress(ExternalShutdownException, Exception):
-            self.executor.spin()
+        super().__init__("test_probe")
 
     def collect(self, topic: str, msg_type: Any, qos: Any = 100) -> list[Any]:
         """Subscribe and return the live list the messages are appended to."""
         received: list[Any] = []
-        self.node.create_subscription(msg_type, topic, received.append, qos)
+        self.subscribe(topic, msg_type, received.append, qos)
         return received
 
-    def parameter_client(self, node_name: str) -> Any:
-        from rclpy.parameter_client import AsyncParameterClient
-
-        return AsyncParameterClient(self.node, node_name)
-
     def call(self, future: Any, timeout_s: float = 10.0) -> Any:
-        """Wait for a future completed by the background executor."""
-        deadline = time.monotonic() + timeout_s
-        while not future.done():
-            if time.monotonic() > deadline:
-                raise TimeoutError("service call timed out")
-            time.sleep(0.01)
-        return future.result()
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
-        self._thread.join(5)
+        """Wait for a future completed by the background executor (TimeoutError otherwise)."""
+        return self.wait_for(future, timeout_s)
 
 
 @pytest.fixture

@@ -276,7 +276,6 @@ def test_mcap_bulk_path_equals_generic_reader(sweep_bags: tuple, tmp_path: Path)
 SAMPLE_BAG = Path(__file__).resolve().parents[1] / "bags" / "sim_sweep"
 
 
-@pytest.mark.skipif(not SAMPLE_BAG.is_dir(), reason="bags/sim_sweep not recorded: bags/make_sample_bag.py")
 def test_sample_bag_replays_from_the_cli(tmp_path: Path) -> None:
     assert sum(p.stat().st_size for p in SAMPLE_BAG.iterdir()) < 2_000_000
     out = _airdamper("bag", "replay", str(SAMPLE_BAG), "--out", str(tmp_path))

@@ -12,9 +12,7 @@ Skipped, naming the module, while any node of the graph is not written yet.
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import os
-import random
 import re
 import signal
 import subprocess
@@ -26,24 +24,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import CONFIG, VENV_BIN, RosProbe, wait_until
+from conftest import CONFIG, VENV_BIN, RosProbe, random_domain_id, wait_until
 
-from airdamper_rig.bringup.graph import NodeSpec, graph_nodes
+from airdamper_rig.bringup.graph import graph_nodes
 from airdamper_rig.model.damper import plan_pressure_target
 from airdamper_rig.model.geometry import RigGeometry
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 SIM_NODES = graph_nodes(sim=True)
 UP_TIMEOUT_S = 180.0  # a loaded 2-core machine starts six Python/DDS processes slowly
-
-
-def missing_node_modules(nodes: list[NodeSpec]) -> list[str]:
-    modules = {f"airdamper_rig.nodes.{n.executable}" for n in nodes}
-    return sorted(m for m in modules if importlib.util.find_spec(m) is None)
-
-
-MISSING = missing_node_modules(SIM_NODES)
-needs_graph = pytest.mark.skipif(bool(MISSING), reason=f"node modules not written yet: {', '.join(MISSING)}")
 
 
 @dataclass
@@ -132,10 +121,8 @@ def airdamper(*args: str) -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[UpProcess, RosProbe]]:
-    if MISSING:
-        pytest.skip(f"node modules not written yet: {', '.join(MISSING)}")
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 101)))
+        mp.setenv("ROS_DOMAIN_ID", str(random_domain_id()))
         mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         mp.setenv("PYTHONUNBUFFERED", "1")
         up = start_up(tmp_path_factory.mktemp("graph"))
@@ -153,7 +140,6 @@ def visible(probe: RosProbe) -> set[str]:
     return {name for name, _ in probe.node.get_node_names_and_namespaces()}
 
 
-@needs_graph
 def test_foreign_process_sees_every_node(graph) -> None:
     up, probe = graph
     names = [n.name for n in SIM_NODES]
@@ -180,7 +166,6 @@ def stamps_s(msgs) -> np.ndarray:
     return np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs])
 
 
-@needs_graph
 def test_both_lvdt_streams_flow_with_contract_names(graph) -> None:
     from sensor_msgs.msg import JointState
 
@@ -202,7 +187,6 @@ def _rig_parameters() -> tuple[RigGeometry, float, float]:
     return geometry, float(controller["pressure_min_pa"]), float(controller["pressure_max_pa"])
 
 
-@needs_graph
 def test_target_zeta_a_sets_pressure_and_refusal_keeps_old(graph) -> None:
     from sensor_msgs.msg import FluidPressure
 
@@ -230,7 +214,6 @@ def test_target_zeta_a_sets_pressure_and_refusal_keeps_old(graph) -> None:
     assert abs(np.mean(recent) - target.pressure_pa) < 0.02 * target.pressure_pa
 
 
-@needs_graph
 def test_kill_9_node_is_restarted(graph) -> None:
     from sensor_msgs.msg import JointState
 
@@ -259,7 +242,6 @@ def _assert_nothing_left(up: UpProcess, probe: RosProbe | None) -> None:
         assert wait_until(lambda: not names & visible(probe), 30), names & visible(probe)
 
 
-@needs_graph
 def test_sigint_leaves_no_process_and_no_node(graph) -> None:
     up, probe = graph
     assert up.proc.poll() is None
@@ -270,7 +252,6 @@ def test_sigint_leaves_no_process_and_no_node(graph) -> None:
     _assert_nothing_left(up, probe)
 
 
-@needs_graph
 def test_sigterm_stops_a_fresh_graph_cleanly(ros_domain, ros_probe, tmp_path: Path) -> None:
     up = start_up(tmp_path, "--quiet")
     try:

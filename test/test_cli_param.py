@@ -6,7 +6,6 @@ refusing on-set callback (always available), or the real pressure_controller (wh
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 from pathlib import Path
 
@@ -140,10 +139,6 @@ def test_dump_and_load_round_trip(target, tmp_path: Path) -> None:
     assert failed.returncode == 1 and "not valid YAML" in failed.stderr and "Traceback" not in failed.stderr
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("airdamper_rig.nodes.pressure_controller") is None,
-    reason="airdamper_rig.nodes.pressure_controller does not exist yet",
-)
 def test_pressure_controller_target_zeta_a(processes, ros_probe, tmp_path: Path) -> None:
     """The issue's case: a refused target_zeta_a prints the node's reason, exits 1, the old one stays."""
     processes.start(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
@@ -43,9 +42,6 @@ def test_exit_code_and_arguments_pass_through() -> None:
 
 
 @pytest.mark.integration
-@pytest.mark.skipif(
-    importlib.util.find_spec("airdamper_rig.nodes.sim_plant") is None, reason="sim_plant not written yet"
-)
 def test_runs_a_node_with_ros_args(ros_probe, tmp_path: Path) -> None:
     log = open(tmp_path / "node.log", "wb")  # noqa: SIM115 - closed below
     params = ["-p", f"device_dir:={tmp_path / 'devices'}", "-p", "publish_clock:=false"]

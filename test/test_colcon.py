@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import shutil
 import signal
@@ -84,9 +83,6 @@ def test_airdamper_run_resolves_from_the_install(install: Path) -> None:
     assert done.returncode == 2 and "--restart-limit must be >= 0" in done.stderr
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("airdamper_rig.nodes.sim_plant") is None, reason="sim_plant not written yet"
-)
 def test_installed_node_runs_from_the_install(install: Path, ros_probe, tmp_path: Path) -> None:
     env = dict(os.environ, AMENT_PREFIX_PATH=str(install))
     params = ["-p", f"device_dir:={tmp_path}", "-p", "publish_clock:=false"]

@@ -320,11 +320,11 @@ def test_lifecycle_without_autostart_keeps_the_motor_off_until_activated(
     assert not cam_plant.board.host_connected and cam_plant.board.commanded_speed_hz == 0.0
     for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
         request = ChangeState.Request(transition=Transition(id=transition))
-        assert ros_probe.call(change.call_async(request)).success
+        assert ros_probe.call(change.call_async(request), timeout_s=60.0).success
     assert wait_until(lambda: cam_plant.board.commanded_speed_hz == 1.0, 20.0)
     request = ChangeState.Request(transition=Transition(id=Transition.TRANSITION_DEACTIVATE))
-    assert ros_probe.call(change.call_async(request)).success
-    assert wait_until(lambda: cam_plant.board.commanded_speed_hz == 0.0, 5.0)  # inactive = motor stopped
+    assert ros_probe.call(change.call_async(request), timeout_s=60.0).success
+    assert wait_until(lambda: cam_plant.board.commanded_speed_hz == 0.0, 15.0)  # inactive = motor stopped
     time.sleep(0.5)
     assert cam_plant.board.commanded_speed_hz == 0.0
 

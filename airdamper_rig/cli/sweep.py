@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,6 +93,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="wall seconds to wait for one converged point before giving up on it",
     )
     parser.add_argument(
+        "--up-timeout",
+        type=float,
+        default=180.0,
+        help="wall seconds to wait for the simulated graph to come up",
+    )
+    parser.add_argument(
         "--settle-timeout",
         type=float,
         default=180.0,
@@ -108,7 +115,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"airdamper sweep: {exc}", file=sys.stderr)
         return 2
     out = args.out or Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"airdamper sweep: cannot create the run folder {out}: {exc.strerror}", file=sys.stderr)
+        return 2
     return Sweep(args, lambdas, out.resolve()).execute()
 
 
@@ -116,14 +127,19 @@ def run(args: argparse.Namespace) -> int:
 class SweepObserver:
     """What the sweep hears from the graph: pressure, setpoint and transmissibility points."""
 
-    pressure: list[tuple[float, float]] = field(default_factory=list)  # (stamp s, Pa)
+    pressure: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=2000))  # (stamp s, Pa)
     setpoint_pa: float = math.nan
+    expected_setpoint_pa: float = math.nan
     points: list[dict[str, float]] = field(default_factory=list)
+
+    def expect_setpoint(self, setpoint_pa: float) -> None:
+        """From now on, settle only on this setpoint and on pressure samples received after this call."""
+        self.expected_setpoint_pa = setpoint_pa
+        self.pressure.clear()
 
     def on_pressure(self, msg: Any) -> None:
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         self.pressure.append((stamp, msg.fluid_pressure))
-        del self.pressure[:-2000]
 
     def on_setpoint(self, msg: Any) -> None:
         self.setpoint_pa = msg.fluid_pressure
@@ -137,6 +153,8 @@ class SweepObserver:
         """True when all pressure samples of the last window_s (stamp time) are within rel_tol of setpoint."""
         if not self.pressure or not math.isfinite(self.setpoint_pa):
             return False
+        if abs(self.setpoint_pa - self.expected_setpoint_pa) > 1e-3 * self.expected_setpoint_pa:
+            return False  # the controller still publishes the previous setpoint
         newest = self.pressure[-1][0]
         if newest - self.pressure[0][0] < window_s:
             return False
@@ -179,17 +197,24 @@ class Sweep:
 
         geometry = None
         try:
-            self.graph = self._start_graph() if self.args.sim else None
+            if self.args.sim:
+                self._start_graph()
             with RosClient("airdamper_sweep") as client:
                 self._subscribe(client)
                 geometry = self._geometry(client)
                 if not self.args.no_record:
                     self.recorder = self._start_recorder()
-                status = self._measure(client, geometry)
-                self._write_params(client)
-        except (TimeoutError, RuntimeError, ValueError) as exc:
+                try:
+                    status = self._measure(client, geometry)
+                    self._write_params(client)
+                finally:
+                    self._stop_cam(client)
+        except (TimeoutError, RuntimeError, ValueError, OSError) as exc:
             print(f"\nairdamper sweep: {exc}", file=sys.stderr)
             status = 1
+        except KeyboardInterrupt:
+            print("\nairdamper sweep: interrupted", file=sys.stderr)
+            status = 130
         finally:
             self._stop_recorder()
             if self.graph is not None:
@@ -199,17 +224,16 @@ class Sweep:
         return status
 
     # -- graph, recorder ---------------------------------------------------------------------------------
-    def _start_graph(self) -> Any:
+    def _start_graph(self) -> None:
         from airdamper_rig.bringup.graph import Graph
 
         overrides: dict[str, dict[str, object]] = {}
         if self.args.real_time_factor is not None:
             overrides["sim_plant"] = {"real_time_factor": float(self.args.real_time_factor)}
-        graph = Graph(self.out, sim=True, params_files=self.args.params, overrides=overrides)
+        self.graph = Graph(self.out, sim=True, params_files=self.args.params, overrides=overrides)
         print(f"starting the simulated graph (logs in {self.out / 'logs'}) ...", file=sys.stderr)
-        graph.start()
-        graph.wait_until_up(timeout_s=90.0)
-        return graph
+        self.graph.start()
+        self.graph.wait_until_up(timeout_s=self.args.up_timeout)
 
     def _start_recorder(self) -> subprocess.Popen:
         from airdamper_rig.bringup.ament import resolve_executable
@@ -230,11 +254,13 @@ class Sweep:
             "-p",
             f"use_sim_time:={sim_time}",
         ]
-        log = open(self.out / "recorder.log", "wb")  # noqa: SIM115 - lives as long as the recorder
+        if bag.exists():
+            raise ValueError(f"{bag} exists already: choose a new --out folder or remove it")
         print(f"recording to {bag}", file=sys.stderr)
-        return subprocess.Popen(
-            cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=recorder.environment()
-        )
+        with open(self.out / "recorder.log", "wb") as log:
+            return subprocess.Popen(
+                cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=recorder.environment()
+            )
 
     def _stop_recorder(self) -> None:
         if self.recorder is None or self.recorder.poll() is not None:
@@ -264,6 +290,9 @@ class Sweep:
         return RigGeometry.from_mapping(values)
 
     def _measure(self, client: Any, geometry: Any) -> int:
+        from airdamper_rig.model.damper import pressure_for_zeta_a
+
+        self.observer.expect_setpoint(float(pressure_for_zeta_a(geometry, self.args.zeta_a)))
         reasons = client.set_parameters("/pressure_controller", {"target_zeta_a": float(self.args.zeta_a)})
         if reasons[0]:
             raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused: {reasons[0]}")
@@ -283,15 +312,30 @@ class Sweep:
                 progress.update(
                     f"lambda {lam:.3f}: Mt1 {point['mt1']:.4f} +/- {point['mt1_std']:.1e}", advance=True
                 )
-        client.set_parameters("/cam_motor", {"excitation_hz": 0.0})
         if missing:
             print(
                 f"airdamper sweep: {missing} of {len(self.lambdas)} points did not converge", file=sys.stderr
             )
         return 1 if missing else 0
 
+    @staticmethod
+    def _stop_cam(client: Any) -> None:
+        """Best effort, on every way out: never leave the cam running after a sweep."""
+        try:
+            client.set_parameters("/cam_motor", {"excitation_hz": 0.0}, timeout_s=5.0)
+        except (TimeoutError, RuntimeError) as exc:
+            print(f"airdamper sweep: could not stop the cam ({exc}); stop it by hand", file=sys.stderr)
+
+    def _check_recorder(self) -> None:
+        if self.recorder is not None and self.recorder.poll() is not None:
+            raise RuntimeError(
+                f"the bag recorder exited with code {self.recorder.returncode} "
+                f"(see {self.out / 'recorder.log'})"
+            )
+
     def _check_graph(self) -> None:
         """Give up at once when the supervised graph lost a node for good (no point in waiting on it)."""
+        self._check_recorder()
         failed = getattr(getattr(self.graph, "supervisor", None), "failed", None)
         if failed:
             raise RuntimeError(

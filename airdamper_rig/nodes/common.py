@@ -165,19 +165,19 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
     node: Node | None = None
     executor = SingleThreadedExecutor()
     try:
-        node = node_factory()
+        try:
+            node = node_factory()
+        except (ValueError, ParameterException) as exc:  # bad parameters at startup: one line, exit 2
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as exc:
-        if not rclpy.ok():
-            pass  # a callback caught mid-publish by Ctrl-C/SIGTERM sees an invalid context: a clean stop
-        elif isinstance(exc, ValueError | ParameterException):
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        else:
-            raise
+    except Exception:
+        if rclpy.ok():
+            raise  # a real bug in a callback: keep its traceback
+        # else a callback caught mid-publish by Ctrl-C/SIGTERM saw the invalid context: a clean stop
     finally:
         if node is not None:
             close = getattr(node, "close", None)

@@ -16,6 +16,10 @@ from airdamper_rig.devices.protocol import Command, DeviceFrame, LvdtSample, Set
 from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import declare, spin
 
+# DESIGN.md's JointState names for the two rig LVDTs; any other node name uses its suffix
+DEFAULT_JOINT_NAMES = {"lvdt_base": "base", "lvdt_sprung": "sprung_mass"}
+MAX_SAMPLE_RATE_HZ = 2000.0
+
 
 def default_topic(node_name: str) -> str:
     """lvdt_base -> /lvdt/base, lvdt_sprung -> /lvdt/sprung, anything else -> /lvdt/<name>."""
@@ -25,9 +29,9 @@ def default_topic(node_name: str) -> str:
 class LvdtPublisher(BoardNode):
     def __init__(self) -> None:
         super().__init__("lvdt", hardware_id="lvdt")
-        suffix = self.get_name().removeprefix("lvdt_")
+        default_joint = DEFAULT_JOINT_NAMES.get(self.get_name(), self.get_name().removeprefix("lvdt_"))
         self.joint_name: str = declare(
-            self, "joint_name", suffix, "JointState name of this displacement", read_only=True
+            self, "joint_name", default_joint, "JointState name of this displacement", read_only=True
         )
         self.topic: str = declare(
             self, "topic", default_topic(self.get_name()), "output topic (JointState)", read_only=True
@@ -50,10 +54,10 @@ class LvdtPublisher(BoardNode):
             250.0,
             "board sample rate [Hz], sent to the board",
             minimum=1.0,
-            maximum=2000.0,
+            maximum=MAX_SAMPLE_RATE_HZ,
         )
         self.calibration = LvdtCalibration(mpc, offset)
-        depth = max(100, math.ceil(2.0 * self.sample_rate_hz))  # >= 1 s of samples (2 s)
+        depth = math.ceil(2.0 * MAX_SAMPLE_RATE_HZ)  # >= 1 s of samples at any rate it may be set to
         qos = QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
         self.publisher = self.create_publisher(JointState, self.topic, qos)
         self.add_on_set_parameters_callback(self._validate)

@@ -75,9 +75,16 @@ class PressureController(BoardNode):
             "no pressure frame for this long [s, steady] -> valve closed, hold",
             minimum=0.05,
             maximum=60.0,
+            read_only=True,
         )
         self.sample_rate_hz: float = declare(
-            self, "sample_rate_hz", 100.0, "pressure board sample rate [Hz]", minimum=1.0, maximum=1000.0
+            self,
+            "sample_rate_hz",
+            100.0,
+            "pressure board sample rate [Hz]",
+            minimum=1.0,
+            maximum=1000.0,
+            read_only=True,
         )
         plan = plan_pressure_target(self.geometry, target, self.pressure_min_pa, self.pressure_max_pa)
         if not plan.reachable:
