@@ -120,7 +120,12 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"airdamper sweep: cannot create the run folder {out}: {exc.strerror}", file=sys.stderr)
         return 2
+    signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops like Ctrl-C: cam off, graph down, partial curve
     return Sweep(args, lambdas, out.resolve()).execute()
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 @dataclass
