@@ -18,19 +18,19 @@ sim_plant:
 cam_motor:
   ros__parameters:
     port: /tmp/airdamper_rig/devices/cam_motor
-    clock_quantile: 0.25   # sim time advances in /clock steps: a mid quantile maps device time best
+    clock_quantile: 0.25   # only with tick_clock: false (receipts on the node clock, in /clock steps)
 
 lvdt_base:
   ros__parameters:
     port: /tmp/airdamper_rig/devices/lvdt_base
-    clock_quantile: 0.25   # sim time advances in /clock steps: a mid quantile maps device time best
+    clock_quantile: 0.25   # only with tick_clock: false (receipts on the node clock, in /clock steps)
 
 lvdt_sprung:
   ros__parameters:
     port: /tmp/airdamper_rig/devices/lvdt_sprung
-    clock_quantile: 0.25   # sim time advances in /clock steps: a mid quantile maps device time best
+    clock_quantile: 0.25   # only with tick_clock: false (receipts on the node clock, in /clock steps)
 
 pressure_controller:
   ros__parameters:
     port: /tmp/airdamper_rig/devices/pressure
-    clock_quantile: 0.25   # sim time advances in /clock steps: a mid quantile maps device time best
+    clock_quantile: 0.25   # only with tick_clock: false (receipts on the node clock, in /clock steps)

@@ -8,7 +8,7 @@ import random
 import numpy as np
 import pytest
 
-from airdamper_rig.devices.clock_mapping import ClockMapper
+from airdamper_rig.devices.clock_mapping import ClockMapper, DeferredClockMapper, TickClock
 from airdamper_rig.devices.emulators import DeviceClock
 
 RATE_HZ = 250.0
@@ -66,3 +66,112 @@ def test_host_clock_jump_resets_the_fit() -> None:
 def test_mapper_rejects_bad_configuration() -> None:
     with pytest.raises(ValueError, match="bucket_s"):
         ClockMapper(bucket_s=40.0, window_s=30.0)
+
+
+# ---- sim time: a stepped clock learned from /clock ticks ---------------------------------------------------
+TICK_S = 0.01  # plant time per /clock tick
+
+
+def _sim_graph(rng: np.random.Generator, duration_s: float):
+    """The sim plant's timing on a loaded host: step k writes the frames up to plant time k TICK_S at wall
+    time write[k] (late by up to 3 ms, sometimes 30 ms), then publishes its /clock (sometimes 20 ms later)."""
+    k = np.arange(1, round(duration_s / TICK_S))
+    late = rng.uniform(0.0, 3e-3, k.size) + np.where(rng.random(k.size) < 0.02, 30e-3, 0.0)
+    busy = rng.exponential(0.5e-3, k.size) + np.where(rng.random(k.size) < 0.02, 20e-3, 0.0)
+    write, publish = np.empty(k.size), np.empty(k.size)
+    previous = 0.0
+    for i in range(k.size):  # one thread: a step starts after the previous one has published
+        write[i] = max(k[i] * TICK_S + late[i], previous + 1e-5)
+        publish[i] = previous = write[i] + busy[i]
+    return k * TICK_S, write, publish
+
+
+def _receiver(rng: np.random.Generator, ticks, samples_s: np.ndarray, write_delay_s: float):
+    """One board process: when each sample is read, and when each tick reaches it (5 % of ticks lost)."""
+    tick_s, write, publish = ticks
+    chunk = np.ceil(samples_s / TICK_S - 1e-9).astype(int) - 1  # tick index closing each sample
+    latency = (
+        50e-6 + rng.exponential(1e-3, samples_s.size) + np.where(rng.random(samples_s.size) < 0.01, 0.02, 0)
+    )
+    reads = np.maximum.accumulate(write[chunk] + write_delay_s + latency)
+    arrivals = (
+        publish + rng.exponential(2e-3, publish.size) + np.where(rng.random(publish.size) < 0.05, 0.05, 0)
+    )
+    arrivals = np.maximum.accumulate(arrivals)  # in order, as DDS delivers one writer's samples
+    kept = rng.random(publish.size) > 0.05
+    return reads, [(a, t, p) for a, t, p, ok in zip(arrivals, tick_s, publish, kept, strict=True) if ok]
+
+
+def _replay(clock: DeviceClock, samples_s, reads, arrivals, deferred: bool) -> np.ndarray:
+    """Stamps from one process: ticks and reads in time order, as the node sees them."""
+    now = [0.0]
+    ticks = TickClock(reference_now=lambda: now[0])
+    mapper = DeferredClockMapper(ticks) if deferred else ClockMapper(quantile=0.25)
+    events = sorted(
+        [(a, 0, i) for i, a in enumerate(a for a, _, _ in arrivals)]
+        + [(r, 1, i) for i, r in enumerate(reads)]
+    )
+    last_tick = None
+    stamps = np.full(samples_s.size, np.nan)
+    for when, kind, i in events:
+        now[0] = when
+        if kind == 0:
+            ticks.add(arrivals[i][1], arrivals[i][2])
+            last_tick = arrivals[i][1]
+        elif last_tick is not None:  # deferred: the tick clock's estimate; else the last tick received
+            host = ticks.now() if deferred else last_tick
+            stamps[i] = mapper.map(clock.device_time_us(samples_s[i]), host)
+    return stamps
+
+
+def test_two_boards_on_sim_time_agree_within_10_us() -> None:
+    rng = np.random.default_rng(7)
+    samples = np.arange(1, 40 * round(RATE_HZ)) / RATE_HZ
+    ticks = _sim_graph(rng, 41.0)
+    clock_a = DeviceClock(offset_s=3.1, drift_ppm=27.0)
+    clock_b = DeviceClock(offset_s=8.7, drift_ppm=-12.0)
+    rx_a, rx_b = _receiver(rng, ticks, samples, 0.0), _receiver(rng, ticks, samples, 100e-6)
+    settled = samples > 5.0
+    a = _replay(clock_a, samples, *rx_a, deferred=True)
+    b = _replay(clock_b, samples, *rx_b, deferred=True)
+    assert np.all(np.isfinite(a[settled])) and np.all(np.diff(a[np.isfinite(a)]) > 0)
+    skew = np.abs(a - b)[settled]
+    assert np.max(skew) < 10e-6, f"max skew {np.max(skew) * 1e6:.1f} us"
+    assert np.max(np.abs(a - samples)[settled]) < 10e-6  # and both sit on the true sample instants
+    # the last tick received as the receipt time (what the node clock shows) is far off: ms, not us
+    old_a = _replay(clock_a, samples, *rx_a, deferred=False)
+    old_b = _replay(clock_b, samples, *rx_b, deferred=False)
+    assert np.percentile(np.abs(old_a - old_b)[settled], 95) > 100e-6
+
+
+def test_tick_clock_bounds_a_receipt_by_the_next_tick() -> None:
+    now = [0.0]
+    clock = TickClock(max_ahead_s=0.05, reference_now=lambda: now[0])
+    assert clock.bound(0.0) is None and clock.now() is None
+    for k in range(1, 101):  # tick k (host time k * 10 ms) published at reference 100 + k * 20 ms: half rate
+        clock.add(k * 0.01, 100.0 + k * 0.02)
+    assert clock.bound(100.0 + 50 * 0.02 + 1e-6) == 0.51  # the first tick published after the receipt
+    assert clock.bound(100.0 + 100 * 0.02) is None  # not bounded until a later tick arrives
+    assert clock.now(100.0 + 100 * 0.02 + 0.04) == pytest.approx(1.0 + 0.02)  # advances at the observed rate
+    assert clock.now(100.0 + 100 * 0.02 + 10.0) == pytest.approx(1.0 + 0.05)  # a paused clock stays paused
+    clock.add(0.005, 103.0)  # the sim restarted: time went back
+    assert clock.resets == 1 and clock.bound(102.5) is None and clock.now(103.0) == 0.005
+    with pytest.raises(ValueError, match="window_s"):
+        TickClock(window_s=0.0)
+
+
+def test_deferred_mapper_resets_on_a_device_restart() -> None:
+    now = [0.0]
+    ticks = TickClock(reference_now=lambda: now[0])
+    mapper = DeferredClockMapper(ticks)
+    clock = DeviceClock(offset_s=5.0)
+    for j in range(1, 2500):
+        t = j / RATE_HZ
+        if j == 1500:
+            clock.restart(t)
+        now[0] = t + 1e-3
+        if j % 2 == 1:
+            ticks.add(t, t + 2e-3)  # published after the frames it closes were read
+        stamp = mapper.map(clock.device_time_us(t), ticks.now())
+    assert mapper.resets == 1
+    assert abs(stamp - t) < 50e-6

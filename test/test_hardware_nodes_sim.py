@@ -1,5 +1,6 @@
 """The hardware nodes on sim time against the real sim_plant (its emulated boards, its /clock): LVDT stamps
-from device time line up across the two boards, the pressure loop holds the plant, the cam turns."""
+from device time sit on the true sample instants and line up across the two boards to microseconds, the
+pressure loop holds the plant, the cam turns."""
 
 from __future__ import annotations
 
@@ -21,12 +22,14 @@ from airdamper_rig.model.geometry import RigGeometry
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 BOARDS = {"cam_motor": "cam_motor", "lvdt_base": "lvdt_base", "lvdt_sprung": "lvdt_sprung"}
 BOARDS["pressure_controller"] = "pressure"
+RATE_HZ = 250.0  # the LVDT rate of rig.yaml
 
 
 def overlay(tmp_path: Path) -> Path:
     """Per-test device links (a params file: node sections in files win over -p)."""
     devices = tmp_path / "devices"
     lines = ["sim_plant:", "  ros__parameters:", f"    device_dir: {devices}"]
+    lines += [f"    lvdt_sample_rate_hz: {RATE_HZ}"]  # boards boot at the nodes' rate: samples at k / RATE_HZ
     for node, board in BOARDS.items():
         lines += [f"{node}:", "  ros__parameters:", f"    port: {devices / board}"]
     lines += ["    target_zeta_a: 0.33"]  # (pressure_controller, last section)
@@ -72,17 +75,22 @@ def test_hardware_nodes_on_sim_time(processes, ros_probe, tmp_path: Path) -> Non
     a = np.array([stamp_s(m) for m in list(base)])
     b = np.array([stamp_s(m) for m in list(sprung)])
     assert all(y > x for x, y in itertools.pairwise(a))
-    # both boards sample at the same plant instants: after mapping, the stamps pair up
-    tail = a[len(a) * 2 // 3 :]  # after the 30 s fit window has filled
-    idx = np.clip(np.searchsorted(b, tail), 1, len(b) - 1)
-    nearest = np.where(np.abs(b[idx] - tail) < np.abs(b[idx - 1] - tail), b[idx], b[idx - 1])
-    skew_us = (nearest - tail) * 1e6
-    print(f"LVDT skew after mapping: median {np.median(skew_us):.0f} us, p95 |skew| "
-          f"{np.percentile(np.abs(skew_us), 95):.0f} us over {len(skew_us)} samples")  # fmt: skip
-    # On sim time the host clock advances in /clock steps and the receipts lag it by tens of ms, so the
-    # mapping is far noisier than on hardware (the < 100 us goal is met in test_devices_clock_mapping).
-    assert abs(np.median(skew_us)) < 500.0  # measured: 79-241 us median, 180-1214 us p95
-    assert np.percentile(np.abs(skew_us), 95) < 2000.0  # below the 4 ms sample period: pairs never slip
+    # both boards sample at the plant instants k / RATE_HZ: after mapping, each stamp sits on that grid
+    # and the stamps of the two boards pair up
+    tail_a, tail_b = a[len(a) // 2 :], b[len(b) // 2 :]  # after the mapping has settled
+    error_us = {
+        n: (x - np.round(x * RATE_HZ) / RATE_HZ) * 1e6 for n, x in (("base", tail_a), ("sprung", tail_b))
+    }
+    both = tail_a[(tail_a > tail_b[0]) & (tail_a < tail_b[-1])]  # the instants both streams cover
+    idx = np.searchsorted(tail_b, both)
+    pair = np.where(np.abs(tail_b[idx] - both) < np.abs(tail_b[idx - 1] - both), idx, idx - 1)
+    skew_us = (tail_b[pair] - both) * 1e6
+    for name, e in (*error_us.items(), ("skew", skew_us)):
+        p95 = np.percentile(np.abs(e), 95)
+        print(f"LVDT {name} after mapping: median {np.median(e):.1f} us, p95 |.| {p95:.1f} us")
+    # measured (idle and loaded 2-core machine): medians within 1 us, p95 within 1 us; 46 us = 0.1 deg at 6 Hz
+    for e in (*error_us.values(), skew_us):
+        assert abs(np.median(e)) < 20.0 and np.percentile(np.abs(e), 95) < 50.0
 
     # the pressure loop holds the plant at the setpoint of zeta_a = 0.33, the cam turns at 2 Hz
     target = float(pressure_for_zeta_a(RigGeometry(), 0.33))

@@ -14,8 +14,12 @@ Between resets the mapped stamps are strictly increasing, also while the fit is 
 
 from __future__ import annotations
 
+import itertools
 import math
+import threading
+import time
 from collections import deque
+from collections.abc import Callable
 
 from airdamper_rig.devices.protocol import DEVICE_TIME_MODULUS_US
 
@@ -86,7 +90,7 @@ class ClockMapper:
             if excess < -self.jump_s or self._high_run > 50:
                 self.reset()
                 self._last_raw_us = int(device_time_us)
-        self._add(d, offset)
+        self._observe(d, host_time_s)
         mapped = d + self.predicted_offset(d)
         last = self._last_mapped
         if last is not None and d > last[0]:
@@ -94,6 +98,10 @@ class ClockMapper:
             mapped = max(mapped, last[1] + 0.5 * (d - last[0]))
         self._last_mapped = (d, mapped)
         return mapped
+
+    def _observe(self, d: float, host_time_s: float) -> None:
+        """Enter the receipt of the sample at device time ``d`` into the fit."""
+        self._add(d, host_time_s - d)
 
     def _add(self, d: float, offset: float) -> None:
         self._floor = min(self._floor, offset)
@@ -138,3 +146,139 @@ def _line(points: list[tuple[float, float]], max_slope: float) -> tuple[float, f
     sdd = sum((p[0] - d_mean) ** 2 for p in points)
     slope = sum((p[0] - d_mean) * (p[1] - o_mean) for p in points) / sdd if sdd > 0 else 0.0
     return d_mean, o_mean, max(-max_slope, min(max_slope, slope))
+
+
+class TickClock:
+    """A stepped host clock known from its ticks (sim time from /clock), read through a reference clock.
+
+    Each tick is a pair (host time t, reference time r at which it was published; for /clock the
+    publisher's source timestamp on the system clock: the same for every subscriber, unlike receipt times).
+    ``bound(r)`` is the first tick published after ``r``: data received at ``r`` was produced before that
+    tick, so its host time is at most this (the sim plant writes a chunk's frames, then the chunk's /clock;
+    it never writes data from beyond its next tick). The bound is exact for the last sample of a chunk read
+    before the chunk's tick, identical in every process, robust to lost ticks, and known only once the next
+    tick has arrived. ``now(r)`` is the estimate at once: the newest tick advanced at the rate of the last
+    ``window_s``, at most ``max_ahead_s`` past it (a paused clock stays paused). A tick backwards in one
+    clock only restarts the record (``resets``); one older in both is ignored. Thread-safe: ticks come from
+    one thread, reads from another.
+    """
+
+    def __init__(
+        self, window_s: float = 2.0, max_ahead_s: float = 0.25, reference_now: Callable[[], float] = time.time
+    ) -> None:
+        if not (window_s > 0 and max_ahead_s > 0):
+            raise ValueError(f"TickClock needs window_s > 0, max_ahead_s > 0; got {window_s}, {max_ahead_s}")
+        self.window_s = window_s
+        self.max_ahead_s = max_ahead_s
+        self.reference_now = reference_now
+        self.resets = 0
+        self._ticks: deque[tuple[float, float]] = deque()  # (reference [s], host time [s]), both increasing
+        self._lock = threading.Lock()
+
+    def add(self, host_time_s: float, reference_s: float) -> None:
+        """One tick: host time ``host_time_s`` was published at reference time ``reference_s``."""
+        with self._lock:
+            ticks = self._ticks
+            if ticks and reference_s < ticks[-1][0] and host_time_s <= ticks[-1][1]:
+                return  # an old tick delivered late: nothing new
+            if ticks and (host_time_s < ticks[-1][1] or reference_s < ticks[-1][0]):
+                ticks.clear()
+                self.resets += 1
+            ticks.append((reference_s, host_time_s))
+            while len(ticks) > 2 and ticks[1][0] < reference_s - self.window_s:
+                ticks.popleft()
+
+    def bound(self, reference_s: float) -> float | None:
+        """Host time of the first tick published after ``reference_s``; None until one has arrived, or when
+        ``reference_s`` is older than the record."""
+        with self._lock:
+            ticks = self._ticks
+            if not ticks or reference_s >= ticks[-1][0] or reference_s < ticks[0][0]:
+                return None
+            i = len(ticks) - 1
+            while ticks[i - 1][0] > reference_s:  # receipts are recent: search back from the newest tick
+                i -= 1
+            return ticks[i][1]
+
+    def now(self, reference_s: float | None = None) -> float | None:
+        """Estimated host time now (or at ``reference_s``); None before the first tick."""
+        reference_s = self.reference_now() if reference_s is None else reference_s
+        with self._lock:
+            if not self._ticks:
+                return None
+            (r0, t0), (r1, t1) = self._ticks[0], self._ticks[-1]
+        rate = (t1 - t0) / (r1 - r0) if r1 > r0 else 1.0
+        return t1 + min(max(0.0, rate * (reference_s - r1)), self.max_ahead_s)
+
+
+class DeferredClockMapper(ClockMapper):
+    """A :class:`ClockMapper` for a host clock read off a :class:`TickClock` a little later.
+
+    Each receipt is stamped on the reference clock when it happens and enters the fit once the tick clock
+    bounds it (``TickClock.bound``): then ``bound - d`` is never below the true offset and equals it for
+    the samples that close a tick. So each bucket keeps its lowest point and the line is the lower envelope
+    of the buckets (the edge of their lower convex hull under the window's mean device time: the highest
+    line below every bucket, as in convex-hull clock synchronisation), not a least-squares fit. The
+    ``host_time_s`` passed to ``map`` (the estimate at receipt) serves only the jump test and the stamps
+    before any receipt is bounded. Receipts not bounded within ``max_pending_s`` are dropped (``unplaced``).
+    """
+
+    def __init__(self, clock: TickClock, max_pending_s: float = 2.0, **kwargs: float) -> None:
+        self.clock = clock
+        self.max_pending_s = max_pending_s
+        self.unplaced = 0
+        super().__init__(**{"quantile": 0.0, **kwargs})
+
+    def reset(self, count: bool = True) -> None:
+        super().reset(count)
+        self._pending: deque[tuple[float, float]] = deque()  # (device time [s], reference time [s])
+
+    def _observe(self, d: float, host_time_s: float) -> None:
+        now = self.clock.reference_now()
+        self._pending.append((d, now))
+        while self._pending:
+            d_pending, reference = self._pending[0]
+            host = self.clock.bound(reference)
+            if host is None and now - reference < self.max_pending_s:
+                break
+            self._pending.popleft()
+            if host is None:
+                self.unplaced += 1
+            else:
+                self._add(d_pending, host - d_pending)
+        if not math.isfinite(self._floor):
+            self._floor = host_time_s - d  # nothing bounded yet: the first stamps follow the estimate
+
+    def _bucket_value(self, points: list[tuple[float, float]]) -> tuple[float, float]:
+        """The bucket's lowest point (device time and offset of the same receipt)."""
+        return min(points, key=lambda p: p[1])
+
+    def _refit(self) -> None:
+        points = list(self._buckets)
+        if len(points) < 3:
+            super()._refit()
+            return
+        self._fit = _lower_envelope(points, self.max_drift)
+
+
+def _lower_envelope(points: list[tuple[float, float]], max_slope: float) -> tuple[float, float, float]:
+    """Highest line below all (d, offset) points (d increasing) at their mean d, as (d_mean, offset at
+    d_mean, slope); the slope is clamped to +/- ``max_slope``."""
+    hull: list[tuple[float, float]] = []
+    for p in points:
+        while len(hull) >= 2 and _cross(hull[-2], hull[-1], p) <= 0:
+            hull.pop()
+        hull.append(p)
+    d_mean = sum(p[0] for p in points) / len(points)
+    slope = 0.0
+    for (d0, o0), (d1, o1) in itertools.pairwise(hull):
+        if d1 > d0 and d0 <= d_mean <= d1:
+            slope = (o1 - o0) / (d1 - d0)
+            break
+    slope = max(-max_slope, min(max_slope, slope))
+    offset = min(o + slope * (d_mean - d) for d, o in points)
+    return d_mean, offset, slope
+
+
+def _cross(a: tuple[float, float], b: tuple[float, float], c: tuple[float, float]) -> float:
+    return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])

@@ -108,6 +108,7 @@ class BoardDriver:
         backoff_initial_s: float = 0.1,
         backoff_max_s: float = 2.0,
         clock_quantile: float = 0.01,
+        mapper: ClockMapper | None = None,
     ) -> None:
         if not port:
             raise ValueError("port must name a serial device or pyserial URL, got ''")
@@ -125,7 +126,7 @@ class BoardDriver:
         self._stats_lock = threading.Lock()
         self._stop = threading.Event()
         self._parser = LineParser("device")
-        self.mapper = ClockMapper(quantile=clock_quantile)
+        self.mapper = ClockMapper(quantile=clock_quantile) if mapper is None else mapper
         self.sequence = SequenceTracker()
         self._frames = self._samples = self._reconnects = self._write_errors = self._unclocked = 0
         self._last_data = -float("inf")

@@ -4,11 +4,15 @@ frames from the read thread to the executor (guard condition), and reports the l
 from __future__ import annotations
 
 import queue
+import time
 from collections.abc import Sequence
 
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
 
+from airdamper_rig.devices.clock_mapping import ClockMapper, DeferredClockMapper, TickClock
 from airdamper_rig.devices.driver import BoardDriver, DriverStats
 from airdamper_rig.devices.protocol import Command, DeviceFrame, Stop
 from airdamper_rig.nodes.common import Diagnostics, declare, reject_non_finite
@@ -47,6 +51,12 @@ class BoardNode(LifecycleNode):
             "for hardware latency with a sharp floor, higher (0.25) for sim time that advances in steps",
             minimum=0.0, maximum=0.9, read_only=True,
         )  # fmt: skip
+        self.tick_clock: bool = declare(
+            self, "tick_clock", True,
+            "on sim time, read each receipt's time off the /clock ticks by their source timestamps (the "
+            "first tick published after it) instead of the node clock (the last tick received)",
+            read_only=True,
+        )  # fmt: skip
         reject_non_finite(self)
         if not self.port:
             raise ValueError(f"{self.get_name()}: parameter 'port' must name the board's serial device")
@@ -59,6 +69,10 @@ class BoardNode(LifecycleNode):
         self._last_stats: DriverStats | None = None
         self._last_health_ros_ns: int | None = None
         self._health_timer = self.create_timer(1.0, self._health, clock=self._steady)
+        self.sim_clock: TickClock | None = None
+        if self.tick_clock and self.get_parameter("use_sim_time").value:
+            self.sim_clock = TickClock()
+            self._hook_clock_subscription()
 
     # ---- to be provided by subclasses --------------------------------------------------------------------
     def setup_commands(self) -> Sequence[Command]:
@@ -86,12 +100,11 @@ class BoardNode(LifecycleNode):
             self.trigger_activate()
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        mapper = ClockMapper(quantile=self.clock_quantile)
+        if self.sim_clock is not None:
+            mapper = DeferredClockMapper(self.sim_clock)
         self.driver = BoardDriver(
-            self.port,
-            self._push,
-            host_time_s=self.ros_time_s,
-            setup=self.setup_commands(),
-            clock_quantile=self.clock_quantile,
+            self.port, self._push, host_time_s=self.ros_time_s, setup=self.setup_commands(), mapper=mapper
         ).start()
         return super().on_configure(state)
 
@@ -122,9 +135,38 @@ class BoardNode(LifecycleNode):
 
     # ---- plumbing ----------------------------------------------------------------------------------------
     def ros_time_s(self) -> float | None:
-        """Node time [s] (sim time when use_sim_time); None before the first /clock message."""
-        ns = self.get_clock().now().nanoseconds
+        """Node time [s] (sim time when use_sim_time, then advanced from the last /clock tick at the observed
+        rate when ``tick_clock``); None before the first /clock message. Driver read thread."""
+        clock = self.get_clock()
+        if self.sim_clock is not None and clock.ros_time_is_active:
+            return self.sim_clock.now()
+        ns = clock.now().nanoseconds
         return ns * 1e-9 if ns > 0 else None
+
+    def _hook_clock_subscription(self) -> None:
+        """Share the time source's /clock subscription (no extra callbacks per tick); else add one."""
+        time_source = getattr(self, "_time_source", None)
+        sub = getattr(time_source, "_clock_sub", None)
+        if sub is None:
+            qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+            self.create_subscription(ClockMsg, "/clock", self._on_clock, qos)
+            return
+        set_time = sub.callback
+
+        def on_tick(msg: ClockMsg, info: dict) -> None:
+            set_time(msg)
+            self._on_clock(msg, info)
+
+        sub.callback = on_tick  # a two-argument callback also gets the message info
+
+    def _on_clock(self, msg: ClockMsg, info: dict) -> None:  # executor thread
+        # The publisher's source timestamp is when the tick was published, the same for every subscriber
+        # (receipt times differ per process by ms). The receipt time is the fallback when the rmw gives no
+        # source time or it is not on this host's system clock (a publisher on another machine).
+        received_ns = info.get("received_timestamp") or time.time_ns()
+        source_ns = info.get("source_timestamp") or 0
+        reference_ns = source_ns if 0 <= received_ns - source_ns < 1_000_000_000 else received_ns
+        self.sim_clock.add(msg.clock.sec + 1e-9 * msg.clock.nanosec, reference_ns * 1e-9)
 
     def _push(self, frame: DeviceFrame, stamp_s: float) -> None:  # driver read thread
         self._queue.put((frame, stamp_s))
