@@ -15,7 +15,7 @@ import numpy as np
 from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.frf import frf_three_element
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.plant import X1, Plant, PlantConfig, PlantInputs
+from airdamper_rig.model.plant import Plant, PlantConfig, PlantInputs, steady_state_frf
 from airdamper_rig.sim.rig import SimConfig, SimRig, open_boards
 
 PLANT_SECONDS = 20.0
@@ -78,17 +78,8 @@ def _rig_case(chunk_s: float, valve_period_s: float = 0.0, emit: bool = True) ->
 def _accuracy(lam: float, rtol: float) -> dict:
     """Small-stroke steady state vs the three-element FRF at 2 bar."""
     geometry = RigGeometry()
-    plant = Plant(PlantConfig(eccentricity_m=1e-5, thermal_time_constant_s=0.0, rtol=rtol), 2.0e5)
-    w = lam * geometry.natural_frequency_rad_s
-    plant.set_cam_speed(w)
-    inputs = PlantInputs(cam_speed_command_rad_s=w)
-    plant.advance(15.0, inputs)
-    t = 15.0 + np.arange(0.0, 10 * 2 * math.pi / w, 1e-3)
-    states = plant.advance(t[-1], inputs, t)
-    basis = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)])
-    cu = np.linalg.lstsq(basis, plant.base_position_m(states), rcond=None)[0]
-    cx = np.linalg.lstsq(basis, states[:, X1], rcond=None)[0]
-    measured = complex(cx[0], -cx[1]) / complex(cu[0], -cu[1])
+    config = PlantConfig(eccentricity_m=1e-5, thermal_time_constant_s=0.0, rtol=rtol)
+    measured = steady_state_frf(config, lam, 2.0e5)
     d = damper_properties(geometry, 2.0e5)
     theory = complex(frf_three_element(lam, float(d.k), float(d.zeta_a), 0.133, geometry.tank_volume_ratio))
     return {

@@ -11,6 +11,7 @@ from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.frf import frf_maxwell, frf_three_element
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.plant import OMEGA, TT1, X1, Plant, PlantConfig, PlantInputs
+from airdamper_rig.model.plant import steady_state_frf as plant_steady_state_frf
 from airdamper_rig.model.pneumatics import (
     DM3_PER_S_BAR_IN_SI,
     capillary_mass_flow_kg_s,
@@ -35,17 +36,7 @@ def steady_state_frf(
 ) -> complex:
     """X1/U of the plant (small stroke by default), fitted over 10 cycles after 15 s of settling."""
     cfg = PlantConfig(geometry=GEOM, model=model, eccentricity_m=stroke_m, thermal_time_constant_s=thermal_s)
-    plant = Plant(cfg, pressure_pa)
-    w = lam * GEOM.natural_frequency_rad_s
-    plant.set_cam_speed(w)
-    inputs = PlantInputs(cam_speed_command_rad_s=w)
-    plant.advance(15.0, inputs)
-    t = 15.0 + np.arange(0.0, 10 * 2 * math.pi / w, 1e-3)
-    states = plant.advance(t[-1], inputs, t)
-    basis = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)])
-    cu = np.linalg.lstsq(basis, plant.base_position_m(states), rcond=None)[0]
-    cx = np.linalg.lstsq(basis, states[:, X1], rcond=None)[0]
-    return complex(cx[0], -cx[1]) / complex(cu[0], -cu[1])
+    return plant_steady_state_frf(cfg, lam, pressure_pa)
 
 
 def assert_frf_close(measured: complex, theory: complex) -> None:

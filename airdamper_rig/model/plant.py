@@ -301,3 +301,21 @@ class Plant:
             return s[PT1] * 2.0 * (c.v_c + c.v_t) / (_R * s[TT1])
         chambers = (s[PC1] * (c.v_c - c.s * z) + s[PC2] * (c.v_c + c.s * z)) / (_R * c.t0)
         return chambers + c.v_t * (s[PT1] / s[TT1] + s[PT2] / s[TT2]) / _R
+
+
+def steady_state_frf(
+    config: PlantConfig, frequency_ratio: float, pressure_pa: float, settle_s: float = 15.0, cycles: int = 10
+) -> complex:
+    """X1/U of the plant at one frequency ratio: least-squares fit of the fundamental over ``cycles`` cycles
+    after ``settle_s`` of settling (1 ms samples). Compare with model.frf at the same operating point."""
+    plant = Plant(config, pressure_pa)
+    w = frequency_ratio * config.geometry.natural_frequency_rad_s
+    plant.set_cam_speed(w)
+    inputs = PlantInputs(cam_speed_command_rad_s=w)
+    plant.advance(settle_s, inputs)
+    t = settle_s + np.arange(0.0, cycles * 2 * math.pi / w, 1e-3)
+    states = plant.advance(t[-1], inputs, t)
+    basis = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)])
+    cu = np.linalg.lstsq(basis, plant.base_position_m(states), rcond=None)[0]
+    cx = np.linalg.lstsq(basis, states[:, X1], rcond=None)[0]
+    return complex(cx[0], -cx[1]) / complex(cu[0], -cu[1])
