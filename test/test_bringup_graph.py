@@ -194,13 +194,15 @@ def test_target_zeta_a_sets_pressure_and_refusal_keeps_old(graph) -> None:
     geometry, p_min, p_max = _rig_parameters()
     target = plan_pressure_target(geometry, 0.25, p_min, p_max)
     assert target.reachable, target.reason
-    pressure = probe.collect("/damper/pressure", FluidPressure, 50)
+    pressure = probe.collect("/damper/pressure", FluidPressure, 500)
     done = airdamper("param", "set", "pressure_controller", "target_zeta_a", "0.25")
     assert done.returncode == 0, done.stderr
 
-    def settled() -> bool:
-        recent = [m.fluid_pressure for m in pressure[-20:]]
-        return len(recent) == 20 and abs(np.mean(recent) - target.pressure_pa) < 0.02 * target.pressure_pa
+    def settled() -> bool:  # every sample of the last ~5 s (100 Hz board) within 2 %: not a pass on the way
+        recent = np.array([m.fluid_pressure for m in pressure[-500:]])
+        return len(recent) == 500 and bool(
+            np.all(np.abs(recent - target.pressure_pa) < 0.02 * target.pressure_pa)
+        )
 
     assert wait_until(settled, 180, 0.5), (target.pressure_pa, [m.fluid_pressure for m in pressure[-5:]])
     unreachable = plan_pressure_target(geometry, 5.0, p_min, p_max)
