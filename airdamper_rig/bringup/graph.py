@@ -90,7 +90,9 @@ def node_command(spec: NodeSpec, params_files: Sequence[Path]) -> tuple[list[str
     for path in params_files:
         ros_args += ["--params-file", str(path)]
     env = resolved.environment()
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from airdamper_rig.nodes.common import ensure_dds_isolation  # rclpy-heavy module: import on use
+
+    ensure_dds_isolation(env)
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return [*resolved.argv, *spec.extra_args, *ros_args], env

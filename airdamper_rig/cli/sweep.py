@@ -143,8 +143,9 @@ class SweepObserver:
         self.pressure.clear()
 
     def on_pressure(self, msg: Any) -> None:
-        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        self.pressure.append((stamp, msg.fluid_pressure))
+        from airdamper_rig.nodes.common import stamp_s
+
+        self.pressure.append((stamp_s(msg.header.stamp), msg.fluid_pressure))
 
     def on_setpoint(self, msg: Any) -> None:
         self.setpoint_pa = msg.fluid_pressure

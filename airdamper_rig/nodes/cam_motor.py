@@ -5,7 +5,6 @@ limited by ``max_excitation_hz``; 0 stops) and publishes the encoder feedback on
 from __future__ import annotations
 
 from rclpy.parameter import Parameter
-from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -13,7 +12,7 @@ from std_srvs.srv import Trigger
 from airdamper_rig.control.filters import RateLimiter
 from airdamper_rig.devices.protocol import CamSample, Command, DeviceFrame, SetRate, SetSpeed, Stop
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import declare, spin
+from airdamper_rig.nodes.common import declare, spin, stamp_msg
 
 
 class CamMotor(BoardNode):
@@ -79,7 +78,7 @@ class CamMotor(BoardNode):
         if not (self.active and isinstance(frame, CamSample)):
             return
         msg = JointState(name=["cam"], position=[frame.angle_rad], velocity=[frame.speed_rad_s])
-        msg.header.stamp = Time(nanoseconds=round(stamp_s * 1e9)).to_msg()
+        msg.header.stamp = stamp_msg(stamp_s)
         self.pub_state.publish(msg)
 
     def _tick(self) -> None:

@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 import rclpy
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -22,6 +23,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.time import Time as RosTime
 
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry
 
@@ -39,6 +41,16 @@ def ensure_dds_isolation(environ: dict[str, str] | None = None) -> None:
     """Default ROS_AUTOMATIC_DISCOVERY_RANGE to LOCALHOST unless the user chose otherwise."""
     env = os.environ if environ is None else environ
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def stamp_msg(t_s: float) -> Time:
+    """A builtin_interfaces/Time for a time in seconds (sim or system time base)."""
+    return RosTime(nanoseconds=round(t_s * 1e9)).to_msg()
+
+
+def stamp_s(stamp: Time) -> float:
+    """Seconds of a builtin_interfaces/Time (e.g. msg.header.stamp)."""
+    return stamp.sec + 1e-9 * stamp.nanosec
 
 
 def declare(

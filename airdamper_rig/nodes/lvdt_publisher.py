@@ -8,13 +8,12 @@ import math
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
 from airdamper_rig.devices.calibration import LvdtCalibration
 from airdamper_rig.devices.protocol import Command, DeviceFrame, LvdtSample, SetRate
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import declare, spin
+from airdamper_rig.nodes.common import declare, spin, stamp_msg
 
 # DESIGN.md's JointState names for the two rig LVDTs; any other node name uses its suffix
 DEFAULT_JOINT_NAMES = {"lvdt_base": "base", "lvdt_sprung": "sprung_mass"}
@@ -71,7 +70,7 @@ class LvdtPublisher(BoardNode):
         if not (self.active and isinstance(frame, LvdtSample)):
             return
         msg = JointState()
-        msg.header.stamp = Time(nanoseconds=round(stamp_s * 1e9)).to_msg()
+        msg.header.stamp = stamp_msg(stamp_s)
         msg.name = [self.joint_name]
         msg.position = [self.calibration.to_meters(frame.counts)]
         self.publisher.publish(msg)

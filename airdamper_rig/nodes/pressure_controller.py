@@ -9,7 +9,6 @@ import time
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
-from rclpy.time import Time
 from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import Float64, Header
 
@@ -19,7 +18,7 @@ from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.devices.protocol import Command, DeviceFrame, PressureSample, SetRate, SetValve
 from airdamper_rig.model.damper import damper_properties, plan_pressure_target
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import declare, declare_rig_geometry, spin
+from airdamper_rig.nodes.common import declare, declare_rig_geometry, spin, stamp_msg
 
 MAX_GAP_S = 1.0  # a gap in the pressure stamps longer than this restarts the filter and the PID history
 
@@ -123,7 +122,7 @@ class PressureController(BoardNode):
             dt = 0.0
         self._last_stamp = stamp_s
         filtered = self.filter.update(frame.pressure_pa, dt)
-        stamp = Time(nanoseconds=round(stamp_s * 1e9)).to_msg()
+        stamp = stamp_msg(stamp_s)
         if self.active:
             self._control(frame.pressure_pa, filtered, dt)
         self._publish(stamp, frame.pressure_pa, filtered)

@@ -16,14 +16,20 @@ from rclpy.clock import Clock, ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from airdamper_rig.model.plant import MODELS, PlantConfig
 from airdamper_rig.model.pneumatics import DM3_PER_S_BAR_IN_SI
 from airdamper_rig.model.sensors import PRESSURE_FAILURES, LvdtSensorConfig, PressureSensorConfig
-from airdamper_rig.nodes.common import Diagnostics, declare, declare_rig_geometry, reject_non_finite, spin
+from airdamper_rig.nodes.common import (
+    Diagnostics,
+    declare,
+    declare_rig_geometry,
+    reject_non_finite,
+    spin,
+    stamp_msg,
+)
 from airdamper_rig.sim.pacing import Pacer
 from airdamper_rig.sim.rig import (
     BOARD_NAMES,
@@ -45,10 +51,6 @@ FAULT_PARAMETERS = {
     "fault_serial_garbage": "serial_garbage",
     "fault_motor_stall": "motor_stall",
 }
-
-
-def _stamp(t_s: float) -> object:
-    return Time(nanoseconds=round(t_s * 1e9)).to_msg()
 
 
 class SimPlant(Node):
@@ -274,7 +276,7 @@ class SimPlant(Node):
             if self.rig.t_s == before:
                 break
             if self.publish_clock:
-                self.clock_pub.publish(ClockMsg(clock=_stamp(self.rig.t_s)))
+                self.clock_pub.publish(ClockMsg(clock=stamp_msg(self.rig.t_s)))
         self._update_diagnostics()
 
     def _publish_truth(self, samples: list[GroundTruth]) -> None:
@@ -284,7 +286,7 @@ class SimPlant(Node):
                 position=list(sample.positions),
                 velocity=list(sample.velocities),
             )
-            msg.header.stamp = _stamp(sample.t_s)
+            msg.header.stamp = stamp_msg(sample.t_s)
             self.truth_pub.publish(msg)
 
     def _update_diagnostics(self) -> None:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import fields, replace
-from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -22,7 +21,14 @@ from std_srvs.srv import Trigger
 
 from airdamper_rig.estimation.curve import TransmissibilityPoint
 from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
-from airdamper_rig.nodes.common import Diagnostics, declare, declare_rig_geometry, reject_non_finite, spin
+from airdamper_rig.nodes.common import (
+    Diagnostics,
+    declare,
+    declare_rig_geometry,
+    reject_non_finite,
+    spin,
+    stamp_s,
+)
 from airdamper_rig.nodes.transmissibility_msgs import curve_to_msg, point_to_msg
 
 # parameter name -> (description, minimum, maximum); defaults come from EstimatorConfig
@@ -42,10 +48,6 @@ SETTINGS: dict[str, tuple[str, float, float]] = {
     "cam_window_s": ("cam speed median window [s]", 0.01, 60.0),
     "cam_timeout_s": ("cam data older than this: frequency from the base signal [s]", 0.1, 600.0),
 }
-
-
-def _stamp_s(msg: Any) -> float:
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
 class TransmissibilityEstimator(Node):
@@ -130,7 +132,7 @@ class TransmissibilityEstimator(Node):
 
     # ----- inputs -----
     def _sample(self, msg: JointState, value: list[float], key: str) -> tuple[float, float] | None:
-        t = _stamp_s(msg)
+        t = stamp_s(msg.header.stamp)
         if not value or t <= 0.0 or not math.isfinite(value[0]):
             self.bad_messages += 1
             return None
@@ -154,7 +156,7 @@ class TransmissibilityEstimator(Node):
             self.pipeline.add_cam(*s)
 
     def _on_pressure(self, msg: FluidPressure) -> None:
-        t = _stamp_s(msg)
+        t = stamp_s(msg.header.stamp)
         self.pipeline.add_operating_point(t if t > 0.0 else None, pressure_pa=msg.fluid_pressure)
 
     def _on_zeta_a(self, msg: Float64) -> None:
