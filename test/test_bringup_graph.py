@@ -241,7 +241,9 @@ def _assert_nothing_left(up: UpProcess, probe: RosProbe | None) -> None:
         assert not Path(f"/proc/{pid}").exists() or "Z" in Path(f"/proc/{pid}/stat").read_text().split()[2]
     if probe is not None:
         names = {n.name for n in SIM_NODES}
-        assert wait_until(lambda: not names & visible(probe), 30), names & visible(probe)
+        # every process is gone (checked above); a node whose last discovery message was lost stays visible
+        # until its DDS participant lease (20 s in Fast DDS) runs out, so allow two leases on a loaded machine
+        assert wait_until(lambda: not names & visible(probe), 60), names & visible(probe)
 
 
 def test_sigint_leaves_no_process_and_no_node(graph) -> None:
