@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export MPLBACKEND ?= Agg
 
-.PHONY: venv test lint unit integration demo bench colcon clean
+.PHONY: venv sysdeps test lint unit integration demo bench colcon clean
 
 venv: $(STAMP)
 
@@ -20,18 +20,22 @@ $(STAMP): requirements.lock setup.py setup.cfg package.xml
 	$(PY) -m pip install --quiet --disable-pip-version-check --use-pep517 --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
+# Debian packages of sysdeps.txt (toolchains, simulators, browsers the tests drive); apt-get when root.
+sysdeps:
+	scripts/sysdeps.sh
+
 lint: venv
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
 # pytest exits 5 when it collects no test: make treats that as a failure, as it should.
-test: lint
+test: sysdeps lint
 	$(VENV)/bin/pytest
 
-unit: venv
+unit: venv sysdeps
 	$(VENV)/bin/pytest -m "not integration"
 
-integration: venv
+integration: venv sysdeps
 	$(VENV)/bin/pytest -m integration
 
 demo: venv
