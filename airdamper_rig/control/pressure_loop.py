@@ -1,0 +1,205 @@
+"""The damper pressure loop without ROS: low-pass filter + PID towards the setpoint, wrapped in the safety
+rules that decide what the valve may do (pure; time from the sample stamps, SI units).
+
+States (``LoopState``):
+- ``waiting``: no trusted reading yet (valve closed).
+- ``control``: PID on the filtered pressure; filling stops while the observer's upper bound is at the limit.
+- ``over_pressure``: a trusted reading above ``pressure_max_pa``: vent fully.
+- ``hold``: no reading for the timeout: valve closed until readings return.
+- ``fault``: latched. The transducer reads below the plausible minimum, is frozen, or reads what the valve
+  and tank cannot explain (sensor failed, valve stuck, supply lost), or the fill budget ran out. The valve
+  is closed (vented while any reading is above the limit: venting can never over-pressurise) until
+  :meth:`PressureLoop.reset_fault`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+from airdamper_rig.control.filters import LowPassFilter
+from airdamper_rig.control.pid import Pid, PidGains
+from airdamper_rig.control.pressure_safety import (
+    FrozenReading,
+    SafetyLimits,
+    TankPressureBounds,
+    ValveModel,
+)
+
+MAX_GAP_S = 1.0  # a gap in the sample stamps longer than this restarts the filter and the PID history
+SETPOINT_BAND = 0.02  # within this fraction of the setpoint the fill budget refills
+
+
+class LoopState(Enum):
+    WAITING = "waiting"
+    CONTROL = "control"
+    OVER_PRESSURE = "over_pressure"
+    HOLD = "hold"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True)
+class LoopStep:
+    """What one reading produced: the valve command to apply and the filtered pressure [Pa abs]."""
+
+    valve_command: float
+    filtered_pa: float
+
+
+class PressureLoop:
+    """See the module docstring. Feed :meth:`on_reading` per transducer sample, :meth:`on_silence` from a
+    steady-clock watchdog; apply the returned valve command."""
+
+    def __init__(
+        self,
+        gains: PidGains,
+        filter_cutoff_hz: float,
+        valve: ValveModel,
+        limits: SafetyLimits,
+        setpoint_pa: float,
+    ) -> None:
+        self.pid = Pid(gains)
+        self.filter = LowPassFilter(filter_cutoff_hz)
+        self.bounds = TankPressureBounds(valve, limits)
+        self.limits = limits
+        self.setpoint_pa = setpoint_pa
+        self.state = LoopState.WAITING
+        self.valve_command = 0.0
+        self.fault_reason = ""
+        self.faults = 0
+        self.over_pressure_events = 0
+        self.last_reading_pa = math.nan
+        self._frozen = FrozenReading(limits.frozen_s, limits.frozen_change_pa)
+        self._moved_pa = 0.0  # how far the pressure certainly moved since the previous reading
+        self._last_stamp_s: float | None = None
+        self._held_command: float | None = None  # the command before a hold (the valve may have kept it)
+        self._state_before_hold = LoopState.WAITING
+        self._fill_valve_s = 0.0
+
+    # ---- inputs -----------------------------------------------------------------------------------------
+    def set_setpoint(self, setpoint_pa: float) -> None:
+        self.setpoint_pa = setpoint_pa
+        self._fill_valve_s = 0.0
+
+    def on_reading(self, stamp_s: float, reading_pa: float, actuate: bool = True) -> LoopStep:
+        """One transducer reading at ``stamp_s`` [s]; ``actuate`` False while the node may not drive the
+        valve (the command is then 0 and the observer knows it)."""
+        if self.state is LoopState.HOLD:
+            self.state = self._state_before_hold
+        dt = self._advance_time(stamp_s)
+        self.last_reading_pa = reading_pa
+        filtered = self.filter.update(reading_pa, dt)
+        if self.state is not LoopState.FAULT:
+            self._check(stamp_s, reading_pa, dt)
+        self.valve_command = self._decide(reading_pa, filtered, dt) if actuate else 0.0
+        return LoopStep(self.valve_command, filtered)
+
+    def on_silence(self, silent_s: float, timeout_s: float) -> float | None:
+        """Watchdog: no reading for ``silent_s`` [s, steady]; returns 0 (close) when a hold starts."""
+        if silent_s <= timeout_s or self.state is LoopState.HOLD:
+            return None
+        self._held_command = self.valve_command
+        self._state_before_hold = self.state
+        self.state = LoopState.HOLD
+        self.valve_command = 0.0
+        return 0.0
+
+    def reset_fault(self) -> str:
+        """Clear a latched fault; '' on success, else why not. The next reading seeds the observer again."""
+        if self.state is not LoopState.FAULT and not self.fault_reason:
+            return "no fault to reset"
+        if not self.last_reading_pa >= self.limits.plausible_min_pa:
+            return f"the transducer still reads {self.last_reading_pa:.6g} Pa, below the plausible minimum"
+        self.fault_reason = ""
+        self.state = LoopState.WAITING
+        self.bounds.clear()
+        self._frozen.reset()
+        self._fill_valve_s = 0.0
+        self.pid.reset()
+        return ""
+
+    # ---- internals --------------------------------------------------------------------------------------
+    def _advance_time(self, stamp_s: float) -> float:
+        """Seconds since the previous reading (0 after a gap), growing the observer over the real interval."""
+        last, self._last_stamp_s = self._last_stamp_s, stamp_s
+        if last is None:
+            return 0.0
+        elapsed = stamp_s - last
+        held = self._held_command
+        commands = (self.valve_command,) if held is None else (held, 0.0)
+        self._moved_pa = self.bounds.predict(max(elapsed, 0.0), commands)
+        self._held_command = None
+        if not 0.0 <= elapsed <= MAX_GAP_S:
+            self.filter.reset()
+            self.pid.reset(self.pid.integral)
+            return 0.0
+        return elapsed
+
+    def _check(self, stamp_s: float, reading_pa: float, dt: float) -> None:
+        """Latch a fault when the reading cannot be trusted; else narrow the observer with it."""
+        limits = self.limits
+        frozen = self._frozen.update(stamp_s, reading_pa, self._moved_pa)
+        if not reading_pa >= limits.plausible_min_pa:
+            self._fault(
+                f"transducer reads {reading_pa:.6g} Pa abs, below the plausible minimum "
+                f"{limits.plausible_min_pa:.6g} Pa: sensor failed or disconnected"
+            )
+        elif frozen:
+            self._fault(frozen)
+        elif not self.bounds.seeded:
+            self.bounds.seed(reading_pa)
+        elif not self.bounds.explains(reading_pa):
+            self._fault(self._unexplained(reading_pa))
+        else:
+            self.bounds.correct(reading_pa)
+            self._spend_fill_budget(dt)
+
+    def _unexplained(self, reading_pa: float) -> str:
+        b = self.bounds
+        side = "above" if reading_pa > b.high_pa else "below"
+        return (
+            f"transducer reads {reading_pa:.6g} Pa, {side} the [{b.low_pa:.6g}, {b.high_pa:.6g}] Pa that "
+            "the valve and tank allow: sensor failed, valve stuck or supply lost"
+        )
+
+    def _spend_fill_budget(self, dt: float) -> None:
+        filtered = self.filter.value
+        if filtered is not None and abs(filtered - self.setpoint_pa) <= SETPOINT_BAND * self.setpoint_pa:
+            self._fill_valve_s = 0.0
+            return
+        self._fill_valve_s += max(self.valve_command, 0.0) * dt
+        budget = self.limits.max_fill_valve_s
+        if budget > 0.0 and self._fill_valve_s > budget:
+            self._fault(
+                f"filled for {self._fill_valve_s:.1f} valve-seconds without reaching the setpoint: supply "
+                "lost, a leak, or a transducer reading low"
+            )
+
+    def _fault(self, reason: str) -> None:
+        self.state = LoopState.FAULT
+        self.fault_reason = reason
+        self.faults += 1
+        self.pid.reset()
+
+    def _decide(self, reading_pa: float, filtered_pa: float, dt: float) -> float:
+        limit = self.limits.pressure_max_pa
+        if self.state is LoopState.FAULT:
+            return -1.0 if reading_pa > limit else 0.0
+        if not self.bounds.seeded:
+            self.state = LoopState.WAITING
+            return 0.0
+        if reading_pa > limit:
+            if self.state is not LoopState.OVER_PRESSURE:
+                self.over_pressure_events += 1
+            self.state = LoopState.OVER_PRESSURE
+            self.pid.reset()
+            return -1.0
+        if self.state is not LoopState.CONTROL:
+            self.pid.reset(self.pid.integral)
+            self.state = LoopState.CONTROL
+        command = self.pid.update(self.setpoint_pa, filtered_pa, dt)
+        if command > 0.0 and not self.bounds.fill_allowed():
+            self.pid.reset(min(self.pid.integral, 0.0))
+            return 0.0
+        return command

@@ -1,0 +1,280 @@
+"""The pressure loop and its transducer-independent safety, closed around the plant ODE (pure, no ROS).
+
+Each scenario runs the physical plant (model/plant.py: tanks, chambers, ISO 6358 valve, thermal relaxation)
+at the pressure board's 100 Hz with the transducer model (model/sensors.py) between plant and loop, and
+injects the failures of the fault campaign (issue 14): the transducer reads 0, freezes, or goes silent; the
+valve sticks. The true tank pressure is the plant state, never the reading.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from airdamper_rig.control.pid import PidGains
+from airdamper_rig.control.pressure_loop import LoopState, PressureLoop
+from airdamper_rig.control.pressure_safety import SafetyLimits, TankPressureBounds, ValveModel
+from airdamper_rig.model.damper import pressure_for_zeta_a
+from airdamper_rig.model.geometry import RigGeometry
+from airdamper_rig.model.plant import PT1, PT2, Plant, PlantConfig, PlantInputs
+from airdamper_rig.model.pneumatics import DM3_PER_S_BAR_IN_SI
+from airdamper_rig.model.sensors import PressureSensorConfig, PressureTransducer
+
+GEOM = RigGeometry()
+GAINS = PidGains(1.5e-5, 5e-8, 0.0)  # config/rig.yaml
+PERIOD_S = 0.01  # pressure board at 100 Hz
+TIMEOUT_S = 0.5  # pressure_timeout_s
+MAX_PA = 6.0e5
+LIMITS = SafetyLimits(pressure_max_pa=MAX_PA)
+ALLOWED_PA = 1.02 * MAX_PA  # the goal: never above pressure_max_pa + 2 %
+
+
+@dataclass
+class Rig:
+    """Plant + transducer + loop, stepped at the board rate; records the truth and the loop's state."""
+
+    setpoint_pa: float
+    p0_pa: float = 2.0e5
+    conductance_scale: float = 1.0  # the real valve vs the loop's nominal model
+    cam_hz: float = 0.0
+    seed: int = 0
+    valve_stuck: bool = False
+    silent: bool = False
+    limits: SafetyLimits = LIMITS
+    t_s: float = 0.0
+    truth: list[float] = field(default_factory=list)
+    states: list[LoopState] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        c = self.conductance_scale * 0.1 * DM3_PER_S_BAR_IN_SI
+        config = PlantConfig(geometry=GEOM, fill_conductance_m3_per_s_pa=c, vent_conductance_m3_per_s_pa=c)
+        self.plant = Plant(config, self.p0_pa)
+        self.plant.set_cam_speed(2 * math.pi * self.cam_hz)
+        self.sensor = PressureTransducer(PressureSensorConfig(), np.random.default_rng(self.seed))
+        self.loop = PressureLoop(GAINS, 0.3, ValveModel.for_rig(GEOM), self.limits, self.setpoint_pa)
+        self.applied = 0.0
+        self._silent_since: float | None = None
+
+    def run(self, duration_s: float) -> Rig:
+        for _ in range(round(duration_s / PERIOD_S)):
+            self.step()
+        return self
+
+    def step(self) -> None:
+        inputs = PlantInputs(cam_speed_command_rad_s=2 * math.pi * self.cam_hz, valve_command=self.applied)
+        self.t_s += PERIOD_S
+        (row,) = self.plant.advance(self.t_s, inputs, [self.t_s])
+        self.truth.append(0.5 * (row[PT1] + row[PT2]))
+        reading = self.sensor.measure(row[PT1])
+        if self.silent or reading is None:
+            self._silent_since = self.t_s if self._silent_since is None else self._silent_since
+            if self.loop.on_silence(self.t_s - self._silent_since, TIMEOUT_S) is not None:
+                self._apply(0.0)
+        else:
+            self._silent_since = None
+            self._apply(self.loop.on_reading(self.t_s, reading).valve_command)
+        self.states.append(self.loop.state)
+
+    def _apply(self, command: float) -> None:
+        if not self.valve_stuck:
+            self.applied = command
+
+    def seconds_until(self, state: LoopState, after_s: float) -> float:
+        start = round(after_s / PERIOD_S)
+        for i, s in enumerate(self.states[start:]):
+            if s is state:
+                return i * PERIOD_S
+        return math.inf
+
+    @property
+    def peak_pa(self) -> float:
+        return max(self.truth)
+
+
+TARGET_PA = float(pressure_for_zeta_a(GEOM, 0.30))  # the campaign's 2.41 bar
+
+
+def settled_rig(setpoint_pa: float = TARGET_PA, **kwargs) -> Rig:
+    rig = Rig(setpoint_pa, **kwargs).run(25.0)
+    assert rig.loop.state is LoopState.CONTROL, rig.loop.fault_reason
+    assert abs(rig.truth[-1] - setpoint_pa) < 0.01 * setpoint_pa
+    return rig
+
+
+# ---- healthy operation: no false fault -----------------------------------------------------------------
+@pytest.mark.parametrize("conductance_scale", [0.5, 1.0, 2.0])
+@pytest.mark.parametrize(("setpoint_pa", "duration_s"), [(1.2e5, 75.0), (TARGET_PA, 40.0), (5.9e5, 40.0)])
+def test_healthy_rig_reaches_setpoint_without_a_fault(
+    conductance_scale: float, setpoint_pa: float, duration_s: float
+) -> None:
+    """(the vent to 1.2 bar is slow: little pressure difference left across the valve)"""
+    rig = Rig(setpoint_pa, conductance_scale=conductance_scale).run(duration_s)
+    assert rig.loop.faults == 0, rig.loop.fault_reason
+    assert rig.loop.state is LoopState.CONTROL
+    assert abs(np.mean(rig.truth[-300:]) - setpoint_pa) < 0.01 * setpoint_pa
+    assert rig.peak_pa <= ALLOWED_PA
+
+
+def test_ripple_noise_and_thermal_droop_raise_no_fault_over_minutes() -> None:
+    rig = Rig(5.0e5, p0_pa=1.5e5, cam_hz=2.5, seed=3).run(180.0)  # big fill, then its thermal droop
+    assert rig.loop.faults == 0, rig.loop.fault_reason
+    rig.loop.set_setpoint(1.5e5)  # and a long vent
+    rig.run(90.0)
+    assert rig.loop.faults == 0, rig.loop.fault_reason
+    assert abs(rig.truth[-1] - 1.5e5) < 0.02 * 1.5e5
+
+
+def test_setpoint_at_the_limit_settles_just_below_it() -> None:
+    rig = Rig(MAX_PA).run(60.0)
+    assert rig.loop.faults == 0
+    assert MAX_PA - 2 * LIMITS.tolerance_pa < rig.truth[-1] <= MAX_PA
+    assert rig.peak_pa <= ALLOWED_PA
+
+
+# ---- transducer failures: the true tank stays below the limit, ERROR (fault/hold) within 3 s -------------
+def test_transducer_reading_zero_closes_the_valve_at_once() -> None:
+    rig = settled_rig()
+    t_fail = rig.t_s
+    rig.sensor.set_failure("zero")
+    rig.run(10.0)
+    assert rig.seconds_until(LoopState.FAULT, t_fail) <= PERIOD_S
+    assert "below the plausible minimum" in rig.loop.fault_reason
+    assert rig.applied == 0.0
+    assert max(rig.truth[round(t_fail / PERIOD_S) :]) < 1.01 * TARGET_PA  # nothing was filled
+
+
+@pytest.mark.parametrize("failure", ["zero", "stuck", "silent"])
+@pytest.mark.parametrize("fill_fraction", [0.1, 0.5, 0.9])
+def test_failure_during_a_full_fill_to_the_limit_never_over_pressurises(
+    failure: str, fill_fraction: float
+) -> None:
+    """The worst case: the loop is filling at full valve towards a setpoint at the limit."""
+    rig = Rig(MAX_PA, p0_pa=1.2e5, conductance_scale=2.0)  # the fastest valve the model allows
+    while rig.truth[-1:] == [] or rig.truth[-1] < 1.2e5 + fill_fraction * (MAX_PA - 1.2e5):
+        rig.step()
+    t_fail = rig.t_s
+    if failure == "silent":
+        rig.silent = True
+    else:
+        rig.sensor.set_failure(failure)
+    rig.run(10.0)
+    assert rig.peak_pa <= ALLOWED_PA, (rig.peak_pa, rig.loop.fault_reason)
+    error_state = LoopState.HOLD if failure == "silent" else LoopState.FAULT
+    assert rig.seconds_until(error_state, t_fail) <= 3.0
+    assert rig.applied <= 0.0
+
+
+def test_frozen_reading_at_steady_state_is_a_fault_within_3_s() -> None:
+    rig = settled_rig()
+    t_fail = rig.t_s
+    rig.sensor.set_failure("stuck")
+    rig.run(5.0)
+    assert rig.seconds_until(LoopState.FAULT, t_fail) <= 3.0
+    assert "frozen" in rig.loop.fault_reason
+    assert rig.applied == 0.0
+
+
+def test_frozen_reading_then_a_higher_setpoint_is_caught_by_the_observer() -> None:
+    # the frozen-value check off: the observer alone must catch it
+    rig = settled_rig(limits=SafetyLimits(pressure_max_pa=MAX_PA, frozen_s=0.0, frozen_change_pa=0.0))
+    rig.sensor.set_failure("stuck")
+    t_fail = rig.t_s
+    rig.loop.set_setpoint(5.0e5)
+    rig.run(10.0)
+    assert rig.seconds_until(LoopState.FAULT, t_fail) <= 3.0
+    assert "valve stuck" in rig.loop.fault_reason
+    assert rig.peak_pa < TARGET_PA + 1.0e5
+
+
+def test_valve_stuck_closed_is_a_fault_when_the_pressure_does_not_follow() -> None:
+    rig = settled_rig()
+    rig.valve_stuck = True
+    rig.applied = 0.0
+    t_fail = rig.t_s
+    rig.loop.set_setpoint(3.2e5)
+    rig.run(10.0)
+    assert rig.seconds_until(LoopState.FAULT, t_fail) <= 3.0
+    assert "below the" in rig.loop.fault_reason
+
+
+def test_valve_stuck_open_is_a_fault_when_the_pressure_rises_against_the_command() -> None:
+    rig = Rig(TARGET_PA, p0_pa=1.2e5)
+    while rig.truth[-1:] == [] or rig.truth[-1] < 0.9 * TARGET_PA:
+        rig.step()
+    rig.valve_stuck = True  # stuck at the fill opening it has now
+    t_fail = rig.t_s
+    rig.run(10.0)
+    assert rig.seconds_until(LoopState.FAULT, t_fail) <= 3.0
+    assert "above the" in rig.loop.fault_reason
+
+
+def test_fill_budget_catches_a_transducer_that_reads_low() -> None:
+    limits = SafetyLimits(pressure_max_pa=MAX_PA, max_fill_valve_s=3.0)
+    rig = Rig(5.5e5, p0_pa=3.0e5, conductance_scale=0.5, limits=limits)
+    rig.sensor.config = PressureSensorConfig(
+        offset_pa=-1.5e5
+    )  # reads 1.5 bar low: the setpoint is beyond supply
+    rig.run(30.0)
+    assert rig.loop.state is LoopState.FAULT
+    assert "valve-seconds" in rig.loop.fault_reason
+
+
+# ---- latching and reset ----------------------------------------------------------------------------------
+def test_fault_is_latched_until_reset_and_reset_needs_a_plausible_reading() -> None:
+    rig = settled_rig()
+    rig.sensor.set_failure("zero")
+    rig.run(1.0)
+    assert rig.loop.state is LoopState.FAULT
+    assert "below the plausible minimum" in rig.loop.reset_fault()
+    rig.sensor.set_failure("")
+    rig.run(2.0)
+    assert rig.loop.state is LoopState.FAULT  # healthy readings alone do not clear it
+    assert rig.loop.reset_fault() == ""
+    rig.run(10.0)
+    assert rig.loop.state is LoopState.CONTROL
+    assert abs(rig.truth[-1] - TARGET_PA) < 0.01 * TARGET_PA
+
+
+def test_silence_holds_and_control_resumes_when_readings_return() -> None:
+    rig = settled_rig()
+    rig.silent = True
+    rig.run(3.0)
+    assert rig.loop.state is LoopState.HOLD and rig.applied == 0.0
+    rig.silent = False
+    rig.run(5.0)
+    assert rig.loop.state is LoopState.CONTROL
+    assert rig.loop.faults == 0
+
+
+def test_inactive_loop_commands_nothing_and_the_observer_knows_the_valve_is_closed() -> None:
+    loop = PressureLoop(GAINS, 0.3, ValveModel.for_rig(GEOM), LIMITS, TARGET_PA)
+    for k in range(200):
+        assert loop.on_reading(k * PERIOD_S, 2.0e5 + 50.0 * (-1) ** k, actuate=False).valve_command == 0.0
+    assert loop.faults == 0
+    assert loop.bounds.low_pa < 2.0e5 < loop.bounds.high_pa
+
+
+# ---- the observer alone --------------------------------------------------------------------------------
+def test_observer_bounds_contain_the_plant_for_any_valve_within_the_model_range() -> None:
+    for scale in (0.5, 1.0, 2.0):
+        rig = Rig(MAX_PA, p0_pa=1.2e5, conductance_scale=scale)
+        bounds = TankPressureBounds(ValveModel.for_rig(GEOM), LIMITS)
+        bounds.seed(1.2e5)
+        for command in [1.0] * 300 + [0.0] * 300 + [-1.0] * 300 + [0.4] * 300:
+            rig.applied = command
+            bounds.predict(PERIOD_S, (command,))
+            rig.t_s += PERIOD_S
+            (row,) = rig.plant.advance(rig.t_s, PlantInputs(valve_command=command), [rig.t_s])
+            assert bounds.low_pa <= row[PT1] <= bounds.high_pa, (scale, command, rig.t_s)
+
+
+def test_bad_limits_are_refused_with_the_name() -> None:
+    with pytest.raises(ValueError, match="conductance scales"):
+        SafetyLimits(pressure_max_pa=MAX_PA, conductance_low_scale=0.0)
+    with pytest.raises(ValueError, match="frozen_s"):
+        SafetyLimits(pressure_max_pa=MAX_PA, frozen_s=math.nan)
+    with pytest.raises(ValueError, match="plausible_min_pa"):
+        SafetyLimits(pressure_max_pa=MAX_PA, plausible_min_pa=7e5)
