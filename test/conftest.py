@@ -137,3 +137,8 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, interval_s: floa
             return True
         time.sleep(interval_s)
     return bool(predicate())
+
+
+def diagnostic_level(status: Any) -> int:
+    """DiagnosticStatus.level as an int (a ROS byte: bytes in Python)."""
+    return status.level[0] if isinstance(status.level, bytes) else int(status.level)

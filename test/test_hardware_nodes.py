@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from conftest import wait_until
+from conftest import diagnostic_level, wait_until
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -142,9 +142,7 @@ def diagnostics_of(messages: list, node: str) -> list:
     return [s for m in list(messages) for s in m.status if s.name.endswith(node)]
 
 
-def level(status) -> int:
-    """DiagnosticStatus.level is a ROS byte (bytes in Python)."""
-    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
+level = diagnostic_level
 
 
 def values(status) -> dict[str, str]:
