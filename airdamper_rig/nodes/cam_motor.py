@@ -1,15 +1,20 @@
 """cam_motor: drives the cam motor board to ``excitation_hz`` (ramped at ``ramp_hz_per_s`` on the node clock,
 limited by ``max_excitation_hz``; 0 stops) and publishes the encoder feedback on /cam/joint_state.
-``~/stop`` (std_srvs/Trigger) stops the motor at once."""
+``~/stop`` (std_srvs/Trigger) stops the motor at once. A stall (control/cam_supervision.py: measured speed far
+below the command) stops the motor and says ERROR until excitation_hz is set again."""
 
 from __future__ import annotations
+
+import math
 
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
+from airdamper_rig.control.cam_supervision import StallLimits, StallMonitor
 from airdamper_rig.control.filters import RateLimiter
+from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.devices.protocol import CamSample, Command, DeviceFrame, SetRate, SetSpeed, Stop
 from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import declare, spin, stamp_msg
@@ -61,6 +66,12 @@ class CamMotor(BoardNode):
             maximum=200.0,
             read_only=True,
         )
+        stall_timeout_s = declare(
+            self, "stall_timeout_s", StallLimits.timeout_s,
+            "measured speed below half the command for this long [s] is a stall: motor stopped, ERROR",
+            minimum=0.1, maximum=60.0, read_only=True,
+        )  # fmt: skip
+        self.stall = StallMonitor(StallLimits(timeout_s=stall_timeout_s))
         self.ramp = RateLimiter(ramp)
         self._last_tick_s: float | None = None
         self._sent_hz: float | None = None
@@ -80,10 +91,16 @@ class CamMotor(BoardNode):
         msg = JointState(name=["cam"], position=[frame.angle_rad], velocity=[frame.speed_rad_s])
         msg.header.stamp = stamp_msg(stamp_s)
         self.pub_state.publish(msg)
+        if self.stall.update(stamp_s, self._sent_hz or 0.0, frame.speed_rad_s / (2.0 * math.pi)):
+            self.get_logger().error(f"{self.stall.reason}; motor stopped until excitation_hz is set again")
+            self.make_safe()
+            self.pub_commanded.publish(Float64(data=0.0))
+            self.diagnostics.set("ERROR", self._stall_message())
+            self.diagnostics.publish()
 
     def _tick(self) -> None:
         now = self.ros_time_s()
-        if now is None or not self.active or self.driver is None:
+        if now is None or not self.active or self.driver is None or self.stall.stalled:
             self._last_tick_s = now
             return
         dt = 0.0 if self._last_tick_s is None else max(0.0, now - self._last_tick_s)
@@ -107,6 +124,15 @@ class CamMotor(BoardNode):
             self.driver.set_keepalive(SetSpeed(0.0))
         super().make_safe()
 
+    def _stall_message(self) -> str:
+        return f"{self.stall.reason}; motor stopped: set excitation_hz to retry"
+
+    def on_health(self, stats: DriverStats, level: str, message: str) -> tuple[str, str]:
+        self.diagnostics.set(level, message, stalled=self.stall.stalled, stalls=self.stall.stalls)
+        if self.stall.stalled:
+            return "ERROR", self._stall_message()
+        return level, message
+
     def _stop_service(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.set_parameters([Parameter("excitation_hz", value=0.0)])
         self.make_safe()
@@ -119,6 +145,7 @@ class CamMotor(BoardNode):
         for p in parameters:
             if p.name == "excitation_hz":
                 self.target_hz = p.value
+                self.stall.reset()
             elif p.name == "ramp_hz_per_s":
                 self.ramp.rate_per_s = p.value
 
