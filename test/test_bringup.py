@@ -30,6 +30,7 @@ from airdamper_rig.bringup.graph import (
     merge_parameters,
     node_command,
 )
+from airdamper_rig.bringup.parameter_memory import ParameterMemory, changed_parameters
 from airdamper_rig.bringup.supervisor import ManagedProcess, RestartPolicy, Supervisor, stop_all
 
 EXPECTED_NODES = [
@@ -222,6 +223,55 @@ def test_supervisor_restarts_with_backoff_then_gives_up(tmp_path: Path) -> None:
     finally:
         supervisor.stop()
         stop_all([p])
+
+
+def test_supervisor_hands_the_restarted_process_its_new_command_line(tmp_path: Path) -> None:
+    code = "import sys, time; print('args', sys.argv[1:], flush=True); time.sleep(60)"
+    p = _child(tmp_path, "delta", code)
+    p.start()
+
+    def before_restart(process: ManagedProcess) -> None:
+        process.argv = [*process.argv, "--params-file", "runtime.yaml"]
+
+    supervisor = Supervisor([p], RestartPolicy(initial_backoff_s=0.1), lambda _m: None, before_restart)
+    supervisor.start()
+    try:
+        assert wait_until(lambda: "args []" in _log_lines(p), 30)
+        os.kill(p.pid, signal.SIGKILL)
+        assert wait_until(lambda: "args ['--params-file', 'runtime.yaml']" in _log_lines(p), 30), _log_lines(
+            p
+        )
+    finally:
+        supervisor.stop()
+        stop_all([p])
+
+
+def test_parameter_memory_keeps_run_time_changes_of_graph_nodes_only(tmp_path: Path) -> None:
+    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterType, ParameterValue
+
+    def event(node: str, new: dict[str, float], changed: dict[str, float]) -> ParameterEvent:
+        def params(values: dict[str, float]) -> list[Parameter]:
+            kind = ParameterType.PARAMETER_DOUBLE
+            return [
+                Parameter(name=k, value=ParameterValue(type=kind, double_value=v)) for k, v in values.items()
+            ]
+
+        return ParameterEvent(node=node, new_parameters=params(new), changed_parameters=params(changed))
+
+    memory = ParameterMemory(["cam_motor", "pressure_controller"])
+    for e in (
+        event("/cam_motor", {"excitation_hz": 0.0}, {}),  # declared at start-up: the files' value
+        event("/cam_motor", {}, {"excitation_hz": 2.0}),
+        event("/cam_motor", {}, {"excitation_hz": 2.5, "ramp_hz_per_s": 4.0}),
+        event("/airdamper_sweep", {}, {"use_sim_time": 1.0}),  # not a graph node
+    ):
+        memory.record(e.node, changed_parameters(e))
+    assert memory.values("cam_motor") == {"excitation_hz": 2.5, "ramp_hz_per_s": 4.0}
+    assert memory.write("pressure_controller", tmp_path) is None
+    path = memory.write("cam_motor", tmp_path)
+    assert yaml.safe_load(path.read_text()) == {
+        "cam_motor": {"ros__parameters": {"excitation_hz": 2.5, "ramp_hz_per_s": 4.0}}
+    }
 
 
 def test_supervisor_does_not_restart_after_stop(tmp_path: Path) -> None:

@@ -233,6 +233,40 @@ def test_kill_9_node_is_restarted(graph) -> None:
     assert up.proc.poll() is None
 
 
+def first_answer(probe: RosProbe, node: str, name: str, timeout_s: float = 90.0):
+    """The first value of ``name`` that ``node`` answers (the killed process's endpoints may still be
+    listed until its DDS lease runs out, so ask again until an answer comes)."""
+    client = probe.parameter_client(f"/{node}")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if client.wait_for_services(timeout_sec=5.0):
+            with contextlib.suppress(TimeoutError):
+                return probe.call(client.get_parameters([name]), 3.0).values[0]
+    return None
+
+
+def test_restarted_nodes_come_back_with_their_run_time_parameters(graph) -> None:
+    """Run-time settings survive kill -9: the restarted process starts with them (issue 14)."""
+    up, probe = graph
+    assert airdamper("param", "set", "cam_motor", "excitation_hz", "1.5").returncode == 0
+    assert (
+        airdamper("param", "get", "pressure_controller", "target_zeta_a", "--hide-type").stdout.strip()
+        == "0.25"
+    )
+    for node, name, value in (
+        ("pressure_controller", "target_zeta_a", 0.25),
+        ("cam_motor", "excitation_hz", 1.5),
+    ):
+        victim = up.latest_pid(node)
+        os.kill(victim, signal.SIGKILL)
+        assert wait_until(lambda n=node, v=victim: up.latest_pid(n) != v, 60), up.text()[-3000:]
+        assert f"{node}: restoring run-time parameters" in up.text()
+        first = first_answer(probe, node, name)
+        assert first is not None, up.text()[-3000:]
+        assert first.double_value == value  # the first answer of the new process already has it
+    assert airdamper("param", "set", "cam_motor", "excitation_hz", "0.0").returncode == 0
+
+
 def _assert_nothing_left(up: UpProcess, probe: RosProbe | None) -> None:
     all_pids = [pid for pids in up.pids().values() for pid in pids]
     assert all_pids

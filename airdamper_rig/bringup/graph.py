@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 
 from airdamper_rig.bringup.ament import config_file, resolve_executable
+from airdamper_rig.bringup.parameter_memory import ParameterMemory, changed_parameters, describe
 from airdamper_rig.bringup.supervisor import ManagedProcess, Reporter, RestartPolicy, Supervisor, stop_all
 
 # hardware node -> the board (device link name under run_dir/devices/) its `port` points at in simulation
@@ -159,7 +160,12 @@ class Graph:
                     spec.name, argv, env, self.logs_dir / f"{spec.name}.log", echo=echo, echo_lock=self._lock
                 )
             )
-        self.supervisor = Supervisor(self.processes, RestartPolicy(limit=restart_limit), self.report)
+        self._base_argv = {p.name: list(p.argv) for p in self.processes}
+        self.parameters = ParameterMemory(self.node_names)
+        self._client: Any = None
+        self.supervisor = Supervisor(
+            self.processes, RestartPolicy(limit=restart_limit), self.report, before_restart=self._restore
+        )
 
     @property
     def logs_dir(self) -> Path:
@@ -188,6 +194,7 @@ class Graph:
         self.logs_dir.mkdir(parents=True, exist_ok=True)
         if self.sim:
             self.devices_dir.mkdir(parents=True, exist_ok=True)
+        self._watch_parameters()
         try:
             for p in self.processes:
                 p.start()
@@ -198,6 +205,30 @@ class Graph:
             self.stop()
             raise GraphError(f"cannot start {p.name}: {exc}") from exc
         self.supervisor.start()
+
+    def _watch_parameters(self) -> None:
+        """Remember every run-time parameter change of the graph's nodes (before any node starts)."""
+        from rcl_interfaces.msg import ParameterEvent
+        from rclpy.qos import qos_profile_parameter_events
+
+        from airdamper_rig.rosclient import RosClient
+
+        self._client = RosClient(f"airdamper_up_{os.getpid()}")
+        self._client.subscribe(
+            "/parameter_events",
+            ParameterEvent,
+            lambda event: self.parameters.record(event.node, changed_parameters(event)),
+            qos_profile_parameter_events,
+        )
+
+    def _restore(self, process: ManagedProcess) -> None:
+        """Before a restart: start the node with the parameters it was given at run time (last file wins)."""
+        path = self.parameters.write(process.name, self.run_dir / "params" / "runtime")
+        process.argv = list(self._base_argv[process.name])
+        if path is not None:
+            process.argv += ["--params-file", str(path)]
+            restored = describe(self.parameters.values(process.name))
+            self.report(f"{process.name}: restoring run-time parameters {restored}")
 
     def _wait_for_devices(self, plant: ManagedProcess, timeout_s: float) -> None:
         """Wait until sim_plant created every board link, so drivers open them on their first try."""
@@ -218,29 +249,30 @@ class Graph:
 
         Raises GraphError naming the nodes still missing (or given up) when ``timeout_s`` passes.
         """
-        from airdamper_rig.rosclient import RosClient
-
-        with RosClient(f"airdamper_up_{os.getpid()}") as probe:
-            deadline = time.monotonic() + timeout_s
-            waiting = list(self.node_names)
-            while waiting:
-                if self.supervisor.failed:
-                    raise GraphError(
-                        "nodes gave up: " + "; ".join(f"{n}: {w}" for n, w in self.supervisor.failed.items())
-                    )
-                if time.monotonic() > deadline:
-                    raise GraphError(
-                        f"graph not up after {timeout_s:.0f} s; waiting for: {', '.join(waiting)}"
-                    )
-                visible = {name for name, _ in probe.node.get_node_names_and_namespaces()}
-                waiting = [n for n in waiting if not (n in visible and parameters_answer(probe, n, 2.0))]
-                if waiting:
-                    time.sleep(0.25)
+        probe = self._client
+        if probe is None:
+            raise GraphError("the graph is not started")
+        deadline = time.monotonic() + timeout_s
+        waiting = list(self.node_names)
+        while waiting:
+            if self.supervisor.failed:
+                raise GraphError(
+                    "nodes gave up: " + "; ".join(f"{n}: {w}" for n, w in self.supervisor.failed.items())
+                )
+            if time.monotonic() > deadline:
+                raise GraphError(f"graph not up after {timeout_s:.0f} s; waiting for: {', '.join(waiting)}")
+            visible = {name for name, _ in probe.node.get_node_names_and_namespaces()}
+            waiting = [n for n in waiting if not (n in visible and parameters_answer(probe, n, 2.0))]
+            if waiting:
+                time.sleep(0.25)
 
     def stop(self) -> None:
         """Stop supervising, then SIGINT every node's process group, SIGKILL what is left after the grace."""
         self.supervisor.stop()
         stop_all(list(reversed(self.processes)), grace_s=self.stop_grace_s, report=self.report)
+        if self._client is not None:
+            self._client.close()
+            self._client = None
 
     def __enter__(self) -> Graph:
         self.start()

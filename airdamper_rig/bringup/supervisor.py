@@ -159,8 +159,15 @@ def stop_all(
 class Supervisor:
     """Watches a set of ManagedProcess in a background thread and restarts the ones that exit."""
 
-    def __init__(self, processes: Sequence[ManagedProcess], policy: RestartPolicy, report: Reporter) -> None:
+    def __init__(
+        self,
+        processes: Sequence[ManagedProcess],
+        policy: RestartPolicy,
+        report: Reporter,
+        before_restart: Callable[[ManagedProcess], None] | None = None,
+    ) -> None:
         self.processes = list(processes)
+        self.before_restart = before_restart  # e.g. hand the restarted node its run-time parameters
         self.policy = policy
         self.report = report
         self.restarts: dict[str, int] = {p.name: 0 for p in self.processes}
@@ -197,6 +204,8 @@ class Supervisor:
         if p.name in self._pending:
             if now >= self._pending[p.name]:
                 del self._pending[p.name]
+                if self.before_restart is not None:
+                    self.before_restart(p)
                 p.start()
                 self.report(f"{p.name} restarted (pid {p.pid})")
             return
