@@ -63,7 +63,9 @@ class SafetyRig:
         assert wait_until(lambda: (devices / "pressure").exists(), 60.0), processes.log("sim_plant")
         processes.start("pressure_controller", *args, name="pressure_controller")
         self.processes = processes
-        assert wait_until(lambda: len(self.filtered) > 50, 60.0), processes.dump_logs()
+        assert wait_until(lambda: len(self.filtered) > 50 and self.truth and self.clock, 60.0), (
+            processes.dump_logs()
+        )
         self.sim_params = ros_probe.parameter_client("/sim_plant")
         self.controller_params = ros_probe.parameter_client("/pressure_controller")
         assert self.sim_params.wait_for_services(20.0) and self.controller_params.wait_for_services(20.0)
