@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from airdamper_rig.nodes.common import ensure_dds_isolation
+from airdamper_rig.contract import ensure_dds_isolation
 
 
 class RosClient:

@@ -11,6 +11,7 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -18,6 +19,7 @@ from typing import Any
 
 import pytest
 
+from airdamper_rig.devices.emulators import BoardEmulator
 from airdamper_rig.rosclient import RosClient
 
 VENV_BIN = Path(sys.executable).parent
@@ -68,15 +70,8 @@ class NodeProcesses:
                 return path.read_text(errors="replace")
         raise KeyError(name)
 
-    def stop(self, proc: subprocess.Popen, timeout_s: float = 10.0) -> int:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(5)
-        return proc.returncode
+    def stop(self, proc: subprocess.Popen, timeout_s: float = 10.0) -> int | None:
+        return stop_process(proc, timeout_s=timeout_s)
 
     def stop_all(self) -> None:
         for _, proc, _ in reversed(self.started):
@@ -142,3 +137,55 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, interval_s: floa
 def diagnostic_level(status: Any) -> int:
     """DiagnosticStatus.level as an int (a ROS byte: bytes in Python)."""
     return status.level[0] if isinstance(status.level, bytes) else int(status.level)
+
+
+def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout_s: float = 10.0) -> int | None:
+    """Send ``sig`` and wait; SIGKILL the process group after ``timeout_s`` (then the code is None)."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+            return None
+    return proc.returncode
+
+
+Physics = Callable[[BoardEmulator, float, float], None]
+
+
+class BoardPlant:
+    """Plays one emulated board in a thread: ``physics(board, t_s, dt_s)`` at each of the board's sample
+    instants (plant time = steady clock since start), the board serviced every ~4 ms. Hold ``lock`` to
+    touch the board or the physics from the test; ``swap`` puts another board in (a replugged cable)."""
+
+    def __init__(self, board: BoardEmulator, physics: Physics) -> None:
+        self.board = board
+        self.physics = physics
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        next_t = 0.0
+        while not self._stop.is_set():
+            t = time.monotonic() - t0
+            with self.lock:
+                self.board.service()
+                while next_t <= t:
+                    dt = 1.0 / self.board.sample_rate_hz
+                    self.physics(self.board, next_t, dt)
+                    next_t += dt
+            time.sleep(0.004)
+
+    def swap(self, board: BoardEmulator) -> None:
+        with self.lock:
+            self.board = board
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.board.close()

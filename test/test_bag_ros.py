@@ -52,10 +52,10 @@ def _info(bag: Path) -> subprocess.CompletedProcess:
     )
 
 
-def _metadata_count(bag: Path) -> int:
+def _recorded_count(bag: Path) -> int:
+    """/lvdt/base messages readable in a bag that may still be recording (0 while it is not readable)."""
     try:
-        with Reader(bag) as reader:
-            return reader.message_count
+        return int(_bag_positions(bag).size)
     except Exception:
         return 0
 
@@ -126,7 +126,9 @@ def test_sigint_closes_the_bag_with_qos_and_sim_time_stamps(processes, ros_probe
         time.sleep(0.01)
         pub.publish(JointState(name=["base"], position=[float(i)]))
         sim_t += 0.01
-    time.sleep(1.0)
+    # the recorder makes the bag readable every flush: wait (bounded) until all 100 are on disk; best effort
+    # on a loaded machine may drop a few, which the count below allows
+    wait_until(lambda: _recorded_count(bag) >= 100, 10.0)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(30) == 0, processes.log("recorder")
     with Reader(bag) as reader:

@@ -16,7 +16,6 @@ import os
 import re
 import signal
 import subprocess
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import CONFIG, VENV_BIN, RosProbe, random_domain_id, wait_until
+from conftest import CONFIG, VENV_BIN, RosProbe, random_domain_id, stop_process, wait_until
 
 from airdamper_rig.bringup.graph import graph_nodes
 from airdamper_rig.model.damper import plan_pressure_target
@@ -77,15 +76,7 @@ def wait_graph_up(up: UpProcess) -> None:
 
 
 def stop_up(up: UpProcess, sig: int = signal.SIGINT, timeout_s: float = 90.0) -> int | None:
-    if up.proc.poll() is None:
-        up.proc.send_signal(sig)
-        try:
-            up.proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(up.proc.pid, signal.SIGKILL)
-            up.proc.wait(10)
-            return None
-    return up.proc.returncode
+    return stop_process(up.proc, sig, timeout_s)
 
 
 def our_processes(up: UpProcess) -> list[tuple[int, str]]:
@@ -211,7 +202,8 @@ def test_target_zeta_a_sets_pressure_and_refusal_keeps_old(graph) -> None:
     assert refused.returncode == 1 and refused.stderr.startswith("Setting parameter failed:"), refused
     kept = airdamper("param", "get", "pressure_controller", "target_zeta_a", "--hide-type")
     assert kept.stdout.strip() == "0.25"
-    time.sleep(2.0)
+    n = len(pressure)
+    assert wait_until(lambda: len(pressure) >= n + 200, 60, 0.2)  # 2 s more of the 100 Hz board
     recent = [m.fluid_pressure for m in pressure[-20:]]
     assert abs(np.mean(recent) - target.pressure_pa) < 0.02 * target.pressure_pa
 

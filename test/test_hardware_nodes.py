@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import itertools
 import math
-import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from conftest import diagnostic_level, wait_until
+from conftest import BoardPlant, diagnostic_level, wait_until
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -33,36 +32,6 @@ DAMPER_TOPICS = tuple(
     f"/damper/{t}"
     for t in ("pressure", "pressure_filtered", "pressure_setpoint", "valve_command", "zeta_a", "k")
 )  # a loaded 2-core machine can take a while to start rclpy processes
-
-
-class BoardPlant:
-    """Runs ``physics(board, t_s, dt_s)`` at the board's sample instants, serviced every ~4 ms."""
-
-    def __init__(self, board: BoardEmulator, physics: Callable[[BoardEmulator, float, float], None]) -> None:
-        self.board = board
-        self.physics = physics
-        self.lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        t0 = time.monotonic()
-        next_t = 0.0
-        while not self._stop.is_set():
-            t = time.monotonic() - t0
-            with self.lock:
-                self.board.service()
-                while next_t <= t:
-                    dt = 1.0 / self.board.sample_rate_hz
-                    self.physics(self.board, next_t, dt)
-                    next_t += dt
-            time.sleep(0.004)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        self.board.close()
 
 
 @pytest.fixture

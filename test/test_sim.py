@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import serial
 
+from airdamper_rig.contract import GROUND_TRUTH_NAMES
 from airdamper_rig.devices.protocol import (
     CamSample,
     LineParser,
@@ -24,7 +25,7 @@ from airdamper_rig.devices.protocol import (
 from airdamper_rig.model.plant import PlantConfig
 from airdamper_rig.model.sensors import LvdtSensorConfig
 from airdamper_rig.sim.pacing import Pacer
-from airdamper_rig.sim.rig import BOARD_NAMES, GROUND_TRUTH_NAMES, Faults, SimConfig, SimRig, open_boards
+from airdamper_rig.sim.rig import BOARD_NAMES, Faults, SimConfig, SimRig, open_boards
 
 
 class Host:

@@ -14,12 +14,15 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.storage_mcap import McapReader
+from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64MultiArray as Float64MultiArray
 
+from airdamper_rig import contract
 from airdamper_rig.bag.cdr import (
     CdrError,
     JointStateColumns,
@@ -35,13 +38,10 @@ from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_cs
 from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
 from airdamper_rig.model.geometry import RigGeometry
 
-JOINT_STATE = "sensor_msgs/msg/JointState"
-REQUIRED_TOPICS = {"/lvdt/base": JOINT_STATE, "/lvdt/sprung": JOINT_STATE}
+REQUIRED_TOPICS = {t.name: t.type for t in (contract.LVDT_BASE, contract.LVDT_SPRUNG)}
 OPTIONAL_TOPICS = {
-    "/cam/joint_state": JOINT_STATE,
-    "/damper/pressure": "sensor_msgs/msg/FluidPressure",
-    "/damper/zeta_a": "std_msgs/msg/Float64",
-    "/damper/k": "std_msgs/msg/Float64",
+    t.name: t.type
+    for t in (contract.CAM_JOINT_STATE, contract.DAMPER_PRESSURE, contract.DAMPER_ZETA_A, contract.DAMPER_K)
 }
 FEED_PERIOD_S = 0.5  # = the pipeline's update period; its grid evaluation makes the result independent of it
 
@@ -205,18 +205,18 @@ def _latest_base_time(base: Stream, bag_ns: np.ndarray) -> np.ndarray:
 
 def _decode(raw: dict[str, _Raw]) -> BagStreams:
     streams = BagStreams(
-        base=_joint_stream(raw["/lvdt/base"], "position"),
-        sprung=_joint_stream(raw["/lvdt/sprung"], "position"),
+        base=_joint_stream(raw[contract.LVDT_BASE.name], "position"),
+        sprung=_joint_stream(raw[contract.LVDT_SPRUNG.name], "position"),
     )
     present = {t: r for t, r in raw.items() if r.size}
-    if "/cam/joint_state" in present:
-        streams.cam = _joint_stream(present["/cam/joint_state"], "velocity")
-    if "/damper/pressure" in present:
-        bag_ns = present["/damper/pressure"].bag_ns
-        t, p = decode_stamped_float64(present["/damper/pressure"].as_bytes())
+    if contract.CAM_JOINT_STATE.name in present:
+        streams.cam = _joint_stream(present[contract.CAM_JOINT_STATE.name], "velocity")
+    if contract.DAMPER_PRESSURE.name in present:
+        bag_ns = present[contract.DAMPER_PRESSURE.name].bag_ns
+        t, p = decode_stamped_float64(present[contract.DAMPER_PRESSURE.name].as_bytes())
         t = np.where(t > 0.0, t, _latest_base_time(streams.base, bag_ns))  # unstamped: as live
         streams.operating["pressure_pa"] = Stream(t, p, bag_ns)
-    for topic, key in (("/damper/zeta_a", "zeta_a"), ("/damper/k", "k")):
+    for topic, key in ((contract.DAMPER_ZETA_A.name, "zeta_a"), (contract.DAMPER_K.name, "k")):
         if topic in present:
             bag_ns = present[topic].bag_ns  # Float64 has no stamp: the latest base sample time, as live
             value = decode_float64(present[topic].as_bytes())
@@ -272,11 +272,11 @@ def recorded_points(bag: Path | str) -> list[dict[str, float]]:
 
     rows = []
     with open_bag(bag) as reader:
-        conns = [c for c in reader.connections if c.topic == "/transmissibility/point"]
+        conns = [c for c in reader.connections if c.topic == contract.TRANSMISSIBILITY_POINT.name]
         if not conns:
             return []
         for c, _, data in messages(reader, conns):
-            msg = typestore().deserialize_cdr(data, c.msgtype)
+            msg = cast(Float64MultiArray, typestore().deserialize_cdr(data, c.msgtype))
             labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
             rows.append(dict(zip(labels, (float(v) for v in msg.data), strict=False)))
     return rows

@@ -22,6 +22,7 @@ import yaml
 from airdamper_rig.bringup.ament import config_file, resolve_executable
 from airdamper_rig.bringup.parameter_memory import ParameterMemory, changed_parameters, describe
 from airdamper_rig.bringup.supervisor import ManagedProcess, Reporter, RestartPolicy, Supervisor, stop_all
+from airdamper_rig.contract import ensure_dds_isolation
 
 # hardware node -> the board (device link name under run_dir/devices/) its `port` points at in simulation
 SIM_BOARDS: dict[str, str] = {
@@ -91,8 +92,6 @@ def node_command(spec: NodeSpec, params_files: Sequence[Path]) -> tuple[list[str
     for path in params_files:
         ros_args += ["--params-file", str(path)]
     env = resolved.environment()
-    from airdamper_rig.nodes.common import ensure_dds_isolation  # rclpy-heavy module: import on use
-
     ensure_dds_isolation(env)
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")

@@ -20,22 +20,27 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from airdamper_rig import contract
+
 # lambda = w / w1: 0.5 .. 2.0, denser near resonance
 DEFAULT_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.4, 1.6, 1.8, 2.0)
-RECORDED_TOPICS = (
-    "/lvdt/base",
-    "/lvdt/sprung",
-    "/cam/joint_state",
-    "/damper/pressure",
-    "/damper/pressure_setpoint",
-    "/damper/valve_command",
-    "/damper/zeta_a",
-    "/damper/k",
-    "/transmissibility/point",
-    "/transmissibility/curve",
-    "/sim/ground_truth",
-    "/clock",
-    "/diagnostics",
+RECORDED_TOPICS = tuple(
+    t.name
+    for t in (
+        contract.LVDT_BASE,
+        contract.LVDT_SPRUNG,
+        contract.CAM_JOINT_STATE,
+        contract.DAMPER_PRESSURE,
+        contract.DAMPER_PRESSURE_SETPOINT,
+        contract.DAMPER_VALVE_COMMAND,
+        contract.DAMPER_ZETA_A,
+        contract.DAMPER_K,
+        contract.TRANSMISSIBILITY_POINT,
+        contract.TRANSMISSIBILITY_CURVE,
+        contract.SIM_GROUND_TRUTH,
+        contract.CLOCK,
+        contract.DIAGNOSTICS,
+    )
 )
 
 
@@ -143,9 +148,7 @@ class SweepObserver:
         self.pressure.clear()
 
     def on_pressure(self, msg: Any) -> None:
-        from airdamper_rig.nodes.common import stamp_s
-
-        self.pressure.append((stamp_s(msg.header.stamp), msg.fluid_pressure))
+        self.pressure.append((contract.stamp_s(msg.header.stamp), msg.fluid_pressure))
 
     def on_setpoint(self, msg: Any) -> None:
         self.setpoint_pa = msg.fluid_pressure
@@ -284,10 +287,12 @@ class Sweep:
         from sensor_msgs.msg import FluidPressure
         from std_msgs.msg import Float64MultiArray
 
-        client.subscribe("/damper/pressure", FluidPressure, self.observer.on_pressure)
-        client.subscribe("/damper/pressure_setpoint", FluidPressure, self.observer.on_setpoint)
+        client.subscribe(contract.DAMPER_PRESSURE.name, FluidPressure, self.observer.on_pressure)
+        client.subscribe(contract.DAMPER_PRESSURE_SETPOINT.name, FluidPressure, self.observer.on_setpoint)
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-        client.subscribe("/transmissibility/point", Float64MultiArray, self.observer.on_point, reliable)
+        client.subscribe(
+            contract.TRANSMISSIBILITY_POINT.name, Float64MultiArray, self.observer.on_point, reliable
+        )
 
     def _geometry(self, client: Any) -> Any:
         from airdamper_rig.model.geometry import RigGeometry

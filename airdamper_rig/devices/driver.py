@@ -121,7 +121,7 @@ class BoardDriver:
         self._read_timeout_s = read_timeout_s
         self._backoff = (backoff_initial_s, backoff_max_s)
         self._keepalive: Command = Ping()
-        self._serial: serial.SerialBase | None = None
+        self._serial: serial.Serial | None = None
         self._write_lock = threading.Lock()
         self._stats_lock = threading.Lock()
         self._stop = threading.Event()
@@ -160,6 +160,11 @@ class BoardDriver:
     def set_keepalive(self, command: Command) -> None:
         """The command re-sent every ``keepalive_s`` (the current actuator setpoint)."""
         self._keepalive = command
+
+    def command(self, command: Command, keepalive: Command | None = None) -> bool:
+        """Send an actuator command now and keep re-sending it (or ``keepalive``) every ``keepalive_s``."""
+        self.set_keepalive(command if keepalive is None else keepalive)
+        return self.send(command)
 
     def send(self, command: Command) -> bool:
         """Write one command now; False when not connected or the write failed (counted)."""
@@ -214,7 +219,7 @@ class BoardDriver:
 
     def _open(self, first: bool) -> bool:
         try:
-            ser = serial.serial_for_url(
+            ser: serial.Serial = serial.serial_for_url(
                 self.port, baudrate=self._baudrate, timeout=self._read_timeout_s, write_timeout=0.5
             )
             ser.reset_input_buffer()
@@ -251,13 +256,12 @@ class BoardDriver:
             frames = self._parser.feed(data)
         for frame in frames:
             self._frames += 1
-            is_sample = isinstance(frame, SAMPLE_TYPES)
-            restarted = is_sample and self.sequence.update(frame.seq)
+            restarted = isinstance(frame, SAMPLE_TYPES) and self.sequence.update(frame.seq)
             if host_time_s is None:
                 self._unclocked += 1
                 continue
             stamp = host_time_s
-            if is_sample:
+            if isinstance(frame, SAMPLE_TYPES):
                 self._samples += 1
                 if restarted:
                     self.mapper.reset()

@@ -17,30 +17,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, astuple, dataclass, fields
 from pathlib import Path
 
-CURVE_COLUMNS: tuple[str, ...] = (
-    "frequency_hz",
-    "lambda",
-    "mt1",
-    "phase_deg",
-    "mt1_std",
-    "phase_std_deg",
-    "mt1_ci95_low",
-    "mt1_ci95_high",
-    "thd_base",
-    "thd_sprung",
-    "snr_base_db",
-    "snr_sprung_db",
-    "n_base",
-    "n_sprung",
-    "t_start_s",
-    "t_end_s",
-    "k",
-    "zeta_a",
-    "pressure_pa",
-    "frequency_std_hz",
-    "steady",
-    "converged",
-)
+from airdamper_rig.contract import CURVE_COLUMNS
 
 
 @dataclass(frozen=True)

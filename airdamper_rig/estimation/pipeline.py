@@ -28,6 +28,7 @@ from airdamper_rig.estimation.sinefit import (
     transfer,
 )
 from airdamper_rig.estimation.steady_state import cycle_estimates, steady_state_test
+from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 CLOCK_RESTART_S = 1.0
 """A stream going back in time by more than this [s] is a restarted clock: everything is reset."""
@@ -77,6 +78,28 @@ class EstimatorConfig:
             )
 
 
+ESTIMATOR_PARAMETERS = ParameterTable(
+    ParameterSpec(name, description, minimum, maximum)
+    for name, description, minimum, maximum in (
+        ("target_rel_std", "a point is done when mt1_std / mt1 reaches this [-]", 1e-5, 0.5),
+        ("max_dwell_s", "longest measuring window per point [s]", 0.5, 3600.0),
+        ("min_cycles", "shortest measuring window [cycles]", 2.0, 10000.0),
+        ("harmonics", "highest harmonic in the sine fit (2..H are nuisance columns)", 1, 10),
+        ("steady_cycles", "steady-state test window [cycles]", 4.0, 1000.0),
+        ("steady_tolerance", "per-cycle relative change regarded as steady [-]", 1e-6, 0.1),
+        ("max_settle_s", "measure anyway (steady = 0) after settling this long [s]", 0.5, 3600.0),
+        ("frequency_step_rel", "relative frequency change that starts a new point [-]", 1e-4, 0.5),
+        ("min_frequency_hz", "excitation below this is off [Hz]", 0.01, 100.0),
+        ("max_frequency_hz", "frequency search limit without the cam [Hz]", 0.1, 500.0),
+        ("min_base_amplitude_m", "base amplitude below this is no excitation [m]", 1e-9, 0.1),
+        ("update_period_s", "data time between evaluations [s]", 0.01, 60.0),
+        ("cam_window_s", "cam speed median window [s]", 0.01, 60.0),
+        ("cam_timeout_s", "cam data older than this: frequency from the base signal [s]", 0.1, 600.0),
+    )
+)
+"""The estimator node's dynamic parameters: every EstimatorConfig field but the natural frequency."""
+
+
 class _Stream:
     """Time-ordered samples of one signal in a growable numpy buffer; windows are views, never copies.
 
@@ -87,6 +110,10 @@ class _Stream:
     """
 
     MIN_CAPACITY = 4096
+    _t: np.ndarray
+    _v: np.ndarray
+    _lo: int
+    _hi: int
 
     def __init__(self) -> None:
         self.dropped = 0
@@ -217,7 +244,7 @@ class TransmissibilityPipeline:
         values = [math.nan if v is None else float(v) for v in (pressure_pa, zeta_a, k)]
         values = [v if math.isfinite(v) else math.nan for v in values]
         if math.isfinite(float(t_s)) or t_s == -math.inf:
-            self._ops.append((float(t_s), *values))
+            self._ops.append((float(t_s), values[0], values[1], values[2]))
 
     def _add(self, stream: _Stream, name: str, t_s: ArrayLike, values: ArrayLike) -> None:
         t, v = _stream_arrays(name, t_s, values)
@@ -260,7 +287,7 @@ class TransmissibilityPipeline:
         t, _ = self._base.arrays()
         i = int(np.searchsorted(t, t_eval - period))
         if i < t.size and t[i] > t_eval + period:
-            return math.ceil(t[i] / period) * period
+            return float(math.ceil(t[i] / period) * period)
         return t_eval
 
     def finish(self) -> list[TransmissibilityPoint]:
@@ -523,4 +550,5 @@ class TransmissibilityPipeline:
             for col in (1, 2, 3):
                 vals = [op[col] for op in old if math.isfinite(op[col])]
                 carried.append(vals[-1] if vals else math.nan)
-            self._ops = [tuple(carried), *(op for op in self._ops if op[0] >= t_keep)]
+            kept = [op for op in self._ops if op[0] >= t_keep]
+            self._ops = [(carried[0], carried[1], carried[2], carried[3]), *kept]

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from airdamper_rig.parameters import ParameterSpec, ParameterTable
+
 ATMOSPHERIC_PRESSURE_PA = 101325.0
 GAS_CONSTANT_AIR_J_PER_KG_K = 287.05
 DEFAULT_AIR_TEMPERATURE_K = 293.15
@@ -42,29 +44,24 @@ def check_non_negative(name: str, value: Any) -> np.ndarray:
     return arr
 
 
-@dataclass(frozen=True)
-class ParameterSpec:
-    """How a geometry field is exposed as a ROS parameter: description and allowed range (SI)."""
-
-    description: str
-    minimum: float
-    maximum: float
-
-
-GEOMETRY_PARAMETERS: dict[str, ParameterSpec] = {
-    "sprung_mass_kg": ParameterSpec("sprung mass m1 [kg]", 0.01, 1000.0),
-    "spring_rate_n_per_m": ParameterSpec("suspension spring rate k1 [N/m]", 1.0, 1.0e7),
-    "system_damping_ratio": ParameterSpec("system (structural) damping ratio zeta1 [-]", 0.0, 2.0),
-    "cylinder_bore_m": ParameterSpec("air cylinder bore d_c [m]", 1.0e-3, 1.0),
-    "piston_diameter_m": ParameterSpec("piston diameter d_p [m]", 1.0e-3, 1.0),
-    "rod_diameter_m": ParameterSpec("piston rod diameter d_r [m]", 0.0, 1.0),
-    "cylinder_height_m": ParameterSpec("cylinder air column height per side h_p [m]", 1.0e-4, 1.0),
-    "pipe_diameter_m": ParameterSpec("capillary pipe inner diameter d_pipe [m]", 1.0e-5, 0.1),
-    "pipe_length_m": ParameterSpec("capillary pipe length l_pipe [m]", 1.0e-3, 100.0),
-    "tank_volume_ratio": ParameterSpec("tank to cylinder volume ratio Nt = v_t / v_c [-]", 0.01, 1.0e5),
-    "polytropic_index": ParameterSpec("polytropic index of the air n [-]", 1.0, 1.67),
-    "air_viscosity_pa_s": ParameterSpec("dynamic viscosity of air mu [Pa s]", 1.0e-6, 1.0e-3),
-}
+GEOMETRY_PARAMETERS = ParameterTable(
+    ParameterSpec(name, description, minimum, maximum, read_only=True)
+    for name, description, minimum, maximum in (
+        ("sprung_mass_kg", "sprung mass m1 [kg]", 0.01, 1000.0),
+        ("spring_rate_n_per_m", "suspension spring rate k1 [N/m]", 1.0, 1.0e7),
+        ("system_damping_ratio", "system (structural) damping ratio zeta1 [-]", 0.0, 2.0),
+        ("cylinder_bore_m", "air cylinder bore d_c [m]", 1.0e-3, 1.0),
+        ("piston_diameter_m", "piston diameter d_p [m]", 1.0e-3, 1.0),
+        ("rod_diameter_m", "piston rod diameter d_r [m]", 0.0, 1.0),
+        ("cylinder_height_m", "cylinder air column height per side h_p [m]", 1.0e-4, 1.0),
+        ("pipe_diameter_m", "capillary pipe inner diameter d_pipe [m]", 1.0e-5, 0.1),
+        ("pipe_length_m", "capillary pipe length l_pipe [m]", 1.0e-3, 100.0),
+        ("tank_volume_ratio", "tank to cylinder volume ratio Nt = v_t / v_c [-]", 0.01, 1.0e5),
+        ("polytropic_index", "polytropic index of the air n [-]", 1.0, 1.67),
+        ("air_viscosity_pa_s", "dynamic viscosity of air mu [Pa s]", 1.0e-6, 1.0e-3),
+    )
+)
+"""The shared rig geometry under ``/**``: hardware constants, read-only on every node."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +95,7 @@ class RigGeometry:
                 check_non_negative(f.name, value)
             else:
                 check_positive(f.name, value)
+            assert isinstance(spec.maximum, float) and spec.minimum is not None
             if not spec.minimum <= value <= spec.maximum:
                 raise ValueError(
                     f"{f.name} = {value!r} is outside its physical range [{spec.minimum}, {spec.maximum}]"

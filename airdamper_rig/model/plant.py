@@ -41,6 +41,7 @@ from airdamper_rig.model.pneumatics import (
     capillary_mass_flow_kg_s,
     iso6358_mass_flow_kg_s,
 )
+from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 X1, V1, PC1, PC2, PT1, PT2, TT1, TT2, ANGLE, OMEGA, Y = range(11)
 STATE_NAMES = (
@@ -97,6 +98,33 @@ class PlantConfig:
             )
         if not 0.0 < self.rtol < 1.0e-2:
             raise ValueError(f"rtol must be in (0, 1e-2), got {self.rtol!r}")
+
+
+PLANT_PARAMETERS = ParameterTable(
+    ParameterSpec(name, description, minimum, maximum, read_only=True)
+    for name, description, minimum, maximum in (
+        ("eccentricity_m", "cam eccentricity U [m]", 1e-6, 0.02),
+        ("motor_time_constant_s", "cam motor speed lag [s]", 0.001, 10.0),
+        ("supply_pressure_pa", "fill valve supply [Pa abs]", 1.1e5, 1.0e6),
+        ("atmospheric_pressure_pa", "vent side [Pa abs]", 5e4, 1.2e5),
+        ("air_temperature_k", "air, wall and supply temperature [K]", 200.0, 400.0),
+        (
+            "fill_conductance_m3_per_s_pa",
+            "ISO 6358 sonic conductance C of the fill path [m^3/(s Pa)] (1e-8 = 1 dm^3/(s bar))",
+            0.0,
+            1e-7,
+        ),
+        (
+            "vent_conductance_m3_per_s_pa",
+            "ISO 6358 sonic conductance C of the vent path [m^3/(s Pa)]",
+            0.0,
+            1e-7,
+        ),
+        ("critical_pressure_ratio", "ISO 6358 critical ratio b [-]", 0.0, 0.99),
+        ("thermal_time_constant_s", "tank heat exchange time constant [s] (0 = tanks at T0)", 0.0, 1e4),
+    )
+) + ParameterTable([ParameterSpec("model", f"plant model: {' | '.join(MODELS)}", read_only=True)])
+"""The sim plant's parameters of PlantConfig (the geometry is GEOMETRY_PARAMETERS, shared by every node)."""
 
 
 @dataclass(frozen=True)
@@ -240,7 +268,7 @@ class Plant:
         self.state[OMEGA] = float(speed_rad_s)
 
     def advance(
-        self, t_end_s: float, inputs: PlantInputs, sample_times_s: Sequence[float] = ()
+        self, t_end_s: float, inputs: PlantInputs, sample_times_s: Sequence[float] | np.ndarray = ()
     ) -> np.ndarray:
         """Integrate to ``t_end_s`` with constant ``inputs``; return the states at ``sample_times_s`` (rows).
 
@@ -273,24 +301,24 @@ class Plant:
         self.state = result[-1].copy()
         self.state[ANGLE] = math.fmod(self.state[ANGLE], 2.0 * math.pi)
         self.t_s = float(t_end_s)
-        return result[group[1:-1]]
+        return np.asarray(result[group[1:-1]])
 
     def _odeint_rhs(self, _t: float, y: np.ndarray, inputs: PlantInputs) -> list[float]:
         return self._rhs(y.tolist(), self._c, inputs)
 
     def base_position_m(self, states: np.ndarray) -> np.ndarray:
         """u = U sin(angle) [m] for state rows."""
-        return self._c.ecc * np.sin(np.asarray(states)[..., ANGLE])
+        return np.asarray(self._c.ecc * np.sin(np.asarray(states)[..., ANGLE]))
 
     def base_velocity_m_s(self, states: np.ndarray) -> np.ndarray:
         """u' = U cos(angle) omega [m/s] for state rows."""
         s = np.asarray(states)
-        return self._c.ecc * np.cos(s[..., ANGLE]) * s[..., OMEGA]
+        return np.asarray(self._c.ecc * np.cos(s[..., ANGLE]) * s[..., OMEGA])
 
     def operating_pressure_pa(self, states: np.ndarray | None = None) -> np.ndarray:
         """Static operating pressure pi [Pa abs]: mean of the two tank pressures (what the theory uses)."""
         s = self.state if states is None else np.asarray(states)
-        return 0.5 * (s[..., PT1] + s[..., PT2])
+        return np.asarray(0.5 * (s[..., PT1] + s[..., PT2]))
 
     @property
     def air_mass_kg(self) -> float:
@@ -298,9 +326,9 @@ class Plant:
         c, s = self._c, self.state
         z = s[X1] - float(self.base_position_m(s))
         if c.paper:
-            return s[PT1] * 2.0 * (c.v_c + c.v_t) / (_R * s[TT1])
+            return float(s[PT1] * 2.0 * (c.v_c + c.v_t) / (_R * s[TT1]))
         chambers = (s[PC1] * (c.v_c - c.s * z) + s[PC2] * (c.v_c + c.s * z)) / (_R * c.t0)
-        return chambers + c.v_t * (s[PT1] / s[TT1] + s[PT2] / s[TT2]) / _R
+        return float(chambers + c.v_t * (s[PT1] / s[TT1] + s[PT2] / s[TT2]) / _R)
 
 
 def steady_state_frf(

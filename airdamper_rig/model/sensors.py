@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from airdamper_rig.model.geometry import check_non_negative, check_positive
+from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 PRESSURE_FAILURES = ("", "zero", "stuck", "silent")
 _CUBIC_PEAK = 1.5 * math.sqrt(3.0)  # max |xi^3 - xi| on [-1, 1] is 2 / (3 sqrt 3)
@@ -60,6 +61,17 @@ class LvdtSensorConfig:
             raise ValueError(f"offset_m must be finite, got {self.offset_m!r}")
 
 
+LVDT_SENSOR_PARAMETERS = ParameterTable(
+    ParameterSpec(name, description, minimum, maximum, read_only=True)
+    for name, description, minimum, maximum in (
+        ("noise_rms_m", "LVDT white noise [m rms]", 0.0, 1e-3),
+        ("bandwidth_hz", "LVDT first-order bandwidth [Hz] (0 = ideal)", 0.0, 1e4),
+        ("nonlinearity_fs", "LVDT nonlinearity [fraction of FS]", 0.0, 0.05),
+        ("offset_m", "offset [m]", -0.025, 0.025),
+    )
+)
+
+
 class LvdtSensor:
     """True position -> the voltage-equivalent position the LVDT board digitises [m]."""
 
@@ -89,6 +101,16 @@ class PressureSensorConfig:
         check_positive("full_scale_pa", self.full_scale_pa)
         if not math.isfinite(self.offset_pa):
             raise ValueError(f"offset_pa must be finite, got {self.offset_pa!r}")
+
+
+PRESSURE_SENSOR_PARAMETERS = ParameterTable(
+    ParameterSpec(name, description, minimum, maximum, read_only=True)
+    for name, description, minimum, maximum in (
+        ("noise_rms_pa", "transducer white noise [Pa rms]", 0.0, 1e5),
+        ("offset_pa", "transducer offset [Pa]", -1e5, 1e5),
+        ("full_scale_pa", "transducer full scale [Pa abs]", 1e5, 2e6),
+    )
+)
 
 
 class PressureTransducer:

@@ -1,13 +1,12 @@
-"""What every node shares: DDS isolation defaults, parameter declaration with descriptors and validation,
-the rig geometry under ``/**``, /diagnostics publishing, and a clean spin/shutdown entry point."""
+"""What every node shares: parameters declared from the pure tables, QoS and stamps from the contract,
+/diagnostics publishing, and a clean spin/shutdown entry point."""
 
 from __future__ import annotations
 
 import math
-import os
 import sys
-from collections.abc import Callable, Iterable
-from typing import Any
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, Generic, TypeVar
 
 import rclpy
 from builtin_interfaces.msg import Time
@@ -20,39 +19,42 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.time import Time as RosTime
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from airdamper_rig.contract import (
+    DIAGNOSTICS,
+    DIAGNOSTICS_PERIOD_S,
+    Level,
+    Qos,
+    ensure_dds_isolation,
+    stamp_parts,
+)
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry
+from airdamper_rig.nodes.rclpy_adapter import RCLError
+from airdamper_rig.parameters import ParameterTable
 
-RCLError = rclpy_implementation.RCLError
-
-DIAGNOSTIC_LEVELS = {
-    "OK": DiagnosticStatus.OK,
-    "WARN": DiagnosticStatus.WARN,
-    "ERROR": DiagnosticStatus.ERROR,
-    "STALE": DiagnosticStatus.STALE,
-}
+C = TypeVar("C")
 
 
-def ensure_dds_isolation(environ: dict[str, str] | None = None) -> None:
-    """Default ROS_AUTOMATIC_DISCOVERY_RANGE to LOCALHOST unless the user chose otherwise."""
-    env = os.environ if environ is None else environ
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+def qos_profile(qos: Qos) -> QoSProfile:
+    """The rclpy profile of a contract QoS (KEEP_LAST)."""
+    return QoSProfile(
+        depth=qos.depth,
+        history=HistoryPolicy.KEEP_LAST,
+        reliability=ReliabilityPolicy.RELIABLE if qos.reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if qos.transient_local else DurabilityPolicy.VOLATILE,
+    )
 
 
 def stamp_msg(t_s: float) -> Time:
     """A builtin_interfaces/Time for a time in seconds (sim or system time base)."""
-    return RosTime(nanoseconds=round(t_s * 1e9)).to_msg()
+    sec, nanosec = stamp_parts(t_s)
+    return Time(sec=sec, nanosec=nanosec)
 
 
-def stamp_s(stamp: Time) -> float:
-    """Seconds of a builtin_interfaces/Time (e.g. msg.header.stamp)."""
-    return stamp.sec + 1e-9 * stamp.nanosec
-
-
+# ---- parameters ------------------------------------------------------------------------------------------
 def declare(
     node: Node,
     name: str,
@@ -64,10 +66,10 @@ def declare(
     read_only: bool = False,
     constraints: str = "",
 ) -> Any:
-    """Declare a parameter with a descriptor (description, range, read_only) and return its value.
+    """Declare one parameter with a descriptor (description, range, read_only) and return its value.
 
     Integer defaults get an IntegerRange, float defaults a FloatingPointRange; ROS itself then rejects
-    out-of-range sets with a reason. Non-finite floats are rejected by :func:`reject_non_finite`.
+    out-of-range sets with a reason. Non-finite floats are refused by :func:`non_finite_reason`.
     """
     descriptor = ParameterDescriptor(
         description=description, read_only=read_only, additional_constraints=constraints
@@ -82,24 +84,6 @@ def declare(
                 FloatingPointRange(from_value=float(minimum), to_value=float(maximum), step=0.0)
             ]
     return node.declare_parameter(name, default, descriptor).value
-
-
-def declare_rig_geometry(node: Node) -> RigGeometry:
-    """Declare the shared rig geometry (read-only hardware constants, set under /** in rig.yaml)."""
-    defaults = RigGeometry().as_dict()
-    values = {
-        name: declare(
-            node,
-            name,
-            defaults[name],
-            spec.description,
-            minimum=spec.minimum,
-            maximum=spec.maximum,
-            read_only=True,
-        )
-        for name, spec in GEOMETRY_PARAMETERS.items()
-    }
-    return RigGeometry.from_mapping(values)
 
 
 def non_finite_reason(parameters: Iterable[Parameter]) -> str:
@@ -121,33 +105,120 @@ def reject_non_finite(node: Node) -> None:
     node.add_on_set_parameters_callback(check)
 
 
+class DeclaredParameters(Generic[C]):
+    """A node's parameters declared from a :class:`ParameterTable`, holding the typed config.
+
+    Declares every spec (default from ``base``; a range's maximum from another parameter when the spec names
+    one) and builds ``config`` (a ValueError here is a start-up error, exit 2). A set is refused with the
+    first reason of: ``check(values)`` (every parameter of the table by name, the new ones included), a
+    NaN/inf value, the config's own validation. After an accepted set of the table's parameters ``config`` is
+    rebuilt and ``on_change(config, names)`` called.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        table: ParameterTable,
+        base: C,
+        *,
+        check: Callable[[Mapping[str, Any]], str] | None = None,
+        on_change: Callable[[C, set[str]], None] | None = None,
+    ) -> None:
+        self.table = table
+        defaults = table.values_of(base)
+        values: dict[str, Any] = {}
+        for spec in table.values():
+            maximum = values[spec.maximum] if isinstance(spec.maximum, str) else spec.maximum
+            values[spec.name] = declare(
+                node,
+                spec.name,
+                defaults[spec.name],
+                spec.description,
+                minimum=spec.minimum,
+                maximum=maximum,
+                read_only=spec.read_only,
+            )
+        reason = check(values) if check is not None else ""
+        if reason:
+            raise ValueError(f"{node.get_name()}: {reason}")
+        self.config: C = table.build(base, values)
+        self._values = values
+        self._check = check
+        self._on_change = on_change
+        if any(spec.dynamic for spec in table.values()):
+            node.add_on_set_parameters_callback(self._validate)
+            node.add_post_set_parameters_callback(self._apply)
+
+    def _mine(self, parameters: list[Parameter]) -> dict[str, Any]:
+        return {p.name: p.value for p in parameters if p.name in self.table}
+
+    def _validate(self, parameters: list[Parameter]) -> SetParametersResult:
+        mine = self._mine(parameters)
+        if not mine:
+            return SetParametersResult(successful=True)
+        reason = self._check({**self._values, **mine}) if self._check is not None else ""
+        reason = reason or non_finite_reason(p for p in parameters if p.name in mine)
+        if not reason:
+            try:
+                self.table.build(self.config, mine)
+            except (ValueError, TypeError) as exc:
+                reason = str(exc) or f"{', '.join(mine)} refused"
+        return SetParametersResult(successful=not reason, reason=reason)
+
+    def _apply(self, parameters: list[Parameter]) -> None:
+        mine = self._mine(parameters)
+        if not mine:
+            return
+        self._values.update(mine)
+        self.config = self.table.build(self.config, mine)
+        if self._on_change is not None:
+            self._on_change(self.config, set(mine))
+
+
+def declare_parameters(node: Node, table: ParameterTable, base: C) -> C:
+    """Declare a table's parameters on ``node`` and return the typed config (no run-time changes)."""
+    return DeclaredParameters(node, table, base).config
+
+
+def declare_rig_geometry(node: Node) -> RigGeometry:
+    """Declare the shared rig geometry (read-only hardware constants, set under /** in rig.yaml)."""
+    return declare_parameters(node, GEOMETRY_PARAMETERS, RigGeometry())
+
+
+# ---- diagnostics -----------------------------------------------------------------------------------------
 class Diagnostics:
     """Publishes one DiagnosticStatus for this node on /diagnostics every ``period_s`` (node clock)."""
 
-    def __init__(self, node: Node, hardware_id: str = "", period_s: float = 1.0) -> None:
+    def __init__(self, node: Node, hardware_id: str = "", period_s: float = DIAGNOSTICS_PERIOD_S) -> None:
         self._node = node
         self._hardware_id = hardware_id
-        self._level = "OK"
+        self._level = Level.OK
         self._message = "starting"
         self._values: dict[str, Any] = {}
-        self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._publisher = node.create_publisher(
+            DiagnosticArray, DIAGNOSTICS.name, qos_profile(DIAGNOSTICS.qos)
+        )
         self._timer = node.create_timer(period_s, self.publish)
 
-    def set(self, level: str, message: str, **values: Any) -> None:
-        """Set the current level ('OK', 'WARN', 'ERROR', 'STALE'), message and key/values."""
-        if level not in DIAGNOSTIC_LEVELS:
-            raise ValueError(f"diagnostic level must be one of {sorted(DIAGNOSTIC_LEVELS)}, got {level!r}")
-        self._level, self._message = level, message
+    def set(self, level: Level | str, message: str, **values: Any) -> None:
+        """Set the current level, message and key/values (kept until changed)."""
+        try:
+            self._level = Level(level)
+        except ValueError:
+            raise ValueError(
+                f"diagnostic level must be one of {[v.value for v in Level]}, got {level!r}"
+            ) from None
+        self._message = message
         self._values.update(values)
 
     @property
-    def level(self) -> str:
+    def level(self) -> Level:
         return self._level
 
     def publish(self) -> None:
         status = DiagnosticStatus(
-            level=DIAGNOSTIC_LEVELS[self._level],
-            name=f"{self._node.get_fully_qualified_name()}",
+            level=bytes([self._level.code]),  # a ROS byte field
+            name=self._node.get_fully_qualified_name(),
             message=self._message,
             hardware_id=self._hardware_id,
             values=[KeyValue(key=str(k), value=_format_value(v)) for k, v in sorted(self._values.items())],
@@ -163,6 +234,7 @@ def _format_value(value: Any) -> str:
     return str(value)
 
 
+# ---- entry point -----------------------------------------------------------------------------------------
 def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Entry point body of every executable: init, build the node, spin until Ctrl-C/SIGTERM, clean up.
 

@@ -12,7 +12,8 @@ from collections.abc import Sequence
 
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from airdamper_rig.estimation.curve import CURVE_COLUMNS, TransmissibilityPoint
+from airdamper_rig.contract import CURVE_COLUMNS
+from airdamper_rig.estimation.curve import TransmissibilityPoint
 
 COLUMNS_LABEL = ",".join(CURVE_COLUMNS)
 

@@ -13,6 +13,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -23,12 +24,13 @@ from airdamper_rig.devices.emulators import (
     LvdtBoard,
     PressureBoard,
 )
-from airdamper_rig.model.geometry import check_non_negative, check_positive
+from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, check_non_negative, check_positive
 from airdamper_rig.model.plant import (
     ANGLE,
     OMEGA,
     PC1,
     PC2,
+    PLANT_PARAMETERS,
     PT1,
     PT2,
     TT1,
@@ -41,32 +43,21 @@ from airdamper_rig.model.plant import (
     Y,
 )
 from airdamper_rig.model.sensors import (
+    LVDT_SENSOR_PARAMETERS,
     PRESSURE_FAILURES,
+    PRESSURE_SENSOR_PARAMETERS,
     LvdtSensor,
     LvdtSensorConfig,
     PressureSensorConfig,
     PressureTransducer,
 )
+from airdamper_rig.parameters import ParameterSpec, ParameterTable
 from airdamper_rig.sim.horizon import Horizon, Schedule
 
 PLANT_QUANTUM_S = 1e-3  # chunk boundaries fall on multiples of this (restarts are exact there)
 HORIZON_S = 0.25  # integrate this far ahead while inputs stay constant
 BOARD_NAMES = ("cam_motor", "lvdt_base", "lvdt_sprung", "pressure")
 LVDT_DROPOUTS = ("", "base", "sprung", "both")
-GROUND_TRUTH_NAMES = (
-    "base",
-    "sprung_mass",
-    "cam",
-    "chamber_1_pressure",
-    "chamber_2_pressure",
-    "tank_1_pressure",
-    "tank_2_pressure",
-    "operating_pressure",
-    "tank_1_temperature",
-    "tank_2_temperature",
-    "valve_opening",
-    "maxwell_node",
-)
 TWO_PI = 2.0 * math.pi
 
 
@@ -97,6 +88,38 @@ class SimConfig:
             raise ValueError(f"garbage_probability must be in (0, 1], got {self.garbage_probability!r}")
 
 
+def _lvdt_offset(board: str) -> ParameterTable:
+    return LVDT_SENSOR_PARAMETERS.select("offset_m").nested(board).mapped(name=lambda n: f"{board}_{n}")
+
+
+SIM_PARAMETERS = (
+    GEOMETRY_PARAMETERS.nested("plant.geometry")
+    + PLANT_PARAMETERS.nested("plant")
+    + ParameterTable(
+        ParameterSpec(name, description, minimum, maximum, read_only=True)
+        for name, description, minimum, maximum in (
+            ("initial_pressure_pa", "initial air pressure [Pa abs]", 1e4, 1e6),
+            ("seed", "seed of all sensor noise and clock drifts", 0, 2**31 - 1),
+            ("lvdt_clock_drift_ppm", "max |drift| of each LVDT board clock [ppm]", 0.0, 1000.0),
+            ("lvdt_sample_rate_hz", "LVDT boards' boot sample rate [Hz]", 1.0, 2000.0),
+            ("cam_sample_rate_hz", "cam board boot sample rate [Hz]", 1.0, 2000.0),
+            ("pressure_sample_rate_hz", "pressure board boot rate [Hz]", 1.0, 2000.0),
+            ("ground_truth_rate_hz", "/sim/ground_truth per plant second", 1.0, 2000.0),
+            ("garbage_probability", "garbage fault: chance per frame", 0.001, 1.0),
+        )
+    )
+    + LVDT_SENSOR_PARAMETERS.without("offset_m").mapped(
+        name=lambda n: f"lvdt_{n}", fields=lambda path: (f"lvdt_base.{path}", f"lvdt_sprung.{path}")
+    )
+    + _lvdt_offset("lvdt_base")
+    + _lvdt_offset("lvdt_sprung")
+    + PRESSURE_SENSOR_PARAMETERS.mapped(
+        name=lambda n: f"pressure_{n}", fields=lambda path: (f"pressure.{path}",)
+    )
+)
+"""sim_plant's parameters of SimConfig: the shared geometry, the plant, the sensors and the boards."""
+
+
 @dataclass(frozen=True)
 class Faults:
     """Injected faults (all off by default); settable at run time."""
@@ -120,6 +143,20 @@ class Faults:
         return self.lvdt_dropout == "both" or board == f"lvdt_{self.lvdt_dropout}"
 
 
+FAULT_PARAMETERS = ParameterTable(
+    [
+        ParameterSpec("lvdt_dropout", f"LVDT signal lost: {' | '.join(repr(v) for v in LVDT_DROPOUTS)}"),
+        ParameterSpec("valve_stuck", "valve frozen at its current opening"),
+        ParameterSpec(
+            "pressure_sensor", f"pressure sensor failure: {' | '.join(repr(v) for v in PRESSURE_FAILURES)}"
+        ),
+        ParameterSpec("serial_garbage", f"random bytes on boards: 'all' or comma list of {BOARD_NAMES}"),
+        ParameterSpec("motor_stall", "cam motor jammed (speed falls to 0)"),
+    ]
+).mapped(name=lambda n: f"fault_{n}")
+"""sim_plant's fault parameters (``fault_<field of Faults>``), settable at run time."""
+
+
 def garbage_boards(spec: str) -> frozenset[str]:
     """Parse a serial-garbage spec ('', 'all' or comma-separated board names); raise naming a bad name."""
     names = {n.strip() for n in spec.split(",") if n.strip()}
@@ -133,7 +170,7 @@ def garbage_boards(spec: str) -> frozenset[str]:
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """True plant values at one instant: ``positions`` and ``velocities`` follow GROUND_TRUTH_NAMES."""
+    """True plant values at one instant; ``positions``, ``velocities`` in GROUND_TRUTH_NAMES order."""
 
     t_s: float
     positions: tuple[float, ...]
@@ -221,7 +258,7 @@ class SimRig:
         self._pressure.set_failure(faults.pressure_sensor)
         self.faults = faults
 
-    def update_faults(self, **changes: object) -> None:
+    def update_faults(self, **changes: Any) -> None:
         self.set_faults(replace(self.faults, **changes))
 
     def host_backlog_lines(self) -> int:

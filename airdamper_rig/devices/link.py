@@ -1,0 +1,108 @@
+"""The host side of one board link, without ROS: its parameters and its health (what /diagnostics says)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from airdamper_rig.contract import Level
+from airdamper_rig.devices.driver import DriverStats
+from airdamper_rig.model.geometry import check_positive
+from airdamper_rig.parameters import ParameterSpec, ParameterTable
+
+
+@dataclass(frozen=True)
+class BoardLinkConfig:
+    """How a hardware node reaches its board (an empty ``port`` is refused by the node, naming it)."""
+
+    port: str = ""
+    autostart: bool = True
+    stale_timeout_s: float = 1.0
+    clock_quantile: float = 0.01
+    tick_clock: bool = True
+
+    def __post_init__(self) -> None:
+        check_positive("stale_timeout_s", self.stale_timeout_s)
+        if not 0.0 <= self.clock_quantile < 1.0:
+            raise ValueError(f"clock_quantile must be in [0, 1), got {self.clock_quantile!r}")
+
+
+BOARD_LINK_PARAMETERS = ParameterTable(
+    [
+        ParameterSpec("port", "serial device path or pyserial URL of the board", read_only=True),
+        ParameterSpec(
+            "autostart", "configure and activate at start-up (else wait for ~/change_state)", read_only=True
+        ),
+        ParameterSpec("stale_timeout_s", "no frame for this long [s, steady clock] = stale", 0.05, 60.0),
+        ParameterSpec(
+            "clock_quantile",
+            "quantile of (receipt - device) time per bucket used for the device clock mapping: low (0.01) "
+            "for hardware latency with a sharp floor, higher (0.25) for sim time that advances in steps",
+            0.0,
+            0.9,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "tick_clock",
+            "on sim time, read each receipt's time off the /clock ticks by their source timestamps (the "
+            "first tick published after it) instead of the node clock (the last tick received)",
+            read_only=True,
+        ),
+    ]
+)
+
+
+def link_health(
+    stats: DriverStats, previous: DriverStats | None, stale_timeout_s: float
+) -> tuple[Level, str]:
+    """Level and message for a link, from the stats now and one period ago."""
+    if not stats.connected:
+        return Level.ERROR, f"board not connected ({stats.last_error or 'opening'}); retrying"
+    if stats.seconds_since_data > stale_timeout_s:
+        return Level.ERROR, f"stale: no frame for {stats.seconds_since_data:.1f} s"
+    if previous is not None:
+        new_errors = stats.parse_error_count - previous.parse_error_count
+        new_gaps = stats.dropped - previous.dropped
+        if stats.unclocked > previous.unclocked and stats.samples == previous.samples:
+            return Level.WARN, "no ROS time yet (use_sim_time and no /clock): frames cannot be stamped"
+        if new_errors > 0:
+            return (
+                Level.WARN,
+                f"{new_errors} corrupt lines in the last period ({stats.last_parse_error}); discarded",
+            )
+        if new_gaps > 0:
+            return Level.WARN, f"{new_gaps} samples lost (sequence gaps) in the last period"
+        if stats.last_nak and stats.last_nak != previous.last_nak:
+            return Level.WARN, f"board refused a command: {stats.last_nak}"
+    return Level.OK, "streaming"
+
+
+class LinkMonitor:
+    """Health of one link from periodic stats snapshots: level, message and the diagnostic key/values."""
+
+    def __init__(self) -> None:
+        self.previous: DriverStats | None = None
+
+    def update(self, stats: DriverStats, stale_timeout_s: float) -> tuple[Level, str, dict[str, Any]]:
+        """Judge ``stats`` against the previous snapshot (one period ago) and remember it."""
+        previous, self.previous = self.previous, stats
+        level, message = link_health(stats, previous, stale_timeout_s)
+        values: dict[str, Any] = {
+            "port": stats.port,
+            "connected": stats.connected,
+            "rate_hz": 0.0 if previous is None else float(stats.samples - previous.samples),
+            "samples": stats.samples,
+            "sequence_gaps": stats.dropped,
+            "parse_errors": stats.parse_error_count,
+            **{f"parse_errors.{k}": v for k, v in stats.parse_errors.items()},
+            "reconnects": stats.reconnects,
+            "restarts": stats.restarts,
+            "clock_resets": stats.clock_resets,
+            "unclocked": stats.unclocked,
+            "seconds_since_data": round(stats.seconds_since_data, 3),
+            "last_error": stats.last_error,
+            "last_nak": stats.last_nak,
+            "last_fault": stats.last_fault,
+            "board": stats.identity.name if stats.identity else "",
+        }
+        return level, message, values

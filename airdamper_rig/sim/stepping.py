@@ -1,0 +1,144 @@
+"""Stepping the simulated rig in real time (pure): pacing against wall time, /clock sub-chunks, backlog hold,
+and the achieved real-time factor that sim_plant reports on /diagnostics.
+
+Every wall-clock tick the rig advances by wall time x ``real_time_factor`` (held while a connected host leaves
+more than ``max_backlog_lines`` frames unread on a board; never skipping samples), in sub-chunks of
+1 / ``clock_rate_hz`` of plant time (at most MAX_CLOCKS_PER_TICK per tick); each sub-chunk is one /clock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from airdamper_rig.contract import Level
+from airdamper_rig.model.geometry import check_positive
+from airdamper_rig.parameters import ParameterSpec, ParameterTable
+from airdamper_rig.sim.pacing import Pacer
+from airdamper_rig.sim.rig import PLANT_QUANTUM_S, GroundTruth, SimRig
+
+MAX_CLOCKS_PER_TICK = 10
+RATE_WINDOW_S = 1.0  # wall time over which the achieved real-time factor is measured
+
+
+@dataclass(frozen=True)
+class SimRunConfig:
+    """How sim_plant runs the rig: tick, speed, /clock rate, backlog hold, where the board links go."""
+
+    tick_period_s: float = 0.01
+    real_time_factor: float = 1.0
+    publish_clock: bool = True
+    clock_rate_hz: float = 100.0
+    max_backlog_lines: int = 500
+    device_dir: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("tick_period_s", "real_time_factor", "clock_rate_hz", "max_backlog_lines"):
+            check_positive(name, getattr(self, name))
+
+    @property
+    def max_chunk_s(self) -> float:
+        """The most plant time one tick may advance (catching up after a stall, bounded) [s]."""
+        return max(0.05, 20.0 * self.tick_period_s) * self.real_time_factor
+
+
+RUN_PARAMETERS = ParameterTable(
+    [
+        ParameterSpec("tick_period_s", "wall time between plant ticks [s]", 0.001, 0.1, read_only=True),
+        ParameterSpec("real_time_factor", "plant seconds per wall second", 0.01, 1000.0),
+        ParameterSpec("publish_clock", "publish plant time on /clock"),
+        ParameterSpec("clock_rate_hz", "/clock messages per plant second", 1.0, 1000.0),
+        ParameterSpec(
+            "max_backlog_lines",
+            "hold the plant while a connected host leaves more frames than this unread on a board",
+            10,
+            10000,
+        ),
+        ParameterSpec(
+            "device_dir", "folder for the stable board links <device_dir>/<board> ('' = none)", read_only=True
+        ),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class Step:
+    """One sub-chunk: the ground truth it produced and the plant time after it (``advanced``: a /clock)."""
+
+    t_s: float
+    truth: list[GroundTruth]
+    advanced: bool
+
+
+@dataclass(frozen=True)
+class SimStatus:
+    """What /diagnostics says about the sim, once per RATE_WINDOW_S of wall time."""
+
+    level: Level
+    message: str
+    values: dict[str, Any]
+
+
+class SimStepper:
+    """Advances a :class:`SimRig` against wall time; see the module docstring."""
+
+    def __init__(self, rig: SimRig, config: SimRunConfig) -> None:
+        self.rig = rig
+        self.config = config
+        self.pacer = Pacer(config.real_time_factor, max_chunk_s=config.max_chunk_s)
+        self.achieved_rtf = 0.0
+        self._rate_window: tuple[float, float] | None = None  # (wall s, plant s) at the window's start
+
+    def configure(self, config: SimRunConfig) -> None:
+        """Apply changed run settings (a new real-time factor restarts the pacing reference)."""
+        if config.real_time_factor != self.config.real_time_factor:
+            self.pacer.set_real_time_factor(config.real_time_factor)
+        self.pacer.max_chunk_s = config.max_chunk_s
+        self.config = config
+
+    def advance(self, wall_s: float) -> Iterator[Step]:
+        """Advance the rig to where wall time ``wall_s`` says, one sub-chunk per yielded Step."""
+        rig = self.rig
+        hold = rig.host_backlog_lines() > self.config.max_backlog_lines
+        if hold:
+            rig.service()
+        dt = self.pacer.chunk(wall_s, rig.t_s, hold)
+        sub = max(1.0 / self.config.clock_rate_hz, dt / MAX_CLOCKS_PER_TICK, PLANT_QUANTUM_S)
+        target = rig.t_s + dt
+        while target - rig.t_s >= 0.5 * PLANT_QUANTUM_S:
+            before = rig.t_s
+            truth = rig.step(min(sub, target - before))
+            advanced = rig.t_s != before
+            yield Step(rig.t_s, truth, advanced)
+            if not advanced:
+                return
+
+    def status(self, wall_s: float) -> SimStatus | None:
+        """The status over the last RATE_WINDOW_S of wall time, or None while that window is still open."""
+        rig = self.rig
+        if self._rate_window is None:
+            self._rate_window = (wall_s, rig.t_s)
+        wall0, plant0 = self._rate_window
+        if wall_s - wall0 < RATE_WINDOW_S:
+            return None
+        self.achieved_rtf = (rig.t_s - plant0) / (wall_s - wall0)
+        self._rate_window = (wall_s, rig.t_s)
+        faults = {k: v for k, v in vars(rig.faults).items() if v}
+        level, message = Level.OK, "running"
+        if self.pacer.held:
+            level, message = Level.WARN, "held: a connected host is not reading its board"
+        elif faults:
+            level, message = Level.WARN, f"faults injected: {faults}"
+        elif self.achieved_rtf < 0.8 * self.config.real_time_factor:
+            level, message = Level.WARN, f"slower than real_time_factor ({self.achieved_rtf:.3g}x)"
+        values = {
+            "plant_time_s": rig.t_s,
+            "achieved_real_time_factor": self.achieved_rtf,
+            "backlog_lines": rig.host_backlog_lines(),
+            "rebases": self.pacer.rebases,
+            "operating_pressure_pa": rig.operating_pressure_pa(),
+            "integrator_restarts": rig.horizon.restarts,
+            **{f"samples_{k}": v for k, v in rig.samples_emitted.items()},
+        }
+        return SimStatus(level, message, values)

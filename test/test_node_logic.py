@@ -1,0 +1,137 @@
+"""The logic the nodes delegate to, without DDS: link health, the sim stepper, the cam speed ramp, and the
+driver's command-with-keepalive."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from conftest import BoardPlant, wait_until
+
+from airdamper_rig.contract import Level
+from airdamper_rig.control.cam import CamSpeed
+from airdamper_rig.devices.driver import BoardDriver, DriverStats
+from airdamper_rig.devices.emulators import BoardEmulator, PressureBoard
+from airdamper_rig.devices.link import LinkMonitor, link_health
+from airdamper_rig.devices.protocol import Identify, SetValve
+from airdamper_rig.sim.rig import PLANT_QUANTUM_S, SimConfig, SimRig, open_boards
+from airdamper_rig.sim.stepping import MAX_CLOCKS_PER_TICK, SimRunConfig, SimStepper
+
+
+def stats(**changes: object) -> DriverStats:
+    base = DriverStats(
+        port="/dev/x", connected=True, frames=100, samples=100, dropped=0, restarts=0, clock_resets=0,
+        reconnects=0, write_errors=0, unclocked=0, seconds_since_data=0.01,
+    )  # fmt: skip
+    return dataclasses.replace(base, **changes)
+
+
+def test_link_health_levels() -> None:
+    assert link_health(stats(connected=False, last_error="open: no such file"), None, 1.0) == (
+        Level.ERROR,
+        "board not connected (open: no such file); retrying",
+    )
+    level, message = link_health(stats(seconds_since_data=2.5), None, 1.0)
+    assert level is Level.ERROR and message == "stale: no frame for 2.5 s"
+    previous = stats()
+    assert link_health(stats(samples=200), previous, 1.0) == (Level.OK, "streaming")
+    level, message = link_health(stats(unclocked=5), previous, 1.0)  # frames came, none could be stamped
+    assert level is Level.WARN and "no ROS time yet" in message
+    level, message = link_health(
+        stats(samples=200, parse_errors={"bad_checksum": 3}, last_parse_error="bad checksum"), previous, 1.0
+    )
+    assert level is Level.WARN and message.startswith("3 corrupt lines")
+    level, message = link_health(stats(samples=200, dropped=4), previous, 1.0)
+    assert level is Level.WARN and "4 samples lost" in message
+    level, message = link_health(stats(samples=200, last_nak="RATE: out of range"), previous, 1.0)
+    assert level is Level.WARN and "refused a command: RATE: out of range" in message
+
+
+def test_link_monitor_reports_the_rate_over_one_period_and_the_board() -> None:
+    monitor = LinkMonitor()
+    level, _, values = monitor.update(stats(), 1.0)
+    assert level is Level.OK and values["rate_hz"] == 0.0 and values["board"] == ""
+    identity = Identify(board="lvdt", name="lvdt_base", firmware="1.0", sample_rate_hz=250.0)
+    _, _, values = monitor.update(stats(samples=350, identity=identity, parse_errors={"malformed": 2}), 1.0)
+    assert values["rate_hz"] == 250.0 and values["board"] == "lvdt_base"
+    assert values["parse_errors"] == 2 and values["parse_errors.malformed"] == 2
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[SimRig]:
+    config = SimConfig(seed=1)
+    sim = SimRig(config, open_boards(config, None))
+    yield sim
+    sim.close()
+
+
+def test_stepper_sub_chunks_are_clock_ticks_and_follow_wall_time(rig: SimRig) -> None:
+    stepper = SimStepper(rig, SimRunConfig(real_time_factor=2.0, clock_rate_hz=100.0))
+    assert list(stepper.advance(10.0)) == []  # the first tick sets the wall-time reference
+    steps = list(stepper.advance(10.05))  # 50 ms of wall time at 2x: 100 ms of plant time in 10 ms ticks
+    assert [round(s.t_s, 6) for s in steps] == [round(0.01 * k, 6) for k in range(1, 11)]
+    assert all(s.advanced for s in steps)
+    assert sum(len(s.truth) for s in steps) == 11  # ground truth at 100 Hz of plant time: t = 0 ... 0.1
+    assert rig.t_s == pytest.approx(0.1)
+
+
+def test_stepper_caps_clock_messages_per_tick_and_holds_on_backlog(rig: SimRig) -> None:
+    stepper = SimStepper(rig, SimRunConfig(real_time_factor=20.0, clock_rate_hz=1000.0))
+    list(stepper.advance(0.0))
+    steps = list(stepper.advance(0.01))  # 0.2 s of plant time: 1 kHz would be 200 /clock messages
+    assert len(steps) == MAX_CLOCKS_PER_TICK and rig.t_s == pytest.approx(0.2)
+    stepper.configure(SimRunConfig(real_time_factor=20.0, clock_rate_hz=1000.0, max_backlog_lines=10))
+    rig.host_backlog_lines = lambda: 11  # type: ignore[method-assign]  # a connected host stopped reading
+    assert list(stepper.advance(0.02)) == [] and stepper.pacer.held
+    assert rig.t_s == pytest.approx(0.2)
+
+
+def test_stepper_status_once_per_window_with_the_achieved_rate(rig: SimRig) -> None:
+    stepper = SimStepper(rig, SimRunConfig(real_time_factor=1.0))
+    assert stepper.status(0.0) is None
+    list(stepper.advance(0.0))
+    for k in range(1, 51):
+        list(stepper.advance(0.01 * k))
+        assert stepper.status(0.01 * k) is None  # inside the first 1 s window
+    status = stepper.status(1.0)  # 0.5 s of plant time in 1 s of wall time: too slow
+    assert (
+        status is not None and status.level is Level.WARN and "slower than real_time_factor" in status.message
+    )
+    assert status.values["achieved_real_time_factor"] == pytest.approx(0.5, abs=PLANT_QUANTUM_S)
+    rig.update_faults(motor_stall=True)
+    for k in range(101, 201):
+        list(stepper.advance(0.01 * k))
+    status = stepper.status(2.0)
+    assert status is not None and status.message == "faults injected: {'motor_stall': True}"
+
+
+def test_cam_speed_ramps_on_node_time_and_stops_at_once() -> None:
+    speed = CamSpeed(ramp_hz_per_s=1.0)
+    speed.idle(None)  # no clock yet
+    assert speed.update(2.0, 10.0) == (0.0, True)  # the first tick only sets the time base (sent once)
+    assert speed.update(2.0, 10.5) == (0.5, True)
+    assert speed.update(2.0, 10.5) == (0.5, False)  # unchanged: nothing new to send
+    speed.idle(20.0)  # inactive for 9.5 s: no catching up afterwards
+    assert speed.update(2.0, 20.25) == (0.75, True)
+    speed.stop()
+    assert speed.ramp.value == 0.0 and speed.sent_hz == 0.0
+
+
+def hold_valve(board: BoardEmulator, t_s: float, dt_s: float) -> None:
+    board.emit(t_s, 2e5)
+
+
+def test_driver_command_sends_and_keeps_alive(tmp_path: Path) -> None:
+    plant = BoardPlant(PressureBoard("pressure", link_path=tmp_path / "pressure", watchdog_s=0.5), hold_valve)
+    driver = BoardDriver(plant.board.port, lambda frame, stamp: None, keepalive_s=0.1).start()
+    try:
+        assert wait_until(lambda: driver.connected, 20.0)
+        assert driver.command(SetValve(0.4))
+        assert wait_until(lambda: plant.board.valve_command == 0.4, 20.0)
+        # the keepalive re-sends it: past the board's 0.5 s watchdog the valve is still open
+        assert not wait_until(lambda: plant.board.valve_command != 0.4, 1.5)
+    finally:
+        driver.close()
+        plant.close()
