@@ -27,6 +27,7 @@ sysdeps:
 lint: venv
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy  # mypy.ini: strict on the pure layers
 
 # pytest exits 5 when it collects no test: make treats that as a failure, as it should.
 test: sysdeps lint

@@ -54,7 +54,7 @@ class JointStateLayout:
 def _u32(buf: bytes, pos: int) -> int:
     if pos + 4 > len(buf):
         raise CdrError(f"truncated message: needs {pos + 4} bytes, has {len(buf)}")
-    return struct.unpack_from("<I", buf, pos)[0]
+    return int(struct.unpack_from("<I", buf, pos)[0])
 
 
 def _skip_string(buf: bytes, pos: int) -> int:

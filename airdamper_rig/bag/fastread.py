@@ -41,7 +41,7 @@ class NotIndexedError(Exception):
 
 
 def _u64(buf: bytes | memoryview, pos: int) -> int:
-    return struct.unpack_from("<Q", buf, pos)[0]
+    return int(struct.unpack_from("<Q", buf, pos)[0])
 
 
 def _chunk_records(data: bytes) -> tuple[bytes, int]:

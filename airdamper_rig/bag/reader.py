@@ -99,7 +99,8 @@ def bag_info(path: Path | str) -> BagInfo:
             first.setdefault(c.topic, c)
         topics = []
         for name, c in sorted(first.items()):
-            qos = c.ext.offered_qos_profiles[0] if getattr(c.ext, "offered_qos_profiles", None) else None
+            profiles = getattr(c.ext, "offered_qos_profiles", None)
+            qos = profiles[0] if profiles else None
             topics.append(
                 TopicSummary(
                     name=name,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -45,7 +46,7 @@ def write_sweep_bag(
     cam: bool = True,
     extra_topics: bool = True,
     latency_s: float = 2e-3,
-    version: int = 9,
+    version: Literal[8, 9] = 9,
 ) -> tuple[Record, list[complex]]:
     """Write a stepped-sine sweep bag; returns the record and the true H(j w) per frequency."""
     rng = np.random.default_rng(seed)

@@ -95,10 +95,11 @@ class _McapFile(McapWriter):
     def close_chunk(self) -> None:
         """Write the pending chunk + indexes + footer over the old footer in one system call."""
         real = self.bio
-        self.bio = _OffsetBuffer(self.footer_offset)
+        buffer = _OffsetBuffer(self.footer_offset)
+        self.bio = buffer  # type: ignore[assignment]  # rosbags types bio as its file; a buffer stands in
         try:
             McapWriter.close_chunk(self)
-            data = self.bio.getvalue()
+            data = buffer.getvalue()
         finally:
             self.bio = real
         os.pwrite(real.fileno(), data + _footer(), self.footer_offset)
@@ -355,8 +356,8 @@ class BagWriter:
                     "topic_metadata": {
                         "name": t.connection.topic,
                         "type": t.connection.msgtype,
-                        "serialization_format": t.connection.ext.serialization_format,
-                        "offered_qos_profiles": dump_qos_v9(t.connection.ext.offered_qos_profiles),
+                        "serialization_format": _rosbag2_ext(t.connection).serialization_format,
+                        "offered_qos_profiles": dump_qos_v9(_rosbag2_ext(t.connection).offered_qos_profiles),
                         "type_description_hash": t.connection.digest,
                     },
                     "message_count": t.count,
@@ -385,3 +386,11 @@ class BagWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _rosbag2_ext(connection: Connection) -> ConnectionExtRosbag2:
+    """The rosbag2 extension of a connection this writer made (rosbags types it as rosbag1 or rosbag2)."""
+    ext = connection.ext
+    if not isinstance(ext, ConnectionExtRosbag2):
+        raise BagError(f"{connection.topic}: not a rosbag2 connection")
+    return ext

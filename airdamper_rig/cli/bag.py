@@ -111,7 +111,7 @@ def _play_loop(reader: Any, connections: list[Any], options: Any, args: argparse
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from airdamper_rig.nodes.common import ensure_dds_isolation
+    from airdamper_rig.contract import ensure_dds_isolation
 
     ensure_dds_isolation()
     rclpy.init(args=["bag_player"])
@@ -191,7 +191,8 @@ class _Player:
     def _publish_clock(self, ns: int) -> None:
         msg = self.clock_type()
         msg.clock.sec, msg.clock.nanosec = divmod(int(ns), 1_000_000_000)
-        self.clock_publisher.publish(msg)
+        if self.clock_publisher is not None:
+            self.clock_publisher.publish(msg)
 
 
 def _publisher_qos(connection: Any) -> Any:

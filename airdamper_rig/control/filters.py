@@ -42,7 +42,7 @@ class LowPassFilter:
 
     def gain_at(self, frequency_hz: float) -> float:
         """Magnitude response at ``frequency_hz`` (continuous-time approximation)."""
-        return (1.0 + (frequency_hz / self.cutoff_hz) ** 2) ** (-self.order / 2)
+        return float((1.0 + (frequency_hz / self.cutoff_hz) ** 2) ** (-self.order / 2))
 
 
 class RateLimiter:

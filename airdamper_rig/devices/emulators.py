@@ -19,13 +19,16 @@ import termios
 import time
 import tty
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from airdamper_rig.devices.protocol import (
     COMMAND_TAGS,
     Ack,
     CamSample,
     Command,
+    DeviceFrame,
     Identify,
     IdentifyQuery,
     LineParser,
@@ -123,7 +126,7 @@ class BoardEmulator:
         name: str,
         *,
         clock: DeviceClock | None = None,
-        link_path: str | os.PathLike | None = None,
+        link_path: str | os.PathLike[str] | None = None,
         sample_rate_hz: float | None = None,
         watchdog_s: float = 1.0,
         seed: int | None = None,
@@ -147,7 +150,7 @@ class BoardEmulator:
         self._seq = 0
         self._last_command_s = -math.inf
         self._rng = random.Random(seed)
-        self._faults: dict[str, dict] = {}
+        self._faults: dict[str, dict[str, float]] = {}
         self._restart_pending = False
         self._closed = False
 
@@ -204,7 +207,7 @@ class BoardEmulator:
         self._unplug()
 
     # ---- for subclasses ----------------------------------------------------------------------------------
-    def _emit_sample(self, t_s: float, build) -> None:
+    def _emit_sample(self, t_s: float, build: Callable[[int, int], Sample]) -> None:
         """Stamp and number a sample (``build(seq, device_time_us)``) and send it."""
         if self._pty is None:
             return
@@ -264,9 +267,9 @@ class BoardEmulator:
                 return False
             spec["count"] -= 1
             return True
-        return self._rng.random() < spec["probability"]
+        return bool(self._rng.random() < spec["probability"])
 
-    def _send(self, frame, sample: bool = False) -> None:
+    def _send(self, frame: DeviceFrame, sample: bool = False) -> None:
         if self._pty is None or "silence" in self._faults:
             self.lines_lost += 1
             return
@@ -354,7 +357,7 @@ class CamMotorBoard(BoardEmulator):
     board_kind = "cam_motor"
     default_rate_hz = 100.0
 
-    def __init__(self, name: str, **kwargs) -> None:
+    def __init__(self, name: str, **kwargs: Any) -> None:
         self.commanded_speed_hz = 0.0
         super().__init__(name, **kwargs)
 
@@ -382,7 +385,7 @@ class PressureBoard(BoardEmulator):
     board_kind = "pressure"
     default_rate_hz = 100.0
 
-    def __init__(self, name: str, **kwargs) -> None:
+    def __init__(self, name: str, **kwargs: Any) -> None:
         self.valve_command = 0.0
         super().__init__(name, **kwargs)
 

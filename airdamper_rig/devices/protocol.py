@@ -8,8 +8,9 @@ device timestamp in microseconds (both wrap). The frame table is in README.md ("
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Generic, Literal, TypeVar, overload
 
 MAX_LINE_BYTES = 96  # longest valid line including '$', '*HH' and CRLF
 SEQ_MODULUS = 1 << 16
@@ -254,7 +255,10 @@ _COMMAND_PARSERS: dict[str, tuple[int, Callable[[list[str]], Command]]] = {
 }
 
 
-class LineParser:
+F = TypeVar("F", DeviceFrame, Command)
+
+
+class LineParser(Generic[F]):
     """Incremental parser: ``feed(bytes)`` returns the complete, valid frames; errors are only counted.
 
     ``direction="device"`` parses what boards send (samples, IDN/ACK/NAK/FLT); ``"host"`` parses commands.
@@ -262,10 +266,16 @@ class LineParser:
     line, so garbage glued in front of a frame costs only the garbage).
     """
 
+    @overload
+    def __init__(self: LineParser[DeviceFrame], direction: Literal["device"] = "device") -> None: ...
+    @overload
+    def __init__(self: LineParser[Command], direction: Literal["host"]) -> None: ...
     def __init__(self, direction: str = "device") -> None:
         if direction not in ("device", "host"):
             raise ValueError(f"direction must be 'device' or 'host', got {direction!r}")
-        self._parsers = _DEVICE_PARSERS if direction == "device" else _COMMAND_PARSERS
+        parsers: Mapping[str, tuple[int, Callable[[list[str]], DeviceFrame | Command]]]
+        parsers = _DEVICE_PARSERS if direction == "device" else _COMMAND_PARSERS
+        self._parsers: Mapping[str, tuple[int, Callable[[list[str]], F]]] = parsers  # type: ignore[assignment]
         self._buffer = bytearray()
         self._discarding = False
         self.frames = 0
@@ -280,9 +290,9 @@ class LineParser:
         self.errors[kind] += 1
         self.last_error = f"{kind}: {detail}"[:120]
 
-    def feed(self, data: bytes) -> list[Frame]:
+    def feed(self, data: bytes) -> list[F]:
         """Consume bytes; return the frames completed by them, in order."""
-        out: list[Frame] = []
+        out: list[F] = []
         self._buffer += data
         while True:
             end = self._buffer.find(b"\n")
@@ -303,7 +313,7 @@ class LineParser:
             self._buffer.clear()
         return out
 
-    def _parse_line(self, line: bytes) -> Frame | None:
+    def _parse_line(self, line: bytes) -> F | None:
         line = line.rstrip(b"\r")
         start = line.rfind(b"$")
         if start < 0:
@@ -318,7 +328,7 @@ class LineParser:
             return None
         return self._parse_frame(line)
 
-    def _parse_frame(self, line: bytes) -> Frame | None:
+    def _parse_frame(self, line: bytes) -> F | None:
         star = line.rfind(b"*")
         if star < 0 or len(line) - star != 3:
             self._error("malformed", "missing '*HH' checksum")

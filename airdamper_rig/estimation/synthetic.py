@@ -158,4 +158,4 @@ def sdof_step_record(
 def _cubic(grid: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
     from scipy.interpolate import CubicSpline
 
-    return CubicSpline(grid, values)(t)
+    return np.asarray(CubicSpline(grid, values)(t))

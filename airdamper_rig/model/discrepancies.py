@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from typing import TypedDict
 
 import numpy as np
 
@@ -51,7 +52,15 @@ PAPER_TABLE5 = {
 PAPER_TABLE6 = {"k": 0.4, "zeta_a": 0.33, "theory_mt1": 2.55, "experiment_mt1": 2.10, "lambda": 1.0}
 PAPER_EQ5_CONSTANT = 0.00403146  # k = C d_c (pi/Nt), SI
 PAPER_EQ5_RATIOS = {"p1": 0.985, "p2": 0.333, "p3": 0.5}
-PAPER_PIPES = {
+
+
+class _PaperPipes(TypedDict):
+    pipe_length_m: float
+    pipe_diameters_m: tuple[float, ...]
+    pi_over_nt_pa: tuple[float, float]
+
+
+PAPER_PIPES: _PaperPipes = {
     "pipe_length_m": 3.0,
     "pipe_diameters_m": (1.5e-3, 2.0e-3, 2.5e-3),
     "pi_over_nt_pa": (500.0, 6000.0),

@@ -26,7 +26,7 @@ def transmissibility_with_element(
     s = _s(frequency_ratio)
     z1 = float(check_non_negative("zeta1", zeta1))
     support = 1.0 + 2.0 * z1 * s + element_impedance
-    return support / (support + s * s)
+    return np.asarray(support / (support + s * s))
 
 
 def frf_case1(frequency_ratio: float | np.ndarray, zeta1: float) -> np.ndarray:
@@ -34,16 +34,21 @@ def frf_case1(frequency_ratio: float | np.ndarray, zeta1: float) -> np.ndarray:
     return transmissibility_with_element(frequency_ratio, 0.0, zeta1)
 
 
-def maxwell_impedance(frequency_ratio: float | np.ndarray, k: float, zeta_a: float) -> np.ndarray:
+def maxwell_impedance(
+    frequency_ratio: float | np.ndarray, k: float | np.ndarray, zeta_a: float | np.ndarray
+) -> np.ndarray:
     """Z of the paper's Maxwell element (k_a in series with c_a), in k1 units."""
     s = _s(frequency_ratio)
     k_, z_ = _check_damper(k, zeta_a)
     alpha = 2.0 * np.sqrt(k_) * z_
-    return s * alpha * k_ / (k_ + s * alpha)
+    return np.asarray(s * alpha * k_ / (k_ + s * alpha))
 
 
 def three_element_impedance(
-    frequency_ratio: float | np.ndarray, k: float, zeta_a: float, tank_volume_ratio: float
+    frequency_ratio: float | np.ndarray,
+    k: float | np.ndarray,
+    zeta_a: float | np.ndarray,
+    tank_volume_ratio: float,
 ) -> np.ndarray:
     """Z of the physical damper: cylinder spring (Nt k) in series with (tank spring k || dashpot)."""
     s = _s(frequency_ratio)
@@ -52,10 +57,12 @@ def three_element_impedance(
     alpha = 2.0 * np.sqrt(k_) * z_
     tank_branch = k_ + s * alpha
     cylinder = nt * k_
-    return cylinder * tank_branch / (cylinder + tank_branch)
+    return np.asarray(cylinder * tank_branch / (cylinder + tank_branch))
 
 
-def frf_maxwell(frequency_ratio: float | np.ndarray, k: float, zeta_a: float, zeta1: float) -> np.ndarray:
+def frf_maxwell(
+    frequency_ratio: float | np.ndarray, k: float | np.ndarray, zeta_a: float | np.ndarray, zeta1: float
+) -> np.ndarray:
     """X1/U with the paper's Maxwell air damper (corrected eq 12-13)."""
     return transmissibility_with_element(
         frequency_ratio, maxwell_impedance(frequency_ratio, k, zeta_a), zeta1
@@ -63,7 +70,11 @@ def frf_maxwell(frequency_ratio: float | np.ndarray, k: float, zeta_a: float, ze
 
 
 def frf_three_element(
-    frequency_ratio: float | np.ndarray, k: float, zeta_a: float, zeta1: float, tank_volume_ratio: float
+    frequency_ratio: float | np.ndarray,
+    k: float | np.ndarray,
+    zeta_a: float | np.ndarray,
+    zeta1: float,
+    tank_volume_ratio: float,
 ) -> np.ndarray:
     """X1/U with the physically correct three-element air damper."""
     z = three_element_impedance(frequency_ratio, k, zeta_a, tank_volume_ratio)
@@ -96,7 +107,7 @@ def _mt1_eq15(
     b0, b1, b2, b3 = delta, 2.0 * z1 * delta + 1.0 + k_, delta + 2.0 * z1, 1.0
     num = (a0 - a2 * lam**2) ** 2 + (a1 * lam) ** 2
     den = (b0 - b2 * lam**2) ** 2 + (b1 * lam - b3 * lam**3) ** 2
-    return np.sqrt(num / den)
+    return np.asarray(np.sqrt(num / den))
 
 
 MODELS = ("case1", "paper", "physical")

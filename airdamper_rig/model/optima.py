@@ -61,12 +61,14 @@ def zeta_a_opt_lambda1(k: float | np.ndarray, zeta1: float) -> np.ndarray:
     k_ = check_positive("k", k)
     z1 = float(check_positive("zeta1", zeta1))
     a = k_ - 8.0 * z1**2
-    return np.sqrt(k_) * (a + np.sqrt(a**2 + 16.0 * z1**2 * (1.0 + 2.0 * k_))) / (8.0 * z1 * (1.0 + 2.0 * k_))
+    return np.asarray(
+        np.sqrt(k_) * (a + np.sqrt(a**2 + 16.0 * z1**2 * (1.0 + 2.0 * k_))) / (8.0 * z1 * (1.0 + 2.0 * k_))
+    )
 
 
 def mt1_min_lambda1(k: float | np.ndarray, zeta1: float) -> np.ndarray:
     """Mt1 at lambda = 1 with the closed-form optimum zeta_a (Table 3's Mt1_min), vectorised over k."""
-    return np.abs(frf.frf_maxwell(1.0, k, zeta_a_opt_lambda1(k, zeta1), zeta1))
+    return np.asarray(np.abs(frf.frf_maxwell(1.0, k, zeta_a_opt_lambda1(k, zeta1), zeta1)))
 
 
 def zeta_a_opt_lambda1_numeric(
@@ -144,7 +146,7 @@ def _peak_grid(lambda_max: float) -> np.ndarray:
 def hinf_seed_zeta_a(k: float | np.ndarray) -> np.ndarray:
     """Start for the H-infinity search: the zeta1 = 0 fixed-point estimate sqrt(2(k+2)) sqrt(k) / (4(k+1))."""
     k_ = check_positive("k", k)
-    return np.sqrt(2.0 * (k_ + 2.0)) * np.sqrt(k_) / (4.0 * (k_ + 1.0))
+    return np.asarray(np.sqrt(2.0 * (k_ + 2.0)) * np.sqrt(k_) / (4.0 * (k_ + 1.0)))
 
 
 def hinf_optimum(

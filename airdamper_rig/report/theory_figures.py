@@ -13,6 +13,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from numpy.typing import ArrayLike
 
 from airdamper_rig.model import damper, frf, optima
 from airdamper_rig.model.discrepancies import (
@@ -130,7 +131,14 @@ def _hz_axis(ax: plt.Axes, frequency_hz: np.ndarray, frequency_ratio: np.ndarray
     if frequency_ratio[-1] <= 0:
         return
     scale = float(frequency_hz[-1] / frequency_ratio[-1])
-    top = ax.secondary_xaxis("top", functions=(lambda x: x * scale, lambda f: f / scale))
+
+    def to_hz(x: ArrayLike) -> np.ndarray:
+        return np.asarray(x) * scale
+
+    def to_ratio(f: ArrayLike) -> np.ndarray:
+        return np.asarray(f) / scale
+
+    top = ax.secondary_xaxis("top", functions=(to_hz, to_ratio))
     top.set_xlabel("excitation frequency [Hz]", fontsize=8)
 
 
@@ -144,8 +152,8 @@ def _save(fig: plt.Figure, path: Path) -> None:
 def _fig2(path: Path, geom: RigGeometry, title: str) -> None:
     pi_nt = np.linspace(0.0, 6000.0, 200)
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    ratios = (geom.piston_diameter_m, geom.rod_diameter_m, geom.cylinder_height_m)
-    ratios = tuple(r / geom.cylinder_bore_m for r in ratios)
+    d_c0 = geom.cylinder_bore_m
+    ratios = (geom.piston_diameter_m / d_c0, geom.rod_diameter_m / d_c0, geom.cylinder_height_m / d_c0)
     for i, d_c in enumerate((0.010, 0.020, 0.030)):
         g = geom.replace(
             cylinder_bore_m=d_c,

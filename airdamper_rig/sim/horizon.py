@@ -29,12 +29,12 @@ class Schedule:
         if float(rate_hz) == self.rate_hz:
             return False
         if self.next_k > 0:
-            self.base_s = self._at(self.next_k - 1)
+            self.base_s = self.base_s + (self.next_k - 1) / self.rate_hz
             self.next_k = 1
         self.rate_hz = float(check_positive("rate_hz", rate_hz))
         return True
 
-    def _at(self, k: int | np.ndarray) -> float | np.ndarray:
+    def _at(self, k: np.ndarray) -> np.ndarray:
         return self.base_s + k / self.rate_hz
 
     def between(self, t_after_s: float, t_until_s: float) -> np.ndarray:
@@ -71,10 +71,10 @@ class Horizon:
         i = int(np.searchsorted(self._times, t_s))
         if i >= self._times.size or self._times[i] != t_s:
             raise KeyError(f"no precomputed state at t = {t_s!r} s")
-        return self._states[i]
+        return np.asarray(self._states[i])
 
     def prepare(
-        self, t_now_s: float, t_end_s: float, inputs: PlantInputs, key: object, schedules: list
+        self, t_now_s: float, t_end_s: float, inputs: PlantInputs, key: object, schedules: list[Schedule]
     ) -> None:
         """Make states available on (t_now_s, t_end_s] for ``inputs``; ``key`` identifies inputs + rates."""
         if key != self._key:
@@ -106,7 +106,7 @@ class Horizon:
         keep = int(np.searchsorted(self._times, t_now_s))
         self._times, self._states = self._times[keep:], self._states[keep:]
 
-    def _extend(self, t_until_s: float, inputs: PlantInputs, schedules: list) -> None:
+    def _extend(self, t_until_s: float, inputs: PlantInputs, schedules: list[Schedule]) -> None:
         q = self.quantum_s
         t0 = self.plant.t_s
         n_until = math.ceil(t_until_s / q - 1e-9)
