@@ -212,7 +212,6 @@ class TransmissibilityPipeline:
         self._ops: list[tuple[float, float, float, float]] = []  # (t, pressure, zeta_a, k), NaN = absent
         self._pending: list[TransmissibilityPoint] = []
         self.status: dict[str, Any] = {}
-        self.points_emitted = 0
         self.points_discarded = 0  # measuring points lost to a frequency step before min_cycles
         self.status["points_discarded"] = 0
         self._reset_point(math.nan, math.nan)
@@ -477,7 +476,6 @@ class TransmissibilityPipeline:
 
     def _emit(self, point: TransmissibilityPoint) -> None:
         self._pending.append(point)
-        self.points_emitted += 1
         self._done = True
         self.state = "idle"
         self.status.update(state="idle", reason=f"point at {point.frequency_hz:.4g} Hz done")

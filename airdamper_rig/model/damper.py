@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from airdamper_rig.model.geometry import RigGeometry, check_finite, check_positive
+from airdamper_rig.model.geometry import RigGeometry, check_positive
 
 
 @dataclass(frozen=True)
@@ -147,11 +147,6 @@ def plan_pressure_target(
         reason = f"target_zeta_a = {z:.4g} needs pressure {pressure:.6g} Pa abs; {window}"
         return PressureTarget(z, pressure, k, False, reason)
     return PressureTarget(z, pressure, k, True, "")
-
-
-def check_zeta_a_array(zeta_a: float | np.ndarray) -> np.ndarray:
-    """Validate an array of zeta_a values (finite, > 0)."""
-    return check_positive("zeta_a", check_finite("zeta_a", zeta_a))
 
 
 @dataclass(frozen=True)

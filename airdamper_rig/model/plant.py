@@ -320,16 +320,6 @@ class Plant:
         s = self.state if states is None else np.asarray(states)
         return np.asarray(0.5 * (s[..., PT1] + s[..., PT2]))
 
-    @property
-    def air_mass_kg(self) -> float:
-        """Total air mass in chambers and tanks [kg] (conservation checks)."""
-        c, s = self._c, self.state
-        z = s[X1] - float(self.base_position_m(s))
-        if c.paper:
-            return float(s[PT1] * 2.0 * (c.v_c + c.v_t) / (_R * s[TT1]))
-        chambers = (s[PC1] * (c.v_c - c.s * z) + s[PC2] * (c.v_c + c.s * z)) / (_R * c.t0)
-        return float(chambers + c.v_t * (s[PT1] / s[TT1] + s[PT2] / s[TT2]) / _R)
-
 
 def steady_state_frf(
     config: PlantConfig, frequency_ratio: float, pressure_pa: float, settle_s: float = 15.0, cycles: int = 10

@@ -70,10 +70,3 @@ def capillary_mass_flow_kg_s(
         * (p_from_pa * p_from_pa - p_to_pa * p_to_pa)
         / (2.0 * GAS_CONSTANT_AIR_J_PER_KG_K * temperature_k)
     )
-
-
-def thermal_relaxation_k_per_s(
-    temperature_k: float, wall_temperature_k: float, time_constant_s: float
-) -> float:
-    """dT/dt [K/s] of a gas volume exchanging heat with its wall (time constant ``time_constant_s``)."""
-    return (wall_temperature_k - temperature_k) / time_constant_s
