@@ -157,6 +157,8 @@ class Level(enum.StrEnum):
 
 
 _LEVEL_CODES = {Level.OK: 0, Level.WARN: 1, Level.ERROR: 2, Level.STALE: 3}
+DiagnosticValue = bool | int | float | str
+"""A /diagnostics key/value's value (published as text)."""
 DIAGNOSTICS_PERIOD_S = 1.0
 
 

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 C = TypeVar("C")
+ParameterValue = bool | int | float | str | list[str]
+"""What a ROS parameter of these tables holds."""
 
 
 @dataclass(frozen=True)
@@ -95,16 +97,16 @@ class ParameterTable(Mapping[str, ParameterSpec]):
     def without(self, *names: str) -> ParameterTable:
         return ParameterTable(s for s in self.values() if s.name not in names)
 
-    def values_of(self, config: object) -> dict[str, Any]:
+    def values_of(self, config: object) -> dict[str, ParameterValue]:
         """Parameter name -> its value in ``config`` (the first path of each spec)."""
         return {spec.name: get_path(config, spec.paths[0]) for spec in self.values()}
 
-    def build(self, config: C, values: Mapping[str, Any]) -> C:
+    def build(self, config: C, values: Mapping[str, ParameterValue]) -> C:
         """``config`` with the given parameters (by name; others ignored) written to their fields.
 
         Raises the dataclasses' ValueError (or TypeError) when the result is invalid.
         """
-        changes: dict[str, Any] = {}
+        changes: dict[str, ParameterValue] = {}
         for name, value in values.items():
             spec = self._specs.get(name)
             if spec is not None:
@@ -120,12 +122,12 @@ def get_path(config: object, path: str) -> Any:
     return value
 
 
-def replace_paths(config: C, changes: Mapping[str, Any]) -> C:
+def replace_paths(config: C, changes: Mapping[str, object]) -> C:
     """A copy of a (nested) dataclass with the values at dotted paths replaced, each level validated once."""
     if not changes:
         return config
-    direct: dict[str, Any] = {}
-    nested: dict[str, dict[str, Any]] = {}
+    direct: dict[str, object] = {}
+    nested: dict[str, dict[str, object]] = {}
     for path, value in changes.items():
         head, _, rest = path.partition(".")
         if rest:

@@ -9,9 +9,17 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from airdamper_rig.contract import ensure_dds_isolation
+
+if TYPE_CHECKING:
+    from rclpy.parameter_client import AsyncParameterClient
+    from rclpy.qos import QoSProfile
+    from rclpy.subscription import Subscription
+    from rclpy.task import Future
+
+T = TypeVar("T")
 
 
 class RosClient:
@@ -34,7 +42,7 @@ class RosClient:
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name=f"{node_name}-spin", daemon=True)
         self._thread.start()
-        self._param_clients: dict[str, Any] = {}
+        self._param_clients: dict[str, AsyncParameterClient] = {}
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException
@@ -55,17 +63,19 @@ class RosClient:
         self.node.destroy_node()
         self.context.try_shutdown()
 
-    def subscribe(self, topic: str, msg_type: Any, callback: Callable[[Any], None], qos: Any = 100) -> Any:
+    def subscribe(
+        self, topic: str, msg_type: type[T], callback: Callable[[T], None], qos: QoSProfile | int = 100
+    ) -> Subscription:
         return self.node.create_subscription(msg_type, topic, callback, qos)
 
-    def parameter_client(self, node_name: str) -> Any:
+    def parameter_client(self, node_name: str) -> AsyncParameterClient:
         from rclpy.parameter_client import AsyncParameterClient
 
         if node_name not in self._param_clients:
             self._param_clients[node_name] = AsyncParameterClient(self.node, node_name)
         return self._param_clients[node_name]
 
-    def wait_for(self, future: Any, timeout_s: float) -> Any:
+    def wait_for(self, future: Future, timeout_s: float) -> Any:
         """Block until a future completed by the background executor is done; TimeoutError otherwise."""
         deadline = time.monotonic() + timeout_s
         while not future.done():
@@ -79,7 +89,9 @@ class RosClient:
         if not client.wait_for_services(timeout_sec=timeout_s):
             raise TimeoutError(f"parameter services of {node_name} are not available")
 
-    def set_parameters(self, node_name: str, values: Mapping[str, Any], timeout_s: float = 10.0) -> list[str]:
+    def set_parameters(
+        self, node_name: str, values: Mapping[str, object], timeout_s: float = 10.0
+    ) -> list[str]:
         """Set parameters on a remote node; returns the refusal reasons ('' where accepted), in order."""
         from rclpy.parameter import Parameter
 
@@ -88,7 +100,7 @@ class RosClient:
         response = self.wait_for(self.parameter_client(node_name).set_parameters(params), timeout_s)
         return ["" if r.successful else (r.reason or "refused") for r in response.results]
 
-    def dump_parameters(self, node_name: str, timeout_s: float = 10.0) -> dict[str, Any]:
+    def dump_parameters(self, node_name: str, timeout_s: float = 10.0) -> dict[str, object]:
         """All parameters of a remote node as {name: python value}."""
         from rclpy.parameter import parameter_value_to_python
 

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
-from airdamper_rig.contract import Level
+from airdamper_rig.contract import DiagnosticValue, Level
 from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.model.geometry import check_positive
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
@@ -83,11 +82,13 @@ class LinkMonitor:
     def __init__(self) -> None:
         self.previous: DriverStats | None = None
 
-    def update(self, stats: DriverStats, stale_timeout_s: float) -> tuple[Level, str, dict[str, Any]]:
+    def update(
+        self, stats: DriverStats, stale_timeout_s: float
+    ) -> tuple[Level, str, dict[str, DiagnosticValue]]:
         """Judge ``stats`` against the previous snapshot (one period ago) and remember it."""
         previous, self.previous = self.previous, stats
         level, message = link_health(stats, previous, stale_timeout_s)
-        values: dict[str, Any] = {
+        values: dict[str, DiagnosticValue] = {
             "port": stats.port,
             "connected": stats.connected,
             "rate_hz": 0.0 if previous is None else float(stats.samples - previous.samples),

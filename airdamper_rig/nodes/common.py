@@ -26,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from airdamper_rig.contract import (
     DIAGNOSTICS,
     DIAGNOSTICS_PERIOD_S,
+    DiagnosticValue,
     Level,
     Qos,
     ensure_dds_isolation,
@@ -33,7 +34,7 @@ from airdamper_rig.contract import (
 )
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry
 from airdamper_rig.nodes.rclpy_adapter import RCLError
-from airdamper_rig.parameters import ParameterTable
+from airdamper_rig.parameters import ParameterTable, ParameterValue
 
 C = TypeVar("C")
 
@@ -121,14 +122,19 @@ class DeclaredParameters(Generic[C]):
         table: ParameterTable,
         base: C,
         *,
-        check: Callable[[Mapping[str, Any]], str] | None = None,
+        check: Callable[[Mapping[str, ParameterValue]], str] | None = None,
         on_change: Callable[[C, set[str]], None] | None = None,
     ) -> None:
         self.table = table
         defaults = table.values_of(base)
-        values: dict[str, Any] = {}
+        values: dict[str, ParameterValue] = {}
         for spec in table.values():
-            maximum = values[spec.maximum] if isinstance(spec.maximum, str) else spec.maximum
+            maximum = spec.maximum
+            if isinstance(maximum, str):  # the range ends at another parameter's value
+                bound = values[maximum]
+                if isinstance(bound, bool) or not isinstance(bound, int | float):
+                    raise ValueError(f"{spec.name}: its maximum {maximum} is not a number")
+                maximum = float(bound)
             values[spec.name] = declare(
                 node,
                 spec.name,
@@ -149,7 +155,7 @@ class DeclaredParameters(Generic[C]):
             node.add_on_set_parameters_callback(self._validate)
             node.add_post_set_parameters_callback(self._apply)
 
-    def _mine(self, parameters: list[Parameter]) -> dict[str, Any]:
+    def _mine(self, parameters: list[Parameter]) -> dict[str, ParameterValue]:
         return {p.name: p.value for p in parameters if p.name in self.table}
 
     def _validate(self, parameters: list[Parameter]) -> SetParametersResult:
@@ -194,13 +200,13 @@ class Diagnostics:
         self._hardware_id = hardware_id
         self._level = Level.OK
         self._message = "starting"
-        self._values: dict[str, Any] = {}
+        self._values: dict[str, DiagnosticValue] = {}
         self._publisher = node.create_publisher(
             DiagnosticArray, DIAGNOSTICS.name, qos_profile(DIAGNOSTICS.qos)
         )
         self._timer = node.create_timer(period_s, self.publish)
 
-    def set(self, level: Level | str, message: str, **values: Any) -> None:
+    def set(self, level: Level | str, message: str, **values: DiagnosticValue) -> None:
         """Set the current level, message and key/values (kept until changed)."""
         try:
             self._level = Level(level)
@@ -228,7 +234,7 @@ class Diagnostics:
         self._publisher.publish(msg)
 
 
-def _format_value(value: Any) -> str:
+def _format_value(value: DiagnosticValue) -> str:
     if isinstance(value, float):
         return f"{value:.6g}"
     return str(value)

@@ -10,9 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
 
-from airdamper_rig.contract import Level
+from airdamper_rig.contract import DiagnosticValue, Level
 from airdamper_rig.model.geometry import check_positive
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 from airdamper_rig.sim.pacing import Pacer
@@ -77,7 +76,7 @@ class SimStatus:
 
     level: Level
     message: str
-    values: dict[str, Any]
+    values: dict[str, DiagnosticValue]
 
 
 class SimStepper:
@@ -132,7 +131,7 @@ class SimStepper:
             level, message = Level.WARN, f"faults injected: {faults}"
         elif self.achieved_rtf < 0.8 * self.config.real_time_factor:
             level, message = Level.WARN, f"slower than real_time_factor ({self.achieved_rtf:.3g}x)"
-        values = {
+        values: dict[str, DiagnosticValue] = {
             "plant_time_s": rig.t_s,
             "achieved_real_time_factor": self.achieved_rtf,
             "backlog_lines": rig.host_backlog_lines(),
