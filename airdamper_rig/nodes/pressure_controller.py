@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
@@ -154,7 +155,7 @@ class PressureController(BoardNode):
 
     def _declare_table(self, table: dict, config_class: type) -> dict[str, float]:
         """Declare read-only float parameters whose defaults are ``config_class``'s field defaults."""
-        defaults = {f.name: f.default for f in dataclasses.fields(config_class)}
+        defaults: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(config_class)}
         return {
             field: declare(self, name, float(defaults[field]), text, minimum=lo, maximum=hi, read_only=True)
             for name, (field, text, lo, hi) in table.items()
