@@ -88,13 +88,17 @@ def test_writer_refuses_existing_dir_and_bad_storage(tmp_path: Path) -> None:
         BagWriter(tmp_path / "x", storage="rosbag1")
 
 
-def test_writer_clamps_time_going_backwards(tmp_path: Path) -> None:
+def test_writer_orders_each_batch_and_clamps_time_going_backwards(tmp_path: Path) -> None:
     writer, conn = _js_writer(tmp_path / "bag", "mcap")
-    raw = encode_joint_states(np.arange(3.0), "base", np.zeros(3))
-    for ts, data in zip((5, 3, 7), raw, strict=True):
+    raw = encode_joint_states(np.arange(4.0), "base", np.zeros(4))
+    for ts, data in zip((5, 3, 7), raw, strict=False):
         writer.write(conn, ts * 10**9, data)
+    writer.flush()  # a batch goes to disk in time order (topics are drained one after the other)
+    writer.write(conn, 6 * 10**9, raw[3])  # the clock stepped back across a flush: clamped
     writer.flush()  # unindexed reading needs time order
-    assert [t for _, t, _ in _read_all(tmp_path / "bag")] == [5 * 10**9, 5 * 10**9, 7 * 10**9]
+    got = _read_all(tmp_path / "bag")
+    assert [t for _, t, _ in got] == [3 * 10**9, 5 * 10**9, 7 * 10**9, 7 * 10**9]
+    assert [d for _, _, d in got] == [raw[1], raw[0], raw[2], raw[3]]
     writer.close()
 
 
@@ -259,8 +263,10 @@ def test_mcap_bulk_path_equals_generic_reader(sweep_bags: tuple, tmp_path: Path)
     writer = BagWriter(tmp_path / "ours", storage="mcap", max_bag_duration_s=10.0)
     with Reader(bags["mcap"]) as reader:
         conns = {c.topic: writer.add_topic(c.topic, c.msgtype) for c in reader.connections}
-        for c, t, data in reader.messages():
+        for i, (c, t, data) in enumerate(reader.messages()):
             writer.write(conns[c.topic], t, data)
+            if i % 2000 == 1999:
+                writer.flush()  # files split at a flush, as the recorder flushes every 0.5 s
     writer.flush()
     assert len([p for p in (tmp_path / "ours").iterdir() if p.suffix == ".mcap"]) >= 4
     for bag in (bags["mcap"], tmp_path / "ours"):

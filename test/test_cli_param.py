@@ -139,6 +139,27 @@ def test_dump_and_load_round_trip(target, tmp_path: Path) -> None:
     assert failed.returncode == 1 and "not valid YAML" in failed.stderr and "Traceback" not in failed.stderr
 
 
+def test_load_atomic_applies_all_or_none(target, tmp_path: Path) -> None:
+    """Plain load is not atomic (like ros2 param load): 2 of 3 applied, rc 1. --atomic: none, rc 1."""
+    mixed = tmp_path / "mixed.yaml"
+    values = {"label": "lab", "limits": {"upper_m": 0.03}, "gain": 1.5}  # gain 1.5 is refused
+    mixed.write_text(yaml.safe_dump({"test_probe": {"ros__parameters": values}}))
+    atomic = airdamper("param", "load", "test_probe", str(mixed), "--atomic")
+    assert atomic.returncode == 1 and "excites the rig resonance" in atomic.stderr, atomic
+    assert "none was set" in atomic.stderr and "Loaded 0 of 3" in atomic.stdout
+    assert (
+        target.get_parameter("label").value == "rig" and target.get_parameter("limits.upper_m").value == 0.01
+    )
+    plain = airdamper("param", "load", "test_probe", str(mixed))
+    assert plain.returncode == 1 and "Loaded 2 of 3" in plain.stdout, plain
+    assert target.get_parameter("label").value == "lab" and target.get_parameter("gain").value == 0.5
+    values["gain"] = 0.25
+    mixed.write_text(yaml.safe_dump({"test_probe": {"ros__parameters": values}}))
+    ok = airdamper("param", "load", "test_probe", str(mixed), "--atomic")
+    assert ok.returncode == 0 and "Loaded 1 of 1 changed parameters atomically" in ok.stdout, ok
+    assert target.get_parameter("gain").value == 0.25
+
+
 def test_pressure_controller_target_zeta_a(processes, ros_probe, tmp_path: Path) -> None:
     """The issue's case: a refused target_zeta_a prints the node's reason, exits 1, the old one stays."""
     processes.start(

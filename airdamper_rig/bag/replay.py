@@ -17,8 +17,6 @@ from pathlib import Path
 from typing import cast
 
 import numpy as np
-from rosbags.interfaces import Connection
-from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64MultiArray as Float64MultiArray
 
@@ -33,7 +31,7 @@ from airdamper_rig.bag.cdr import (
 )
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.fastread import NotIndexedError, Payloads, read_mcap_topics
-from airdamper_rig.bag.reader import messages, open_bag
+from airdamper_rig.bag.reader import Bag, open_bag
 from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
 from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
 from airdamper_rig.model.geometry import RigGeometry
@@ -121,29 +119,25 @@ class _Raw:
         return out
 
 
-def _generic(reader: Reader, connections: list[Connection]) -> dict[str, _Raw]:
-    data: dict[str, list[bytes]] = {c.topic: [] for c in connections}
-    stamps: dict[str, list[int]] = {c.topic: [] for c in connections}
-    for connection, timestamp, raw in messages(reader, connections):
+def _generic(bag: Bag, topics: list[str]) -> dict[str, _Raw]:
+    data: dict[str, list[bytes]] = {t: [] for t in topics}
+    stamps: dict[str, list[int]] = {t: [] for t in topics}
+    for connection, timestamp, raw in bag.messages(topics):
         data[connection.topic].append(raw)
         stamps[connection.topic].append(timestamp)
     return {t: _Raw(np.asarray(stamps[t], dtype=np.int64), data[t]) for t in data}
 
 
-def _fast(reader: Reader, connections: list[Connection]) -> dict[str, _Raw] | None:
+def _fast(bag: Bag, topics: list[str]) -> dict[str, _Raw] | None:
     """The MCAP bulk path, when every file is an indexed MCAP file and the counts check out."""
-    storage = reader.storage
-    storages = getattr(storage, "storages", None) or [storage]
-    if getattr(getattr(storage, "metadata", None), "compression_mode", None) == "message":
+    if bag.compression_mode == "message" or not all(isinstance(s, McapReader) for s in bag.storages):
         return None
-    if not all(isinstance(s, McapReader) for s in storages):
-        return None
-    keys = {(c.topic, c.msgtype) for c in connections}
-    merged = {c.topic: Payloads() for c in connections}
-    for s in storages:
+    keys = {(t, bag.connections[t].msgtype) for t in topics}
+    merged = {t: Payloads() for t in topics}
+    for s in bag.storages:
         channels = {c.id: c.topic for c in s.connections if (c.topic, c.msgtype) in keys}
         try:
-            part = read_mcap_topics(Path(s.path), channels, merged)
+            part = read_mcap_topics(Path(str(s.path)), channels, merged)
         except (NotIndexedError, ValueError, IndexError, struct.error):
             return None
         expected: dict[str, int] = {}
@@ -173,13 +167,11 @@ def load_streams(bag: Path | str, *, fast: bool = True) -> BagStreams:
     """
     bag = Path(bag)
     wanted = {**REQUIRED_TOPICS, **OPTIONAL_TOPICS}
-    with open_bag(bag) as reader:
-        types: dict[str, set[str]] = {}
-        for c in reader.connections:
-            types.setdefault(c.topic, set()).add(c.msgtype)
+    with open_bag(bag) as opened:
+        types = {name: {c.msgtype} for name, c in opened.connections.items()}
         _check_topics(bag, types)
-        connections = [c for c in reader.connections if c.topic in wanted and c.msgtype == wanted[c.topic]]
-        raw = (_fast(reader, connections) if fast else None) or _generic(reader, connections)
+        topics = [t for t, c in opened.connections.items() if t in wanted and c.msgtype == wanted[t]]
+        raw = (_fast(opened, topics) if fast else None) or _generic(opened, topics)
     for topic in REQUIRED_TOPICS:
         if topic not in raw or not raw[topic].size:
             raise BagError(f"bag {bag}: topic {topic} has no messages; replay needs samples on it")
@@ -271,11 +263,11 @@ def recorded_points(bag: Path | str) -> list[dict[str, float]]:
     from airdamper_rig.bag.types import typestore
 
     rows = []
-    with open_bag(bag) as reader:
-        conns = [c for c in reader.connections if c.topic == contract.TRANSMISSIBILITY_POINT.name]
-        if not conns:
+    with open_bag(bag) as opened:
+        topic = contract.TRANSMISSIBILITY_POINT.name
+        if topic not in opened.connections:
             return []
-        for c, _, data in messages(reader, conns):
+        for c, _, data in opened.messages([topic]):
             msg = cast(Float64MultiArray, typestore().deserialize_cdr(data, c.msgtype))
             labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
             rows.append(dict(zip(labels, (float(v) for v in msg.data), strict=False)))

@@ -1,199 +1,240 @@
-"""Crash-safe rosbag2 writing (mcap or sqlite3), with optional splitting by size or duration.
+"""Crash-safe, disk-full-safe rosbag2 writing (mcap or sqlite3) in batches, with optional splitting.
 
-rosbags' own Writer only makes a bag readable at ``close()`` (metadata.yaml, the MCAP footer, the sqlite
-commit). A recorder killed with SIGKILL must still leave a bag, so :class:`BagWriter` reuses rosbags'
-storage writers but keeps the bag readable on disk after every :meth:`BagWriter.flush`:
+:meth:`BagWriter.write` only appends to the pending batch (no I/O). :meth:`BagWriter.flush` stores the
+batch and leaves the bag readable on disk:
 
-- mcap: each flush writes the pending chunk, its message indexes and a footer (summary offset 0, which
-  readers answer by scanning), in one ``pwrite`` over the previous footer; ``close()`` adds the summary.
-- sqlite3: rollback journal, no cache spill (the database file only changes at commit), one commit per flush.
+- mcap: one chunk + its message indexes + a footer (summary offset 0: readers scan) written in one
+  ``pwrite`` over the previous footer (airdamper_rig.bag.mcap.McapAppender); ``close()`` adds the summary
+  and rosbag2's ``rosbag2`` metadata record, as rosbag2 Jazzy's mcap plugin does.
+- sqlite3: rollback journal, no cache spill (the database file only changes at commit), one
+  ``executemany`` + commit per flush.
 - metadata.yaml is rewritten atomically (temp file + rename) after each flush with what is on disk.
 
-A SIGKILL therefore loses at most the messages since the last flush (the caller flushes every ~0.5 s).
+A SIGKILL loses at most the messages since the last flush. Disk full: a batch that does not fit is
+stored in halves down to single messages, so everything that fits is kept; then the writer releases a
+small reserve file it holds in the bag directory so the final metadata.yaml fits, and raises
+:class:`DiskFullBagError` with one line saying what was kept. Nothing is written after that.
 """
 
 from __future__ import annotations
 
-import os
+import contextlib
 import sqlite3
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from io import BytesIO, StringIO
 from pathlib import Path
-from typing import Any
 
-from rosbags.interfaces import (
-    Connection,
-    ConnectionExtRosbag2,
-    MessageDefinition,
-    MessageDefinitionFormat,
-    Qos,
-)
-from rosbags.rosbag2.metadata import dump_qos_v9
-from rosbags.rosbag2.storage_mcap import McapWriter, write_record, write_string, write_uint32, write_uint64
-from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
-from ruamel.yaml import YAML
+import numpy as np
+from rosbags.interfaces import Qos
 
+from airdamper_rig.bag import mcap
 from airdamper_rig.bag.errors import BagError
+from airdamper_rig.bag.metadata import (
+    METADATA_VERSION,
+    ROS_DISTRO,
+    FileEntry,
+    TopicEntry,
+    bag_metadata,
+    write_metadata,
+    yaml_text,
+)
 
 STORAGES = {"mcap": ".mcap", "sqlite3": ".db3"}
-METADATA_VERSION = 9
-MCAP_MAGIC = b"\x89MCAP0\r\n"
+LIBRARY = "airdamper_rig"
+RESERVE_NAME = ".airdamper_reserve"
+RESERVE_BYTES = 256 * 1024  # room for the last metadata.yaml once the disk is full
+SQLITE_SCHEMA_VERSION = 4
 
 
-def _yaml_text(data: Any) -> str:
-    yaml = YAML(typ="safe")
-    yaml.default_flow_style = False
-    stream = StringIO()
-    yaml.dump(data, stream)
-    return stream.getvalue()
+class DiskFullBagError(BagError):
+    """The disk filled up; ``str()`` says what the bag kept. The bag on disk is complete and readable."""
 
 
 def qos_text(profiles: Sequence[Qos]) -> str:
     """offered_qos_profiles as the storage files hold it (rosbag2 v9 YAML text)."""
-    return _yaml_text(dump_qos_v9(list(profiles))).strip() if profiles else ""
+    from rosbags.rosbag2.metadata import dump_qos_v9
+
+    return yaml_text(dump_qos_v9(list(profiles))).strip() if profiles else ""
 
 
-class _OffsetBuffer(BytesIO):
-    """A BytesIO whose ``tell()`` is a file offset, so rosbags' chunk index offsets come out right."""
+@dataclass
+class Topic:
+    """A recorded topic: its id in every storage file, definition, offered QoS and count on disk."""
 
-    def __init__(self, base: int) -> None:
-        super().__init__()
-        self.base = base
-
-    def tell(self) -> int:
-        return self.base + super().tell()
-
-
-def _footer() -> bytes:
-    rec = BytesIO()
-    write_uint64(rec, 0)  # no summary section: readers scan the data section
-    write_uint64(rec, 0)
-    write_uint32(rec, 0)
-    out = BytesIO()
-    write_record(out, 0x02, rec)
-    out.write(MCAP_MAGIC)
-    return out.getvalue()
+    id: int
+    name: str
+    msgtype: str
+    msgdef: str
+    rihs01: str
+    offered_qos_profiles: list[Qos]
+    serialization_format: str = "cdr"
+    count: int = 0  # messages stored (whole bag)
 
 
-class _McapFile(McapWriter):
-    """rosbags' MCAP storage writer on a file of our naming, ending in a valid footer after every flush."""
+@dataclass
+class _FileStats:
+    name: str
+    start_ns: int = 0
+    end_ns: int = 0
+    count: int = 0
+
+    def add(self, batch: mcap.Batch) -> None:
+        if not self.count:
+            self.start_ns = int(batch.stamps_ns[0])
+        self.end_ns = int(batch.stamps_ns[-1])
+        self.count += len(batch)
+
+
+class _McapStorage:
+    """One .mcap file: schemas/channels appended as topics come, one chunk per stored batch."""
 
     def __init__(self, path: Path) -> None:
-        self.path = path
-        self.bio = path.open("xb")
-        self.bio.write(MCAP_MAGIC)
-        rec = BytesIO()
-        write_string(rec, "ros2")
-        write_string(rec, "airdamper_rig")
-        write_record(self.bio, 0x01, rec)
-        self.bio.flush()
-        self.footer_offset = self.bio.tell()
-        os.pwrite(self.bio.fileno(), _footer(), self.footer_offset)
-        super_init_fields(self)
+        self.file = mcap.McapAppender(path, LIBRARY)
+        self.schemas: dict[str, int] = {}
+        self.schema_records: list[bytes] = []
+        self.channel_records: list[bytes] = []
+        self.chunks: list[mcap.ChunkInfo] = []
+        self.size_bytes = self.file.end
 
-    def close_chunk(self) -> None:
-        """Write the pending chunk + indexes + footer over the old footer in one system call."""
-        real = self.bio
-        buffer = _OffsetBuffer(self.footer_offset)
-        self.bio = buffer  # type: ignore[assignment]  # rosbags types bio as its file; a buffer stands in
-        try:
-            McapWriter.close_chunk(self)
-            data = buffer.getvalue()
-        finally:
-            self.bio = real
-        os.pwrite(real.fileno(), data + _footer(), self.footer_offset)
-        self.footer_offset += len(data)
+    def add_topic(self, topic: Topic) -> None:
+        data = b""
+        if topic.msgtype not in self.schemas:
+            self.schemas[topic.msgtype] = len(self.schemas) + 1
+            rec = mcap.schema(self.schemas[topic.msgtype], topic.msgtype, "ros2msg", topic.msgdef)
+            self.schema_records.append(rec)
+            data += rec
+        metadata = {
+            "offered_qos_profiles": qos_text(topic.offered_qos_profiles),
+            "topic_type_hash": topic.rihs01,
+        }
+        rec = mcap.channel(
+            topic.id, self.schemas[topic.msgtype], topic.name, topic.serialization_format, metadata
+        )
+        self.channel_records.append(rec)
+        self.file.append(data + rec)
 
-    def flush(self) -> None:
-        if self.chunk.bio.tell():
-            self.close_chunk()
+    def store(self, batch: mcap.Batch) -> None:
+        data, info = mcap.chunk_with_indexes(batch, self.file.end)
+        self.file.append(data)
+        self.chunks.append(info)
+        self.size_bytes = self.file.end
 
-    def size_bytes(self) -> int:
-        return self.footer_offset + self.chunk.bio.tell()
-
-    def close(self, version: int, metadata: str) -> None:
-        self.flush()
-        self.bio.seek(self.footer_offset)
-        self.bio.truncate()
-        McapWriter.close(self, version, metadata)
-
-
-def super_init_fields(writer: McapWriter) -> None:
-    """The state rosbags' McapWriter.__init__ sets up after opening its file (uncompressed chunks)."""
-    from collections import defaultdict
-
-    from rosbags.rosbag2.storage_mcap import PendingChunk
-
-    writer.schemas = []
-    writer.channels = []
-    writer.chunks = []
-    writer.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
-    writer.compression = ""
-    writer.compressor = lambda x: x
-    writer.message_start_time = 2**63 - 1
-    writer.message_end_time = 0
-    writer.channel_stats = {}
+    def close(self, metadata_yaml: str) -> None:
+        meta = mcap.metadata_record("rosbag2", {"serialized_metadata": metadata_yaml})
+        tail = mcap.summary(
+            self.file.end + len(meta), self.schema_records, self.channel_records, self.chunks,
+            [(self.file.end, len(meta), "rosbag2")],
+        )  # fmt: skip
+        self.file.finish(meta + tail)
 
 
-class _Sqlite3File(Sqlite3Writer):
-    """rosbags' sqlite3 storage writer on a file of our naming, committed at every flush."""
+class _Sqlite3Storage:
+    """One .db3 file with rosbag2 Jazzy's schema; one transaction per stored batch."""
+
+    SCHEMA = f"""
+    CREATE TABLE schema(schema_version INTEGER PRIMARY KEY, ros_distro TEXT NOT NULL);
+    CREATE TABLE metadata(id INTEGER PRIMARY KEY, metadata_version INTEGER NOT NULL, metadata TEXT NOT NULL);
+    CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL,
+      serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL,
+      type_description_hash TEXT NOT NULL);
+    CREATE TABLE message_definitions(id INTEGER PRIMARY KEY, topic_type TEXT NOT NULL,
+      encoding TEXT NOT NULL, encoded_message_definition TEXT NOT NULL, type_description_hash TEXT NOT NULL);
+    CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL, timestamp INTEGER NOT NULL,
+      data BLOB NOT NULL);
+    CREATE INDEX timestamp_idx ON messages (timestamp ASC);
+    INSERT INTO schema(schema_version, ros_distro) VALUES ({SQLITE_SCHEMA_VERSION}, '{ROS_DISTRO}');
+    """
 
     def __init__(self, path: Path) -> None:
         if path.exists():
             raise BagError(f"{path} exists already, not overwriting")
-        self.path = path
-        self.conn = sqlite3.connect(f"file:{path}", uri=True)
-        self.conn.executescript(self.SQLITE_SCHEMA)
+        self.conn = sqlite3.connect(f"file:{path}", uri=True, isolation_level=None)
         self.conn.execute("PRAGMA journal_mode=DELETE")
         self.conn.execute("PRAGMA cache_spill=OFF")
         self.conn.execute("PRAGMA synchronous=OFF")  # process crashes are safe; power loss is not the case
-        self.cursor = self.conn.cursor()
-        self.bytes_written = 0  # message bytes (the empty schema is ~30 kB of pages)
+        self._transaction(lambda: [self.conn.execute(sql) for sql in self.SCHEMA.split(";") if sql.strip()])
+        self.types: set[str] = set()
+        self.size_bytes = 0  # message bytes (the empty schema is ~30 kB of pages)
+        self.last_rows: list[int] = []
 
-    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
-        super().write(connection, timestamp, data)
-        self.bytes_written += len(data) + 24
+    def _transaction(self, body: object) -> None:
+        try:
+            self.conn.execute("BEGIN")
+            body()  # type: ignore[operator]
+            self.conn.execute("COMMIT")
+        except sqlite3.OperationalError as exc:
+            if self.conn.in_transaction:
+                self.conn.execute("ROLLBACK")
+            if "full" in str(exc):  # SQLITE_FULL: "database or disk is full"
+                raise mcap.DiskFullError(28, str(exc)) from None
+            raise BagError(f"sqlite3 storage: {exc}") from None
 
-    def flush(self) -> None:
-        self.conn.commit()
+    def add_topic(self, topic: Topic) -> None:
+        def insert() -> None:
+            if topic.msgtype not in self.types:
+                self.conn.execute(
+                    "INSERT INTO message_definitions (topic_type, encoding, encoded_message_definition, "
+                    "type_description_hash) VALUES(?, ?, ?, ?)",
+                    (topic.msgtype, "ros2msg", topic.msgdef, topic.rihs01),
+                )
+            self.conn.execute(
+                "INSERT INTO topics VALUES(?, ?, ?, ?, ?, ?)",
+                (topic.id, topic.name, topic.msgtype, topic.serialization_format,
+                 qos_text(topic.offered_qos_profiles), topic.rihs01),
+            )  # fmt: skip
 
-    def size_bytes(self) -> int:
-        return self.bytes_written
+        self._transaction(insert)
+        self.types.add(topic.msgtype)
+
+    def store(self, batch: mcap.Batch) -> None:
+        rows = zip(batch.channels.tolist(), batch.stamps_ns.tolist(), batch.payloads, strict=True)
+        self._transaction(
+            lambda: self.conn.executemany(
+                "INSERT INTO messages (topic_id, timestamp, data) VALUES(?, ?, ?)", rows
+            )
+        )
+        self.size_bytes += sum(map(len, batch.payloads)) + 24 * len(batch)
+
+    def close(self, metadata_yaml: str) -> None:
+        try:
+            self._transaction(
+                lambda: self.conn.execute(
+                    "INSERT INTO metadata(metadata_version, metadata) VALUES(?, ?)",
+                    (METADATA_VERSION, metadata_yaml),
+                )
+            )
+        finally:
+            self.conn.close()
 
 
 @dataclass
-class _TopicState:
-    connection: Connection
-    qos: str
-    count: int = 0  # messages on disk (flushed), whole bag
+class _Pending:
+    """The batch being gathered: three appends per message, nothing else."""
 
+    channels: array = field(default_factory=lambda: array("H"))
+    stamps_ns: array = field(default_factory=lambda: array("q"))
+    payloads: list[bytes] = field(default_factory=list)
 
-@dataclass
-class _FileState:
-    name: str
-    start_ns: int = 2**63 - 1
-    end_ns: int = 0
-    count: int = 0
-    flushed: dict[str, int] = field(default_factory=dict)  # start, end, count as of the last flush
-
-
-def _file_entry(state: _FileState) -> dict[str, Any]:
-    count = state.flushed.get("count", 0)
-    start = state.flushed["start"] if count else 0
-    return {
-        "path": state.name,
-        "starting_time": {"nanoseconds_since_epoch": start},
-        "duration": {"nanoseconds": state.flushed["end"] - start if count else 0},
-        "message_count": count,
-    }
+    def take(self, last_ns: int) -> mcap.Batch:
+        """The batch in time order (stable), stamps clamped to be non-decreasing from ``last_ns``."""
+        channels = np.frombuffer(self.channels, dtype=np.uint16).copy()
+        stamps = np.frombuffer(self.stamps_ns, dtype=np.int64).copy()
+        payloads = self.payloads
+        self.channels, self.stamps_ns, self.payloads = array("H"), array("q"), []
+        if stamps.size > 1 and np.any(np.diff(stamps) < 0):
+            order = np.argsort(stamps, kind="stable")
+            channels, stamps = channels[order], stamps[order]
+            payloads = [payloads[i] for i in order.tolist()]
+        np.maximum.accumulate(np.maximum(stamps, last_ns), out=stamps)
+        return mcap.Batch(channels, stamps, payloads)
 
 
 class BagWriter:
     """Writes one rosbag2 bag directory that stays readable on disk after every :meth:`flush`.
 
-    ``max_bag_size_bytes`` / ``max_bag_duration_s`` (0 = off) start a new storage file when reached;
-    timestamps [ns] are clamped to be non-decreasing (scanning MCAP readers need time order).
+    ``max_bag_size_bytes`` / ``max_bag_duration_s`` (0 = off) start a new storage file at a flush once
+    reached; timestamps [ns] are kept non-decreasing (scanning MCAP readers need time order).
     """
 
     def __init__(
@@ -203,7 +244,7 @@ class BagWriter:
         storage: str = "mcap",
         max_bag_size_bytes: int = 0,
         max_bag_duration_s: float = 0.0,
-        ros_distro: str = "jazzy",
+        ros_distro: str = ROS_DISTRO,
     ) -> None:
         if storage not in STORAGES:
             raise BagError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
@@ -217,12 +258,16 @@ class BagWriter:
         self.max_bag_size_bytes = int(max_bag_size_bytes)
         self.max_bag_duration_ns = int(max_bag_duration_s * 1e9)
         self.ros_distro = ros_distro
-        self._topics: list[_TopicState] = []
-        self._pending: dict[int, int] = {}  # connection id -> messages written since the last flush
-        self._files: list[_FileState] = []
-        self._file: _McapFile | _Sqlite3File | None = None
+        self.topics: list[Topic] = []
+        self.pending = _Pending()
+        self.received = 0  # messages handed to write()/write_batch() so far
+        self._files: list[_FileStats] = []
+        self._file: _McapStorage | _Sqlite3Storage | None = None
         self._last_ns = 0
         self._closed = False
+        self.failure = ""
+        self._reserve = self.path / RESERVE_NAME
+        self._reserve.write_bytes(b"\0" * RESERVE_BYTES)
         self._open_file()
         self._write_metadata()
 
@@ -236,161 +281,166 @@ class BagWriter:
         rihs01: str = "",
         offered_qos_profiles: Sequence[Qos] = (),
         serialization_format: str = "cdr",
-    ) -> Connection:
-        """Register a topic; returns the connection to pass to :meth:`write`."""
-        if any(t.connection.topic == name for t in self._topics):
+    ) -> Topic:
+        """Register a topic; returns it (``.id`` is the channel id to pass to :meth:`write`)."""
+        if any(t.name == name for t in self.topics):
             raise BagError(f"topic {name} is already in the bag")
-        connection = Connection(
-            id=len(self._topics) + 1,
-            topic=name,
-            msgtype=msgtype,
-            msgdef=MessageDefinition(MessageDefinitionFormat.MSG, msgdef),
-            digest=rihs01,
-            msgcount=0,
-            ext=ConnectionExtRosbag2(serialization_format, list(offered_qos_profiles)),
-            owner=self,
-        )
-        state = _TopicState(connection, qos_text(offered_qos_profiles))
-        self._topics.append(state)
-        self._pending[connection.id] = 0
-        self._register(state)
-        return connection
-
-    def _register(self, state: _TopicState) -> None:
+        self._check_open()
+        topic = Topic(len(self.topics) + 1, name, msgtype, msgdef, rihs01, list(offered_qos_profiles),
+                      serialization_format)  # fmt: skip
         assert self._file is not None
-        if state.connection.msgtype not in {t.connection.msgtype for t in self._topics[: self._index(state)]}:
-            self._file.add_msgtype(state.connection)
-        self._file.add_connection(state.connection, state.qos)
+        self._guard(lambda: self._file.add_topic(topic))  # type: ignore[union-attr]
+        self.topics.append(topic)
+        return topic
 
-    def _index(self, state: _TopicState) -> int:
-        return next(i for i, t in enumerate(self._topics) if t is state)
+    def write(self, topic: Topic | int, timestamp_ns: int, data: bytes) -> None:
+        """Queue one serialized message (CDR bytes as received) stamped ``timestamp_ns``."""
+        self.pending.channels.append(topic if isinstance(topic, int) else topic.id)
+        self.pending.stamps_ns.append(int(timestamp_ns))
+        self.pending.payloads.append(bytes(data))
 
-    def write(self, connection: Connection, timestamp_ns: int, data: bytes | memoryview) -> None:
-        """Append one serialized message (CDR bytes as received) stamped ``timestamp_ns``."""
+    def _check_open(self) -> None:
+        if self.failure:
+            raise DiskFullBagError(self.failure)
         if self._closed or self._file is None:
             raise BagError(f"bag {self.path} is closed")
-        ts = max(int(timestamp_ns), self._last_ns)
-        self._last_ns = ts
-        current = self._files[-1]
-        if current.count and self._split_due(current, ts):
-            self._next_file()
-            current = self._files[-1]
-        self._file.write(connection, ts, data)
-        current.start_ns = min(current.start_ns, ts)
-        current.end_ns = max(current.end_ns, ts)
-        current.count += 1
-        self._pending[connection.id] += 1
-
-    def _split_due(self, current: _FileState, ts: int) -> bool:
-        assert self._file is not None
-        by_size = self.max_bag_size_bytes and self._file.size_bytes() >= self.max_bag_size_bytes
-        by_time = self.max_bag_duration_ns and ts - current.start_ns >= self.max_bag_duration_ns
-        return bool(by_size or by_time)
 
     # -- files ---------------------------------------------------------------------------------------------
     def _open_file(self) -> None:
         name = f"{self.path.name}_{len(self._files)}{STORAGES[self.storage]}"
         path = self.path / name
-        self._file = _McapFile(path) if self.storage == "mcap" else _Sqlite3File(path)
-        self._files.append(_FileState(name))
-        for state in self._topics:
-            self._register(state)
+        self._file = self._guard(
+            lambda: _McapStorage(path) if self.storage == "mcap" else _Sqlite3Storage(path)
+        )
+        self._files.append(_FileStats(name))
+        for topic in self.topics:
+            self._guard(lambda t=topic: self._file.add_topic(t))  # type: ignore[union-attr]
 
-    def _next_file(self) -> None:
+    def _split_due(self) -> bool:
+        current = self._files[-1]
+        if not current.count:
+            return False
         assert self._file is not None
-        self._file.close(METADATA_VERSION, self._metadata_text(inner=True))
-        self._mark_flushed()
-        self._open_file()
-        self._write_metadata()
+        by_size = self.max_bag_size_bytes and self._file.size_bytes >= self.max_bag_size_bytes
+        by_time = self.max_bag_duration_ns and current.end_ns - current.start_ns >= self.max_bag_duration_ns
+        return bool(by_size or by_time)
+
+    def _close_file(self) -> None:
+        assert self._file is not None
+        self._guard(lambda: self._file.close(yaml_text(self._metadata()).strip()))  # type: ignore[union-attr]
 
     def flush(self) -> None:
-        """Make everything written so far readable on disk (storage file, then metadata.yaml)."""
-        if self._closed or self._file is None:
-            return
-        self._file.flush()
-        self._mark_flushed()
-        self._write_metadata()
+        """Store the pending batch and make the bag readable on disk (storage file, then metadata.yaml).
 
-    def _mark_flushed(self) -> None:
-        for state in self._topics:
-            state.count += self._pending[state.connection.id]
-            self._pending[state.connection.id] = 0
-        current = self._files[-1]
-        current.flushed = {"start": current.start_ns, "end": current.end_ns, "count": current.count}
+        Raises :class:`DiskFullBagError` (once) when the disk filled up; the bag keeps everything that fit.
+        """
+        if self._closed or self.failure:
+            self.pending = _Pending()
+            return
+        n = len(self.pending.payloads)
+        self.received += n
+        if n:
+            batch = self.pending.take(self._last_ns)
+            self._last_ns = int(batch.stamps_ns[-1])
+            if self._split_due():
+                self._close_file()
+                self._open_file()
+            self._store(batch)
+        self._guard(self._write_metadata)
+
+    def _store(self, batch: mcap.Batch) -> None:
+        """Store a batch; on disk full, store what fits (halves, down to single messages), then fail."""
+        assert self._file is not None
+        try:
+            self._file.store(batch)
+        except mcap.DiskFullError:
+            if len(batch) == 1:
+                self._disk_full()
+            half = len(batch) // 2
+            self._store(batch[:half])
+            self._store(batch[half:])
+            return
+        self._count(batch)
+
+    def _count(self, batch: mcap.Batch) -> None:
+        self._files[-1].add(batch)
+        ids, counts = np.unique(batch.channels, return_counts=True)
+        for cid, n in zip(ids.tolist(), counts.tolist(), strict=True):
+            self.topics[cid - 1].count += n
+
+    def _guard(self, action):  # type: ignore[no-untyped-def]
+        try:
+            return action()
+        except OSError as exc:
+            if isinstance(exc, mcap.DiskFullError) or exc.errno in {28, 122, 27}:  # ENOSPC, EDQUOT, EFBIG
+                self._disk_full()
+            raise
+
+    def _disk_full(self) -> None:
+        """Keep the bag as it is on disk, make room for its metadata, refuse everything after."""
+        self.received += len(self.pending.payloads)
+        self.pending = _Pending()
+        kept = self.message_count
+        self._reserve.unlink(missing_ok=True)
+        self.failure = (
+            f"disk full: bag {self.path} stopped recording; it holds {kept} of the {self.received} messages "
+            f"received ({100.0 * kept / max(self.received, 1):.2f} %) and is readable"
+        )
+        try:
+            self._write_metadata()
+        except OSError:
+            self.failure += " (metadata.yaml is stale: run `airdamper bag reindex` after freeing space)"
+        if self._file is not None:
+            self._file_closed_after_failure()
+        raise DiskFullBagError(self.failure)
+
+    def _file_closed_after_failure(self) -> None:
+        file, self._file = self._file, None
+        if isinstance(file, _McapStorage):
+            file.file.close()
+        elif isinstance(file, _Sqlite3Storage):
+            file.conn.close()
 
     def close(self) -> None:
-        """Finish the bag: full MCAP summary / final commit, and the final metadata.yaml."""
-        if self._closed or self._file is None:
+        """Finish the bag: full MCAP summary / final commit, the final metadata.yaml, no reserve file."""
+        if self._closed:
             return
-        self._mark_flushed()
-        self._file.close(METADATA_VERSION, self._metadata_text(inner=True))
-        self._file = None
-        self._closed = True
-        self._write_metadata()
+        try:
+            if not self.failure:
+                self.flush()
+                self._close_file()
+        finally:
+            self._closed = True
+            self._file = None
+            self._reserve.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                self._write_metadata()
 
     # -- metadata ------------------------------------------------------------------------------------------
     @property
     def message_count(self) -> int:
-        """Messages on disk as of the last flush."""
-        return sum(t.count for t in self._topics)
+        """Messages stored on disk."""
+        return sum(t.count for t in self.topics)
 
     @property
     def topic_counts(self) -> dict[str, int]:
-        return {t.connection.topic: t.count + self._pending[t.connection.id] for t in self._topics}
+        return {t.name: t.count for t in self.topics}
 
-    def _metadata(self) -> dict[str, Any]:
-        files = [f for f in self._files if f.flushed.get("count", 0) or f is self._files[0]]
-        starts = [f.flushed["start"] for f in files if f.flushed.get("count")]
-        ends = [f.flushed["end"] for f in files if f.flushed.get("count")]
-        start = min(starts) if starts else 0
-        duration = max(ends) - start if ends else 0
-        return {
-            "version": METADATA_VERSION,
-            "storage_identifier": self.storage,
-            "relative_file_paths": [f.name for f in files],
-            "duration": {"nanoseconds": duration},
-            "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": self.message_count,
-            "topics_with_message_count": [
-                {
-                    "topic_metadata": {
-                        "name": t.connection.topic,
-                        "type": t.connection.msgtype,
-                        "serialization_format": _rosbag2_ext(t.connection).serialization_format,
-                        "offered_qos_profiles": dump_qos_v9(_rosbag2_ext(t.connection).offered_qos_profiles),
-                        "type_description_hash": t.connection.digest,
-                    },
-                    "message_count": t.count,
-                }
-                for t in self._topics
-            ],
-            "compression_format": "",
-            "compression_mode": "",
-            "files": [_file_entry(f) for f in files],
-            "custom_data": None,
-            "ros_distro": self.ros_distro,
-        }
-
-    def _metadata_text(self, *, inner: bool = False) -> str:
-        data = self._metadata()
-        return _yaml_text(data).strip() if inner else _yaml_text({"rosbag2_bagfile_information": data})
+    def _metadata(self) -> dict:
+        files = [f for f in self._files if f.count or f is self._files[0]]
+        return bag_metadata(
+            self.storage,
+            [TopicEntry(t.name, t.msgtype, t.serialization_format, t.offered_qos_profiles, t.rihs01, t.count)
+             for t in self.topics],
+            [FileEntry(f.name, f.start_ns, f.end_ns, f.count) for f in files],
+            ros_distro=self.ros_distro,
+        )  # fmt: skip
 
     def _write_metadata(self) -> None:
-        target = self.path / "metadata.yaml"
-        tmp = self.path / "metadata.yaml.tmp"
-        tmp.write_text(self._metadata_text(), "utf8")
-        os.replace(tmp, target)
+        write_metadata(self.path, self._metadata())
 
     def __enter__(self) -> BagWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _rosbag2_ext(connection: Connection) -> ConnectionExtRosbag2:
-    """The rosbag2 extension of a connection this writer made (rosbags types it as rosbag1 or rosbag2)."""
-    ext = connection.ext
-    if not isinstance(ext, ConnectionExtRosbag2):
-        raise BagError(f"{connection.topic}: not a rosbag2 connection")
-    return ext

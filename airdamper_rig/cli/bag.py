@@ -1,7 +1,8 @@
-"""`airdamper bag record|info|play|replay`: rosbag2 bags (mcap, sqlite3), like ``ros2 bag``.
+"""`airdamper bag record|info|play|replay|reindex`: rosbag2 bags (mcap, sqlite3), like ``ros2 bag``.
 
 record runs the ``bag_recorder`` node in this process; play republishes the stored CDR bytes with the recorded
-timing (optionally /clock); replay runs the transmissibility estimator offline and writes curve.csv/png.
+timing (optionally /clock); replay runs the transmissibility estimator offline and writes curve.csv/png;
+reindex rebuilds metadata.yaml (and an unfinished MCAP file's index and summary) from the storage files.
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     play.add_argument("--start-offset", type=float, default=0.0, help="skip this much bag time [s]")
     play.add_argument("--wait-s", type=float, default=1.0, help="wait for subscribers before playing [s]")
 
+    idx = sub.add_parser("reindex", help="rebuild metadata.yaml and MCAP indexes of an unfinished bag")
+    idx.add_argument("bag", type=Path)
+
     rep = sub.add_parser("replay", help="run the estimator offline over a bag; write curve.csv/curve.png")
     rep.add_argument("bag", type=Path)
     rep.add_argument("--out", type=Path, required=True, help="output directory")
@@ -48,7 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from airdamper_rig.bag.errors import BagError
 
-    verb = {"record": _record, "info": _info, "play": _play, "replay": _replay}[args.bag_verb]
+    verb = {"record": _record, "info": _info, "play": _play, "replay": _replay, "reindex": _reindex}[
+        args.bag_verb
+    ]
     try:
         return verb(args)
     except (BagError, ValueError, OSError) as exc:
@@ -84,10 +90,25 @@ def _record(args: argparse.Namespace) -> int:
     return main(["bag_recorder", *recorder_ros_args(args)])
 
 
+def _warn(args: argparse.Namespace, warnings: Any) -> None:
+    for line in warnings:
+        print(f"airdamper bag {args.bag_verb}: warning: {line}", file=sys.stderr)
+
+
 def _info(args: argparse.Namespace) -> int:
     from airdamper_rig.bag.reader import bag_info, format_info
 
-    print(format_info(bag_info(args.bag)))
+    info = bag_info(args.bag)
+    _warn(args, info.warnings)
+    print(format_info(info))
+    return 0
+
+
+def _reindex(args: argparse.Namespace) -> int:
+    from airdamper_rig.bag.reindex import reindex
+
+    for line in reindex(args.bag):
+        print(line)
     return 0
 
 
@@ -96,18 +117,19 @@ def _play(args: argparse.Namespace) -> int:
     from airdamper_rig.bag.reader import open_bag
 
     options = PlayOptions(rate=args.rate, start_offset_s=args.start_offset, clock_hz=args.clock_hz)
-    with open_bag(args.bag) as reader:
-        connections = [c for c in reader.connections if not args.topics or c.topic in args.topics]
+    with open_bag(args.bag) as bag:
+        _warn(args, bag.warnings)
+        connections = [c for name, c in bag.connections.items() if not args.topics or name in args.topics]
         missing = sorted(set(args.topics) - {c.topic for c in connections})
         if missing:
-            known = ", ".join(sorted({c.topic for c in reader.connections}))
+            known = ", ".join(sorted(bag.connections))
             raise ValueError(f"topics not in bag {args.bag}: {', '.join(missing)} (the bag has: {known})")
         if not connections:
             raise ValueError(f"bag {args.bag} has no topics to play")
-        return _play_loop(reader, connections, options, args)
+        return _play_loop(bag, connections, options, args)
 
 
-def _play_loop(reader: Any, connections: list[Any], options: Any, args: argparse.Namespace) -> int:
+def _play_loop(bag: Any, connections: list[Any], options: Any, args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -119,9 +141,10 @@ def _play_loop(reader: Any, connections: list[Any], options: Any, args: argparse
     try:
         player = _Player(node, connections, options, clock=args.clock)
         player.wait_for_subscribers(args.wait_s)
+        expected = sum(c.msgcount for c in connections)
         while True:
-            sent = player.play_once(reader)
-            print(f"played {sent} messages from {args.bag}", file=sys.stderr)
+            sent = player.play_once(bag)
+            print(f"played {sent} of {expected} messages from {args.bag}", file=sys.stderr)
             if not args.loop or not rclpy.ok():
                 return 0
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -157,17 +180,17 @@ class _Player:
                 return
             time.sleep(0.05)
 
-    def play_once(self, reader: Any) -> int:
+    def play_once(self, bag: Any) -> int:
+        """Publish every message of the chosen topics, timed from the bag's first stored message."""
         import rclpy
 
         from airdamper_rig.bag.play import bag_time_ns, schedule
-        from airdamper_rig.bag.reader import messages
 
-        start_ns = reader.start_time
+        start_ns = bag.start_ns
         t0 = time.monotonic()
         next_clock = 0.0
         sent = 0
-        for due in schedule(messages(reader, self.connections), start_ns, self.options):
+        for due in schedule(bag.messages([c.topic for c in self.connections]), start_ns, self.options):
             while True:
                 now = time.monotonic() - t0
                 if self.clock_publisher is not None and next_clock <= min(now, due.wall_offset_s):

@@ -4,6 +4,9 @@ rcl_interfaces parameter services of a running node.
 Values are parsed as YAML (``0.4`` double, ``4`` integer, ``[1.0, 2.0]`` double array, ``true`` bool); an
 integer given for a double parameter is converted. ``dump``/``load`` use the ros2 param YAML format. A set the
 node refuses prints the node's reason and exits 1; an unreachable node exits 1 too; usage errors exit 2.
+
+``load`` is not atomic, like ``ros2 param load``: each parameter is set on its own, so some may be applied
+while others are refused. ``load --atomic`` sends them in one set_parameters_atomically call: all or none.
 """
 
 from __future__ import annotations
@@ -45,6 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("node")
     p.add_argument("file", type=Path)
     p.add_argument("--no-use-wildcard", action="store_true", help="ignore the /** section of the file")
+    p.add_argument(
+        "--atomic",
+        action="store_true",
+        help="set all parameters in one set_parameters_atomically call: all are applied or none "
+        "(without it, like ros2 param load, each is set on its own and some may fail)",
+    )
 
 
 class ParamError(RuntimeError):
@@ -142,13 +151,26 @@ def do_get(probe: RosClient, args: argparse.Namespace) -> int:
     return 0
 
 
-def _set(probe: RosClient, args: argparse.Namespace, values: dict[str, Any]) -> list[str]:
-    """Set ``values`` (name -> ParameterValue, widened to the node's types); the refusals, as lines."""
+def _set(
+    probe: RosClient, args: argparse.Namespace, values: dict[str, Any], atomic: bool = False
+) -> list[str]:
+    """Set ``values`` (name -> ParameterValue, widened to the node's types); the refusals, as lines.
+
+    ``atomic``: one set_parameters_atomically call; a refusal then names the reason and that nothing was set.
+    """
     from airdamper_rig.bringup.params import coerce, parameter_msg
 
     types = _types(probe, args, list(values))
     msgs = [parameter_msg(n, coerce(v, types[n])) for n, v in values.items()]
     client = _client(probe, args.node)
+    if atomic:
+        future = client.set_parameters_atomically(msgs)
+        result = _call(probe, future, "set_parameters_atomically", args.timeout).result
+        if result.successful:
+            return []
+        names = ", ".join(m.name for m in msgs)
+        reason = result.reason or "refused by the node (no reason given)"
+        return [f"Setting parameters {names} atomically failed, none was set: {reason}"]
     response = _call(probe, client.set_parameters(msgs), "set_parameters", args.timeout)
     return [
         f"Setting parameter {m.name} failed: {r.reason or 'refused by the node (no reason given)'}"
@@ -197,7 +219,8 @@ def do_load(probe: RosClient, args: argparse.Namespace) -> int:
     """Set every parameter of the file that differs from the node's value; report each refusal.
 
     Names the node does not declare are refused when they are in the node's own section and skipped (with a
-    note) when they come from ``/**``, which holds the parameters shared by all nodes."""
+    note) when they come from ``/**``, which holds the parameters shared by all nodes. Not atomic unless
+    ``--atomic`` (then an undeclared name of the node's own section refuses the whole load)."""
     from airdamper_rig.bringup.params import load_file_parameters, values_equal
 
     wanted = load_file_parameters(args.file, args.node, use_wildcard=not args.no_use_wildcard)
@@ -218,9 +241,20 @@ def do_load(probe: RosClient, args: argparse.Namespace) -> int:
     wanted = {n: v for n, v in wanted.items() if n in declared}
     current = _values(probe, args, list(wanted)) if wanted else {}
     changed = {n: v for n, v in wanted.items() if not values_equal(v, current[n])}
-    refused += _set(probe, args, changed) if changed else []
+    if args.atomic and refused:
+        refused.append(f"nothing was set (--atomic): {len(changed)} changed parameters left as they were")
+        for line in refused:
+            print(line, file=sys.stderr)
+        print(f"Loaded 0 of {len(changed) + len(undeclared) - len(skipped)} changed parameters (atomic)")
+        return 1
+    refused += _set(probe, args, changed, atomic=args.atomic) if changed else []
     for line in refused:
         print(line, file=sys.stderr)
+    if args.atomic:
+        total = len(changed)
+        print(f"Loaded {0 if refused else total} of {total} changed parameters atomically "
+              f"({len(wanted) - len(changed)} unchanged)")  # fmt: skip
+        return 1 if refused else 0
     print(
         f"Loaded {len(changed) + len(undeclared) - len(skipped) - len(refused)} of "
         f"{len(changed) + len(undeclared) - len(skipped)} changed parameters "

@@ -1,21 +1,28 @@
 """bag_recorder: records topics to a crash-safe rosbag2 bag (airdamper_rig.bag.writer).
 
-Subscribes to raw serialized messages (the CDR bytes go to disk as received), discovers topics and types
-from the graph, records each publisher's offered QoS into the metadata, stamps with the node clock (sim time
-when use_sim_time is true) and flushes the bag to a readable state every ``flush_period_s`` of wall time.
+Topics and types are discovered from the graph and each publisher's offered QoS goes into the metadata.
+The recorder's subscriptions are not served by the executor, one callback per message: a steady timer
+drains every ``drain_period_s`` each subscription's queue with rcl takes of the raw CDR bytes (no
+deserialisation) into the writer's pending batch (three appends per message), stamped with the DDS
+receive time (system clock) or, with use_sim_time, the sim time of the drain. Every ``flush_period_s``
+the batch is stored and the bag made readable on disk. So the executor wakes ~100 times a second
+whatever the message rate. Disk full: one error line, the bag keeps what fit, exit code 1.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.type_support import check_is_valid_msg_type
 
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
@@ -83,6 +90,15 @@ class BagRecorder(Node):
             maximum=10.0,
             read_only=True,
         )
+        drain_s = declare(
+            self,
+            "drain_period_s",
+            0.01,
+            "wall-clock period of taking the queued messages of every subscription [s]",
+            minimum=0.001,
+            maximum=1.0,
+            read_only=True,
+        )
         self.queue_depth = declare(
             self, "queue_depth", 2000, "subscription queue depth [messages]", minimum=1, maximum=1_000_000,
             read_only=True,
@@ -99,12 +115,15 @@ class BagRecorder(Node):
             )  # fmt: skip
         except (BagError, OSError) as exc:
             raise ValueError(str(exc)) from None
-        self.connections: dict[str, Any] = {}
-        self._early: list[tuple[Any, bytes]] = []  # received before the (sim) clock started
+        self.clock = self.get_clock()
+        self.takes: list[tuple[int, Any]] = []  # (channel id, take()) per recorded topic
+        self.handles: list[Any] = []
+        self.early: list[tuple[int, bytes]] = []  # taken before the (sim) clock started
         self.subscriptions_by_topic: dict[str, Any] = {}
         self.diagnostics = Diagnostics(self, hardware_id=str(self.writer.path))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(discovery_s, self.discover, clock=steady)
+        self.create_timer(drain_s, self.drain, clock=steady)
         self.create_timer(flush_s, self.flush, clock=steady)
         self.get_logger().info(f"recording to {self.writer.path} ({storage})")
         self.discover()
@@ -124,17 +143,23 @@ class BagRecorder(Node):
     def _subscribe(self, topic: str, msgtype: str, offered: list[QoSProfile]) -> None:
         try:
             cls = message_class(msgtype)
-        except ValueError as exc:
+            check_is_valid_msg_type(cls)
+        except (ValueError, NotImplementedError, RuntimeError) as exc:
             self.get_logger().error(f"cannot record {topic}: {exc}")
             self.subscriptions_by_topic[topic] = None
             return
         msgdef, rihs01 = message_definition(msgtype)
-        self.connections[topic] = self.writer.add_topic(
-            topic, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=[_qos(p) for p in offered]
+        bag_topic = self._guard(
+            lambda: self.writer.add_topic(
+                topic, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=[_qos(p) for p in offered]
+            )
         )
-        self.subscriptions_by_topic[topic] = self.create_subscription(
-            cls, topic, self._callback(topic), self._subscription_qos(offered), raw=True
-        )
+        qos = self._subscription_qos(offered).get_c_qos_profile()
+        with self.handle:  # an rcl subscription the executor does not wait on (drained by the timer)
+            handle = _rclpy.Subscription(self.handle, cls, topic, qos)
+        self.handles.append(handle)
+        self.takes.append((bag_topic.id, lambda take=handle.take_message, cls=cls: take(cls, True)))
+        self.subscriptions_by_topic[topic] = handle
         self.get_logger().info(f"recording {topic} [{msgtype}]")
 
     def _subscription_qos(self, offered: list[QoSProfile]) -> QoSProfile:
@@ -148,26 +173,28 @@ class BagRecorder(Node):
             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
         )
 
-    def _callback(self, topic: str) -> Any:
-        connection = self.connections[topic]
-        clock = self.get_clock()
-        write = self.writer.write
-
-        def on_message(data: bytes) -> None:
-            now = clock.now().nanoseconds
-            if now == 0:  # sim time before the first /clock: held, stamped with the first clock value
-                self._early.append((connection, data))
-                return
-            if self._early:
-                for early_connection, early_data in self._early:
-                    write(early_connection, now, early_data)
-                self._early.clear()
-            write(connection, now, data)
-
-        return on_message
+    def drain(self) -> None:
+        """Move every queued message of every subscription into the writer's pending batch."""
+        sim_ns = self.clock.now().nanoseconds if self.clock.ros_time_is_active else -1
+        pending = self.writer.pending
+        channel, stamp, payload = pending.channels.append, pending.stamps_ns.append, pending.payloads.append
+        if sim_ns == 0:  # sim time before the first /clock: held, stamped with the first clock value
+            for cid, take in self.takes:
+                while (got := take()) is not None:
+                    self.early.append((cid, got[0]))
+            return
+        for cid, early in self.early:
+            channel(cid), stamp(sim_ns), payload(early)
+        self.early.clear()
+        for cid, take in self.takes:
+            while (got := take()) is not None:
+                channel(cid)
+                payload(got[0])
+                stamp(sim_ns if sim_ns > 0 else got[1]["received_timestamp"] or time.time_ns())
 
     def flush(self) -> None:
-        self.writer.flush()
+        self.drain()
+        self._guard(self.writer.flush)
         counts = self.writer.topic_counts
         self.diagnostics.set(
             "OK" if counts else "WARN",
@@ -176,12 +203,30 @@ class BagRecorder(Node):
             **{f"count {t}": n for t, n in counts.items()},
         )
 
+    def _guard(self, action: Any) -> Any:
+        """Run a writer action; a bag error (disk full) is one error line and exit code 1."""
+        try:
+            return action()
+        except BagError as exc:
+            self.get_logger().error(str(exc))
+            raise SystemExit(1) from None
+
     def close(self) -> None:
         """Finish the bag (called on SIGINT/SIGTERM by common.spin)."""
-        for connection, data in self._early:  # the clock never started: keep them, stamped 0
-            self.writer.write(connection, 0, data)
-        self.writer.close()
+        if self.writer.failure:
+            return
+        with contextlib.suppress(Exception):  # the context may be gone after SIGINT: keep what was taken
+            self.drain()
+        for cid, early in self.early:  # the clock never started: keep them, stamped 0
+            self.writer.write(cid, 0, early)
+        try:
+            self.writer.close()
+        except BagError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            raise SystemExit(1) from None
         print(f"bag closed: {self.writer.path} ({self.writer.message_count} messages)", file=sys.stderr)
+        for handle in self.handles:
+            handle.destroy_when_not_in_use()
 
 
 def _qos(profile: QoSProfile) -> Any:
