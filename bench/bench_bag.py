@@ -128,7 +128,7 @@ class _Traffic:
             elapsed = time.monotonic() - t0
             for topic, rate in self.rates_hz.items():
                 due = min(n_total[topic], int(elapsed * rate) + 1)
-                msgtype, buf, offset = self.templates[topic]
+                _, buf, offset = self.templates[topic]
                 publish = self.publishers[topic].publish
                 for i in range(done[topic], due):
                     if offset:
@@ -311,7 +311,8 @@ def run() -> dict:
         f"({cpu['cpu_us_per_message']} us per message); every message recorded: "
         f"{'yes' if cpu['recorded_all'] else 'no'}; clean stop took {cpu['clean_stop_s']} s.",
         "",
-        f"Record (bag_recorder process, reliable JointState on {TOPICS_PER_STEP} topics, {RECORD_S:.0f} s per "
+        f"Record (bag_recorder process, reliable JointState on {TOPICS_PER_STEP} topics, {RECORD_S:.0f} s "
+        "per "
         "aggregate rate):",
         "",
         "| aggregate rate Hz | achieved publish Hz | published | recorded | lossless |",

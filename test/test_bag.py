@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
+import os
 import re
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -295,3 +299,299 @@ def test_sample_bag_replays_from_the_cli(tmp_path: Path) -> None:
     for row, point in zip(sorted(live, key=lambda r: r["frequency_hz"]), replayed, strict=True):
         for column in ("frequency_hz", "mt1", "phase_deg", "mt1_std", "n_base", "n_sprung", "t_start_s"):
             assert point.as_row()[column] == pytest.approx(row[column], rel=1e-9, abs=1e-12), column
+
+
+# -- foreign bags (equivalents of rosbag2's test bags, written by foreign writers) -------------------------
+
+V4_QOS_STORAGE = (
+    "- history: 3\n  depth: 0\n  reliability: 1\n  durability: {durability}\n  deadline:\n"
+    "    sec: 2147483647\n"
+    "    nsec: 4294967295\n  lifespan:\n    sec: 2147483647\n    nsec: 4294967295\n  liveliness: 1\n"
+    "  liveliness_lease_duration:\n    sec: 2147483647\n    nsec: 4294967295\n"
+    "  avoid_ros_namespace_conventions: false"
+)
+
+
+def _v4_talker_bag(path: Path, *, stated_count: int = 20) -> list[bytes]:
+    """A ros2 bag v4 talker bag (plain sqlite3): /topic String and /rosout Log, 10 each, whose metadata.yaml
+    states other QoS (deadline 0 instead of 'infinite') and other topic ids than the storage holds."""
+    import sqlite3
+
+    store = typestore()
+    strings = [
+        bytes(
+            store.serialize_cdr(
+                store.types["std_msgs/msg/String"](data=f"Hello World: {i}"), "std_msgs/msg/String"
+            )
+        )
+        for i in range(10)
+    ]
+    log_type = store.types["rcl_interfaces/msg/Log"]
+    stamp = store.types["builtin_interfaces/msg/Time"](sec=1585866235, nanosec=0)
+    logs = [
+        bytes(store.serialize_cdr(log_type(stamp=stamp, level=20, name="talker", msg=f"Publishing {i}",
+                                           file="t.cpp", function="f", line=1), "rcl_interfaces/msg/Log"))
+        for i in range(10)
+    ]  # fmt: skip
+    path.mkdir()
+    conn = sqlite3.connect(path / "talker.db3")
+    conn.executescript(
+        "CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL, "
+        "serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL);"
+        "CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL, "
+        "timestamp INTEGER NOT NULL, "
+        "data BLOB NOT NULL); CREATE INDEX timestamp_idx ON messages (timestamp ASC);"
+    )
+    topics = [(1, "/rosout", "rcl_interfaces/msg/Log", 1), (2, "/parameter_events",
+              "rcl_interfaces/msg/ParameterEvent", 2), (3, "/topic", "std_msgs/msg/String", 2)]  # fmt: skip
+    for tid, name, msgtype, durability in topics:
+        qos_text = V4_QOS_STORAGE.format(durability=durability)
+        conn.execute("INSERT INTO topics VALUES(?, ?, ?, 'cdr', ?)", (tid, name, msgtype, qos_text))
+    t0 = 1585866235112411371
+    for i in range(10):
+        conn.execute(
+            "INSERT INTO messages (topic_id, timestamp, data) VALUES(1, ?, ?)",
+            (t0 + i * 500_000_000, logs[i]),
+        )
+        t_string = t0 + 197697 + i * 503_455_230
+        conn.execute(
+            "INSERT INTO messages (topic_id, timestamp, data) VALUES(3, ?, ?)", (t_string, strings[i])
+        )
+    conn.commit()
+    conn.close()
+    meta_qos = V4_QOS_STORAGE.replace("2147483647", "0").replace("4294967295", "0")
+    entries = [("/topic", "std_msgs/msg/String", 10), ("/rosout", "rcl_interfaces/msg/Log", 10),
+               ("/parameter_events", "rcl_interfaces/msg/ParameterEvent", 0)]  # fmt: skip
+    topic_yaml = "".join(
+        f"    - topic_metadata:\n        name: {n}\n        type: {t}\n        serialization_format: cdr\n"
+        f"        offered_qos_profiles: {json.dumps(meta_qos.format(durability=2))}\n"
+        f"      message_count: {c}\n"
+        for n, t, c in entries
+    )
+    (path / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  version: 4\n  storage_identifier: sqlite3\n  relative_file_paths:\n"
+        "    - talker.db3\n  duration:\n    nanoseconds: 4531096768\n  starting_time:\n"
+        f"    nanoseconds_since_epoch: {t0}\n  message_count: {stated_count}\n  topics_with_message_count:\n"
+        f'{topic_yaml}  compression_format: ""\n  compression_mode: ""\n'
+    )
+    return strings
+
+
+def test_v4_talker_bag_whose_metadata_qos_differs_reads_every_message(tmp_path: Path) -> None:
+    from airdamper_rig.bag.reader import Bag
+
+    strings = _v4_talker_bag(tmp_path / "talker")
+    with Reader(tmp_path / "talker") as reader:  # the foreign library's own reader finds nothing: the bug
+        assert reader.message_count == 20 and not list(reader.messages())
+    with Bag(tmp_path / "talker") as bag:
+        got = list(bag.messages())
+        assert len(got) == bag.message_count == 20 and not bag.warnings
+        assert [d for c, _, d in got if c.topic == "/topic"] == strings
+        assert bag.start_ns == 1585866235112411371
+    out = _airdamper("bag", "info", str(tmp_path / "talker"))
+    assert out.returncode == 0 and "Start:        1585866235.112411371 s" in out.stdout, out
+    assert re.search(r"/topic +std_msgs/msg/String +count=10", out.stdout) and out.stderr == ""
+    # a metadata.yaml that counts otherwise: a warning, and the storage wins
+    _v4_talker_bag(tmp_path / "stale", stated_count=12)
+    out = _airdamper("bag", "info", str(tmp_path / "stale"))
+    assert out.returncode == 0 and "Messages:     20" in out.stdout
+    assert "warning: metadata.yaml counts 12 messages, the storage files hold 20" in out.stderr
+
+
+def test_replay_ignores_metadata_qos_that_differs_from_the_storage(sweep_bags: tuple, tmp_path: Path) -> None:
+    bags, truth = sweep_bags
+    shutil.copytree(bags["sqlite3"], tmp_path / "bag")
+    meta = tmp_path / "bag" / "metadata.yaml"
+    meta.write_text(
+        meta.read_text().replace("depth: 1000", "depth: 7").replace("reliability: 1", "reliability: 2")
+    )
+    with Reader(tmp_path / "bag") as reader:
+        lvdt = [c for c in reader.connections if c.topic.startswith("/lvdt/")]
+        assert not list(reader.messages(lvdt))  # rosbags matches connections by QoS too
+    streams = load_streams(tmp_path / "bag")
+    assert streams.base.size == 23000
+    assert len(run_pipeline(streams, EstimatorConfig(natural_frequency_hz=FN_HZ))) == len(truth)
+
+
+@pytest.mark.parametrize(
+    ("storage", "compression"), [("sqlite3", "file"), ("mcap", "file"), ("sqlite3", "message")]
+)
+def test_compressed_bags_are_reported_and_read(tmp_path: Path, storage: str, compression: str) -> None:
+    from airdamper_rig.bag.reader import Bag
+
+    bag = tmp_path / "bag"
+    write_sweep_bag(bag, storage=storage, compression=compression, frequencies_hz=[2.0], dwell_s=[12.0])
+    files = sorted(p.name for p in bag.iterdir() if p.name != "metadata.yaml")
+    suffix = {"sqlite3": ".db3", "mcap": ".mcap"}[storage]
+    assert files == [f"bag{suffix}.zstd" if compression == "file" else f"bag{suffix}"]
+    out = _airdamper("bag", "info", str(bag))
+    assert out.returncode == 0, out.stderr
+    assert f"Compression:  zstd ({compression})" in out.stdout and "1 file(s)" in out.stdout
+    assert files[0] in out.stdout and "count=6000" in out.stdout
+    with Bag(bag) as opened:
+        assert sum(1 for _ in opened.messages()) == opened.message_count > 12000
+        _, _, first = next(opened.messages(["/lvdt/base"]))
+        assert bytes(first[:4]) == b"\x00\x01\x00\x00"  # decompressed CDR
+    assert load_streams(bag).base.size == 6000
+
+
+def test_mcap_chunk_compression_is_reported(tmp_path: Path) -> None:
+    out = _airdamper("bag", "info", str(SAMPLE_BAG))
+    assert out.returncode == 0 and "Compression:  zstd (mcap chunks)" in out.stdout
+
+
+def _mcap_library_bag(path: Path, n: int) -> list[bytes]:
+    """A bag directory holding one MCAP file from the `mcap` package's writer (zstd chunks), no metadata."""
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapLibWriter
+
+    msgdef, rihs01 = message_definition(JS)
+    raw = encode_joint_states(np.arange(n) * 1e-3, "base", np.arange(n) * 1e-6)
+    path.mkdir()
+    with (path / "cut_0.mcap").open("wb") as f:
+        writer = McapLibWriter(f, compression=CompressionType.ZSTD, chunk_size=64 * 1024)
+        writer.start(profile="ros2", library="mcap-python")
+        schema = writer.register_schema(JS, "ros2msg", msgdef.encode())
+        channel = writer.register_channel("/lvdt/base", "cdr", schema, {"topic_type_hash": rihs01})
+        for i, data in enumerate(raw):
+            writer.add_message(channel, log_time=10**9 + i * 10**6, data=data, publish_time=10**9 + i * 10**6)
+        writer.finish()
+    return raw
+
+
+def test_reindex_recovers_a_half_written_mcap_like_mcap_recover(tmp_path: Path) -> None:
+    from mcap.stream_reader import StreamReader
+
+    from airdamper_rig.bag.reader import Bag
+
+    bag = tmp_path / "cut"
+    raw = _mcap_library_bag(bag, 40000)
+    data = (bag / "cut_0.mcap").read_bytes()
+    (bag / "cut_0.mcap").write_bytes(data[: len(data) // 2])
+    official = 0
+    with contextlib.suppress(Exception), (bag / "cut_0.mcap").open("rb") as f:
+        for rec in StreamReader(f, skip_magic=False).records:
+            official += type(rec).__name__ == "Message"
+    assert 10000 < official < 40000
+    out = _airdamper("bag", "info", str(bag))
+    assert out.returncode == 2 and "airdamper bag reindex" in out.stderr and len(out.stderr.splitlines()) == 1
+    out = _airdamper("bag", "reindex", str(bag))
+    assert out.returncode == 0 and "cut off" in out.stdout, out
+    with Bag(bag) as opened:
+        got = [d for _, _, d in opened.messages()]
+        assert len(got) == opened.message_count >= official and not opened.warnings
+        assert got == raw[: len(got)]  # every message before the cut, in order
+    with (bag / "cut_0.mcap").open("rb") as f:  # the official reader: indexed and complete again
+        import mcap.reader
+
+        summary = mcap.reader.make_reader(f).get_summary()
+        assert summary.statistics.message_count == len(got) and summary.chunk_indexes
+    out = _airdamper("bag", "info", str(bag))
+    assert out.returncode == 0 and f"count={len(got)}" in out.stdout, out
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_reindex_rebuilds_metadata_of_an_unfinished_bag(tmp_path: Path, storage: str) -> None:
+    writer, conn = _js_writer(tmp_path / "bag", storage, max_bag_duration_s=0.1)
+    raw = encode_joint_states(np.arange(600) * 1e-3, "base", np.arange(600) * 1e-6)
+    for i, data in enumerate(raw):
+        writer.write(conn, 10**9 + i * 10**6, data)
+        if i % 100 == 99:
+            writer.flush()  # killed here: no summary, no final metadata
+    (tmp_path / "bag" / "metadata.yaml").unlink()
+    out = _airdamper("bag", "reindex", str(tmp_path / "bag"))
+    assert out.returncode == 0, out.stderr
+    assert "metadata.yaml: 600 messages on 1 topics in 3 file(s)" in out.stdout
+    with Reader(tmp_path / "bag") as reader:  # readable by the foreign library again, QoS kept
+        assert [bytes(d) for _, _, d in reader.messages()] == raw
+        (c,) = reader.connections
+        assert c.ext.offered_qos_profiles == [qos()] and c.digest.startswith("RIHS01_")
+
+
+def test_garbage_metadata_is_one_error_line(tmp_path: Path) -> None:
+    for name, text in {
+        "yaml": "rosbag2_bagfile_information: [\n  - {{ :\n\t\x00",
+        "shape": "- 1\n- 2\n",
+    }.items():
+        bag = tmp_path / name
+        bag.mkdir()
+        (bag / "metadata.yaml").write_text(text)
+        for verb in ("info", "play"):
+            out = _airdamper("bag", verb, str(bag))
+            assert out.returncode == 2 and len(out.stderr.splitlines()) == 1, (verb, out.stderr)
+            assert "metadata.yaml" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_our_bags_carry_rosbag2_jazzy_fields(tmp_path: Path) -> None:
+    import sqlite3
+
+    import mcap.reader
+
+    for storage in ("mcap", "sqlite3"):
+        writer, conn = _js_writer(tmp_path / storage, storage)
+        writer.write(conn, 10**9, encode_joint_states([1.0], "base", [0.0])[0])
+        writer.close()
+        assert 'ros_distro: "jazzy"' in (tmp_path / storage / "metadata.yaml").read_text()
+        assert not (tmp_path / storage / ".airdamper_reserve").exists()
+    _, rihs01 = message_definition(JS)
+    with (tmp_path / "mcap" / "mcap_0.mcap").open("rb") as f:
+        reader = mcap.reader.make_reader(f)
+        (channel,) = reader.get_summary().channels.values()
+        assert (
+            channel.metadata["topic_type_hash"] == rihs01
+            and "reliability" in channel.metadata["offered_qos_profiles"]
+        )
+        (meta,) = [m for m in reader.iter_metadata() if m.name == "rosbag2"]
+        assert 'ros_distro: "jazzy"' in meta.metadata["serialized_metadata"]
+    db = sqlite3.connect(tmp_path / "sqlite3" / "sqlite3_0.db3")
+    assert db.execute("SELECT ros_distro FROM schema").fetchone() == ("jazzy",)
+    assert db.execute("SELECT type_description_hash FROM topics").fetchone() == (rihs01,)
+
+
+# -- disk full on a real (small) tmpfs ---------------------------------------------------------------------
+
+
+@pytest.fixture
+def small_tmpfs(tmp_path: Path) -> Iterator[Path]:
+    """A 1 MiB tmpfs mounted for this test (root needed; unmounted at teardown)."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    mount = tmp_path / "tmpfs"
+    mount.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount)], check=True)
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_disk_full_keeps_what_was_written_readable(small_tmpfs: Path, storage: str) -> None:
+    from airdamper_rig.bag.writer import RESERVE_BYTES, DiskFullBagError
+
+    writer, conn = _js_writer(small_tmpfs / "bag", storage)
+    flushed = 0  # messages of the flushes that went through
+    with pytest.raises(DiskFullBagError) as failure:
+        for i in range(10**6):
+            writer.write(conn, 10**9 + i * 10**6, encode_joint_states([i * 1e-3], "base", [float(i)])[0])
+            if i % 500 == 499:
+                writer.flush()
+                flushed = i + 1
+    kept = writer.message_count
+    text = str(failure.value)
+    assert (
+        text.startswith("disk full") and "\n" not in text and f"all {flushed} messages written before" in text
+    )
+    assert kept > flushed > 5000, (kept, flushed)  # all of it, and what fit of the failing write
+    data_bytes = sum(
+        p.stat().st_size for p in (small_tmpfs / "bag").iterdir() if p.suffix in {".mcap", ".db3"}
+    )
+    assert data_bytes > 0.9 * (2**20 - RESERVE_BYTES), data_bytes  # the disk was filled, not given up early
+    writer.write(conn, 10**10, encode_joint_states([1.0], "base", [1.0])[0])
+    writer.flush()  # it stays stopped: nothing more is written
+    assert writer.message_count == kept
+    writer.close()
+    positions = decode_joint_states([d for _, _, d in _read_all(small_tmpfs / "bag")]).position
+    assert np.array_equal(positions, np.arange(kept))  # everything that fit, in order, nothing else
+    info = bag_info(small_tmpfs / "bag")
+    assert info.message_count == kept and not info.warnings  # metadata.yaml is up to date

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import os
 import signal
+import struct
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -212,3 +214,98 @@ def test_play_bad_inputs_fail_cleanly(processes, tmp_path) -> None:
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_recorder_on_a_full_disk_exits_with_one_error_line_and_a_readable_bag(processes, ros_probe) -> None:
+    """A real 1 MiB tmpfs (mounted here, unmounted at the end) filled by the recorder process."""
+    import re
+
+    from airdamper_rig.bag.cdr import encode_joint_states as encode
+    from airdamper_rig.bag.cdr import joint_state_layout
+
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    mount = Path(processes.log_dir) / "tmpfs"
+    mount.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount)], check=True)
+    try:
+        bag = mount / "bag"
+        proc = processes.start(
+            "bag_recorder",
+            "--ros-args",
+            "-p",
+            f"output:={bag}",
+            "-p",
+            "topics:=[/lvdt/base]",
+            name="recorder",
+        )
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        pub = ros_probe.node.create_publisher(
+            JointState, "/lvdt/base", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        )
+        assert wait_until(lambda: pub.get_subscription_count() > 0, 60), processes.log("recorder")
+        template = bytearray(encode([1.0], "base", [0.0])[0])
+        offset = joint_state_layout(bytes(template)).position
+        sent = 0
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline:
+            for _ in range(20):  # ~4 kHz in 5 ms slots: 1 MiB fills in a few seconds
+                struct.pack_into("<d", template, offset, float(sent))
+                pub.publish(bytes(template))
+                sent += 1
+            time.sleep(0.005)
+        assert proc.wait(30) == 1, processes.log("recorder")
+        log = processes.log("recorder")
+        errors = [line for line in log.splitlines() if "ERROR" in line or "Traceback" in line]
+        assert len(errors) == 1 and "disk full" in errors[0], log
+        match = re.search(r"keeps all (\d+) messages written before and (\d+) of the write", errors[0])
+        before, partial = int(match[1]), int(match[2])
+        info = _info(bag)
+        assert info.returncode == 0 and f"count={before + partial}" in info.stdout, info
+        assert "warning" not in info.stderr, info.stderr  # metadata.yaml up to date
+        got = _bag_positions(bag).astype(int)
+        assert got.size == before + partial and before > 3000
+        assert np.array_equal(got, np.arange(got[0], got[0] + got.size))  # gapless, in order
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def _talker_play(processes, ros_probe, bag: Path, topics: dict[str, Any]) -> dict[str, list[Any]]:
+    received = {t: ros_probe.collect(t, cls, 100) for t, cls in topics.items()}
+    proc = processes.start(
+        "airdamper", "bag", "play", str(bag), "--rate", "20", "--wait-s", "30", name="play"
+    )
+    assert proc.wait(120) == 0, processes.log("play")
+    wait_until(lambda: False, 1.0)
+    return received
+
+
+def test_play_publishes_every_counted_message_of_a_foreign_v4_bag(processes, ros_probe, tmp_path) -> None:
+    from rcl_interfaces.msg import Log
+    from std_msgs.msg import String
+    from test_bag import _v4_talker_bag
+
+    strings = _v4_talker_bag(tmp_path / "talker")
+    received = _talker_play(processes, ros_probe, tmp_path / "talker", {"/topic": String, "/rosout": Log})
+    assert wait_until(lambda: len(received["/topic"]) == 10, 10), len(received["/topic"])
+    assert [m.data for m in received["/topic"]] == [f"Hello World: {i}" for i in range(len(strings))]
+    assert "played 20 of 20 messages" in processes.log("play")
+
+
+def test_play_does_not_trust_the_metadata_start_time(processes, ros_probe, tmp_path) -> None:
+    """metadata.yaml says the bag starts 1 s after its first message: every message still plays."""
+    from sensor_msgs.msg import JointState
+
+    raw = _play_bag(tmp_path / "bag", [100.0 + 0.05 * i for i in range(20)])
+    meta = tmp_path / "bag" / "metadata.yaml"
+    meta.write_text(
+        meta.read_text().replace(
+            "nanoseconds_since_epoch: 100000000000", "nanoseconds_since_epoch: 101000000000"
+        )
+    )
+    received = _talker_play(processes, ros_probe, tmp_path / "bag", {"/lvdt/base": JointState})
+    assert wait_until(lambda: len(received["/lvdt/base"]) == len(raw), 10), len(received["/lvdt/base"])
+    assert [m.position[0] for m in received["/lvdt/base"]] == list(range(len(raw)))
+    assert "played 21 of 21 messages" in processes.log("play")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import heapq
 import shutil
+import struct
 import tempfile
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass
@@ -153,6 +154,8 @@ class Bag:
         self.connections: dict[str, Connection] = {}
         for storage in self.storages:
             for c in storage.connections:
+                if not c.digest and isinstance(storage, McapReader):
+                    c = c._replace(digest=_channel_metadata(storage, c.id).get("topic_type_hash", ""))
                 known = self.connections.get(c.topic)
                 if known is None:
                     self.connections[c.topic] = c._replace(owner=self)
@@ -283,6 +286,21 @@ class BagInfo:
     @property
     def duration_s(self) -> float:
         return self.duration_ns / 1e9
+
+
+def _channel_metadata(storage: McapReader, channel_id: int) -> dict[str, str]:
+    """An MCAP channel's metadata map (rosbag2: offered_qos_profiles, topic_type_hash)."""
+    raw = storage.channels[channel_id].metadata if channel_id in storage.channels else b""
+    out, pos = {}, 0
+    with contextlib.suppress(struct.error, UnicodeDecodeError):
+        while pos < len(raw):
+            (n,) = struct.unpack_from("<I", raw, pos)
+            key = raw[pos + 4 : pos + 4 + n].decode()
+            pos += 4 + n
+            (m,) = struct.unpack_from("<I", raw, pos)
+            out[key] = raw[pos + 4 : pos + 4 + m].decode()
+            pos += 4 + m
+    return out
 
 
 def _chunk_compressions(bag: Bag) -> set[str]:

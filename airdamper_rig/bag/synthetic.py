@@ -11,6 +11,7 @@ from typing import Literal
 import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
 from airdamper_rig.bag.cdr import encode_joint_states
 from airdamper_rig.bag.types import typestore
@@ -47,8 +48,12 @@ def write_sweep_bag(
     extra_topics: bool = True,
     latency_s: float = 2e-3,
     version: Literal[8, 9] = 9,
+    compression: str = "",
 ) -> tuple[Record, list[complex]]:
-    """Write a stepped-sine sweep bag; returns the record and the true H(j w) per frequency."""
+    """Write a stepped-sine sweep bag; returns the record and the true H(j w) per frequency.
+
+    ``compression``: '' | 'file' | 'message' (zstd, as ``ros2 bag record --compression-mode`` writes it).
+    """
     rng = np.random.default_rng(seed)
     record, truth = sdof_step_record(
         rng, frequencies_hz=frequencies_hz, dwell_s=dwell_s, natural_frequency_hz=natural_frequency_hz,
@@ -86,7 +91,11 @@ def write_sweep_bag(
         )
         topics["/chatter"] = ("std_msgs/msg/String", qos(reliable=False, latched=True, depth=1))
     items.sort(key=lambda item: item[0])
-    with Writer(path, version=version, storage_plugin=plugin) as writer:
+    writer = Writer(path, version=version, storage_plugin=plugin)
+    if compression:
+        mode = {"file": CompressionMode.FILE, "message": CompressionMode.MESSAGE}[compression]
+        writer.set_compression(mode, CompressionFormat.ZSTD)
+    with writer:
         conns = {
             name: writer.add_connection(name, msgtype, typestore=store, offered_qos_profiles=[profile])
             for name, (msgtype, profile) in topics.items()

@@ -266,6 +266,7 @@ class BagWriter:
         self._last_ns = 0
         self._closed = False
         self.failure = ""
+        self._stored_before = 0
         self._reserve = self.path / RESERVE_NAME
         self._reserve.write_bytes(b"\0" * RESERVE_BYTES)
         self._open_file()
@@ -339,6 +340,7 @@ class BagWriter:
             return
         n = len(self.pending.payloads)
         self.received += n
+        self._stored_before = self.message_count  # the messages of earlier flushes
         if n:
             batch = self.pending.take(self._last_ns)
             self._last_ns = int(batch.stamps_ns[-1])
@@ -383,8 +385,9 @@ class BagWriter:
         kept = self.message_count
         self._reserve.unlink(missing_ok=True)
         self.failure = (
-            f"disk full: bag {self.path} stopped recording; it holds {kept} of the {self.received} messages "
-            f"received ({100.0 * kept / max(self.received, 1):.2f} %) and is readable"
+            f"disk full: bag {self.path} stopped recording and is readable; it keeps all "
+            f"{self._stored_before} messages written before and {kept - self._stored_before} of the write "
+            f"that failed: {kept} of the {self.received} messages received"
         )
         try:
             self._write_metadata()

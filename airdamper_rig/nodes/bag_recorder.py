@@ -4,9 +4,10 @@ Topics and types are discovered from the graph and each publisher's offered QoS 
 The recorder's subscriptions are not served by the executor, one callback per message: a steady timer
 drains every ``drain_period_s`` each subscription's queue with rcl takes of the raw CDR bytes (no
 deserialisation) into the writer's pending batch (three appends per message), stamped with the DDS
-receive time (system clock) or, with use_sim_time, the sim time of the drain. Every ``flush_period_s``
-the batch is stored and the bag made readable on disk. So the executor wakes ~100 times a second
-whatever the message rate. Disk full: one error line, the bag keeps what fit, exit code 1.
+receive time (system clock; with use_sim_time carried over to sim time). Every ``flush_period_s`` the
+batch is stored and the bag made readable on disk. So the executor wakes ~50 times a second (plus
+/clock with sim time) whatever the message rate. Disk full: one error line, the bag keeps what fit,
+exit code 1.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ class BagRecorder(Node):
         drain_s = declare(
             self,
             "drain_period_s",
-            0.01,
+            0.02,
             "wall-clock period of taking the queued messages of every subscription [s]",
             minimum=0.001,
             maximum=1.0,
@@ -119,6 +120,7 @@ class BagRecorder(Node):
         self.takes: list[tuple[int, Any]] = []  # (channel id, take()) per recorded topic
         self.handles: list[Any] = []
         self.early: list[tuple[int, bytes]] = []  # taken before the (sim) clock started
+        self.last_sim_ns = 0
         self.subscriptions_by_topic: dict[str, Any] = {}
         self.diagnostics = Diagnostics(self, hardware_id=str(self.writer.path))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -174,23 +176,31 @@ class BagRecorder(Node):
         )
 
     def drain(self) -> None:
-        """Move every queued message of every subscription into the writer's pending batch."""
-        sim_ns = self.clock.now().nanoseconds if self.clock.ros_time_is_active else -1
+        """Move every queued message of every subscription into the writer's pending batch.
+
+        Stamps: the DDS receive time (system clock); with sim time, that receive time carried over to
+        sim time (sim now - system now + receive time), kept within the sim time span since the last drain.
+        """
         pending = self.writer.pending
         channel, stamp, payload = pending.channels.append, pending.stamps_ns.append, pending.payloads.append
-        if sim_ns == 0:  # sim time before the first /clock: held, stamped with the first clock value
-            for cid, take in self.takes:
-                while (got := take()) is not None:
-                    self.early.append((cid, got[0]))
-            return
-        for cid, early in self.early:
-            channel(cid), stamp(sim_ns), payload(early)
-        self.early.clear()
+        shift, low, high = 0, 0, 2**63 - 1
+        if self.clock.ros_time_is_active:
+            high = self.clock.now().nanoseconds
+            if high == 0:  # sim time before the first /clock: held, stamped with the first clock value
+                for cid, take in self.takes:
+                    while (got := take()) is not None:
+                        self.early.append((cid, got[0]))
+                return
+            shift, low = high - time.time_ns(), max(self.last_sim_ns, high - 10**9)
+            self.last_sim_ns = high
+            for cid, early in self.early:
+                channel(cid), stamp(high), payload(early)
+            self.early.clear()
         for cid, take in self.takes:
             while (got := take()) is not None:
                 channel(cid)
                 payload(got[0])
-                stamp(sim_ns if sim_ns > 0 else got[1]["received_timestamp"] or time.time_ns())
+                stamp(min(max((got[1]["received_timestamp"] or time.time_ns()) + shift, low), high))
 
     def flush(self) -> None:
         self.drain()
