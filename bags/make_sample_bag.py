@@ -103,26 +103,32 @@ def run_manual(out: Path, lambdas: str, dwell_s: float) -> Path:
 
 
 def copy_topics(src: Path, dst: Path, topics: set[str]) -> int:
-    """Copy ``topics`` of bag ``src`` into a new zstd-chunked MCAP bag ``dst``; returns messages copied."""
-    from backports import zstd
-    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
+    """Copy ``topics`` of bag ``src`` into a new zstd-chunked MCAP bag ``dst`` (the project's writer, as
+    rosbag2 Jazzy writes bags); returns messages copied."""
+    from airdamper_rig.bag.reader import Bag
+    from airdamper_rig.bag.writer import BagWriter
 
     n = 0
-    writer = Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP)
-    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-    with Reader(src) as reader, writer:
-        writer.storage.compressor = lambda raw: zstd.compress(raw, level=19)
-        conns = {}
-        for c in reader.connections:
-            if c.topic in topics and c.topic not in conns:
-                conns[c.topic] = writer.add_connection(
-                    c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest,
-                    offered_qos_profiles=c.ext.offered_qos_profiles,
-                )  # fmt: skip
-        wanted = [c for c in reader.connections if c.topic in conns]
-        for c, t, data in reader.messages(connections=wanted):
-            writer.write(conns[c.topic], t, data)
+    with (
+        Bag(src) as bag,
+        BagWriter(dst, storage="mcap", chunk_compression="zstd", compression_level=19) as writer,
+    ):
+        ours = {
+            name: writer.add_topic(
+                name,
+                c.msgtype,
+                msgdef=c.msgdef.data,
+                rihs01=c.digest,
+                offered_qos_profiles=c.ext.offered_qos_profiles,
+            )
+            for name, c in sorted(bag.connections.items())
+            if name in topics
+        }
+        for c, t, data in bag.messages(list(ours)):
+            writer.write(ours[c.topic], t, data)
             n += 1
+            if n % 20000 == 0:
+                writer.flush()  # ~1 MB chunks
     return n
 
 

@@ -131,9 +131,9 @@ class ChunkInfo:
         return record(OP_CHUNK_INDEX, body)
 
 
-def compress(data: bytes, compression: str) -> bytes:
+def compress(data: bytes, compression: str, level: int = 3) -> bytes:
     if compression == "zstd":
-        return zstd.compress(data)
+        return zstd.compress(data, level=level)
     if compression == "lz4":
         import lz4.frame
 
@@ -143,10 +143,12 @@ def compress(data: bytes, compression: str) -> bytes:
     return data
 
 
-def chunk_with_indexes(batch: Batch, file_offset: int, compression: str = "") -> tuple[bytes, ChunkInfo]:
+def chunk_with_indexes(
+    batch: Batch, file_offset: int, compression: str = "", level: int = 3
+) -> tuple[bytes, ChunkInfo]:
     """One Chunk record holding the batch, then one Message Index record per channel."""
     records, offsets = message_records(batch)
-    payload = compress(records, compression)
+    payload = compress(records, compression, level)
     start, end = int(batch.stamps_ns[0]), int(batch.stamps_ns[-1])
     body = struct.pack("<QQQI", start, end, len(records), 0) + string(compression)
     chunk = record(OP_CHUNK, body + struct.pack("<Q", len(payload)) + payload)

@@ -89,7 +89,8 @@ class _FileStats:
 class _McapStorage:
     """One .mcap file: schemas/channels appended as topics come, one chunk per stored batch."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, compression: str = "", level: int = 3) -> None:
+        self.compression, self.level = compression, level
         self.file = mcap.McapAppender(path, LIBRARY)
         self.schemas: dict[str, int] = {}
         self.schema_records: list[bytes] = []
@@ -115,7 +116,7 @@ class _McapStorage:
         self.file.append(data + rec)
 
     def store(self, batch: mcap.Batch) -> None:
-        data, info = mcap.chunk_with_indexes(batch, self.file.end)
+        data, info = mcap.chunk_with_indexes(batch, self.file.end, self.compression, self.level)
         self.file.append(data)
         self.chunks.append(info)
         self.size_bytes = self.file.end
@@ -245,7 +246,10 @@ class BagWriter:
         max_bag_size_bytes: int = 0,
         max_bag_duration_s: float = 0.0,
         ros_distro: str = ROS_DISTRO,
+        chunk_compression: str = "",
+        compression_level: int = 3,
     ) -> None:
+        """``chunk_compression``: '' (rosbag2's default), 'zstd' or 'lz4' MCAP chunks (mcap storage only)."""
         if storage not in STORAGES:
             raise BagError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
         if max_bag_size_bytes < 0 or max_bag_duration_s < 0:
@@ -258,6 +262,7 @@ class BagWriter:
         self.max_bag_size_bytes = int(max_bag_size_bytes)
         self.max_bag_duration_ns = int(max_bag_duration_s * 1e9)
         self.ros_distro = ros_distro
+        self.chunk_compression = (chunk_compression, compression_level)
         self.topics: list[Topic] = []
         self.pending = _Pending()
         self.received = 0  # messages handed to write()/write_batch() so far
@@ -311,7 +316,11 @@ class BagWriter:
         name = f"{self.path.name}_{len(self._files)}{STORAGES[self.storage]}"
         path = self.path / name
         self._file = self._guard(
-            lambda: _McapStorage(path) if self.storage == "mcap" else _Sqlite3Storage(path)
+            lambda: (
+                _McapStorage(path, *self.chunk_compression)
+                if self.storage == "mcap"
+                else _Sqlite3Storage(path)
+            )
         )
         self._files.append(_FileStats(name))
         for topic in self.topics:

@@ -1,137 +1,132 @@
 rosbag2_bagfile_information:
-  compression_format: ''
-  compression_mode: ''
-  custom_data: null
+  version: 9
+  storage_identifier: "mcap"
   duration:
     nanoseconds: 95892000000
-  files:
-  - duration:
-      nanoseconds: 95892000000
-    message_count: 67138
-    path: sim_sweep.mcap
-    starting_time:
-      nanoseconds_since_epoch: 4353000000
-  message_count: 67138
-  relative_file_paths:
-  - sim_sweep.mcap
-  ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 4353000000
-  storage_identifier: mcap
+  message_count: 67138
   topics_with_message_count:
-  - message_count: 2
-    topic_metadata:
-      name: /transmissibility/point
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: std_msgs/msg/Float64MultiArray
-      type_description_hash: 
-        RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
-  - message_count: 9590
-    topic_metadata:
-      name: /cam/joint_state
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: sensor_msgs/msg/JointState
-      type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 9592
-    topic_metadata:
-      name: /damper/pressure
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: sensor_msgs/msg/FluidPressure
-      type_description_hash: 
-        RIHS01_22dfb2b145a0bd5a31a1ac3882a1b32148b51d9b2f3bab250290d66f3595bc32
-  - message_count: 23977
-    topic_metadata:
-      name: /lvdt/base
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: sensor_msgs/msg/JointState
-      type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 23977
-    topic_metadata:
-      name: /lvdt/sprung
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: sensor_msgs/msg/JointState
-      type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  version: 9
+    - topic_metadata:
+        name: "/cam/joint_state"
+        type: "sensor_msgs/msg/JointState"
+        serialization_format: "cdr"
+        offered_qos_profiles:
+          - history: "unknown"
+            depth: 0
+            reliability: "reliable"
+            durability: "volatile"
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: "automatic"
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: ""
+      message_count: 9590
+    - topic_metadata:
+        name: "/damper/pressure"
+        type: "sensor_msgs/msg/FluidPressure"
+        serialization_format: "cdr"
+        offered_qos_profiles:
+          - history: "unknown"
+            depth: 0
+            reliability: "reliable"
+            durability: "volatile"
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: "automatic"
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: ""
+      message_count: 9592
+    - topic_metadata:
+        name: "/lvdt/base"
+        type: "sensor_msgs/msg/JointState"
+        serialization_format: "cdr"
+        offered_qos_profiles:
+          - history: "unknown"
+            depth: 0
+            reliability: "reliable"
+            durability: "volatile"
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: "automatic"
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: ""
+      message_count: 23977
+    - topic_metadata:
+        name: "/lvdt/sprung"
+        type: "sensor_msgs/msg/JointState"
+        serialization_format: "cdr"
+        offered_qos_profiles:
+          - history: "unknown"
+            depth: 0
+            reliability: "reliable"
+            durability: "volatile"
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: "automatic"
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: ""
+      message_count: 23977
+    - topic_metadata:
+        name: "/transmissibility/point"
+        type: "std_msgs/msg/Float64MultiArray"
+        serialization_format: "cdr"
+        offered_qos_profiles:
+          - history: "unknown"
+            depth: 0
+            reliability: "reliable"
+            durability: "volatile"
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: "automatic"
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: ""
+      message_count: 2
+  compression_format: ""
+  compression_mode: ""
+  relative_file_paths:
+    - "sim_sweep_0.mcap"
+  files:
+    - path: "sim_sweep_0.mcap"
+      starting_time:
+        nanoseconds_since_epoch: 4353000000
+      duration:
+        nanoseconds: 95892000000
+      message_count: 67138
+  custom_data: null
+  ros_distro: "jazzy"
