@@ -260,9 +260,11 @@ def record_rates(root: Path, extra_params: tuple[str, ...] = ()) -> list[dict]:
             steps[rate] = _Traffic(node, topics)
         if not all(t.wait_for_subscribers(60) for t in steps.values()):
             raise RuntimeError("the recorder did not subscribe within 60 s")
-        walls = {}
+        walls, cpus = {}, {}
         for rate, traffic in steps.items():
+            cpu0 = cpu_seconds(recorder.proc.pid)
             walls[rate] = traffic.run(RECORD_S)
+            cpus[rate] = cpu_seconds(recorder.proc.pid) - cpu0
             time.sleep(1.0)
         time.sleep(1.0)
     finally:
@@ -281,6 +283,7 @@ def record_rates(root: Path, extra_params: tuple[str, ...] = ()) -> list[dict]:
                 "published": published,
                 "recorded": recorded,
                 "lossless": recorded == published,
+                "recorder_cpu_core_share": round(cpus[rate] / walls[rate], 3),
             }
         )
     return rows
@@ -315,11 +318,11 @@ def run() -> dict:
         "per "
         "aggregate rate):",
         "",
-        "| aggregate rate Hz | achieved publish Hz | published | recorded | lossless |",
-        "|---|---|---|---|---|",
+        "| aggregate rate Hz | achieved publish Hz | published | recorded | lossless | recorder CPU (core) |",
+        "|---|---|---|---|---|---|",
         *(
             f"| {r['rate_hz']} | {r['achieved_publish_hz']} | {r['published']} | {r['recorded']} "
-            f"| {'yes' if r['lossless'] else 'no'} |"
+            f"| {'yes' if r['lossless'] else 'no'} | {100 * r['recorder_cpu_core_share']:.0f} % |"
             for r in record
         ),
         "",

@@ -24,6 +24,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.type_support import check_is_valid_msg_type
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
@@ -127,8 +128,37 @@ class BagRecorder(Node):
         self.create_timer(discovery_s, self.discover, clock=steady)
         self.create_timer(drain_s, self.drain, clock=steady)
         self.create_timer(flush_s, self.flush, clock=steady)
+        self.clock_take = self._drain_clock_source()
+        self.add_on_set_parameters_callback(self._refuse_use_sim_time)
         self.get_logger().info(f"recording to {self.writer.path} ({storage})")
         self.discover()
+
+    def _drain_clock_source(self) -> Any:
+        """With sim time, read /clock in the drain instead of rclpy's per-message /clock callback.
+
+        rclpy's TimeSource subscribes /clock with one executor wake-up per message (100/s at real-time
+        factor 1, more when the sim runs faster). Its subscription is replaced by an rcl subscription the
+        drain takes from, handing the newest /clock to the same TimeSource (so the node clock is sim time
+        as before, updated every drain)."""
+        source = getattr(self, "_time_source", None)
+        if source is None or getattr(source, "_clock_sub", None) is None:
+            return None
+        self.destroy_subscription(source._clock_sub)
+        source._clock_sub = None
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT).get_c_qos_profile()
+        with self.handle:
+            handle = _rclpy.Subscription(self.handle, ClockMsg, "/clock", qos)
+        self.handles.append(handle)
+        return lambda: handle.take_message(ClockMsg, False)
+
+    def _refuse_use_sim_time(self, parameters: list[Parameter]) -> Any:
+        from rcl_interfaces.msg import SetParametersResult
+
+        if any(p.name == "use_sim_time" for p in parameters):
+            return SetParametersResult(
+                successful=False, reason="use_sim_time is set at start (read-only here)"
+            )
+        return SetParametersResult(successful=True)
 
     def discover(self) -> None:
         """Subscribe to every wanted topic that has a publisher and is not recorded yet."""
@@ -184,6 +214,12 @@ class BagRecorder(Node):
         pending = self.writer.pending
         channel, stamp, payload = pending.channels.append, pending.stamps_ns.append, pending.payloads.append
         shift, low, high = 0, 0, 2**63 - 1
+        if self.clock_take is not None:
+            latest = None
+            while (got := self.clock_take()) is not None:
+                latest = got[0]
+            if latest is not None:
+                self._time_source.clock_callback(latest)
         if self.clock.ros_time_is_active:
             high = self.clock.now().nanoseconds
             if high == 0:  # sim time before the first /clock: held, stamped with the first clock value
