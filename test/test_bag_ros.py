@@ -278,7 +278,6 @@ def _talker_play(processes, ros_probe, bag: Path, topics: dict[str, Any]) -> dic
         "airdamper", "bag", "play", str(bag), "--rate", "20", "--wait-s", "30", name="play"
     )
     assert proc.wait(120) == 0, processes.log("play")
-    wait_until(lambda: False, 1.0)
     return received
 
 
