@@ -14,11 +14,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-
-try:  # Python >= 3.14
-    from compression import zstd  # type: ignore[import-not-found]
-except ImportError:  # pragma: no cover - the backport on 3.11
-    from backports import zstd  # type: ignore[no-redef]
+from backports import zstd as zstd  # Python 3.14's compression.zstd, backported
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
@@ -133,11 +129,11 @@ class ChunkInfo:
 
 def compress(data: bytes, compression: str, level: int = 3) -> bytes:
     if compression == "zstd":
-        return zstd.compress(data, level=level)
+        return bytes(zstd.compress(data, level=level))
     if compression == "lz4":
         import lz4.frame
 
-        return lz4.frame.compress(data)
+        return bytes(lz4.frame.compress(data))
     if compression:
         raise ValueError(f"unsupported MCAP chunk compression {compression!r} (zstd, lz4 or none)")
     return data

@@ -16,9 +16,9 @@ import tempfile
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
-from rosbags.interfaces import Connection
+from rosbags.interfaces import Connection, ConnectionExtRosbag2
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
@@ -34,6 +34,11 @@ def one_line(exc: BaseException | str) -> str:
     """An exception's text on one line (YAML and sqlite errors span several)."""
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text.rstrip(".")
+
+
+def rosbag2_ext(connection: Connection) -> ConnectionExtRosbag2:
+    """The rosbag2 part of a connection (rosbags types ``ext`` as rosbag1 or rosbag2)."""
+    return cast(ConnectionExtRosbag2, connection.ext)
 
 
 def storage_kind(name: str) -> str | None:
@@ -167,9 +172,10 @@ class Bag:
                     self.connections[c.topic] = known._replace(msgcount=known.msgcount + c.msgcount)
         meta_topics = self._metadata_topics()
         for name, (_, qos) in meta_topics.items():
-            c = self.connections.get(name)
-            if c is not None and not c.ext.offered_qos_profiles and qos:
-                self.connections[name] = c._replace(ext=c.ext._replace(offered_qos_profiles=qos))
+            known = self.connections.get(name)
+            if known is not None and not rosbag2_ext(known).offered_qos_profiles and qos:
+                ext = rosbag2_ext(known)._replace(offered_qos_profiles=qos)
+                self.connections[name] = known._replace(ext=ext)
         present = [s for s in self.storages if s.metadata.message_count]
         self.message_count = sum(s.metadata.message_count for s in self.storages)
         self.start_ns = min((s.metadata.start_time for s in present), default=0)
@@ -236,14 +242,15 @@ class Bag:
         duration_s = self.duration_ns / 1e9
         out = []
         for name, c in sorted(self.connections.items()):
-            qos = c.ext.offered_qos_profiles[0] if c.ext.offered_qos_profiles else None
+            profiles = rosbag2_ext(c).offered_qos_profiles
+            qos = profiles[0] if profiles else None
             out.append(
                 TopicSummary(
                     name=name,
                     msgtype=c.msgtype,
                     count=c.msgcount,
                     rate_hz=c.msgcount / duration_s if duration_s > 0 else 0.0,
-                    serialization_format=c.ext.serialization_format,
+                    serialization_format=rosbag2_ext(c).serialization_format,
                     reliability=qos.reliability.name.lower() if qos else "",
                     durability=qos.durability.name.lower() if qos else "",
                 )

@@ -32,6 +32,7 @@ from airdamper_rig.bag.reader import (
     Bag,
     load_metadata,
     one_line,
+    rosbag2_ext,
     storage_files,
     storage_kind,
 )
@@ -55,11 +56,11 @@ def _partial_decompress(data: bytes, compression: str) -> bytes:
     """As much of a compressed chunk's records as a (possibly cut) compressed stream holds."""
     try:
         if compression == "zstd":
-            return mcap.zstd.ZstdDecompressor().decompress(data)
+            return bytes(mcap.zstd.ZstdDecompressor().decompress(data))
         if compression == "lz4":
             import lz4.frame
 
-            return lz4.frame.LZ4FrameDecompressor().decompress(data)
+            return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
     except Exception:
         return b""
     return data if not compression else b""
@@ -230,7 +231,7 @@ def reindex(path: Path | str) -> list[str]:
     files = [p for p in storage_files(path) if not p.name.endswith((".tmp", ".reindex"))]
     if not files:
         raise BagError(f"{path} holds no storage files (.mcap, .db3, or those .zstd-compressed) to reindex")
-    kinds = {storage_kind(p.name) for p in files}
+    kinds = {str(storage_kind(p.name)) for p in files}
     if len(kinds) > 1:
         raise BagError(f"{path} mixes storage kinds {sorted(kinds)}; reindex one kind per bag")
     report = []
@@ -273,8 +274,9 @@ def _metadata_from_storage(path: Path, files: list[Path], old: dict[str, Any]) -
             for name, c in bag.connections.items():
                 known = topics.get(name)
                 count = c.msgcount + (known.message_count if known else 0)
+                ext = rosbag2_ext(c)
                 topics[name] = TopicEntry(
-                    name, c.msgtype, c.ext.serialization_format, c.ext.offered_qos_profiles, c.digest, count
+                    name, c.msgtype, ext.serialization_format, ext.offered_qos_profiles, c.digest, count
                 )
             entries.append(FileEntry(p.name, bag.start_ns, bag.end_ns, bag.message_count))
     return bag_metadata(

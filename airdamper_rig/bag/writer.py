@@ -19,11 +19,13 @@ small reserve file it holds in the bag directory so the final metadata.yaml fits
 from __future__ import annotations
 
 import contextlib
+import functools
 import sqlite3
 from array import array
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 from rosbags.interfaces import Qos
@@ -40,6 +42,7 @@ from airdamper_rig.bag.metadata import (
     yaml_text,
 )
 
+_T = TypeVar("_T")
 STORAGES = {"mcap": ".mcap", "sqlite3": ".db3"}
 LIBRARY = "airdamper_rig"
 RESERVE_NAME = ".airdamper_reserve"
@@ -213,8 +216,8 @@ class _Sqlite3Storage:
 class _Pending:
     """The batch being gathered: three appends per message, nothing else."""
 
-    channels: array = field(default_factory=lambda: array("H"))
-    stamps_ns: array = field(default_factory=lambda: array("q"))
+    channels: array[int] = field(default_factory=lambda: array("H"))
+    stamps_ns: array[int] = field(default_factory=lambda: array("q"))
     payloads: list[bytes] = field(default_factory=list)
 
     def take(self, last_ns: int) -> mcap.Batch:
@@ -294,8 +297,9 @@ class BagWriter:
         self._check_open()
         topic = Topic(len(self.topics) + 1, name, msgtype, msgdef, rihs01, list(offered_qos_profiles),
                       serialization_format)  # fmt: skip
-        assert self._file is not None
-        self._guard(lambda: self._file.add_topic(topic))  # type: ignore[union-attr]
+        file = self._file
+        assert file is not None
+        self._guard(lambda: file.add_topic(topic))
         self.topics.append(topic)
         return topic
 
@@ -315,16 +319,17 @@ class BagWriter:
     def _open_file(self) -> None:
         name = f"{self.path.name}_{len(self._files)}{STORAGES[self.storage]}"
         path = self.path / name
-        self._file = self._guard(
-            lambda: (
-                _McapStorage(path, *self.chunk_compression)
-                if self.storage == "mcap"
-                else _Sqlite3Storage(path)
-            )
-        )
+
+        def create() -> _McapStorage | _Sqlite3Storage:
+            if self.storage == "mcap":
+                return _McapStorage(path, *self.chunk_compression)
+            return _Sqlite3Storage(path)
+
+        file = self._guard(create)
+        self._file = file
         self._files.append(_FileStats(name))
         for topic in self.topics:
-            self._guard(lambda t=topic: self._file.add_topic(t))  # type: ignore[union-attr]
+            self._guard(functools.partial(file.add_topic, topic))
 
     def _split_due(self) -> bool:
         current = self._files[-1]
@@ -336,8 +341,9 @@ class BagWriter:
         return bool(by_size or by_time)
 
     def _close_file(self) -> None:
-        assert self._file is not None
-        self._guard(lambda: self._file.close(yaml_text(self._metadata()).strip()))  # type: ignore[union-attr]
+        file = self._file
+        assert file is not None
+        self._guard(lambda: file.close(yaml_text(self._metadata()).strip()))
 
     def flush(self) -> None:
         """Store the pending batch and make the bag readable on disk (storage file, then metadata.yaml).
@@ -379,7 +385,7 @@ class BagWriter:
         for cid, n in zip(ids.tolist(), counts.tolist(), strict=True):
             self.topics[cid - 1].count += n
 
-    def _guard(self, action):  # type: ignore[no-untyped-def]
+    def _guard(self, action: Callable[[], _T]) -> _T:
         try:
             return action()
         except OSError as exc:
@@ -438,7 +444,7 @@ class BagWriter:
     def topic_counts(self) -> dict[str, int]:
         return {t.name: t.count for t in self.topics}
 
-    def _metadata(self) -> dict:
+    def _metadata(self) -> dict[str, Any]:
         files = [f for f in self._files if f.count or f is self._files[0]]
         return bag_metadata(
             self.storage,

@@ -16,9 +16,9 @@ import contextlib
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, ROSClock
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -117,7 +117,7 @@ class BagRecorder(Node):
             )  # fmt: skip
         except (BagError, OSError) as exc:
             raise ValueError(str(exc)) from None
-        self.clock = self.get_clock()
+        self.clock = cast(ROSClock, self.get_clock())  # the node clock: ROS time (sim time when active)
         self.takes: list[tuple[int, Any]] = []  # (channel id, take()) per recorded topic
         self.handles: list[Any] = []
         self.early: list[tuple[int, bytes]] = []  # taken before the (sim) clock started
