@@ -163,9 +163,18 @@ DIAGNOSTICS_PERIOD_S = 1.0
 
 
 # ---- DDS isolation ----------------------------------------------------------------------------------------
-def ensure_dds_isolation(environ: MutableMapping[str, str] | None = None) -> None:
-    """Default ROS_AUTOMATIC_DISCOVERY_RANGE to LOCALHOST (in ``environ``, else os.environ) unless set."""
+def ensure_dds_isolation(environ: MutableMapping[str, str] | None = None, node: str | None = None) -> None:
+    """Default ROS_AUTOMATIC_DISCOVERY_RANGE to LOCALHOST (in ``environ``, else os.environ) unless set.
+
+    With AIRDAMPER_NET set, the secured TLS profile of airdamper_rig.net instead (``node``: the graph node
+    the environment is for); raises airdamper_rig.net.NetError when it cannot be set up.
+    """
     env = os.environ if environ is None else environ
+    if env.get("AIRDAMPER_NET") or env.get("AIRDAMPER_PEERS"):
+        from airdamper_rig.net.env import apply_net_environment  # cryptography: import on use
+
+        apply_net_environment(env, node)
+        return
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 

@@ -12,6 +12,7 @@ from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from airdamper_rig.contract import ensure_dds_isolation
+from airdamper_rig.net.guard import refuse_off_profile
 
 if TYPE_CHECKING:
     from rclpy.parameter_client import AsyncParameterClient
@@ -33,11 +34,16 @@ class RosClient:
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(
-            node_name,
-            context=self.context,
-            parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)],
-        )
+        try:
+            self.node = rclpy.create_node(
+                node_name,
+                context=self.context,
+                parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)],
+            )
+        except Exception as exc:
+            refuse_off_profile(self.context, exc)  # NetError instead, under AIRDAMPER_NET
+            raise
+        refuse_off_profile(self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name=f"{node_name}-spin", daemon=True)

@@ -55,6 +55,29 @@ def graph_nodes(sim: bool) -> list[NodeSpec]:
     return nodes
 
 
+def select_nodes(nodes: Sequence[NodeSpec], only: Sequence[str]) -> list[NodeSpec]:
+    """The nodes named in ``only`` (all when empty), in graph order; GraphError naming unknown ones."""
+    if not only:
+        return list(nodes)
+    unknown = sorted(set(only) - {n.name for n in nodes})
+    if unknown:
+        raise GraphError(
+            f"--only names nodes not in the graph: {', '.join(unknown)} "
+            f"(nodes: {', '.join(n.name for n in nodes)})"
+        )
+    return [n for n in nodes if n.name in only]
+
+
+def net_guard() -> Any:
+    """The fail-closed guard of airdamper_rig.net when AIRDAMPER_NET is set, else None."""
+    if not os.environ.get("AIRDAMPER_NET"):
+        return None
+    from airdamper_rig.net.env import net_config
+    from airdamper_rig.net.guard import NetGuard
+
+    return NetGuard(net_config())
+
+
 def default_params_files(sim: bool) -> list[Path]:
     """config/rig.yaml, then (sim) config/sim.yaml: later files win."""
     return [config_file("rig.yaml")] + ([config_file("sim.yaml")] if sim else [])
@@ -92,7 +115,7 @@ def node_command(spec: NodeSpec, params_files: Sequence[Path]) -> tuple[list[str
     for path in params_files:
         ros_args += ["--params-file", str(path)]
     env = resolved.environment()
-    ensure_dds_isolation(env)
+    ensure_dds_isolation(env, node=spec.name)
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return [*resolved.argv, *spec.extra_args, *ros_args], env
@@ -128,6 +151,7 @@ class Graph:
         sim: bool = True,
         params_files: Sequence[Path] = (),
         overrides: Mapping[str, Mapping[str, object]] = {},
+        only: Sequence[str] = (),
         restart_limit: int = 3,
         echo: bool = False,
         report: Reporter | None = None,
@@ -135,7 +159,7 @@ class Graph:
     ) -> None:
         self.run_dir = Path(run_dir).resolve()
         self.sim = sim
-        self.nodes = graph_nodes(sim)
+        self.nodes = select_nodes(graph_nodes(sim), only)
         self.report = report or _stderr_reporter
         self.stop_grace_s = stop_grace_s
         if restart_limit < 0:
@@ -143,7 +167,7 @@ class Graph:
         for path in params_files:
             if not Path(path).is_file():
                 raise GraphError(f"params file not found: {path}")
-        unknown = sorted(set(overrides) - {n.name for n in self.nodes} - {"/**"})
+        unknown = sorted(set(overrides) - {n.name for n in graph_nodes(sim)} - {"/**"})
         if unknown:
             raise GraphError(f"overrides name nodes not in the graph: {', '.join(unknown)}")
         generated = merge_parameters(sim_device_parameters(self.devices_dir) if sim else {}, overrides)
@@ -165,6 +189,7 @@ class Graph:
         self.supervisor = Supervisor(
             self.processes, RestartPolicy(limit=restart_limit), self.report, before_restart=self._restore
         )
+        self.net_guard = net_guard()
 
     @property
     def logs_dir(self) -> Path:
@@ -243,10 +268,18 @@ class Graph:
                 f"sim_plant has not created device links {', '.join(missing)} yet; starting nodes anyway"
             )
 
+    def check_network(self, *, force: bool = False) -> None:
+        """With AIRDAMPER_NET: NetError when a running node is off the secured profile (see net/guard.py)."""
+        if self.net_guard is not None:
+            self.net_guard.check(
+                [(p.name, p.pid if p.alive() else None) for p in self.processes], force=force
+            )
+
     def wait_until_up(self, timeout_s: float = 60.0) -> None:
         """Block until every node is in the ROS graph and answers its parameter services.
 
-        Raises GraphError naming the nodes still missing (or given up) when ``timeout_s`` passes.
+        Raises GraphError naming the nodes still missing (or given up) when ``timeout_s`` passes. With
+        AIRDAMPER_NET, every node must also have passed the network check (NetError when one fails).
         """
         probe = self._client
         if probe is None:
@@ -260,8 +293,12 @@ class Graph:
                 )
             if time.monotonic() > deadline:
                 raise GraphError(f"graph not up after {timeout_s:.0f} s; waiting for: {', '.join(waiting)}")
+            self.check_network()
             visible = {name for name, _ in probe.node.get_node_names_and_namespaces()}
             waiting = [n for n in waiting if not (n in visible and parameters_answer(probe, n, 2.0))]
+            if not waiting and self.net_guard is not None:
+                self.check_network(force=True)
+                waiting = [n for n in self.node_names if not self.net_guard.all_passed([n])]
             if waiting:
                 time.sleep(0.25)
 

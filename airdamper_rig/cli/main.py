@@ -18,6 +18,10 @@ VERBS: dict[str, tuple[str, str]] = {
     "run": ("airdamper_rig.cli.run", "start one node, resolved like ros2 run"),
     "param": ("airdamper_rig.cli.param", "get/set/list/describe/dump/load parameters (like ros2 param)"),
     "bag": ("airdamper_rig.cli.bag", "record/play/info/replay rosbag2 bags (like ros2 bag)"),
+    "net": (
+        "airdamper_rig.cli.net",
+        "secured multi-host DDS: lab CA, host certificates, check (TLS over TCP)",
+    ),
     "sweep": (
         "airdamper_rig.cli.sweep",
         "the experiment: set zeta_a, step lambda, measure Mt1, write the curve",
@@ -37,17 +41,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["run"]:
-        # `airdamper run <exe> --ros-args ...`: everything after the executable is passed through verbatim.
-        from airdamper_rig.cli import run as run_verb
+    from airdamper_rig.net import NetError
 
-        return run_verb.main(argv[1:])
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     try:
+        if argv[:1] == ["run"]:
+            # `airdamper run <exe> --ros-args ...`: everything after the executable goes through verbatim.
+            from airdamper_rig.cli import run as run_verb
+
+            return run_verb.main(argv[1:])
+        args = build_parser().parse_args(argv)
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except NetError as exc:  # AIRDAMPER_NET set but unusable: fail closed, one line (docs/network.md)
+        print(f"airdamper: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

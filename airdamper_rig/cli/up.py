@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from airdamper_rig.cli.net import add_net_arguments, apply_net_arguments
+
 if TYPE_CHECKING:
     from airdamper_rig.bringup.graph import Graph
 
@@ -41,6 +43,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timeout", type=float, default=60.0, help="seconds to wait for the graph to be up (60)"
     )
     parser.add_argument("--quiet", action="store_true", help="do not echo node output (logs are still kept)")
+    parser.add_argument(
+        "--only",
+        type=lambda text: [n.strip() for n in text.split(",") if n.strip()],
+        default=[],
+        metavar="NODE[,NODE...]",
+        help="start only these nodes (e.g. the drivers on the rig host, the estimator on another)",
+    )
+    add_net_arguments(parser)
 
 
 def default_run_dir() -> Path:
@@ -61,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     if args.restart_limit < 0:
         print("error: --restart-limit must be >= 0", file=sys.stderr)
         return 2
+    apply_net_arguments(args)
     ensure_dds_isolation()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -73,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
             params_files=args.params,
             restart_limit=args.restart_limit,
             echo=not args.quiet,
+            only=args.only,
         )
     except (GraphError, ExecutableNotFoundError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -81,32 +93,45 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _supervise(graph: Graph, stop: threading.Event, timeout_s: float) -> int:
-    """Start, wait for the graph in the background, run until a signal or a node gives up, then stop."""
-    errors: list[str] = []
+    """Start, wait for the graph in the background, run until a signal or a node gives up, then stop.
+
+    Exit code 2 when the network guard refused a node (AIRDAMPER_NET), 1 on other failures, else 0.
+    """
+    from airdamper_rig.net import NetError
+
+    errors: list[tuple[str, int]] = []  # (message, exit code)
     graph.start()
     try:
         threading.Thread(target=_wait_up, args=(graph, timeout_s, stop, errors), daemon=True).start()
         while not stop.wait(0.2) and not errors:
             if graph.supervisor.failed:
-                errors.append(f"{', '.join(graph.supervisor.failed)} gave up")
+                errors.append((f"{', '.join(graph.supervisor.failed)} gave up", 1))
+            try:
+                graph.check_network()
+            except NetError as exc:
+                errors.append((str(exc), 2))
     finally:
-        for error in errors:
+        for error, _ in errors[:1]:
             graph.report(f"error: {error}; stopping the graph")
         graph.report("stopping the graph")
         graph.stop()
         graph.report(f"stopped; logs in {graph.logs_dir}")
-    return 1 if errors else 0
+    return errors[0][1] if errors else 0
 
 
-def _wait_up(graph: Graph, timeout_s: float, stop: threading.Event, errors: list[str]) -> None:
+def _wait_up(graph: Graph, timeout_s: float, stop: threading.Event, errors: list[tuple[str, int]]) -> None:
     from airdamper_rig.bringup.graph import GraphError
+    from airdamper_rig.net import NetError
 
     started = time.monotonic()
     try:
         graph.wait_until_up(timeout_s)
+    except NetError as exc:
+        errors.append((str(exc), 2))
+        return
     except GraphError as exc:
         if not stop.is_set() and not graph.supervisor.failed:
-            errors.append(str(exc))
+            errors.append((str(exc), 1))
         return
     names = ", ".join(graph.node_names)
     graph.report(f"graph up in {time.monotonic() - started:.1f} s: {names} (run folder {graph.run_dir})")
