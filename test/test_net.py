@@ -255,3 +255,26 @@ def test_socket_check_of_this_process() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
         udp.bind(("127.0.0.1", 0))
         assert udp.getsockname() in process_sockets(os.getpid()).udp
+
+
+def test_run_gives_a_node_its_port(lab: Path) -> None:
+    from airdamper_rig.bringup.graph import node_name_of
+
+    assert node_name_of("lvdt_publisher", ["--ros-args", "-r", "__node:=lvdt_sprung"]) == "lvdt_sprung"
+    assert node_name_of("cam_motor", ["--ros-args", "-p", "port:=/dev/ttyUSB0"]) == "cam_motor"
+    env = {**os.environ, "AIRDAMPER_NET": str(lab / "rig")}
+    which = subprocess.run(
+        [
+            str(VENV_BIN / "airdamper"),
+            "run",
+            "--which",
+            "lvdt_publisher",
+            "--ros-args",
+            "-r",
+            "__node:=lvdt_sprung",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert which.returncode == 0, which.stderr

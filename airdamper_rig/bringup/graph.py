@@ -55,6 +55,15 @@ def graph_nodes(sim: bool) -> list[NodeSpec]:
     return nodes
 
 
+def node_name_of(executable: str, args: Sequence[str]) -> str:
+    """The node name a command line runs: its ``__node:=`` remap, else the graph's name for the executable."""
+    for arg in reversed(args):
+        if arg.startswith("__node:="):
+            return arg.split(":=", 1)[1]
+    defaults = {n.executable: n.name for n in graph_nodes(sim=True) if not n.extra_args}
+    return defaults.get(executable, executable)
+
+
 def select_nodes(nodes: Sequence[NodeSpec], only: Sequence[str]) -> list[NodeSpec]:
     """The nodes named in ``only`` (all when empty), in graph order; GraphError naming unknown ones."""
     if not only:

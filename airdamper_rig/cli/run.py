@@ -48,8 +48,10 @@ def main(argv: list[str]) -> int:
     except ExecutableNotFoundError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from airdamper_rig.bringup.graph import node_name_of
+
     env = resolved.environment()
-    ensure_dds_isolation(env)
+    ensure_dds_isolation(env, node=node_name_of(argv[0], argv[1:]))  # AIRDAMPER_NET: the node's TCP port
     command = [*resolved.argv, *argv[1:]]
     if which:
         print(f"{resolved.source}: {' '.join(command)}")

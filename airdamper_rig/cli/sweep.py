@@ -345,8 +345,17 @@ class Sweep:
             )
 
     def _check_graph(self) -> None:
-        """Give up at once when the supervised graph lost a node for good (no point in waiting on it)."""
+        """Give up at once when the supervised graph lost a node for good (no point in waiting on it).
+
+        With AIRDAMPER_NET, NetError (exit 2) when the graph or the recorder is off the TLS profile.
+        """
+        from airdamper_rig.net.guard import check_started_process
+
         self._check_recorder()
+        if self.recorder is not None:
+            check_started_process(self.recorder.pid, "sweep_recorder")
+        if self.graph is not None:
+            self.graph.check_network()
         failed = getattr(getattr(self.graph, "supervisor", None), "failed", None)
         if failed:
             raise RuntimeError(

@@ -8,6 +8,7 @@ that restarts is checked again from the start.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -90,3 +91,10 @@ def refuse_off_profile(context: Any, creation_error: Exception | None = None) ->
     except NetError:
         context.try_shutdown()
         raise
+
+
+def check_started_process(pid: int, name: str) -> None:
+    """With AIRDAMPER_NET: NetError when a process this one started (connect role) is off the profile."""
+    if os.environ.get("AIRDAMPER_NET"):
+        with contextlib.suppress(FileNotFoundError):  # exited: its owner reports that
+            verify_process(pid, name, None)
