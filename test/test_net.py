@@ -103,12 +103,14 @@ def _transports(xml: str) -> dict[str, ET.Element]:
     return {d.findtext(f"{NS}transport_id"): d for d in root.iter(f"{NS}transport_descriptor")}
 
 
-def test_profile_has_tls_and_shared_memory_only(lab: Path) -> None:
+def test_profile_has_tls_between_hosts_and_loopback_only_within_one(lab: Path) -> None:
     identity = HostIdentity.from_spec(lab / "ws")
     xml = profile_xml(identity, listen_port=None, peers=[("192.0.2.1", 7410), ("192.0.2.1", 7411)])
     root = ET.fromstring(xml)
     transports = _transports(xml)
-    assert sorted(d.findtext(f"{NS}type") for d in transports.values()) == ["SHM", "TCPv4"]
+    assert sorted(d.findtext(f"{NS}type") for d in transports.values()) == ["SHM", "TCPv4", "UDPv4"]
+    udp = next(d for d in transports.values() if d.findtext(f"{NS}type") == "UDPv4")
+    assert [a.text for a in udp.iter(f"{NS}address")] == ["127.0.0.1"]  # bound to loopback only
     participant = root.find(f"{NS}profiles/{NS}participant")
     assert participant is not None and participant.get("is_default_profile") == "true"
     assert participant.findtext(f"{NS}rtps/{NS}useBuiltinTransports") == "false"
@@ -124,11 +126,14 @@ def test_profile_has_tls_and_shared_memory_only(lab: Path) -> None:
         (loc.findtext(f"{NS}address"), loc.findtext(f"{NS}physical_port"))
         for loc in participant.iter(f"{NS}tcpv4")
     ]
-    assert peers == [("192.0.2.1", "7410"), ("192.0.2.1", "7411")]
+    assert peers == [(None, "0"), ("192.0.2.1", "7410"), ("192.0.2.1", "7411")]  # announced, then peers
+    builtin = participant.find(f"{NS}rtps/{NS}builtin")
+    assert builtin is not None and builtin.find(f"{NS}metatrafficMulticastLocatorList") is None
+    udp_peers = [a.text for a in builtin.iterfind(f".//{NS}udpv4/{NS}address")]
+    assert udp_peers == ["127.0.0.1", "127.0.0.1"]  # discovery on this host: loopback only
     listener = _transports(profile_xml(identity, listen_port=7412, peers=[]))
     ports = [p.text for p in listener[next(iter(listener))].iter(f"{NS}port")]
     assert ports == ["7412"]
-    assert "udp" not in xml.lower()
 
 
 def test_openssl_conf_makes_every_context_verify_its_peer() -> None:
@@ -225,10 +230,11 @@ def test_socket_check_sees_udp_and_listeners() -> None:
         "import socket, sys, time\n"
         "t = socket.socket(); t.bind(('127.0.0.1', 0)); t.listen()\n"
         "u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
-        "if sys.argv[1] == 'udp': u.bind(('127.0.0.1', 0))\n"
+        "if sys.argv[1] == 'udp': u.bind(('0.0.0.0', 0))\n"
+        "if sys.argv[1] == 'loopback': u.bind(('127.0.0.1', 0))\n"
         "print(t.getsockname()[1], flush=True); time.sleep(30)\n"
     )
-    for mode in ("udp", "tcp"):
+    for mode in ("udp", "loopback", "tcp"):
         proc = subprocess.Popen([sys.executable, "-c", code, mode], stdout=subprocess.PIPE, text=True)
         try:
             port = int(proc.stdout.readline())  # type: ignore[union-attr]
@@ -236,9 +242,12 @@ def test_socket_check_sees_udp_and_listeners() -> None:
             assert port in sockets.tcp_listen
             assert not sockets.has_participant
             if mode == "udp":
-                assert len(sockets.udp) == 1 and sockets.udp[0][0] == "127.0.0.1"
-                with pytest.raises(NetError, match=r"UDP sockets .* not on the TLS profile"):
+                assert len(sockets.udp) == 1 and sockets.udp[0][0] == "0.0.0.0"
+                with pytest.raises(NetError, match=r"UDP sockets open to the network .* not on the TLS"):
                     verify_process(proc.pid, "probe", None)
+            elif mode == "loopback":
+                assert len(sockets.udp) == 1 and sockets.udp[0][0] == "127.0.0.1"
+                assert verify_process(proc.pid, "probe", None) is False  # unreachable from the network
             else:
                 assert sockets.udp == []
                 assert (

@@ -202,13 +202,16 @@ def test_tls_graph_across_hosts_sweeps_and_keeps_intruders_out(
         wait_graph_up(rig_up, tmp_path / "rig.log")
         wait_graph_up(ws_up, tmp_path / "ws.log")
 
-        # the rig listens on one TCP port per node, and no process in either host has a UDP socket
+        # the rig listens on one TCP port per node; no UDP socket in either host outside loopback
         listening = {int(line.split()[3].rsplit(":", 1)[1]) for line in ss(rig, "-tln")}
         assert {DEFAULT_PORT + NODE_PORT_SLOTS.index(n) for n in RIG_NODES.split(",")} <= listening
-        assert ss(rig, "-uan") == [] and ss(ws, "-uan") == []
+        for host in (rig, ws):
+            udp = [line.split()[3] for line in ss(host, "-uan")]
+            assert all(address.startswith("127.0.0.1:") for address in udp), (host.name, udp)
         for name, pid in node_pids(tmp_path / "rig.log").items():
             sockets = process_sockets(pid)
-            assert sockets.has_participant and not sockets.udp, (name, sockets)
+            assert sockets.has_participant, (name, sockets)
+            assert all(address == "127.0.0.1" for address, _ in sockets.udp), (name, sockets)
             assert DEFAULT_PORT + NODE_PORT_SLOTS.index(name) in sockets.tcp_listen, (name, sockets)
 
         # four intruders (and an expired lab certificate) try while the lab's own probe shows what works

@@ -3,8 +3,9 @@
 Read from /proc (Linux): the socket inodes among ``/proc/<pid>/fd`` matched against the tables of the
 process's network namespace (``/proc/<pid>/net/{tcp,tcp6,udp,udp6}``), and its mapped Fast DDS
 shared-memory segments (``/dev/shm/fastrtps_*`` in ``/proc/<pid>/maps``), which say that its participant
-exists. A process on the secured profile has no UDP socket at all (the builtin UDP transports are off)
-and, on the listening host, a TCP listener on its node port.
+exists. A process on the secured profile has no UDP socket outside loopback (the builtin UDP transports
+are off; the profile's own UDP is bound to 127.0.0.1) and, on the listening host, a TCP listener on its
+node port.
 """
 
 from __future__ import annotations
@@ -78,11 +79,12 @@ def verify_process(pid: int, name: str, listen_port: int | None) -> bool:
     Returns False while its participant does not exist yet (nothing to judge), True once it passed.
     """
     sockets = process_sockets(pid)
-    if sockets.udp:
-        shown = ", ".join(f"{a}:{p}" for a, p in sorted(sockets.udp)[:4])
+    exposed = [(a, p) for a, p in sockets.udp if not ipaddress.ip_address(a).is_loopback]
+    if exposed:
+        shown = ", ".join(f"{a}:{p}" for a, p in sorted(exposed)[:4])
         raise NetError(
-            f"{name} (pid {pid}) has UDP sockets ({shown}): it came up on the default DDS transports, "
-            "not on the TLS profile; refusing to run"
+            f"{name} (pid {pid}) has UDP sockets open to the network ({shown}): it came up on the "
+            "default DDS transports, not on the TLS profile; refusing to run"
         )
     if not sockets.has_participant:
         return False

@@ -1,8 +1,11 @@
 """The Fast DDS XML profile and the OpenSSL configuration that every process of a secured graph loads.
 
 The participant profile (default profile of the process) turns Fast DDS's builtin transports off and uses
-exactly two: shared memory (processes on the same host) and TCPv4 with TLS (between hosts). A host either
-listens (``listen_port``: the rig's nodes, one port each) or connects to its peers' ports (``peers``).
+three: TCPv4 with TLS between hosts; on one host, UDPv4 bound to 127.0.0.1 only (discovery, as rmw's
+LOCALHOST mode does, but unreachable from the network) and shared memory (data). A host either listens
+(``listen_port``: the rig's nodes, one port each) or connects to its peers' ports (``peers``). Loopback UDP
+is needed because Fast DDS cannot seed shared-memory discovery once initial peers are given (the XML has
+no SHM locator) and, with a TCP transport, drops shared-memory unicast discovery locators.
 
 Why an OpenSSL configuration too: Fast DDS 2.14 sets the TLS ``verify_mode`` on each connection's stream
 only, and on an accepted connection it does so after the handshake (TCPChannelResourceSecure is built in
@@ -27,6 +30,10 @@ from airdamper_rig.net.pki import HostIdentity
 PROFILE_NAME = "airdamper_net"
 TLS_TRANSPORT = "airdamper_tls"
 SHM_TRANSPORT = "airdamper_shm"
+LOOPBACK_TRANSPORT = "airdamper_loopback"
+LOOPBACK = "127.0.0.1"
+# processes of one host that discover each other on loopback (participant IDs tried), as rmw's LOCALHOST
+LOCAL_PARTICIPANTS = 32
 XMLNS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
 # TLS 1.2+ only, no compression (CRIME), no SSLv2/3
 TLS_OPTIONS = ("DEFAULT_WORKAROUNDS", "NO_COMPRESSION", "NO_SSLV2", "NO_SSLV3", "NO_TLSV1", "NO_TLSV1_1")
@@ -42,7 +49,7 @@ def _sub(parent: ET.Element, tag: str, text: str | None = None, **attrib: str) -
 
 
 def profile_xml(identity: HostIdentity, *, listen_port: int | None, peers: Sequence[tuple[str, int]]) -> str:
-    """The Fast DDS profile: SHM + TCPv4/TLS only; listening on ``listen_port``, connecting to ``peers``.
+    """The Fast DDS profile: TCPv4/TLS, loopback UDP, SHM; listens on ``listen_port``, connects to ``peers``.
 
     ``peers`` are (IPv4 address, TCP port) pairs. The TLS side that opens a connection verifies the
     listener's certificate against the lab CA (VERIFY_PEER); the listener's check comes from
@@ -66,21 +73,32 @@ def profile_xml(identity: HostIdentity, *, listen_port: int | None, peers: Seque
     for option in TLS_OPTIONS:
         _sub(options, "option", option)
     _sub(tls, "handshake_role", "DEFAULT")
+    loopback = _sub(descriptors, "transport_descriptor")
+    _sub(loopback, "transport_id", LOOPBACK_TRANSPORT)
+    _sub(loopback, "type", "UDPv4")
+    _sub(loopback, "maxInitialPeersRange", str(LOCAL_PARTICIPANTS))
+    _sub(_sub(loopback, "interfaceWhiteList"), "address", LOOPBACK)
     shm = _sub(descriptors, "transport_descriptor")
     _sub(shm, "transport_id", SHM_TRANSPORT)
     _sub(shm, "type", "SHM")
     participant = _sub(profiles, "participant", profile_name=PROFILE_NAME, is_default_profile="true")
     rtps = _sub(participant, "rtps")
     transports = _sub(rtps, "userTransports")
-    _sub(transports, "transport_id", TLS_TRANSPORT)
-    _sub(transports, "transport_id", SHM_TRANSPORT)
+    for transport in (TLS_TRANSPORT, LOOPBACK_TRANSPORT, SHM_TRANSPORT):
+        _sub(transports, "transport_id", transport)
     _sub(rtps, "useBuiltinTransports", "false")
-    if peers:
-        initial = _sub(_sub(rtps, "builtin"), "initialPeersList")
-        for address, port in peers:
-            tcpv4 = _sub(_sub(initial, "locator"), "tcpv4")
-            _sub(tcpv4, "address", address)
-            _sub(tcpv4, "physical_port", str(port))
+    builtin = _sub(rtps, "builtin")
+    # Explicit discovery locators (no multicast list, so no multicast socket on 0.0.0.0): this host's
+    # processes find each other on loopback, other hosts through TCP.
+    unicast = _sub(builtin, "metatrafficUnicastLocatorList")
+    _sub(_sub(_sub(unicast, "locator"), "udpv4"), "address", LOOPBACK)
+    _sub(_sub(_sub(unicast, "locator"), "tcpv4"), "physical_port", str(listen_port or 0))
+    initial = _sub(builtin, "initialPeersList")
+    _sub(_sub(_sub(initial, "locator"), "udpv4"), "address", LOOPBACK)
+    for address, port in peers:
+        tcpv4 = _sub(_sub(initial, "locator"), "tcpv4")
+        _sub(tcpv4, "address", address)
+        _sub(tcpv4, "physical_port", str(port))
     ET.indent(dds)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(dds, encoding="unicode") + "\n"
 
