@@ -239,20 +239,19 @@ def test_socket_check_sees_udp_and_listeners() -> None:
         try:
             port = int(proc.stdout.readline())  # type: ignore[union-attr]
             sockets = process_sockets(proc.pid)
-            assert port in sockets.tcp_listen
-            assert not sockets.has_participant
+            assert port in sockets.tcp_listen and sockets.has_participant  # a listener: judged at once
             if mode == "udp":
                 assert len(sockets.udp) == 1 and sockets.udp[0][0] == "0.0.0.0"
                 with pytest.raises(NetError, match=r"UDP sockets open to the network .* not on the TLS"):
                     verify_process(proc.pid, "probe", None)
             elif mode == "loopback":
                 assert len(sockets.udp) == 1 and sockets.udp[0][0] == "127.0.0.1"
-                assert verify_process(proc.pid, "probe", None) is False  # unreachable from the network
+                assert verify_process(proc.pid, "probe", port)  # loopback UDP is unreachable from the network
             else:
                 assert sockets.udp == []
-                assert (
-                    verify_process(proc.pid, "probe", None) is False
-                )  # no participant yet: nothing to judge
+                assert verify_process(proc.pid, "probe", port)
+                with pytest.raises(NetError, match=f"does not listen on TCP {port + 1}"):
+                    verify_process(proc.pid, "probe", port + 1)
         finally:
             proc.kill()
             proc.wait()

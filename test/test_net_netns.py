@@ -273,3 +273,71 @@ def test_plain_multi_host_subnet_discovery_and_static_peers(
     for how, got in results.items():
         assert {"sim_plant", "pressure_controller", "lvdt_base"} <= set(got["nodes"]), (how, got)
         assert got["samples"] > 0 and got["param"] == "set", (how, got)
+
+
+GUARD_CHECK = """
+import sys, time
+from airdamper_rig.net import NetError
+from airdamper_rig.net.env import net_config
+from airdamper_rig.net.guard import NetGuard
+guard = NetGuard(net_config())
+deadline = time.monotonic() + 30
+while True:
+    try:
+        guard.check([(sys.argv[1], int(sys.argv[2]))], force=True)
+    except NetError as exc:
+        print(exc)
+        sys.exit(2)
+    if guard.all_passed([sys.argv[1]]) or time.monotonic() > deadline:
+        print("passed" if guard.all_passed([sys.argv[1]]) else "no participant")
+        sys.exit(0)
+    time.sleep(0.5)
+"""
+
+
+@pytest.mark.timeout(300)
+def test_guard_refuses_processes_off_the_profile(
+    lan: LabNetwork, pki: dict[str, HostIdentity], domain: int, tmp_path: Path
+) -> None:
+    """The check `up` runs on every node, on real Fast DDS processes in the rig host: a participant on the
+    default transports (what a profile that fails to parse gives) and one listening on plain TCP are
+    refused; the profile itself passes, TLS and client verification included."""
+    rig = lan["rig"]
+    rig_env = base_env(domain + 50, AIRDAMPER_NET=str(pki["rig"].cert_pem.with_suffix("")))
+    plain_tcp_listener = tmp_path / "plain_tcp_listener.xml"
+    port = DEFAULT_PORT + NODE_PORT_SLOTS.index("cam_motor")
+    plain_tcp_listener.write_text(
+        '<?xml version="1.0" encoding="UTF-8"?><dds><profiles><transport_descriptors>'
+        f"<transport_descriptor><transport_id>t</transport_id><type>TCPv4</type><listening_ports><port>{port}"
+        "</port></listening_ports></transport_descriptor></transport_descriptors>"
+        '<participant profile_name="p" is_default_profile="true"><rtps><userTransports>'
+        "<transport_id>t</transport_id></userTransports><useBuiltinTransports>false</useBuiltinTransports>"
+        "</rtps></participant></profiles></dds>"
+    )
+    from airdamper_rig.net.env import apply_net_environment
+
+    cases = {
+        "default transports": base_env(domain + 50, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET"),
+        "plain TCP": base_env(
+            domain + 50,
+            ROS_AUTOMATIC_DISCOVERY_RANGE="SYSTEM_DEFAULT",
+            FASTRTPS_DEFAULT_PROFILES_FILE=str(plain_tcp_listener),
+        ),
+        "profile": dict(rig_env),
+    }
+    apply_net_environment(cases["profile"], node="cam_motor")
+    verdicts = {}
+    try:
+        for label, env in cases.items():
+            node = start_probe(rig, env, tmp_path / f"{label}.log", 40, SWEEP_ZETA_A)
+            check = rig.run([sys.executable, "-c", GUARD_CHECK, "cam_motor", str(node.pid)], rig_env, 60)
+            verdicts[label] = (check.returncode, check.stdout.strip() + check.stderr[-500:])
+            stop_group(node)
+    finally:
+        rig.stop_all()
+    assert verdicts["default transports"][0] == 2, verdicts
+    assert "UDP sockets open to the network" in verdicts["default transports"][1], verdicts
+    assert verdicts["plain TCP"][0] == 2 and "TLS with 127.0.0.1:7411 failed" in verdicts["plain TCP"][1], (
+        verdicts
+    )
+    assert verdicts["profile"] == (0, "passed"), verdicts

@@ -33,7 +33,7 @@ class ProcessSockets:
     tcp_listen: set[int] = field(default_factory=set)  # local ports
     tcp_other: list[tuple[str, int, str, int]] = field(default_factory=list)  # local addr/port, remote
     udp: list[tuple[str, int]] = field(default_factory=list)  # local addr/port
-    has_participant: bool = False
+    has_participant: bool = False  # Fast DDS shared memory mapped, or a TCP listener open
 
 
 def _address(hex_addr: str) -> tuple[str, int]:
@@ -56,7 +56,6 @@ def process_sockets(pid: int) -> ProcessSockets:
             continue  # closed meanwhile
         if target.startswith("socket:["):
             inodes.add(int(target[8:-1]))
-    result.has_participant = SHM_PREFIX in Path(f"/proc/{pid}/maps").read_text()
     for table in ("tcp", "tcp6", "udp", "udp6"):
         lines = Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]
         for line in lines:
@@ -70,6 +69,8 @@ def process_sockets(pid: int) -> ProcessSockets:
                 result.tcp_listen.add(local[1])
             else:
                 result.tcp_other.append((*local, *_address(cols[2])))
+    # a participant exists once its transports are up: our profile's shared memory, or any DDS listener
+    result.has_participant = bool(result.tcp_listen) or SHM_PREFIX in Path(f"/proc/{pid}/maps").read_text()
     return result
 
 
