@@ -64,9 +64,12 @@ def parse_lambdas(text: str) -> list[float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from airdamper_rig.cli.net import add_net_arguments
+
     parser.add_argument(
         "--sim", action="store_true", help="bring up the whole graph against the simulated plant"
     )
+    add_net_arguments(parser)
     parser.add_argument(
         "--lambda",
         dest="lambdas",
@@ -112,6 +115,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from airdamper_rig.cli.net import apply_net_arguments
+
+    apply_net_arguments(args)
     try:
         lambdas = parse_lambdas(args.lambdas)
         if not (math.isfinite(args.zeta_a) and args.zeta_a > 0):
