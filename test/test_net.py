@@ -118,6 +118,7 @@ def test_profile_has_tls_between_hosts_and_loopback_only_within_one(lab: Path) -
     assert sorted(used) == sorted(transports)
     tcp = next(d for d in transports.values() if d.findtext(f"{NS}type") == "TCPv4")
     assert tcp.find(f"{NS}listening_ports") is None
+    assert tcp.findtext(f"{NS}enable_tcp_nodelay") == "true"
     assert tcp.findtext(f"{NS}tls/{NS}verify_file") == str(identity.ca_pem)
     assert tcp.findtext(f"{NS}tls/{NS}cert_chain_file") == str(identity.cert_pem)
     assert tcp.findtext(f"{NS}tls/{NS}private_key_file") == str(identity.key_pem)

@@ -337,7 +337,8 @@ def test_guard_refuses_processes_off_the_profile(
         rig.stop_all()
     assert verdicts["default transports"][0] == 2, verdicts
     assert "UDP sockets open to the network" in verdicts["default transports"][1], verdicts
-    assert verdicts["plain TCP"][0] == 2 and "TLS with 127.0.0.1:7411 failed" in verdicts["plain TCP"][1], (
+    assert verdicts["plain TCP"][0] == 2, verdicts
+    assert "cam_motor on TCP 7411 is not on the TLS profile (no TLS answer" in verdicts["plain TCP"][1], (
         verdicts
     )
     assert verdicts["profile"] == (0, "passed"), verdicts

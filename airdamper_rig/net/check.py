@@ -139,6 +139,8 @@ def probe_tls(
                 _await_refusal(tls, refusal_wait_s, f"{address}:{port}")
     except ssl.SSLError as exc:
         raise NetError(f"TLS with {address}:{port} failed: {exc.reason or exc}") from None
+    except TimeoutError:
+        raise NetError(f"no TLS answer from {address}:{port} within {timeout_s:g} s") from None
     except OSError as exc:
         raise NetError(f"cannot reach {address}:{port}: {exc.strerror or exc}") from None
     subject = dict(item for rdn in cert.get("subject", ()) for item in rdn)

@@ -24,7 +24,10 @@ LOOPBACK = "127.0.0.1"
 
 def verify_listener(config: NetConfig, name: str, port: int) -> None:
     """NetError unless ``port`` on this host is TLS with a lab certificate and demands client certificates."""
-    probe_tls(LOOPBACK, port, config.identity, config.identity.ca_pem, refusal_wait_s=0.0)
+    try:
+        probe_tls(LOOPBACK, port, config.identity, config.identity.ca_pem, refusal_wait_s=0.0)
+    except NetError as exc:
+        raise NetError(f"{name} on TCP {port} is not on the TLS profile ({exc}); refusing to run") from None
     try:
         probe_tls(LOOPBACK, port, None, config.identity.ca_pem)
     except NetError:

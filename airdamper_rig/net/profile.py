@@ -62,6 +62,7 @@ def profile_xml(identity: HostIdentity, *, listen_port: int | None, peers: Seque
     _sub(tcp, "transport_id", TLS_TRANSPORT)
     _sub(tcp, "type", "TCPv4")
     _sub(tcp, "maxInitialPeersRange", str(MAX_INITIAL_PEERS_RANGE))
+    _sub(tcp, "enable_tcp_nodelay", "true")  # no Nagle wait: 250 Hz samples of ~100 bytes each
     if listen_port is not None:
         _sub(_sub(tcp, "listening_ports"), "port", str(listen_port))
     tls = _sub(tcp, "tls")
