@@ -16,9 +16,12 @@ import socket
 import ssl
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from airdamper_rig.net import NetError
-from airdamper_rig.net.pki import HostIdentity
+
+if TYPE_CHECKING:
+    from airdamper_rig.net.pki import HostIdentity
 
 TCP_LISTEN = 0x0A
 SHM_PREFIX = "/dev/shm/fastrtps_"

@@ -13,11 +13,13 @@ import os
 import threading
 import time
 from collections.abc import Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from airdamper_rig.net import NetError
 from airdamper_rig.net.check import probe_tls, verify_process
-from airdamper_rig.net.env import NetConfig
+
+if TYPE_CHECKING:
+    from airdamper_rig.net.env import NetConfig
 
 LOOPBACK = "127.0.0.1"
 
