@@ -214,6 +214,13 @@ def test_tls_graph_across_hosts_sweeps_and_keeps_intruders_out(
             assert all(address == "127.0.0.1" for address, _ in sockets.udp), (name, sockets)
             assert DEFAULT_PORT + NODE_PORT_SLOTS.index(name) in sockets.tcp_listen, (name, sockets)
 
+        # the workstation's own check: a TLS handshake with every port of the rig, both certificates accepted
+        check = ws.run([str(VENV_BIN / "airdamper"), "net", "check"], ws_env, timeout_s=60)
+        assert check.returncode == 0, check.stdout + check.stderr
+        for name in RIG_NODES.split(","):
+            port = DEFAULT_PORT + NODE_PORT_SLOTS.index(name)
+            assert f"peer {RIG_ADDRESS}:{port}: TLS ok, certificate 'rig'" in check.stdout, check.stdout
+
         # four intruders (and an expired lab certificate) try while the lab's own probe shows what works
         variants = ["plain_discovery", "plain_tcp", "self_signed", "other_ca", "expired"]
         probes = {
