@@ -84,7 +84,8 @@ def net_guard() -> Any:
     from airdamper_rig.net.env import net_config
     from airdamper_rig.net.guard import NetGuard
 
-    return NetGuard(net_config())
+    config = net_config()
+    return None if config is None else NetGuard(config)
 
 
 def default_params_files(sim: bool) -> list[Path]:

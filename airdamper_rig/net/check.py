@@ -16,7 +16,7 @@ import socket
 import ssl
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from airdamper_rig.net import NetError
 
@@ -146,5 +146,6 @@ def probe_tls(
         raise NetError(f"no TLS answer from {address}:{port} within {timeout_s:g} s") from None
     except OSError as exc:
         raise NetError(f"cannot reach {address}:{port}: {exc.strerror or exc}") from None
-    subject = dict(item for rdn in cert.get("subject", ()) for item in rdn)
-    return str(subject.get("commonName", "?"))
+    subject: Any = cert.get("subject", ())
+    names = [pair[1] for rdn in subject for pair in rdn if pair[0] == "commonName"]
+    return str(names[0]) if names else "?"

@@ -86,7 +86,7 @@ def parse_peers(text: str, default_port: int) -> tuple[tuple[str, int], ...]:
         host, _, port_text = item.partition(":")
         port = _port(port_text, f"{PEERS_VAR} port in {item!r}") if port_text else default_port
         try:
-            address = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_STREAM)[0][4][0]
+            address = str(socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_STREAM)[0][4][0])
         except (socket.gaierror, UnicodeError):
             raise NetError(f"{PEERS_VAR}: cannot resolve {host!r} to an IPv4 address") from None
         peers.append((address, port))

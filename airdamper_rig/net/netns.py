@@ -38,13 +38,13 @@ class Host:
     netns: str
     address: str
     shm_dir: Path
-    processes: list[subprocess.Popen] = field(default_factory=list)
+    processes: list[subprocess.Popen[bytes]] = field(default_factory=list)
 
     def command(self, argv: Sequence[str]) -> list[str]:
         """``argv`` as run inside this host (its network namespace and its /dev/shm)."""
         return ["ip", "netns", "exec", self.netns, "sh", "-c", _SHM_WRAPPER, str(self.shm_dir), *argv]
 
-    def start(self, argv: Sequence[str], env: Mapping[str, str], log: Path) -> subprocess.Popen:
+    def start(self, argv: Sequence[str], env: Mapping[str, str], log: Path) -> subprocess.Popen[bytes]:
         """Start ``argv`` in this host, own process group, output to ``log``; stopped by LabNetwork.down()."""
         with open(log, "wb") as out:
             proc = subprocess.Popen(
@@ -59,7 +59,7 @@ class Host:
 
     def run(
         self, argv: Sequence[str], env: Mapping[str, str], timeout_s: float
-    ) -> subprocess.CompletedProcess:
+    ) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
             self.command(argv), env=dict(env), capture_output=True, text=True, timeout=timeout_s
         )
@@ -70,7 +70,7 @@ class Host:
             stop_group(proc, grace_s)
 
 
-def stop_group(proc: subprocess.Popen, grace_s: float = 10.0) -> int:
+def stop_group(proc: subprocess.Popen[bytes], grace_s: float = 10.0) -> int:
     """SIGINT the process group of ``proc`` (started with start_new_session), SIGKILL it after ``grace_s``."""
     if proc.poll() is None:
         try:

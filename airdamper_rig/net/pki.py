@@ -71,8 +71,8 @@ def _key_bytes(key: ec.EllipticCurvePrivateKey) -> bytes:
 
 def _key_usage(**allowed: bool) -> x509.KeyUsage:
     """A KeyUsage with only the ``allowed`` bits set."""
-    names = ("digital_signature", "content_commitment", "key_encipherment", "data_encipherment")
-    names += ("key_agreement", "key_cert_sign", "crl_sign", "encipher_only", "decipher_only")
+    names = ["digital_signature", "content_commitment", "key_encipherment", "data_encipherment"]
+    names += ["key_agreement", "key_cert_sign", "crl_sign", "encipher_only", "decipher_only"]
     return x509.KeyUsage(**{name: allowed.get(name, False) for name in names})
 
 
@@ -168,7 +168,7 @@ def issue_host(
         )
         .add_extension(x509.SubjectAlternativeName([x509.DNSName(name)]), critical=False)
         .add_extension(
-            x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_cert.public_key()), critical=False
+            x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False
         )
         .sign(ca_key, hashes.SHA256())
     )
