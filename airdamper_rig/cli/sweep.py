@@ -64,9 +64,12 @@ def parse_lambdas(text: str) -> list[float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from airdamper_rig.cli.net import add_net_arguments
+
     parser.add_argument(
         "--sim", action="store_true", help="bring up the whole graph against the simulated plant"
     )
+    add_net_arguments(parser)
     parser.add_argument(
         "--lambda",
         dest="lambdas",
@@ -112,6 +115,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from airdamper_rig.cli.net import apply_net_arguments
+
+    apply_net_arguments(args)
     try:
         lambdas = parse_lambdas(args.lambdas)
         if not (math.isfinite(args.zeta_a) and args.zeta_a > 0):
@@ -345,8 +351,17 @@ class Sweep:
             )
 
     def _check_graph(self) -> None:
-        """Give up at once when the supervised graph lost a node for good (no point in waiting on it)."""
+        """Give up at once when the supervised graph lost a node for good (no point in waiting on it).
+
+        With AIRDAMPER_NET, NetError (exit 2) when the graph or the recorder is off the TLS profile.
+        """
+        from airdamper_rig.net.guard import check_started_process
+
         self._check_recorder()
+        if self.recorder is not None:
+            check_started_process(self.recorder.pid, "sweep_recorder")
+        if self.graph is not None:
+            self.graph.check_network()
         failed = getattr(getattr(self.graph, "supervisor", None), "failed", None)
         if failed:
             raise RuntimeError(
