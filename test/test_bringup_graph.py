@@ -260,6 +260,39 @@ def test_restarted_nodes_come_back_with_their_run_time_parameters(graph) -> None
     assert airdamper("param", "set", "cam_motor", "excitation_hz", "0.0").returncode == 0
 
 
+def test_sim_plant_restart_leaves_no_stamp_from_the_old_run(graph) -> None:
+    """Issue 14: kill -9 of sim_plant (its /clock starts again at 0) must not put old-run or duplicated
+    stamps on any topic: each stream steps back exactly once and increases strictly on both sides."""
+    from sensor_msgs.msg import FluidPressure, JointState
+
+    up, probe = graph
+    streams = {
+        "/lvdt/base": probe.collect("/lvdt/base", JointState, lvdt_qos()),
+        "/lvdt/sprung": probe.collect("/lvdt/sprung", JointState, lvdt_qos()),
+        "/cam/joint_state": probe.collect("/cam/joint_state", JointState, 500),
+        "/damper/pressure": probe.collect("/damper/pressure", FluidPressure, 500),
+    }
+    assert wait_until(lambda: all(len(m) > 100 for m in streams.values()), 120), {
+        t: len(m) for t, m in streams.items()
+    }
+    victim = up.latest_pid("sim_plant")
+    before = {t: len(m) for t, m in streams.items()}
+    os.kill(victim, signal.SIGKILL)
+    assert wait_until(lambda: up.latest_pid("sim_plant") != victim, 60), up.text()[-3000:]
+    assert wait_until(lambda: all(len(m) > before[t] + 300 for t, m in streams.items()), 180), (
+        {t: len(m) - before[t] for t, m in streams.items()},
+        up.text()[-3000:],
+    )
+    for topic, messages in streams.items():
+        t = stamps_s(list(messages))
+        steps = np.diff(t)
+        back = np.flatnonzero(steps < 0)
+        assert len(back) == 1, f"{topic}: {len(back)} steps back in time"
+        assert np.all(steps[steps >= 0] > 0), f"{topic}: duplicated stamps"
+        new_run = t[back[0] + 1 :]
+        assert new_run.max() < t[back[0]], f"{topic}: a stamp after the restart is from the old run"
+
+
 def _assert_nothing_left(up: UpProcess, probe: RosProbe | None) -> None:
     all_pids = [pid for pids in up.pids().values() for pid in pids]
     assert all_pids

@@ -175,3 +175,17 @@ def test_deferred_mapper_resets_on_a_device_restart() -> None:
         stamp = mapper.map(clock.device_time_us(t), ticks.now())
     assert mapper.resets == 1
     assert abs(stamp - t) < 50e-6
+
+
+def test_tick_clock_restart_forgets_the_old_source_until_a_newer_tick() -> None:
+    """A reconnect may mean a restarted sim plant whose /clock began again at 0 (issue 14)."""
+    clock = TickClock(reference_now=lambda: 1000.5)
+    for k in range(10):
+        clock.add(500.0 + 0.01 * k, 1000.0 + 0.01 * k)  # the old plant, at t = 500 s
+    assert clock.now() is not None and clock.now() > 500.0
+    clock.restart(1000.2)
+    assert clock.now() is None and clock.bound(1000.15) is None
+    clock.add(500.1, 1000.1)  # an old tick delivered late: ignored
+    assert clock.now() is None
+    clock.add(0.01, 1000.3)  # the new plant
+    assert clock.now() == pytest.approx(0.01, abs=0.25) and clock.now() < 1.0

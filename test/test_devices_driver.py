@@ -142,6 +142,41 @@ def test_restart_is_detected_and_the_clock_refitted(lvdt_plant: BoardPlant) -> N
         driver.close()
 
 
+def test_a_rebooted_board_gets_its_rate_again_and_the_reboot_is_counted(link: Path) -> None:
+    """The campaign's board came back from a reset at its boot rate (500 Hz) while its node said 250 Hz."""
+    lvdt_plant = BoardPlant(LvdtBoard("lvdt_base", link_path=link, sample_rate_hz=500.0), ramp)
+    driver, frames = collect_driver(lvdt_plant.board.port, setup=[SetRate(250.0)])
+    try:
+        assert wait_until(
+            lambda: len(samples(frames)) > 100 and lvdt_plant.board.sample_rate_hz == 250.0, 20.0
+        )
+        assert driver.stats().boots == 0 and driver.stats().commanded_rate_hz == 250.0
+        with lvdt_plant.lock:
+            lvdt_plant.board.inject_fault("restart")
+        assert wait_until(lambda: driver.stats().boots == 1 and driver.stats().restarts == 1, 20.0)
+        assert wait_until(lambda: lvdt_plant.board.sample_rate_hz == 250.0, 5.0), (
+            lvdt_plant.board.sample_rate_hz
+        )
+        stats = driver.stats()
+        assert stats.seconds_since_sample < 1.0 and stats.last_sample_stamp_s is not None
+    finally:
+        driver.close()
+        lvdt_plant.close()
+
+
+def test_keepalive_answers_are_not_samples(lvdt_plant: BoardPlant) -> None:
+    driver, frames = collect_driver(lvdt_plant.board.port)
+    try:
+        assert wait_until(lambda: len(samples(frames)) > 50, 20.0)
+        with lvdt_plant.lock:
+            lvdt_plant.board.inject_fault("drop", probability=1.0)  # the board still answers PING, no sample
+        assert wait_until(lambda: driver.stats().seconds_since_sample > 1.5, 20.0)
+        stats = driver.stats()
+        assert stats.seconds_since_data < 1.0  # the ACKs keep coming
+    finally:
+        driver.close()
+
+
 def test_valve_keepalive_and_board_watchdog(tmp_path: Path) -> None:
     plant = BoardPlant(PressureBoard("pressure", link_path=tmp_path / "pressure", watchdog_s=0.5), ramp)
     driver, frames = collect_driver(plant.board.port, keepalive_s=0.1)

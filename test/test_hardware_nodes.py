@@ -296,17 +296,23 @@ def test_lifecycle_without_autostart_keeps_the_motor_off_until_activated(
     assert cam_plant.board.commanded_speed_hz == 0.0
 
 
+def start_lvdt_node(processes, ros_probe, name: str, link: Path, *extra: str) -> tuple[Isolated, list, list]:
+    """An lvdt_publisher on ``link`` under a unique name; returns it with its samples and /diagnostics."""
+    iso = Isolated(name)
+    samples = ros_probe.collect(iso.topic("/lvdt"), JointState, QoSProfile(depth=1000))
+    diags = ros_probe.collect("/diagnostics", DiagnosticArray)
+    processes.start(
+        "lvdt_publisher", "--ros-args", *iso.args, "-p", f"port:={link}",
+        "-p", f"topic:={iso.topic('/lvdt')}", *extra, name="lvdt",
+    )  # fmt: skip
+    return iso, samples, diags
+
+
 def test_lvdt_node_survives_unplug_and_replug(processes, ros_probe, device_dir: Path) -> None:
     link = device_dir / "lvdt_sprung"
     plant = BoardPlant(LvdtBoard("lvdt_sprung", link_path=link), lvdt_script)
     try:
-        iso = Isolated("lvdt_sprung")
-        samples = ros_probe.collect(iso.topic("/lvdt"), JointState, QoSProfile(depth=1000))
-        diags = ros_probe.collect("/diagnostics", DiagnosticArray)
-        processes.start(
-            "lvdt_publisher", "--ros-args", *iso.args, "-p", f"port:={link}",
-            "-p", f"topic:={iso.topic('/lvdt')}", name="lvdt",
-        )  # fmt: skip
+        iso, samples, diags = start_lvdt_node(processes, ros_probe, "lvdt_sprung", link)
         assert wait_until(lambda: len(samples) > 100, STARTUP_S), processes.log("lvdt")
         plant.close()  # cable pulled
         assert wait_until(lambda: any(level(s) == 2 for s in diagnostics_of(diags, iso.node)), 30.0), [
@@ -322,5 +328,47 @@ def test_lvdt_node_survives_unplug_and_replug(processes, ros_probe, device_dir: 
             ),
             30.0,
         )
+    finally:
+        plant.close()
+
+
+def test_lvdt_diagnostics_tell_the_truth_and_the_clock_choice_is_fixed(
+    processes, ros_probe, device_dir
+) -> None:
+    """Issue 14: a board that only answers keepalives is stale, a reboot is a WARN and gets its rate back,
+    and use_sim_time cannot be toggled on a running node."""
+    link = device_dir / "lvdt_base"
+    plant = BoardPlant(LvdtBoard("lvdt_base", link_path=link, sample_rate_hz=500.0), lvdt_script)
+    try:
+        iso, samples, diags = start_lvdt_node(
+            processes, ros_probe, "lvdt_base", link, "-p", "sample_rate_hz:=200.0"
+        )
+        assert wait_until(lambda: len(samples) > 100 and plant.board.sample_rate_hz == 200.0, STARTUP_S)
+        assert wait_until(lambda: any(level(s) == 0 for s in diagnostics_of(diags, iso.node)), 30.0)
+
+        def statuses_since(n: int) -> list:
+            return diagnostics_of(diags[n:], iso.node)
+
+        n = len(diags)
+        with plant.lock:
+            plant.board.inject_fault("restart")  # back at its 500 Hz boot rate
+        assert wait_until(lambda: any("board restarted" in s.message for s in statuses_since(n)), 30.0)
+        assert wait_until(lambda: plant.board.sample_rate_hz == 200.0, 10.0)  # the node's RATE was re-sent
+        warn = next(s for s in statuses_since(n) if "board restarted" in s.message)
+        assert level(warn) == 1 and values(warn)["boots"] == "1"
+
+        n = len(diags)
+        with plant.lock:
+            plant.board.inject_fault("drop", probability=1.0)  # no samples; keepalives are still ACKed
+        assert wait_until(
+            lambda: any(level(s) == 2 and "sent no sample" in s.message for s in statuses_since(n)), 30.0
+        ), [s.message for s in statuses_since(n)]
+
+        client = ros_probe.parameter_client(iso.node)
+        assert client.wait_for_services(20.0)
+        (res,) = ros_probe.call(client.set_parameters([Parameter("use_sim_time", value=True)])).results
+        assert not res.successful and "use_sim_time cannot change while the node runs" in res.reason
+        (value,) = ros_probe.call(client.get_parameters(["use_sim_time"])).values
+        assert value.bool_value is False
     finally:
         plant.close()

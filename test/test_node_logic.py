@@ -23,7 +23,8 @@ from airdamper_rig.sim.stepping import MAX_CLOCKS_PER_TICK, SimRunConfig, SimSte
 def stats(**changes: object) -> DriverStats:
     base = DriverStats(
         port="/dev/x", connected=True, frames=100, samples=100, dropped=0, restarts=0, clock_resets=0,
-        reconnects=0, write_errors=0, unclocked=0, seconds_since_data=0.01,
+        reconnects=0, write_errors=0, unclocked=0, seconds_since_data=0.01, seconds_since_sample=0.01,
+        last_sample_stamp_s=10.0, commanded_rate_hz=100.0,
     )  # fmt: skip
     return dataclasses.replace(base, **changes)
 
@@ -33,20 +34,60 @@ def test_link_health_levels() -> None:
         Level.ERROR,
         "board not connected (open: no such file); retrying",
     )
-    level, message = link_health(stats(seconds_since_data=2.5), None, 1.0)
+    level, message = link_health(stats(seconds_since_data=2.5, seconds_since_sample=2.5), None, 1.0)
     assert level is Level.ERROR and message == "stale: no frame for 2.5 s"
     previous = stats()
-    assert link_health(stats(samples=200), previous, 1.0) == (Level.OK, "streaming")
+    one_second_later = {"samples": 200, "last_sample_stamp_s": 11.0}  # 100 samples in 1 s: as commanded
+    assert link_health(stats(**one_second_later), previous, 1.0) == (Level.OK, "streaming")
     level, message = link_health(stats(unclocked=5), previous, 1.0)  # frames came, none could be stamped
     assert level is Level.WARN and "no ROS time yet" in message
     level, message = link_health(
-        stats(samples=200, parse_errors={"bad_checksum": 3}, last_parse_error="bad checksum"), previous, 1.0
+        stats(**one_second_later, parse_errors={"bad_checksum": 3}, last_parse_error="bad checksum"),
+        previous,
+        1.0,
     )
     assert level is Level.WARN and message.startswith("3 corrupt lines")
-    level, message = link_health(stats(samples=200, dropped=4), previous, 1.0)
+    level, message = link_health(stats(**one_second_later, dropped=4), previous, 1.0)
     assert level is Level.WARN and "4 samples lost" in message
-    level, message = link_health(stats(samples=200, last_nak="RATE: out of range"), previous, 1.0)
+    level, message = link_health(stats(**one_second_later, last_nak="RATE: out of range"), previous, 1.0)
     assert level is Level.WARN and "refused a command: RATE: out of range" in message
+
+
+def test_link_health_stale_means_no_sample_even_while_the_board_answers() -> None:
+    """The campaign's board that sent no samples but ACKed every keepalive showed 'streaming'."""
+    level, message = link_health(stats(seconds_since_data=0.05, seconds_since_sample=3.0), stats(), 1.0)
+    assert level is Level.ERROR and message == "stale: the board answers but sent no sample for 3.0 s"
+
+
+@pytest.mark.parametrize(
+    ("samples_per_s", "expected"),
+    [
+        (100, Level.OK),
+        (108, Level.OK),
+        (115, Level.WARN),
+        (85, Level.WARN),
+        (45, Level.ERROR),
+        (500, Level.ERROR),
+    ],
+)
+def test_link_health_checks_the_rate_on_sample_time(samples_per_s: int, expected: Level) -> None:
+    # sample time, not wall time: at a real-time factor of 5, 5 s of plant time pass in one health period
+    previous = stats()
+    now = stats(samples=100 + 5 * samples_per_s, last_sample_stamp_s=15.0)
+    level, message = link_health(now, previous, 1.0)
+    assert level is expected, message
+    if expected is not Level.OK:
+        assert message == f"sample rate {samples_per_s:.4g} Hz, commanded 100 Hz"
+
+
+def test_link_health_reports_a_board_restart_with_its_count() -> None:
+    previous = stats(boots=1, restarts=1)
+    level, message = link_health(
+        stats(samples=200, last_sample_stamp_s=11.0, boots=2, restarts=2), previous, 1.0
+    )
+    assert (
+        level is Level.WARN and message == "board restarted (2 since start); its setup (RATE) was sent again"
+    )
 
 
 def test_link_monitor_reports_the_rate_over_one_period_and_the_board() -> None:
@@ -54,7 +95,8 @@ def test_link_monitor_reports_the_rate_over_one_period_and_the_board() -> None:
     level, _, values = monitor.update(stats(), 1.0)
     assert level is Level.OK and values["rate_hz"] == 0.0 and values["board"] == ""
     identity = Identify(board="lvdt", name="lvdt_base", firmware="1.0", sample_rate_hz=250.0)
-    _, _, values = monitor.update(stats(samples=350, identity=identity, parse_errors={"malformed": 2}), 1.0)
+    later = stats(samples=350, last_sample_stamp_s=11.0, identity=identity, parse_errors={"malformed": 2})
+    _, _, values = monitor.update(later, 1.0)
     assert values["rate_hz"] == 250.0 and values["board"] == "lvdt_base"
     assert values["parse_errors"] == 2 and values["parse_errors.malformed"] == 2
 

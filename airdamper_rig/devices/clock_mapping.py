@@ -173,12 +173,23 @@ class TickClock:
         self.reference_now = reference_now
         self.resets = 0
         self._ticks: deque[tuple[float, float]] = deque()  # (reference [s], host time [s]), both increasing
+        self._not_before_s = -math.inf  # ticks published before this belong to an old clock source
         self._lock = threading.Lock()
+
+    def restart(self, reference_s: float) -> None:
+        """Forget every tick and ignore those published before ``reference_s`` (e.g. a board reconnected: the
+        sim plant may have restarted with its clock from 0); ``now`` is None until a newer tick arrives."""
+        with self._lock:
+            self._ticks.clear()
+            self._not_before_s = reference_s
+            self.resets += 1
 
     def add(self, host_time_s: float, reference_s: float) -> None:
         """One tick: host time ``host_time_s`` was published at reference time ``reference_s``."""
         with self._lock:
             ticks = self._ticks
+            if reference_s < self._not_before_s:
+                return  # from before a restart of the record
             if ticks and reference_s < ticks[-1][0] and host_time_s <= ticks[-1][1]:
                 return  # an old tick delivered late: nothing new
             if ticks and (host_time_s < ticks[-1][1] or reference_s < ticks[-1][0]):

@@ -33,6 +33,7 @@ from airdamper_rig.devices.protocol import (
     Nak,
     Ping,
     PressureSample,
+    SetRate,
     encode,
 )
 
@@ -85,7 +86,11 @@ class DriverStats:
     last_fault: str = ""
     last_error: str = ""
     identity: Identify | None = None
-    seconds_since_data: float = float("inf")  # steady clock
+    seconds_since_data: float = float("inf")  # any frame (ACKs included) [s, steady clock]
+    seconds_since_sample: float = float("inf")  # a sample frame [s, steady clock]
+    last_sample_stamp_s: float | None = None  # ROS time of the newest sample [s]
+    commanded_rate_hz: float | None = None  # the last RATE the host sent
+    boots: int = 0  # unsolicited IDN frames: the board (re)booted
 
     @property
     def parse_error_count(self) -> int:
@@ -109,11 +114,13 @@ class BoardDriver:
         backoff_max_s: float = 2.0,
         clock_quantile: float = 0.01,
         mapper: ClockMapper | None = None,
+        on_connect: Callable[[], None] | None = None,
     ) -> None:
         if not port:
             raise ValueError("port must name a serial device or pyserial URL, got ''")
         self.port = port
         self._on_frame = on_frame
+        self._on_connect = on_connect  # called in the read thread after each (re)connect, before any read
         self._host_time_s = host_time_s
         self._setup = list(setup)
         self._baudrate = baudrate
@@ -129,7 +136,11 @@ class BoardDriver:
         self.mapper = ClockMapper(quantile=clock_quantile) if mapper is None else mapper
         self.sequence = SequenceTracker()
         self._frames = self._samples = self._reconnects = self._write_errors = self._unclocked = 0
-        self._last_data = -float("inf")
+        self._last_data = self._last_sample = -float("inf")
+        self._last_sample_stamp_s: float | None = None
+        self._commanded_rate_hz: float | None = None
+        self._identify_pending = 0  # IDN answers still expected (any other IDN is a boot)
+        self._boots = 0
         self._last_write = -float("inf")
         self._last_nak = self._last_fault = self._last_error = ""
         self._identity: Identify | None = None
@@ -175,6 +186,10 @@ class BoardDriver:
             with self._write_lock:
                 ser.write(encode(command))
                 self._last_write = time.monotonic()
+            if isinstance(command, SetRate):
+                self._commanded_rate_hz = command.sample_rate_hz
+            elif isinstance(command, IdentifyQuery):
+                self._identify_pending += 1
             return True
         except (serial.SerialException, OSError) as exc:
             self._write_errors += 1
@@ -201,6 +216,10 @@ class BoardDriver:
                 last_error=self._last_error,
                 identity=self._identity,
                 seconds_since_data=time.monotonic() - self._last_data,
+                seconds_since_sample=time.monotonic() - self._last_sample,
+                last_sample_stamp_s=self._last_sample_stamp_s,
+                commanded_rate_hz=self._commanded_rate_hz,
+                boots=self._boots,
             )
 
     # ---- read thread -------------------------------------------------------------------------------------
@@ -230,11 +249,18 @@ class BoardDriver:
             self._reconnects += 1
         self._serial = ser
         self._parser.feed(b"\n")  # drop any partial line from before
+        self._identify_pending = 0
         self.sequence.reset()
         self.mapper.reset(count=False)
+        if self._on_connect is not None:
+            self._on_connect()
+        self._send_setup()
+        return True
+
+    def _send_setup(self) -> None:
+        """IDN, the setup commands (RATE ...) and the keepalive: after a (re)connect or a board reboot."""
         for command in [IdentifyQuery(), *self._setup, self._keepalive]:
             self.send(command)
-        return True
 
     def _read_until_error(self) -> None:
         ser = self._serial
@@ -265,9 +291,12 @@ class BoardDriver:
                 self._samples += 1
                 if restarted:
                     self.mapper.reset()
+                    self._send_setup()  # a rebooted board runs its boot rate, not the commanded one
                 stamp = self.mapper.map(frame.device_time_us, host_time_s)
+                self._last_sample = time.monotonic()
+                self._last_sample_stamp_s = stamp
             elif isinstance(frame, Identify):
-                self._identity = frame
+                self._on_identity(frame)
             elif isinstance(frame, Nak):
                 self._last_nak = f"{frame.command}: {frame.reason}"
             elif isinstance(frame, Fault):
@@ -276,6 +305,15 @@ class BoardDriver:
                 self._on_frame(frame, stamp)
             except Exception as exc:  # a consumer bug must not kill the read thread
                 self._last_error = f"on_frame: {exc!r}"[:160]
+
+    def _on_identity(self, frame: Identify) -> None:
+        """An IDN nobody asked for is a board that just booted: count it and send the setup again."""
+        self._identity = frame
+        if self._identify_pending > 0:
+            self._identify_pending -= 1
+            return
+        self._boots += 1
+        self._send_setup()
 
     def _close_port(self) -> None:
         ser, self._serial = self._serial, None

@@ -20,7 +20,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
 from airdamper_rig.bag.writer import STORAGES, BagWriter
-from airdamper_rig.nodes.common import Diagnostics, declare, reject_non_finite, spin
+from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, spin
 
 
 def default_output() -> str:
@@ -32,7 +32,7 @@ class BagRecorder(Node):
 
     def __init__(self) -> None:
         super().__init__("bag_recorder")
-        reject_non_finite(self)
+        guard_parameter_sets(self)
         output = declare(
             self, "output", "", "bag directory to create (default rosbag2_<date>)", read_only=True
         )

@@ -4,6 +4,7 @@ frames from the read thread to the executor (guard condition), and reports the l
 from __future__ import annotations
 
 import queue
+import time
 from collections.abc import Sequence
 from dataclasses import replace
 
@@ -15,7 +16,7 @@ from airdamper_rig.devices.clock_mapping import ClockMapper, DeferredClockMapper
 from airdamper_rig.devices.driver import BoardDriver, DriverStats
 from airdamper_rig.devices.link import BOARD_LINK_PARAMETERS, BoardLinkConfig, LinkMonitor
 from airdamper_rig.devices.protocol import Command, DeviceFrame, Stop
-from airdamper_rig.nodes.common import DeclaredParameters, Diagnostics, reject_non_finite
+from airdamper_rig.nodes.common import DeclaredParameters, Diagnostics, guard_parameter_sets
 from airdamper_rig.nodes.rclpy_adapter import on_clock_ticks
 
 STEADY = ClockType.STEADY_TIME
@@ -36,7 +37,7 @@ class BoardNode(LifecycleNode):
     ) -> None:
         """``link`` holds the defaults of the link parameters (``stale_timeout_s`` overrides its default)."""
         super().__init__(default_name)
-        reject_non_finite(self)
+        guard_parameter_sets(self)
         link = link or BoardLinkConfig()
         if stale_timeout_s is not None:
             link = replace(link, stale_timeout_s=stale_timeout_s)
@@ -46,7 +47,9 @@ class BoardNode(LifecycleNode):
         self.active = False
         self.driver: BoardDriver | None = None
         self.diagnostics = Diagnostics(self, hardware_id=f"{hardware_id}@{self.link.port}")
-        self._queue: queue.SimpleQueue[tuple[DeviceFrame, float]] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[tuple[DeviceFrame, float, int]] = queue.SimpleQueue()
+        self._connects = 0  # frames queued before the latest (re)connect are from an old time base
+        self.stale_frames_dropped = 0
         self._wake = self.create_guard_condition(self._drain)
         self._steady = Clock(clock_type=STEADY)
         self._monitor = LinkMonitor()
@@ -95,6 +98,7 @@ class BoardNode(LifecycleNode):
             host_time_s=self.ros_time_s,
             setup=self.setup_commands(),
             mapper=mapper,
+            on_connect=self._on_connect,
         ).start()
         return super().on_configure(state)
 
@@ -133,16 +137,26 @@ class BoardNode(LifecycleNode):
         ns = clock.now().nanoseconds
         return ns * 1e-9 if ns > 0 else None
 
+    def _on_connect(self) -> None:  # driver read thread, after each (re)connect
+        """A new connection may be a new sim plant whose /clock started again from 0: forget the old ticks
+        (frames stay unclocked until a newer tick) and drop frames still queued from the old connection."""
+        self._connects += 1
+        if self.sim_clock is not None:
+            self.sim_clock.restart(time.time())
+
     def _push(self, frame: DeviceFrame, stamp_s: float) -> None:  # driver read thread
-        self._queue.put((frame, stamp_s))
+        self._queue.put((frame, stamp_s, self._connects))
         self._wake.trigger()
 
     def _drain(self) -> None:  # executor thread
         while True:
             try:
-                frame, stamp = self._queue.get_nowait()
+                frame, stamp, connection = self._queue.get_nowait()
             except queue.Empty:
                 return
+            if connection != self._connects:
+                self.stale_frames_dropped += 1
+                continue
             self.on_frame(frame, stamp)
 
     def _health(self) -> None:

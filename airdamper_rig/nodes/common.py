@@ -96,11 +96,23 @@ def non_finite_reason(parameters: Iterable[Parameter]) -> str:
     return ""
 
 
-def reject_non_finite(node: Node) -> None:
-    """Install an on-set callback that refuses NaN/inf for every float parameter of the node."""
+def use_sim_time_reason(node: Node, parameters: Iterable[Parameter]) -> str:
+    """Why a set that changes use_sim_time of a running node is refused ('' when it does not change it).
+
+    The stamps, the device-clock mapping and the timers all hang on the clock chosen at start-up; switching
+    it while running corrupted the stamps for good, so the clock is a start-up choice."""
+    for p in parameters:
+        if p.name == "use_sim_time" and p.value != node.get_parameter("use_sim_time").value:
+            return "use_sim_time cannot change while the node runs: restart the node with the new value"
+    return ""
+
+
+def guard_parameter_sets(node: Node) -> None:
+    """Install an on-set callback that refuses NaN/inf for every float parameter and any change of
+    use_sim_time (every node calls this)."""
 
     def check(parameters: list[Parameter]) -> SetParametersResult:
-        reason = non_finite_reason(parameters)
+        reason = non_finite_reason(parameters) or use_sim_time_reason(node, parameters)
         return SetParametersResult(successful=not reason, reason=reason)
 
     node.add_on_set_parameters_callback(check)

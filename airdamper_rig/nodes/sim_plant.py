@@ -20,8 +20,8 @@ from airdamper_rig.nodes.common import (
     DeclaredParameters,
     Diagnostics,
     declare_parameters,
+    guard_parameter_sets,
     qos_profile,
-    reject_non_finite,
     spin,
     stamp_msg,
 )
@@ -43,7 +43,7 @@ class SimPlant(Node):
 
     def __init__(self) -> None:
         super().__init__("sim_plant")
-        reject_non_finite(self)
+        guard_parameter_sets(self)
         config = declare_parameters(self, SIM_PARAMETERS, SimConfig())
         self.run = DeclaredParameters(self, RUN_PARAMETERS, SimRunConfig(), on_change=self._on_run_change)
         # start-up faults are allowed; bad values stop here, before any pty is made

@@ -37,8 +37,8 @@ from airdamper_rig.nodes.common import (
     Diagnostics,
     declare_parameters,
     declare_rig_geometry,
+    guard_parameter_sets,
     qos_profile,
-    reject_non_finite,
     spin,
 )
 from airdamper_rig.nodes.transmissibility_msgs import curve_to_msg, point_to_msg
@@ -66,7 +66,7 @@ STREAM_PARAMETERS = ParameterTable(
 class TransmissibilityEstimator(Node):
     def __init__(self) -> None:
         super().__init__("transmissibility_estimator")
-        reject_non_finite(self)
+        guard_parameter_sets(self)
         self.geometry = declare_rig_geometry(self)
         defaults = EstimatorConfig(natural_frequency_hz=self.geometry.natural_frequency_hz)
         self.parameters = DeclaredParameters(self, ESTIMATOR_PARAMETERS, defaults, on_change=self._on_change)
