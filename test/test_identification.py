@@ -1,0 +1,235 @@
+"""Identification of the rig from measured curves (model/identification.py): accuracy on rigs that differ
+from nominal, 95 % interval coverage by Monte Carlo, identifiability checks and bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from airdamper_rig.model import damper
+from airdamper_rig.model.geometry import RigGeometry
+from airdamper_rig.model.identification import (
+    DEFAULT_FREE,
+    JOINT_FREE,
+    PARAMETERS,
+    IdentificationError,
+    MeasuredCurve,
+    curve_from_rows,
+    fit_curves,
+    rig_frf,
+    synthetic_curve,
+)
+
+NOMINAL = RigGeometry()
+SWEEP_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.4, 1.6, 1.8, 2.0)
+FREQUENCIES_HZ = np.array(SWEEP_LAMBDAS) * NOMINAL.natural_frequency_hz  # the default sweep, nominal lambda
+STIFF = {"spring_rate_n_per_m": 1515.6, "system_damping_ratio": 0.10}  # spring +56 %: f1 25 % above nominal
+RIGS = {
+    "spring +56 %, zeta1 0.10": NOMINAL.replace(**STIFF),
+    "... and a 2.7 mm capillary": NOMINAL.replace(**STIFF, pipe_diameter_m=2.7e-3),
+    "... and a 1.8 mm capillary": NOMINAL.replace(**STIFF, pipe_diameter_m=1.8e-3),
+}
+GOALS = {"natural_frequency_hz": 0.005, "system_damping_ratio": 0.05, "k": 0.03, "zeta_a": 0.03}
+
+
+def truth(geometry: RigGeometry, pressure_pa: float) -> dict[str, float]:
+    props = damper.damper_properties(geometry, pressure_pa)
+    return {
+        "natural_frequency_hz": geometry.natural_frequency_hz,
+        "system_damping_ratio": geometry.system_damping_ratio,
+        "k": float(props.k),
+        "zeta_a": float(props.zeta_a),
+    }
+
+
+def exact_curve(geometry: RigGeometry, pressure_pa: float, rel_std: float = 3e-4) -> MeasuredCurve:
+    h = rig_frf(geometry, FREQUENCIES_HZ, pressure_pa)
+    n = FREQUENCIES_HZ.size
+    return MeasuredCurve(
+        FREQUENCIES_HZ, np.abs(h), np.degrees(np.angle(h)), rel_std * np.abs(h),
+        np.full(n, math.degrees(rel_std)), np.full(n, pressure_pa), np.zeros(n),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("name", RIGS)
+def test_noise_free_curve_gives_back_the_true_rig(name: str) -> None:
+    rig = RIGS[name]
+    result = fit_curves([exact_curve(rig, 2e5)], NOMINAL)
+    assert result.free == DEFAULT_FREE
+    assert result.chi2 < 1e-8
+    for parameter, value in truth(rig, 2e5).items():
+        assert result.parameters[parameter].value == pytest.approx(value, rel=1e-6), parameter
+    assert result.implied["spring_rate_n_per_m"].value == pytest.approx(rig.spring_rate_n_per_m, rel=1e-6)
+    assert result.implied["pipe_diameter_m"].value == pytest.approx(rig.pipe_diameter_m, rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("name", "pressures"),
+    [(name, pressures) for name in RIGS for pressures in ((2e5,), (2e5, 3.5e5))],
+)
+def test_noisy_curves_meet_the_accuracy_goals(name: str, pressures: tuple[float, ...]) -> None:
+    """f1 within 0.5 %, zeta1 within 5 %, k and zeta_a within 3 % at 0.03 % noise, 20 curves each. Exception,
+    by physics: on the 1.8 mm rig the dashpot is ten times c1, so a joint fit that also frees k pins zeta1 to
+    only 2.6 % (1 std); there the error must stay within 4 std instead."""
+    rig = RIGS[name]
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        result = fit_curves([synthetic_curve(rig, p, FREQUENCIES_HZ, rng) for p in pressures], NOMINAL)
+        for parameter, value in truth(rig, 2e5).items():
+            estimate = result.parameters[parameter]
+            tolerance = GOALS[parameter] * value
+            if "1.8 mm" in name and len(pressures) > 1 and parameter == "system_damping_ratio":
+                tolerance = 4.0 * estimate.std
+            assert abs(estimate.value - value) <= tolerance, (parameter, estimate)
+
+
+def test_jacobian_intervals_cover_95_percent_by_monte_carlo() -> None:
+    """1000 synthetic curves (deterministic seed): every parameter's 95 % interval holds the truth 93-97 %,
+    and the normalised errors have unit spread (the Jacobian std is the real one)."""
+    rig = RIGS["... and a 2.7 mm capillary"]
+    true = truth(rig, 2e5)
+    rng = np.random.default_rng(2026)
+    z = {name: [] for name in PARAMETERS}
+    for _ in range(1000):
+        result = fit_curves([synthetic_curve(rig, 2e5, FREQUENCIES_HZ, rng)], NOMINAL)
+        for name in PARAMETERS:
+            e = result.parameters[name]
+            z[name].append((e.value - true[name]) / e.std)
+    for name in PARAMETERS:
+        errors = np.array(z[name])
+        coverage = float(np.mean(np.abs(errors) <= 1.959963984540054))
+        assert 0.93 <= coverage <= 0.97, (name, coverage)
+        assert 0.9 < float(np.std(errors)) < 1.1, name
+
+
+def test_joint_fit_intervals_cover_95_percent() -> None:
+    rig = RIGS["spring +56 %, zeta1 0.10"]
+    true = truth(rig, 2e5)
+    rng = np.random.default_rng(7)
+    hits = dict.fromkeys(PARAMETERS, 0)
+    runs = 400
+    for _ in range(runs):
+        curves = [synthetic_curve(rig, p, FREQUENCIES_HZ, rng) for p in (2e5, 3.5e5)]
+        result = fit_curves(curves, NOMINAL)
+        assert result.free == JOINT_FREE
+        for name in PARAMETERS:
+            lo, hi = result.parameters[name].ci95
+            hits[name] += lo <= true[name] <= hi
+    for name, count in hits.items():
+        assert 0.93 <= count / runs <= 0.97, (name, count / runs)
+
+
+def test_all_four_free_on_one_curve_is_refused_as_singular() -> None:
+    curve = exact_curve(RIGS["spring +56 %, zeta1 0.10"], 2e5)
+    with pytest.raises(IdentificationError, match="singular") as info:
+        fit_curves([curve], NOMINAL, free=PARAMETERS)
+    message = str(info.value)
+    assert "\n" not in message
+    for name in ("natural_frequency_hz", "system_damping_ratio", "k"):
+        assert name in message
+    assert "zeta_a," not in message  # the dashpot is determined: not named as part of the singular set
+
+
+def test_curves_at_two_pressures_separate_k_from_the_natural_frequency() -> None:
+    rig = RIGS["spring +56 %, zeta1 0.10"]
+    result = fit_curves([exact_curve(rig, 2e5), exact_curve(rig, 3.5e5)], NOMINAL)
+    assert "k" in result.free and result.parameters["k"].free
+    assert result.parameters["k"].std / result.parameters["k"].value < 2e-3
+    assert [c.k.value for c in result.curves] == pytest.approx([truth(rig, p)["k"] for p in (2e5, 3.5e5)])
+    assert result.curves[1].zeta_a.value == pytest.approx(truth(rig, 3.5e5)["zeta_a"], rel=1e-6)
+
+
+def test_a_different_air_spring_is_found_by_a_joint_fit_and_kept_in_the_identified_geometry() -> None:
+    """Half-isothermal air (n = 1.2): k_a is 14 % below the geometry's; joint curves identify it, and the
+    identified geometry reproduces the fitted model at any pressure."""
+    rig = NOMINAL.replace(polytropic_index=1.2, system_damping_ratio=0.09)
+    result = fit_curves([exact_curve(rig, 2e5), exact_curve(rig, 4e5)], NOMINAL)
+    assert result.implied["air_spring_ratio"].value == pytest.approx(1.2 / 1.4, rel=1e-5)
+    assert any("air spring" in line for line in result.findings())
+    for p in (1.5e5, 3e5, 5.5e5):
+        assert rig_frf(result.geometry, FREQUENCIES_HZ, p) == pytest.approx(rig_frf(rig, FREQUENCIES_HZ, p))
+
+
+def test_the_papers_25_percent_shift_is_reported_with_the_spring_rate_it_implies() -> None:
+    rig = RIGS["spring +56 %, zeta1 0.10"]
+    result = fit_curves([synthetic_curve(rig, 2e5, FREQUENCIES_HZ, np.random.default_rng(3))], NOMINAL)
+    findings = result.findings()
+    assert "25.0 % above nominal" in findings[0]
+    assert "spring rate is 151" in findings[0] and "not 970 N/m" in findings[0]
+    assert any("resonance" in line and "above the nominal model" in line for line in findings)
+    assert result.implied["spring_rate_n_per_m"].value == pytest.approx(1515.6, rel=2e-3)
+
+
+def test_a_nominal_rig_is_said_to_agree_with_nominal() -> None:
+    result = fit_curves([synthetic_curve(NOMINAL, 2e5, FREQUENCIES_HZ, np.random.default_rng(4))], NOMINAL)
+    assert result.findings() == ["the rig agrees with the nominal geometry within the uncertainties"]
+
+
+def test_paper_model_fits_a_maxwell_rig() -> None:
+    rig = RIGS["... and a 2.7 mm capillary"]
+    h = rig_frf(rig, FREQUENCIES_HZ, 2e5, model="paper")
+    curve = exact_curve(rig, 2e5)
+    curve = MeasuredCurve(
+        curve.frequency_hz, np.abs(h), np.degrees(np.angle(h)), 3e-4 * np.abs(h), curve.phase_std_deg,
+        curve.pressure_pa, curve.frequency_std_hz,
+    )  # fmt: skip
+    result = fit_curves([curve], NOMINAL, model="paper")
+    for name, value in truth(rig, 2e5).items():
+        assert result.parameters[name].value == pytest.approx(value, rel=1e-6)
+
+
+def test_frequency_uncertainty_widens_the_intervals() -> None:
+    curve = exact_curve(RIGS["spring +56 %, zeta1 0.10"], 2e5)
+    sharp = fit_curves([curve], NOMINAL)
+    blurred = MeasuredCurve(*(getattr(curve, f) for f in ("frequency_hz", "mt1", "phase_deg", "mt1_std",
+                                                          "phase_std_deg", "pressure_pa")),
+                            frequency_std_hz=np.full(curve.size, 2e-3))  # fmt: skip
+    wide = fit_curves([blurred], NOMINAL)
+    assert wide.parameters["system_damping_ratio"].std > 1.2 * sharp.parameters["system_damping_ratio"].std
+
+
+@pytest.mark.parametrize(
+    ("frequencies", "message"),
+    [
+        (FREQUENCIES_HZ[:4], "too few points: 4 usable"),
+        (FREQUENCIES_HZ[:9], "no resonance in range: Mt1 is largest at the highest frequency"),
+        (np.linspace(3.6, 5.5, 6), "no resonance in range: Mt1 is largest at the lowest frequency"),
+    ],
+)
+def test_bad_curves_get_one_clear_line(frequencies: np.ndarray, message: str) -> None:
+    rig = RIGS["spring +56 %, zeta1 0.10"]
+    curve = synthetic_curve(rig, 2e5, frequencies, np.random.default_rng(0), label="run/curve.csv")
+    with pytest.raises(IdentificationError) as info:
+        fit_curves([curve], NOMINAL)
+    assert str(info.value).startswith("run/curve.csv: " + message)
+    assert "\n" not in str(info.value)
+
+
+def test_bad_free_names_and_models_are_refused() -> None:
+    curve = exact_curve(NOMINAL, 2e5)
+    for free in (["f1"], [], ["zeta_a", "zeta_a"]):
+        with pytest.raises(IdentificationError, match="free parameters must be"):
+            fit_curves([curve], NOMINAL, free=free)
+    with pytest.raises(IdentificationError, match="model must be"):
+        fit_curves([curve], NOMINAL, model="maxwell")
+
+
+def test_curve_rows_keep_usable_points_and_find_the_pressure() -> None:
+    k_nominal = float(damper.k_at_pressure(NOMINAL, 2.5e5))
+    rows = [
+        {"frequency_hz": 2.0, "lambda": 0.8, "mt1": 1.5, "phase_deg": -10.0, "mt1_std": 3e-4, "k": k_nominal},
+        {"frequency_hz": 2.5, "lambda": 1.0, "mt1": 2.0, "phase_deg": -30.0, "mt1_std": 4e-4,
+         "pressure_pa": 2.4e5, "phase_std_deg": 0.02},
+        {"frequency_hz": 3.0, "lambda": 1.2, "mt1": math.nan, "phase_deg": -50.0, "mt1_std": 4e-4},
+        {"frequency_hz": 3.5, "lambda": 1.4, "mt1": 1.0, "phase_deg": -60.0, "mt1_std": 0.0},
+    ]  # fmt: skip
+    curve = curve_from_rows(rows, NOMINAL)
+    assert curve.size == 2
+    assert curve.pressure_pa.tolist() == pytest.approx([2.5e5, 2.4e5])
+    assert curve.phase_std_deg[0] == pytest.approx(math.degrees(3e-4 / 1.5))
+    assert curve.phase_std_deg[1] == 0.02
+    assert curve_from_rows(rows, NOMINAL, pressure_pa=3e5).pressure_pa.tolist() == [3e5, 3e5]
+    with pytest.raises(IdentificationError, match="without an operating pressure"):
+        curve_from_rows([{k: v for k, v in rows[0].items() if k != "k"}], NOMINAL)
