@@ -138,8 +138,13 @@ GROUND_TRUTH_NAMES: tuple[str, ...] = (
     "tank_2_temperature",
     "valve_opening",
     "maxwell_node",
+    "natural_frequency",
+    "system_damping_ratio",
+    "k",
+    "zeta_a",
 )
-"""JointState names of /sim/ground_truth, in order (positions in SI; velocities of the first three)."""
+"""JointState names of /sim/ground_truth, in order (positions in SI; velocities of the first three). The last
+four are the true rig's (sim_plant's plant.*) f1 [Hz], zeta1, k and zeta_a at the operating pressure."""
 
 
 # ---- diagnostics ------------------------------------------------------------------------------------------

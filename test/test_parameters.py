@@ -48,7 +48,7 @@ def test_sim_parameters_reach_nested_fields_and_the_shared_lvdt_ones_both_sensor
     config = SIM_PARAMETERS.build(
         SimConfig(),
         {
-            "sprung_mass_kg": 5.0,
+            "plant.sprung_mass_kg": 5.0,  # the true (simulated) rig; the /** geometry is declared apart
             "eccentricity_m": 2e-3,
             "lvdt_noise_rms_m": 1e-5,
             "lvdt_sprung_offset_m": 1e-3,

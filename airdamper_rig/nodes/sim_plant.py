@@ -20,6 +20,7 @@ from airdamper_rig.nodes.common import (
     DeclaredParameters,
     Diagnostics,
     declare_parameters,
+    declare_rig_geometry,
     qos_profile,
     reject_non_finite,
     spin,
@@ -34,6 +35,7 @@ from airdamper_rig.sim.rig import (
     SimConfig,
     SimRig,
     open_boards,
+    sim_config_for,
 )
 from airdamper_rig.sim.stepping import RUN_PARAMETERS, SimRunConfig, SimStepper
 
@@ -44,7 +46,8 @@ class SimPlant(Node):
     def __init__(self) -> None:
         super().__init__("sim_plant")
         reject_non_finite(self)
-        config = declare_parameters(self, SIM_PARAMETERS, SimConfig())
+        # the shared /** geometry stays nominal; plant.<name> (default: the /** value) is the rig simulated
+        config = declare_parameters(self, SIM_PARAMETERS, sim_config_for(declare_rig_geometry(self)))
         self.run = DeclaredParameters(self, RUN_PARAMETERS, SimRunConfig(), on_change=self._on_run_change)
         # start-up faults are allowed; bad values stop here, before any pty is made
         self.faults = DeclaredParameters(self, FAULT_PARAMETERS, Faults(), on_change=self._on_faults)

@@ -9,6 +9,7 @@ the theory is the static mean of both tanks (ground truth ``operating_pressure``
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -24,7 +25,8 @@ from airdamper_rig.devices.emulators import (
     LvdtBoard,
     PressureBoard,
 )
-from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, check_non_negative, check_positive
+from airdamper_rig.model.damper import damper_properties
+from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry, check_non_negative, check_positive
 from airdamper_rig.model.plant import (
     ANGLE,
     OMEGA,
@@ -51,7 +53,7 @@ from airdamper_rig.model.sensors import (
     PressureSensorConfig,
     PressureTransducer,
 )
-from airdamper_rig.parameters import ParameterSpec, ParameterTable
+from airdamper_rig.parameters import ParameterSpec, ParameterTable, replace_paths
 from airdamper_rig.sim.horizon import Horizon, Schedule
 
 PLANT_QUANTUM_S = 1e-3  # chunk boundaries fall on multiples of this (restarts are exact there)
@@ -92,8 +94,17 @@ def _lvdt_offset(board: str) -> ParameterTable:
     return LVDT_SENSOR_PARAMETERS.select("offset_m").nested(board).mapped(name=lambda n: f"{board}_{n}")
 
 
+TRUE_GEOMETRY_PARAMETERS = ParameterTable(
+    dataclasses.replace(
+        spec, description=f"{spec.description}, of the simulated (true) rig; default: the /** value"
+    )
+    for spec in GEOMETRY_PARAMETERS.mapped(name=lambda n: f"plant.{n}").nested("plant.geometry").values()
+)
+"""sim_plant's ``plant.<name>``: the geometry the physics integrates. Every other node, and sim_plant's own
+``/**`` parameters, keep the nominal geometry; ``sim_config_for(nominal)`` makes it the default."""
+
 SIM_PARAMETERS = (
-    GEOMETRY_PARAMETERS.nested("plant.geometry")
+    TRUE_GEOMETRY_PARAMETERS
     + PLANT_PARAMETERS.nested("plant")
     + ParameterTable(
         ParameterSpec(name, description, minimum, maximum, read_only=True)
@@ -117,7 +128,12 @@ SIM_PARAMETERS = (
         name=lambda n: f"pressure_{n}", fields=lambda path: (f"pressure.{path}",)
     )
 )
-"""sim_plant's parameters of SimConfig: the shared geometry, the plant, the sensors and the boards."""
+"""sim_plant's parameters of SimConfig: the true geometry, the plant, the sensors and the boards."""
+
+
+def sim_config_for(nominal: RigGeometry) -> SimConfig:
+    """SimConfig() whose plant geometry, the default of every ``plant.<name>``, is the shared nominal one."""
+    return replace_paths(SimConfig(), {"plant.geometry": nominal})
 
 
 @dataclass(frozen=True)
@@ -346,9 +362,21 @@ class SimRig:
             row[TT2],
             self.valve_opening,
             row[Y],
+            *self._true_rig(operating),
         )
-        velocities = (base_velocity, row[V1], row[OMEGA], *([0.0] * 9))
+        velocities = (base_velocity, row[V1], row[OMEGA], *([0.0] * (len(positions) - 3)))
         return GroundTruth(t_s, tuple(float(v) for v in positions), tuple(float(v) for v in velocities))
+
+    def _true_rig(self, pressure_pa: float) -> tuple[float, float, float, float]:
+        """(f1 [Hz], zeta1, k, zeta_a) of the plant's (true) geometry at an operating pressure."""
+        geometry = self.config.plant.geometry
+        props = damper_properties(geometry, max(pressure_pa, 1.0))
+        return (
+            geometry.natural_frequency_hz,
+            geometry.system_damping_ratio,
+            float(props.k),
+            float(props.zeta_a),
+        )
 
     def close(self) -> None:
         for board in self.boards.values():
