@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export MPLBACKEND ?= Agg
 
-.PHONY: venv sysdeps test lint unit integration demo bench colcon clean
+.PHONY: venv sysdeps test lint unit integration demo demo-identify bench colcon clean
 
 venv: $(STAMP)
 
@@ -41,6 +41,11 @@ integration: venv sysdeps
 
 demo: venv
 	$(VENV)/bin/airdamper demo
+
+# Identify a simulated rig that differs from nominal and tune it (docs/identification.md): runs/tune-*/ gets
+# fit.png (identified model beside the measured curves), tune.png and tune.json.
+demo-identify: venv
+	$(VENV)/bin/airdamper tune --sim --criterion hinf --params config/sim_stiff_rig.yaml
 
 # Peers that must stay out of the runtime deps (e.g. sdynpy pulls PyQt5/vtk) go in with --no-deps here.
 bench: venv

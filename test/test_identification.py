@@ -19,6 +19,7 @@ from airdamper_rig.model.identification import (
     curve_from_rows,
     fit_curves,
     rig_frf,
+    rig_parameters,
     synthetic_curve,
 )
 
@@ -34,14 +35,7 @@ RIGS = {
 GOALS = {"natural_frequency_hz": 0.005, "system_damping_ratio": 0.05, "k": 0.03, "zeta_a": 0.03}
 
 
-def truth(geometry: RigGeometry, pressure_pa: float) -> dict[str, float]:
-    props = damper.damper_properties(geometry, pressure_pa)
-    return {
-        "natural_frequency_hz": geometry.natural_frequency_hz,
-        "system_damping_ratio": geometry.system_damping_ratio,
-        "k": float(props.k),
-        "zeta_a": float(props.zeta_a),
-    }
+truth = rig_parameters
 
 
 def exact_curve(geometry: RigGeometry, pressure_pa: float, rel_std: float = 3e-4) -> MeasuredCurve:

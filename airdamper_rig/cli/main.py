@@ -22,6 +22,11 @@ VERBS: dict[str, tuple[str, str]] = {
         "airdamper_rig.cli.sweep",
         "the experiment: set zeta_a, step lambda, measure Mt1, write the curve",
     ),
+    "fit": ("airdamper_rig.cli.fit", "identify the rig (f1, zeta1, k, zeta_a) from measured curve(s)"),
+    "tune": (
+        "airdamper_rig.cli.tune",
+        "identify the rig, choose and command the best pressure, verify it",
+    ),
 }
 
 

@@ -192,22 +192,50 @@ class Progress:
         self.stream.flush()
 
 
-class Sweep:
-    """One sweep run: optional sim graph and recorder, the measurement loop, the run-folder outputs."""
+def start_sim_graph(
+    out: Path, params_files: Sequence[Path], real_time_factor: float | None, up_timeout_s: float
+) -> Any:
+    """Bring up the whole graph against the simulated plant (logs in out/logs) and wait until it is up."""
+    from airdamper_rig.bringup.graph import Graph
 
-    def __init__(self, args: argparse.Namespace, lambdas: Sequence[float], out: Path) -> None:
+    overrides: dict[str, dict[str, object]] = {}
+    if real_time_factor is not None:
+        overrides["sim_plant"] = {"real_time_factor": float(real_time_factor)}
+    graph = Graph(out, sim=True, params_files=list(params_files), overrides=overrides)
+    print(f"starting the simulated graph (logs in {out / 'logs'}) ...", file=sys.stderr)
+    try:
+        graph.start()
+        graph.wait_until_up(timeout_s=up_timeout_s)
+    except BaseException:
+        graph.stop()
+        raise
+    return graph
+
+
+class Sweep:
+    """One sweep run: optional sim graph and recorder, the measurement loop, the run-folder outputs.
+
+    With ``graph`` (a sim graph already up, e.g. `airdamper tune`'s) the sweep uses it and leaves it running.
+    """
+
+    def __init__(
+        self, args: argparse.Namespace, lambdas: Sequence[float], out: Path, graph: Any = None
+    ) -> None:
         self.args, self.lambdas, self.out = args, list(lambdas), out
         self.observer = SweepObserver()
         self.recorder: subprocess.Popen | None = None
-        self.graph: Any = None
+        self.graph: Any = graph
+        self._owns_graph = graph is None
 
     def execute(self) -> int:
         from airdamper_rig.rosclient import RosClient
 
         geometry = None
         try:
-            if self.args.sim:
-                self._start_graph()
+            if self.args.sim and self.graph is None:
+                self.graph = start_sim_graph(
+                    self.out, self.args.params, self.args.real_time_factor, self.args.up_timeout
+                )
             with RosClient("airdamper_sweep") as client:
                 self._subscribe(client)
                 geometry = self._geometry(client)
@@ -226,24 +254,13 @@ class Sweep:
             status = 130
         finally:
             self._stop_recorder()
-            if self.graph is not None:
+            if self.graph is not None and self._owns_graph:
                 self.graph.stop()
         if self.observer.points and geometry is not None:
             self._write_outputs(geometry)
         return status
 
-    # -- graph, recorder ---------------------------------------------------------------------------------
-    def _start_graph(self) -> None:
-        from airdamper_rig.bringup.graph import Graph
-
-        overrides: dict[str, dict[str, object]] = {}
-        if self.args.real_time_factor is not None:
-            overrides["sim_plant"] = {"real_time_factor": float(self.args.real_time_factor)}
-        self.graph = Graph(self.out, sim=True, params_files=self.args.params, overrides=overrides)
-        print(f"starting the simulated graph (logs in {self.out / 'logs'}) ...", file=sys.stderr)
-        self.graph.start()
-        self.graph.wait_until_up(timeout_s=self.args.up_timeout)
-
+    # -- recorder ---------------------------------------------------------------------------------
     def _start_recorder(self) -> subprocess.Popen:
         from airdamper_rig.bringup.ament import resolve_executable
 

@@ -49,6 +49,8 @@ SINGULAR_TOLERANCE = 1e-6
 identifiable: the default single-curve set sits at about 2e-4, f1 + zeta1 + k free at about 6e-9."""
 MISFIT_P_VALUE = 0.01
 """Below this chi2 p-value the model does not explain the data within its stds: the covariance is scaled."""
+LOG_LIMIT = 25.0
+"""Log-parameters are clipped to +/- this while the solver explores (no overflow to inf / nan)."""
 SHIFT_SIGMAS = 3.0
 SHIFT_MIN_REL = 0.01
 """A parameter is reported as differing from nominal when it does by more than 3 std and 1 %."""
@@ -136,6 +138,17 @@ def _row_pressure(row: Mapping[str, float], geometry: RigGeometry) -> float:
 def _tank_spring_per_pa(geometry: RigGeometry) -> float:
     """k_a / p [N/(m Pa)] of the geometry (eq 1)."""
     return damper.spring_per_pi_over_nt_m(geometry) / geometry.tank_volume_ratio
+
+
+def rig_parameters(geometry: RigGeometry, pressure_pa: float) -> dict[str, float]:
+    """The four PARAMETERS of a rig geometry at an absolute pressure [Pa] (the truth of a known rig)."""
+    props = damper.damper_properties(geometry, pressure_pa)
+    return {
+        "natural_frequency_hz": geometry.natural_frequency_hz,
+        "system_damping_ratio": geometry.system_damping_ratio,
+        "k": float(props.k),
+        "zeta_a": float(props.zeta_a),
+    }
 
 
 def rig_frf(
@@ -331,7 +344,7 @@ class _Problem:
     def values(self, x: np.ndarray) -> dict[str, float]:
         """The four parameters at the reference pressure for free log-parameters x."""
         v = dict(self.fixed)
-        v.update(zip(self.free, np.exp(x).tolist(), strict=True))
+        v.update(zip(self.free, np.exp(np.clip(x, -LOG_LIMIT, LOG_LIMIT)).tolist(), strict=True))
         if "k" not in self.free:
             v["k"] = _tank_spring_per_pa(self.geometry) * self.reference_pressure_pa / self._k1(v)
         return v
@@ -440,14 +453,7 @@ def _problem(
     curves: Sequence[MeasuredCurve], geometry: RigGeometry, model: str, free: tuple[str, ...]
 ) -> _Problem:
     p_ref = curves[0].operating_pressure_pa
-    props = damper.damper_properties(geometry, p_ref)
-    nominal = {
-        "natural_frequency_hz": geometry.natural_frequency_hz,
-        "system_damping_ratio": geometry.system_damping_ratio,
-        "k": float(props.k),
-        "zeta_a": float(props.zeta_a),
-    }
-    start = dict(nominal)
+    start = rig_parameters(geometry, p_ref)
     start["natural_frequency_hz"] *= _peak_frequency_ratio(curves[0], geometry, model)
     if "system_damping_ratio" in free and start["system_damping_ratio"] <= 0.0:
         start["system_damping_ratio"] = 0.05  # log-parameter: start off zero
@@ -562,13 +568,7 @@ def _result(problem: _Problem, curves: Sequence[MeasuredCurve], x: np.ndarray, j
     _, correlation = identifiability(jac)
     g = problem.geometry
     p_ref = problem.reference_pressure_pa
-    nominal_props = damper.damper_properties(g, p_ref)
-    nominal = {
-        "natural_frequency_hz": g.natural_frequency_hz,
-        "system_damping_ratio": g.system_damping_ratio,
-        "k": float(nominal_props.k),
-        "zeta_a": float(nominal_props.zeta_a),
-    }
+    nominal = rig_parameters(g, p_ref)
 
     def estimate(
         fun: Callable[[dict[str, float]], float], nominal_value: float, free: bool = False

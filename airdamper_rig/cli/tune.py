@@ -1,0 +1,314 @@
+"""`airdamper tune --criterion hinf|lambda1`: the paper's job done on the real plant.
+
+Identification sweep(s) at the --identify-pa pressures (the first is the starting setting) -> joint fit of
+the identified rig -> the pressure in the controller's window that minimises the predicted peak (hinf) or
+Mt1 at lambda = 1 (lambda1) -> commanded through the pressure controller as the nominal-terms target_zeta_a
+whose inversion is that pressure -> a short verification sweep around the predicted peak -> tune.json and
+tune.png (plus fit.json, fit.png and one run folder per sweep) in the output folder. Every sweep is
+`airdamper sweep`'s (cli/sweep.py). On the real rig the controller is left at the tuned setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from airdamper_rig.cli import sweep
+
+DEFAULT_IDENTIFY_PA = (2.0e5, 3.5e5)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--sim", action="store_true", help="bring up the whole graph against the simulated plant"
+    )
+    parser.add_argument(
+        "--criterion", choices=("hinf", "lambda1"), required=True,
+        help="hinf: minimise the peak of Mt1; lambda1: minimise Mt1 at the identified natural frequency",
+    )  # fmt: skip
+    parser.add_argument(
+        "--params", type=Path, action="append", default=[],
+        help="extra ROS parameter file(s) for the graph (after rig.yaml and sim.yaml)",
+    )  # fmt: skip
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/tune-<timestamp>)")
+    parser.add_argument(
+        "--identify-pa", default=",".join(f"{p:g}" for p in DEFAULT_IDENTIFY_PA),
+        help="pressures [Pa abs] of the identification sweeps, comma-separated; the first is the starting "
+        "setting (default 200000,350000: a joint fit that frees k)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--lambda", dest="lambdas", default=",".join(str(v) for v in sweep.DEFAULT_LAMBDAS),
+        help="nominal frequency ratios of the identification sweeps (list or START:STOP:STEP)",
+    )  # fmt: skip
+    parser.add_argument("--model", choices=("physical", "paper"), default="physical", help="damper model")
+    parser.add_argument("--free", help="free parameters of the fit (default: see `airdamper fit --help`)")
+    parser.add_argument("--verify-points", type=int, default=5, help="points of the verification sweep")
+    parser.add_argument(
+        "--verify-span",
+        type=float,
+        default=0.08,
+        help="verification band: +/- this fraction of the peak frequency",
+    )
+    for option, default, text in (
+        ("--real-time-factor", None, "sim only: plant speed relative to wall time"),
+        ("--point-timeout", 120.0, "wall seconds to wait for one converged point"),
+        ("--up-timeout", 180.0, "wall seconds to wait for the simulated graph to come up"),
+        ("--settle-timeout", 180.0, "wall seconds to wait for the damper pressure to settle"),
+    ):
+        parser.add_argument(option, type=float, default=default, help=text)
+    parser.add_argument("--no-record", action="store_true", help="do not record bags of the sweeps")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        pressures = _pressures(args.identify_pa)
+        lambdas = sweep.parse_lambdas(args.lambdas)
+        if args.verify_points < 1 or not (math.isfinite(args.verify_span) and 0 < args.verify_span < 0.5):
+            raise ValueError("--verify-points must be >= 1 and --verify-span in (0, 0.5)")
+    except ValueError as exc:
+        print(f"airdamper tune: {exc}", file=sys.stderr)
+        return 2
+    out = (args.out or Path("runs") / time.strftime("tune-%Y%m%d-%H%M%S")).resolve()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"airdamper tune: cannot create the run folder {out}: {exc.strerror}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, sweep._interrupt)
+    return Tune(args, pressures, lambdas, out).execute()
+
+
+def _pressures(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        values = []
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"--identify-pa must be comma-separated pressures > 0 [Pa abs], got {text!r}")
+    return values
+
+
+class TuneError(RuntimeError):
+    """The experiment cannot go on (a pressure outside the window, no curve, a failed fit): one line."""
+
+
+class Tune:
+    """One tuning run: graph (with --sim), identification sweeps, fit, plan, verification, outputs."""
+
+    def __init__(
+        self, args: argparse.Namespace, pressures: list[float], lambdas: list[float], out: Path
+    ) -> None:
+        self.args, self.pressures, self.lambdas, self.out = args, pressures, lambdas, out
+        self.graph: Any = None
+
+    def execute(self) -> int:
+        try:
+            if self.args.sim:
+                self.graph = sweep.start_sim_graph(
+                    self.out, self.args.params, self.args.real_time_factor, self.args.up_timeout
+                )
+            return self._tune()
+        except (TuneError, TimeoutError, RuntimeError, ValueError, OSError) as exc:
+            print(f"\nairdamper tune: {str(exc).splitlines()[0]}", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            print("\nairdamper tune: interrupted", file=sys.stderr)
+            return 130
+        finally:
+            if self.graph is not None:
+                self.graph.stop()
+
+    def _tune(self) -> int:
+        from airdamper_rig.cli.fit import load_curves
+        from airdamper_rig.cli.fit import write_outputs as write_fit
+        from airdamper_rig.model import tuning
+        from airdamper_rig.model.identification import IdentificationError, fit_curves
+
+        nominal, window, max_hz = self._controller()
+        folders = [
+            self._sweep(p, self.lambdas, f"identify-{i + 1}", nominal, window)
+            for i, p in enumerate(self.pressures)
+        ]
+        try:
+            curves = load_curves([f / "curve.csv" for f in folders], nominal)
+            free = None if self.args.free is None else [n.strip() for n in self.args.free.split(",")]
+            result = fit_curves(curves, nominal, model=self.args.model, free=free)
+        except IdentificationError as exc:
+            raise TuneError(f"identification failed: {exc}") from exc
+        write_fit(result, self.out)
+        plan = tuning.plan_tuning(
+            result.geometry, nominal, *window, curves[0].operating_pressure_pa,
+            criterion=self.args.criterion, model=self.args.model,
+        )  # fmt: skip
+        print(_plan_text(result, plan), file=sys.stderr)
+        frequencies = tuning.verification_frequencies(
+            plan, self.args.verify_points, self.args.verify_span, max_frequency_hz=max_hz
+        )
+        verify_lambdas = [round(f / nominal.natural_frequency_hz, 6) for f in frequencies]
+        folder = self._sweep(
+            plan.chosen.pressure_pa, verify_lambdas, "verify", nominal, window, plan.commanded_zeta_a
+        )
+        tuned = load_curves([folder / "curve.csv"], nominal)[0] if (folder / "curve.csv").is_file() else None
+        summary = tune_summary(result, plan, curves[0], tuned, folders, folder)
+        (self.out / "tune.json").write_text(json.dumps(summary, indent=2) + "\n")
+        self._plot(result, plan, curves[0], tuned)
+        print(_summary_text(summary))
+        print(f"run folder: {self.out}")
+        return 0 if tuned is not None else 1
+
+    def _controller(self) -> tuple[Any, tuple[float, float], float]:
+        """Nominal geometry and pressure window of the pressure controller, the cam's frequency limit."""
+        from airdamper_rig.model.geometry import RigGeometry
+        from airdamper_rig.rosclient import RosClient
+
+        with RosClient("airdamper_tune") as client:
+            values = client.dump_parameters("/pressure_controller", timeout_s=30.0)
+            cam = client.dump_parameters("/cam_motor", timeout_s=30.0)
+        window = (float(values["pressure_min_pa"]), float(values["pressure_max_pa"]))
+        return RigGeometry.from_mapping(values), window, float(cam.get("max_excitation_hz", math.inf))
+
+    def _sweep(
+        self,
+        pressure_pa: float,
+        lambdas: list[float],
+        name: str,
+        nominal: Any,
+        window: tuple[float, float],
+        zeta_a: float | None = None,
+    ) -> Path:
+        """One `airdamper sweep` at ``pressure_pa`` (as a nominal target_zeta_a) into out/<name>."""
+        from airdamper_rig.model.tuning import commanded_zeta_a
+
+        if not window[0] <= pressure_pa <= window[1]:
+            raise TuneError(
+                f"pressure {pressure_pa:.6g} Pa is outside the controller's window "
+                f"[{window[0]:.6g}, {window[1]:.6g}] Pa abs"
+            )
+        target = commanded_zeta_a(nominal, pressure_pa, *window) if zeta_a is None else zeta_a
+        folder = self.out / name
+        argv = [
+            "--zeta-a",
+            repr(target),
+            "--out",
+            str(folder),
+            "--lambda",
+            ",".join(repr(v) for v in lambdas),
+        ]
+        argv += [
+            "--point-timeout",
+            str(self.args.point_timeout),
+            "--settle-timeout",
+            str(self.args.settle_timeout),
+        ]
+        argv += ["--sim"] * self.args.sim + ["--no-record"] * self.args.no_record
+        parser = argparse.ArgumentParser()
+        sweep.add_arguments(parser)
+        print(
+            f"{name}: sweep at {pressure_pa:.6g} Pa (target_zeta_a {target:.6g} in nominal terms)",
+            file=sys.stderr,
+        )
+        status = sweep.Sweep(parser.parse_args(argv), lambdas, folder, graph=self.graph).execute()
+        if status == 130:
+            raise KeyboardInterrupt
+        if not (folder / "curve.csv").is_file() and name != "verify":
+            raise TuneError(f"{name}: the sweep gave no curve (exit {status}; see {folder})")
+        return folder
+
+    def _plot(self, result: Any, plan: Any, start: Any, tuned: Any) -> None:
+        from airdamper_rig.model import tuning
+        from airdamper_rig.report.identification_figures import plot_tune
+
+        landscape = tuning.predict_over_window(
+            result.geometry, plan.pressure_min_pa, plan.pressure_max_pa, plan.model
+        )
+        plot_tune(plan, result.geometry, landscape, start, tuned, self.out / "tune.png")
+
+
+def tune_summary(
+    result: Any, plan: Any, start: Any, tuned: Any, identify: list[Path], verify: Path
+) -> dict[str, Any]:
+    """The tune.json object."""
+    from dataclasses import asdict
+
+    from airdamper_rig.model.tuning import measured_peak
+
+    fit = result.as_dict()
+
+    def peak(curve: Any) -> dict[str, Any] | None:
+        return None if curve is None else asdict(measured_peak(curve.frequency_hz, curve.mt1))
+
+    return {
+        "criterion": plan.criterion,
+        "model": plan.model,
+        "pressure_pa": plan.chosen.pressure_pa,
+        "commanded_target_zeta_a": plan.commanded_zeta_a,
+        "pressure_window_pa": [plan.pressure_min_pa, plan.pressure_max_pa],
+        "at_window_edge": plan.at_window_edge,
+        "identified": {
+            **{name: fit[name] for name in ("natural_frequency_hz", "system_damping_ratio", "k", "zeta_a")},
+            "reference_pressure_pa": result.reference_pressure_pa,
+            "free": list(result.free),
+            "chi2_per_dof": result.chi2_per_dof,
+            "implied": fit["implied"],
+            "geometry": fit["identified_geometry"],
+        },
+        "tuned": {
+            "k": plan.chosen.k,
+            "zeta_a": plan.chosen.zeta_a,
+            "predicted_peak": {"mt1": plan.chosen.peak_mt1, "frequency_hz": plan.chosen.peak_frequency_hz},
+            "predicted_mt1_at_lambda1": plan.chosen.mt1_at_lambda1,
+            "measured_peak": peak(tuned),
+        },
+        "start": {
+            "pressure_pa": plan.start.pressure_pa,
+            "k": plan.start.k,
+            "zeta_a": plan.start.zeta_a,
+            "predicted_peak": {"mt1": plan.start.peak_mt1, "frequency_hz": plan.start.peak_frequency_hz},
+            "predicted_mt1_at_lambda1": plan.start.mt1_at_lambda1,
+            "measured_peak": peak(start),
+        },
+        "runs": {"identify": [str(p) for p in identify], "verify": str(verify)},
+    }
+
+
+def _plan_text(result: Any, plan: Any) -> str:
+    values = {name: e.value for name, e in result.parameters.items()}
+    chosen, start = plan.chosen, plan.start
+    return (
+        f"identified: f1 = {values['natural_frequency_hz']:.5g} Hz, "
+        f"zeta1 = {values['system_damping_ratio']:.4g}, k = {values['k']:.4g}, "
+        f"zeta_a = {values['zeta_a']:.4g} at {result.reference_pressure_pa:.6g} Pa "
+        f"(chi2/dof {result.chi2_per_dof:.3g})\n"
+        f"chosen ({plan.criterion}): {chosen.pressure_pa:.6g} Pa, predicted peak {chosen.peak_mt1:.4f} "
+        f"at {chosen.peak_frequency_hz:.4g} Hz (start {start.pressure_pa:.6g} Pa: {start.peak_mt1:.4f}); "
+        f"commanded as target_zeta_a = {plan.commanded_zeta_a:.6g} (nominal terms)"
+    )
+
+
+def _summary_text(summary: dict[str, Any]) -> str:
+    def measured(block: dict[str, Any]) -> str:
+        m = block["measured_peak"]
+        if m is None:
+            return "not measured"
+        edge = "" if m["interior"] else " (at the edge of the measured band)"
+        return f"{m['mt1']:.4f} at {m['frequency_hz']:.4g} Hz{edge}"
+
+    tuned, start = summary["tuned"], summary["start"]
+    return "\n".join(
+        [
+            f"tuned ({summary['criterion']}): pressure {summary['pressure_pa']:.6g} Pa abs "
+            f"(target_zeta_a {summary['commanded_target_zeta_a']:.5g} nominal; "
+            f"identified k {tuned['k']:.4g}, zeta_a {tuned['zeta_a']:.4g})",
+            f"  peak predicted {tuned['predicted_peak']['mt1']:.4f} at "
+            f"{tuned['predicted_peak']['frequency_hz']:.4g} Hz, measured {measured(tuned)}",
+            f"start: pressure {start['pressure_pa']:.6g} Pa abs",
+            f"  peak predicted {start['predicted_peak']['mt1']:.4f} at "
+            f"{start['predicted_peak']['frequency_hz']:.4g} Hz, measured {measured(start)}",
+        ]
+    )

@@ -1,0 +1,110 @@
+"""`airdamper fit` as a process on curve.csv files: the report, --json, --out, and one line (exit 2) for
+bad input. No ROS involved."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_identification import FREQUENCIES_HZ, NOMINAL, RIGS, truth
+
+from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
+from airdamper_rig.model import damper
+from airdamper_rig.model.identification import synthetic_curve
+
+AIRDAMPER = str(Path(sys.executable).parent / "airdamper")
+RIG = RIGS["... and a 2.7 mm capillary"]
+
+
+def write_curve(
+    path: Path, pressure_pa: float, frequencies: np.ndarray = FREQUENCIES_HZ, seed: int = 1
+) -> Path:
+    """A curve.csv as `airdamper sweep` writes it, measured on RIG at pressure_pa (nominal k, zeta_a)."""
+    curve = synthetic_curve(RIG, pressure_pa, frequencies, np.random.default_rng(seed))
+    props = damper.damper_properties(NOMINAL, pressure_pa)
+    points = [
+        TransmissibilityPoint(
+            frequency_hz=curve.frequency_hz[i], lambda_=curve.frequency_hz[i] / NOMINAL.natural_frequency_hz,
+            mt1=curve.mt1[i], phase_deg=curve.phase_deg[i], mt1_std=curve.mt1_std[i],
+            phase_std_deg=curve.phase_std_deg[i], mt1_ci95_low=math.nan, mt1_ci95_high=math.nan,
+            thd_base=1e-3, thd_sprung=1e-3, snr_base_db=60.0, snr_sprung_db=60.0, n_base=5000, n_sprung=5000,
+            t_start_s=10.0 * i, t_end_s=10.0 * i + 8, k=float(props.k), zeta_a=float(props.zeta_a),
+            pressure_pa=pressure_pa, frequency_std_hz=3e-5,
+        )
+        for i in range(curve.size)
+    ]  # fmt: skip
+    write_curve_csv(points, path)
+    return path
+
+
+def fit(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([AIRDAMPER, "fit", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_fit_json_and_out_folder(tmp_path: Path) -> None:
+    curve = write_curve(tmp_path / "curve.csv", 2e5)
+    proc = fit(str(curve), "--json", "--out", str(tmp_path / "fit"))
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    for name, value in truth(RIG, 2e5).items():
+        entry = result[name]
+        assert set(entry) >= {"value", "std", "ci95"}
+        assert entry["ci95"][0] < entry["value"] < entry["ci95"][1]
+        assert entry["value"] == pytest.approx(value, rel=0.03), name
+    assert result["k"]["free"] is False and result["zeta_a"]["free"] is True
+    assert 0.3 < result["chi2_per_dof"] < 3.0
+    assert result["correlation"]["names"] == ["natural_frequency_hz", "system_damping_ratio", "zeta_a"]
+    assert result["implied"]["pipe_diameter_m"]["value"] == pytest.approx(2.7e-3, rel=0.01)
+    assert len(result["curves"][0]["points"]) == FREQUENCIES_HZ.size
+    assert json.loads((tmp_path / "fit" / "fit.json").read_text())["chi2"] == result["chi2"]
+    assert (tmp_path / "fit" / "fit.png").stat().st_size > 10_000
+
+
+def test_fit_report_says_the_rig_is_stiffer_than_nominal(tmp_path: Path) -> None:
+    proc = fit(str(write_curve(tmp_path / "a.csv", 2e5)), str(write_curve(tmp_path / "b.csv", 3.5e5, seed=2)))
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    assert (
+        "fit of 2 curve(s), 34 points" in out and "free: natural_frequency_hz, system_damping_ratio, k" in out
+    )
+    assert "25.0 % above nominal (2.478 Hz): with m1 = 4 kg the spring rate is 151" in out
+    assert "operating point of each curve:" in out and "350000 Pa: k = " in out
+    assert "residuals (data - model) / std:" in out
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("few", "too few points: 3 usable"),
+        ("below", "no resonance in range: Mt1 is largest at the highest frequency"),
+        ("singular", "singular fit (at the start): the data cannot separate natural_frequency_hz"),
+        ("free", "free parameters must be distinct names"),
+        ("missing", "cannot read"),
+        ("columns", "missing column(s) mt1_std"),
+    ],
+)
+def test_bad_input_gets_one_line_and_exit_2(tmp_path: Path, case: str, message: str) -> None:
+    path = tmp_path / "curve.csv"
+    args = [str(path)]
+    if case == "few":
+        write_curve(path, 2e5, FREQUENCIES_HZ[8:11])
+    elif case == "below":
+        write_curve(path, 2e5, FREQUENCIES_HZ[:9])
+    elif case in ("singular", "free"):
+        write_curve(path, 2e5)
+        args += [
+            "--free",
+            "natural_frequency_hz,system_damping_ratio,k,zeta_a" if case == "singular" else "f1",
+        ]
+    elif case == "columns":
+        path.write_text("frequency_hz,lambda,mt1,phase_deg\n2.0,0.8,1.5,-10\n")
+    proc = fit(*args)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("airdamper fit: ") and message in lines[0], proc.stderr
