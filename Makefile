@@ -43,9 +43,9 @@ demo: venv
 	$(VENV)/bin/airdamper demo
 
 # Identify a simulated rig that differs from nominal and tune it (docs/identification.md): runs/tune-*/ gets
-# fit.png (identified model beside the measured curves), tune.png and tune.json.
+# fit.png (identified model beside the measured curves), tune.png and tune.json. Starts at 1.2 bar.
 demo-identify: venv
-	$(VENV)/bin/airdamper tune --sim --criterion hinf --params config/sim_stiff_rig.yaml
+	$(VENV)/bin/airdamper tune --sim --criterion hinf --params config/sim_stiff_rig.yaml --identify-pa 120000,350000
 
 # Peers that must stay out of the runtime deps (e.g. sdynpy pulls PyQt5/vtk) go in with --no-deps here.
 bench: venv

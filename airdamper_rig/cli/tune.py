@@ -192,6 +192,7 @@ class Tune:
             )
         target = commanded_zeta_a(nominal, pressure_pa, *window) if zeta_a is None else zeta_a
         folder = self.out / name
+        folder.mkdir(parents=True, exist_ok=True)  # sweep.run() would; Sweep itself expects the folder
         argv = [
             "--zeta-a",
             repr(target),
