@@ -16,8 +16,10 @@ from airdamper_rig.model.identification import (
     PARAMETERS,
     IdentificationError,
     MeasuredCurve,
+    check_experiment,
     curve_from_rows,
     fit_curves,
+    model_curve,
     rig_frf,
     rig_parameters,
     synthetic_curve,
@@ -38,13 +40,8 @@ GOALS = {"natural_frequency_hz": 0.005, "system_damping_ratio": 0.05, "k": 0.03,
 truth = rig_parameters
 
 
-def exact_curve(geometry: RigGeometry, pressure_pa: float, rel_std: float = 3e-4) -> MeasuredCurve:
-    h = rig_frf(geometry, FREQUENCIES_HZ, pressure_pa)
-    n = FREQUENCIES_HZ.size
-    return MeasuredCurve(
-        FREQUENCIES_HZ, np.abs(h), np.degrees(np.angle(h)), rel_std * np.abs(h),
-        np.full(n, math.degrees(rel_std)), np.full(n, pressure_pa), np.zeros(n),
-    )  # fmt: skip
+def exact_curve(geometry: RigGeometry, pressure_pa: float) -> MeasuredCurve:
+    return model_curve(geometry, pressure_pa, FREQUENCIES_HZ)
 
 
 @pytest.mark.parametrize("name", RIGS)
@@ -124,6 +121,16 @@ def test_all_four_free_on_one_curve_is_refused_as_singular() -> None:
     for name in ("natural_frequency_hz", "system_damping_ratio", "k"):
         assert name in message
     assert "zeta_a," not in message  # the dashpot is determined: not named as part of the singular set
+
+
+def test_a_planned_experiment_is_checked_before_measuring() -> None:
+    assert check_experiment(FREQUENCIES_HZ, [2e5], NOMINAL) == DEFAULT_FREE
+    assert check_experiment(FREQUENCIES_HZ, [2e5, 3.5e5], NOMINAL) == JOINT_FREE
+    assert check_experiment(FREQUENCIES_HZ[:7], [2e5], NOMINAL) == DEFAULT_FREE  # the truth may peak later
+    with pytest.raises(IdentificationError, match="singular"):
+        check_experiment(FREQUENCIES_HZ, [2e5], NOMINAL, free=PARAMETERS)
+    with pytest.raises(IdentificationError, match="too few points"):
+        check_experiment(FREQUENCIES_HZ[:3], [2e5], NOMINAL)
 
 
 def test_curves_at_two_pressures_separate_k_from_the_natural_frequency() -> None:

@@ -98,6 +98,10 @@ class TuneError(RuntimeError):
     """The experiment cannot go on (a pressure outside the window, no curve, a failed fit): one line."""
 
 
+class PlanError(TuneError):
+    """The requested experiment cannot work (bad input found once the controller's values are known)."""
+
+
 class Tune:
     """One tuning run: graph (with --sim), identification sweeps, fit, plan, verification, outputs."""
 
@@ -114,6 +118,9 @@ class Tune:
                     self.out, self.args.params, self.args.real_time_factor, self.args.up_timeout
                 )
             return self._tune()
+        except PlanError as exc:
+            print(f"airdamper tune: {exc}", file=sys.stderr)
+            return 2
         except (TuneError, TimeoutError, RuntimeError, ValueError, OSError) as exc:
             print(f"\nairdamper tune: {str(exc).splitlines()[0]}", file=sys.stderr)
             return 1
@@ -128,16 +135,23 @@ class Tune:
         from airdamper_rig.cli.fit import load_curves
         from airdamper_rig.cli.fit import write_outputs as write_fit
         from airdamper_rig.model import tuning
-        from airdamper_rig.model.identification import IdentificationError, fit_curves
+        from airdamper_rig.model.identification import IdentificationError, check_experiment, fit_curves
 
         nominal, window, max_hz = self._controller()
+        free = None if self.args.free is None else [n.strip() for n in self.args.free.split(",") if n.strip()]
+        try:  # refuse a plan whose free set the nominal rig's curves could not separate, before measuring
+            check_experiment(
+                [lam * nominal.natural_frequency_hz for lam in self.lambdas], self.pressures, nominal,
+                model=self.args.model, free=free,
+            )  # fmt: skip
+        except IdentificationError as exc:
+            raise PlanError(f"this experiment cannot identify the rig: {exc}") from exc
         folders = [
             self._sweep(p, self.lambdas, f"identify-{i + 1}", nominal, window)
             for i, p in enumerate(self.pressures)
         ]
         try:
             curves = load_curves([f / "curve.csv" for f in folders], nominal)
-            free = None if self.args.free is None else [n.strip() for n in self.args.free.split(",")]
             result = fit_curves(curves, nominal, model=self.args.model, free=free)
         except IdentificationError as exc:
             raise TuneError(f"identification failed: {exc}") from exc

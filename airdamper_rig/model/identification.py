@@ -17,13 +17,14 @@ the geometry: k = k_a(p_ref) / (m1 (2 pi f1)^2). Fixed parameters keep their nom
 m1 cannot be identified from a transmissibility (only ratios enter): the implied spring rate assumes it.
 
 Why the default free set is (f1, zeta1, zeta_a): with Nt = 60 the cylinder spring's corner lies far above the
-measured band, so one curve pins down only k1 + k_a and c1 + c_a at first order; f1, zeta1 and k together are
-singular (their multiple correlation is 1 - 6e-9 for the default 17-point curve). Curves at several pressures
-separate k from f1 (k_a scales with p), so joint fits free k as well.
+measured band, so one curve pins down only k1 + k_a and c1 + c_a at first order; f1, zeta1 and k together
+are singular (1 - R^2 = 1e-8, R their multiple correlation, for the default 17-point curve). Curves at
+several pressures separate k from f1 (k_a scales with p), so joint fits free k as well.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -46,7 +47,7 @@ JOINT_PRESSURE_RATIO = 1.3
 """Curves whose operating pressures span at least this ratio free k by default (k_a scales with p)."""
 SINGULAR_TOLERANCE = 1e-6
 """A free parameter whose 1 - R^2 (R: multiple correlation with the other free ones) is below this is not
-identifiable: the default single-curve set sits at about 2e-4, f1 + zeta1 + k free at about 6e-9."""
+identifiable: the default single-curve set sits at about 5e-4, all four free on one curve at about 1e-8."""
 MISFIT_P_VALUE = 0.01
 """Below this chi2 p-value the model does not explain the data within its stds: the covariance is scaled."""
 LOG_LIMIT = 25.0
@@ -165,6 +166,31 @@ def rig_frf(
     )
 
 
+def model_curve(
+    geometry: RigGeometry,
+    pressure_pa: float,
+    frequency_hz: Sequence[float] | np.ndarray,
+    *,
+    mt1_rel_std: float = 3e-4,
+    model: str = "physical",
+    label: str = "",
+) -> MeasuredCurve:
+    """The exact (noise-free) curve of ``geometry`` at ``pressure_pa``, with the stds of circular ratio noise
+    of relative std ``mt1_rel_std``: mt1_std = mt1_rel_std Mt1, phase std = mt1_rel_std in radians."""
+    f = np.asarray(frequency_hz, dtype=float)
+    h = rig_frf(geometry, f, pressure_pa, model)
+    return MeasuredCurve(
+        frequency_hz=f,
+        mt1=np.abs(h),
+        phase_deg=np.degrees(np.angle(h)),
+        mt1_std=mt1_rel_std * np.abs(h),
+        phase_std_deg=np.full(f.shape, math.degrees(mt1_rel_std)),
+        pressure_pa=np.full(f.shape, float(pressure_pa)),
+        frequency_std_hz=np.zeros(f.shape),
+        label=label,
+    )
+
+
 def synthetic_curve(
     geometry: RigGeometry,
     pressure_pa: float,
@@ -175,21 +201,15 @@ def synthetic_curve(
     model: str = "physical",
     label: str = "",
 ) -> MeasuredCurve:
-    """A curve measured on ``geometry`` at ``pressure_pa``: the exact FRF plus Gaussian noise of relative std
-    ``mt1_rel_std`` on Mt1 and the same std in radians on the phase (circular ratio noise)."""
-    f = np.asarray(frequency_hz, dtype=float)
-    h = rig_frf(geometry, f, pressure_pa, model)
-    mt1_std = mt1_rel_std * np.abs(h)
-    phase_std_deg = np.full(f.shape, math.degrees(mt1_rel_std))
-    return MeasuredCurve(
-        frequency_hz=f,
-        mt1=np.abs(h) + mt1_std * rng.standard_normal(f.shape),
-        phase_deg=np.degrees(np.angle(h)) + phase_std_deg * rng.standard_normal(f.shape),
-        mt1_std=mt1_std,
-        phase_std_deg=phase_std_deg,
-        pressure_pa=np.full(f.shape, float(pressure_pa)),
-        frequency_std_hz=np.zeros(f.shape),
-        label=label,
+    """A curve measured on ``geometry`` at ``pressure_pa``: model_curve plus Gaussian noise of its stds."""
+    exact = model_curve(
+        geometry, pressure_pa, frequency_hz, mt1_rel_std=mt1_rel_std, model=model, label=label
+    )
+    shape = exact.frequency_hz.shape
+    return dataclasses.replace(
+        exact,
+        mt1=exact.mt1 + exact.mt1_std * rng.standard_normal(shape),
+        phase_deg=exact.phase_deg + exact.phase_std_deg * rng.standard_normal(shape),
     )
 
 
@@ -396,25 +416,53 @@ def fit_curves(
     ``free`` defaults to DEFAULT_FREE, or JOINT_FREE when the curves' pressures span JOINT_PRESSURE_RATIO.
     Raises IdentificationError (one line) for too few points, no resonance in range, or a singular free set.
     """
-    if model not in FIT_MODELS:
-        raise IdentificationError(f"model must be one of {', '.join(FIT_MODELS)}, got {model!r}")
-    if not curves:
-        raise IdentificationError("no curve to fit")
-    for i, curve in enumerate(curves):
-        _check_curve(curve, curve.label or f"curve {i + 1}")
-    names = default_free(curves) if free is None else _check_free(free)
-    problem = _problem(curves, geometry, model, names)
-    if problem.f.size * 2 <= len(names):
-        raise IdentificationError(f"too few points: {problem.f.size} for {len(names)} free parameters")
-    x = np.log([problem.fixed[n] for n in names])
-    _refuse_singular(problem.jacobian(x), names, "at the start")
+    problem, x = _prepare(curves, geometry, model, free)
     x = _solve(problem, x)
     if np.any(problem.f_var > 0):
         problem.reweight(x)
         x = _solve(problem, x)
     jac = problem.jacobian(x)
-    _refuse_singular(jac, names, "at the solution")
+    _refuse_singular(jac, problem.free, "at the solution")
     return _result(problem, curves, x, jac)
+
+
+def check_experiment(
+    frequencies_hz: Sequence[float] | np.ndarray,
+    pressures_pa: Sequence[float],
+    geometry: RigGeometry = DEFAULT_GEOMETRY,
+    *,
+    model: str = "physical",
+    free: Sequence[str] | None = None,
+) -> tuple[str, ...]:
+    """Before measuring: refuse (IdentificationError) a planned experiment, one curve per pressure at these
+    frequencies, whose free set the nominal rig's exact curves could not separate; return that free set."""
+    curves = [model_curve(geometry, p, frequencies_hz, model=model) for p in pressures_pa]
+    problem, _ = _prepare(curves, geometry, model, free, need_resonance=False)
+    return problem.free
+
+
+def _prepare(
+    curves: Sequence[MeasuredCurve],
+    geometry: RigGeometry,
+    model: str,
+    free: Sequence[str] | None,
+    *,
+    need_resonance: bool = True,
+) -> tuple[_Problem, np.ndarray]:
+    """Check the input and the free set's identifiability at the start point; the problem and its start."""
+    if model not in FIT_MODELS:
+        raise IdentificationError(f"model must be one of {', '.join(FIT_MODELS)}, got {model!r}")
+    if not curves:
+        raise IdentificationError("no curve to fit")
+    for i, curve in enumerate(curves):
+        _check_curve(curve, curve.label or f"curve {i + 1}", need_resonance)
+    names = default_free(curves) if free is None else check_free(free)
+    problem = _problem(curves, geometry, model, names)
+    if problem.f.size * 2 <= len(names):
+        raise IdentificationError(f"too few points: {problem.f.size} for {len(names)} free parameters")
+    x = np.log([problem.fixed[n] for n in names])
+    _refuse_singular(problem.jacobian(x), names, "at the start")
+    return problem, x
 
 
 def default_free(curves: Sequence[MeasuredCurve]) -> tuple[str, ...]:
@@ -423,7 +471,8 @@ def default_free(curves: Sequence[MeasuredCurve]) -> tuple[str, ...]:
     return JOINT_FREE if max(pressures) >= JOINT_PRESSURE_RATIO * min(pressures) else DEFAULT_FREE
 
 
-def _check_free(free: Sequence[str]) -> tuple[str, ...]:
+def check_free(free: Sequence[str]) -> tuple[str, ...]:
+    """The free names in PARAMETERS order; IdentificationError unless distinct names out of PARAMETERS."""
     names = tuple(free)
     unknown = [n for n in names if n not in PARAMETERS]
     if unknown or not names or len(set(names)) != len(names):
@@ -433,14 +482,14 @@ def _check_free(free: Sequence[str]) -> tuple[str, ...]:
     return tuple(n for n in PARAMETERS if n in names)
 
 
-def _check_curve(curve: MeasuredCurve, label: str) -> None:
+def _check_curve(curve: MeasuredCurve, label: str, need_resonance: bool = True) -> None:
     if curve.size < MIN_POINTS:
         raise IdentificationError(
             f"{label}: too few points: {curve.size} usable (need at least {MIN_POINTS} with finite "
             "frequency_hz, mt1, phase_deg and mt1_std > 0)"
         )
     i = int(np.argmax(curve.mt1))
-    if i in (0, curve.size - 1):
+    if need_resonance and i in (0, curve.size - 1):
         edge = "lowest" if i == 0 else "highest"
         raise IdentificationError(
             f"{label}: no resonance in range: Mt1 is largest at the {edge} frequency "
