@@ -81,3 +81,29 @@ def test_measured_peak_interpolates_between_points_and_says_when_it_cannot() -> 
 def test_unknown_criterion_is_refused() -> None:
     with pytest.raises(ValueError, match="criterion"):
         plan_tuning(NOMINAL, NOMINAL, *WINDOW, 2e5, criterion="peak")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["--criterion", "hinf", "--identify-pa", "2e5,x"],
+            "--identify-pa must be comma-separated pressures",
+        ),
+        (["--criterion", "hinf", "--lambda", "1:0:0.1"], "--lambda"),
+        (["--criterion", "hinf", "--verify-points", "0"], "--verify-points must be >= 1"),
+        (["--criterion", "peak"], "invalid choice: 'peak'"),
+    ],
+)
+def test_tune_refuses_bad_arguments_with_one_line(tmp_path, args: list[str], message: str) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    proc = subprocess.run(
+        [str(Path(sys.executable).parent / "airdamper"), "tune", *args, "--out", str(tmp_path / "t")],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "t" / "logs").exists()  # no graph was started

@@ -62,3 +62,22 @@ def test_tune_sim_chooses_a_pressure_within_half_a_percent_of_the_best(
     for name in ("tune.png", "fit.json", "fit.png", "identify-1/curve.csv", "verify/curve.csv"):
         assert (out / name).is_file(), name
     assert f"tuned (hinf): pressure {summary['pressure_pa']:.6g} Pa abs" in proc.stdout
+
+
+@pytest.mark.timeout(300)
+def test_tune_sim_refuses_an_identification_pressure_outside_the_window(
+    ros_domain: int, tmp_path: Path
+) -> None:
+    proc = subprocess.run(
+        [
+            str(VENV_BIN / "airdamper"), "tune", "--sim", "--criterion", "lambda1",
+            "--identify-pa", "200000,700000", "--no-record", "--out", str(tmp_path / "tune"),
+        ],
+        capture_output=True, text=True, timeout=280,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert (
+        "airdamper tune: --identify-pa 700000 Pa outside the controller's window [101325, 600000]"
+        in proc.stderr
+    )
+    assert not (tmp_path / "tune" / "identify-1").exists()  # refused before any sweep

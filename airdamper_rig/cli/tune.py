@@ -138,6 +138,12 @@ class Tune:
         from airdamper_rig.model.identification import IdentificationError, check_experiment, fit_curves
 
         nominal, window, max_hz = self._controller()
+        outside = [p for p in self.pressures if not window[0] <= p <= window[1]]
+        if outside:
+            raise PlanError(
+                f"--identify-pa {', '.join(f'{p:.6g}' for p in outside)} Pa outside the controller's window "
+                f"[{window[0]:.6g}, {window[1]:.6g}] Pa abs"
+            )
         free = None if self.args.free is None else [n.strip() for n in self.args.free.split(",") if n.strip()]
         try:  # refuse a plan whose free set the nominal rig's curves could not separate, before measuring
             check_experiment(
@@ -199,11 +205,6 @@ class Tune:
         """One `airdamper sweep` at ``pressure_pa`` (as a nominal target_zeta_a) into out/<name>."""
         from airdamper_rig.model.tuning import commanded_zeta_a
 
-        if not window[0] <= pressure_pa <= window[1]:
-            raise TuneError(
-                f"pressure {pressure_pa:.6g} Pa is outside the controller's window "
-                f"[{window[0]:.6g}, {window[1]:.6g}] Pa abs"
-            )
         target = commanded_zeta_a(nominal, pressure_pa, *window) if zeta_a is None else zeta_a
         folder = self.out / name
         folder.mkdir(parents=True, exist_ok=True)  # sweep.run() would; Sweep itself expects the folder
