@@ -123,6 +123,17 @@ def test_all_four_free_on_one_curve_is_refused_as_singular() -> None:
     assert "zeta_a," not in message  # the dashpot is determined: not named as part of the singular set
 
 
+def test_fixed_parameters_keep_their_nominal_values() -> None:
+    rig = RIGS["spring +56 %, zeta1 0.10"]
+    result = fit_curves([exact_curve(rig, 2e5)], NOMINAL, free=["natural_frequency_hz", "zeta_a"])
+    assert result.parameters["system_damping_ratio"].value == NOMINAL.system_damping_ratio
+    assert result.parameters["system_damping_ratio"].std == 0.0
+    assert result.covariance_scaled and result.chi2_per_dof > 10  # the nominal zeta1 cannot explain it
+    with pytest.raises(IdentificationError, match="ran system_damping_ratio off to 0 or infinity") as info:
+        fit_curves([exact_curve(rig, 2e5)], NOMINAL, free=["system_damping_ratio", "zeta_a"])
+    assert "with natural_frequency_hz fixed; free more parameters" in str(info.value)
+
+
 def test_a_planned_experiment_is_checked_before_measuring() -> None:
     assert check_experiment(FREQUENCIES_HZ, [2e5], NOMINAL) == DEFAULT_FREE
     assert check_experiment(FREQUENCIES_HZ, [2e5, 3.5e5], NOMINAL) == JOINT_FREE

@@ -347,7 +347,7 @@ class _Problem:
     model: str
     free: tuple[str, ...]
     reference_pressure_pa: float
-    fixed: dict[str, float]  # start / nominal values of every parameter
+    fixed: dict[str, float]  # nominal values of the fixed parameters, start values of the free ones
     f: np.ndarray
     p: np.ndarray
     mt1: np.ndarray
@@ -421,6 +421,13 @@ def fit_curves(
     if np.any(problem.f_var > 0):
         problem.reweight(x)
         x = _solve(problem, x)
+    runaway = [n for n, xi in zip(problem.free, x, strict=True) if abs(xi) >= LOG_LIMIT]
+    if runaway:
+        fixed = [n for n in PARAMETERS if n not in problem.free and n != "k"]
+        raise IdentificationError(
+            f"the fit ran {', '.join(runaway)} off to 0 or infinity: the model cannot explain these curves"
+            + (f" with {', '.join(fixed)} fixed; free more parameters" if fixed else "")
+        )
     jac = problem.jacobian(x)
     _refuse_singular(jac, problem.free, "at the solution")
     return _result(problem, curves, x, jac)
@@ -503,7 +510,8 @@ def _problem(
 ) -> _Problem:
     p_ref = curves[0].operating_pressure_pa
     start = rig_parameters(geometry, p_ref)
-    start["natural_frequency_hz"] *= _peak_frequency_ratio(curves[0], geometry, model)
+    if "natural_frequency_hz" in free:  # fixed parameters stay nominal
+        start["natural_frequency_hz"] *= _peak_frequency_ratio(curves[0], geometry, model)
     if "system_damping_ratio" in free and start["system_damping_ratio"] <= 0.0:
         start["system_damping_ratio"] = 0.05  # log-parameter: start off zero
     stack = {
