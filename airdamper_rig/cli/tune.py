@@ -19,9 +19,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from airdamper_rig.cli import sweep
 
 DEFAULT_IDENTIFY_PA = (2.0e5, 3.5e5)
+THERMAL_WINDOW_S = 5.0
+"""Wall seconds over which the holding valve command is averaged to follow the tanks' thermal transient."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,6 +66,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         ("--settle-timeout", 180.0, "wall seconds to wait for the damper pressure to settle"),
     ):
         parser.add_argument(option, type=float, default=default, help=text)
+    parser.add_argument(
+        "--thermal-fraction", type=float, default=0.1,
+        help="before each sweep, after the pressure settled, wait until the valve command holding it has "
+        "decayed to this fraction of its first value: the gas a fill heated (or a vent cooled) has come back "
+        "to the wall temperature (default 0.1; 1 = do not wait)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--thermal-timeout", type=float, default=300.0, help="longest such wait [wall s]; then measure anyway"
+    )
     parser.add_argument("--no-record", action="store_true", help="do not record bags of the sweeps")
 
 
@@ -71,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
         lambdas = sweep.parse_lambdas(args.lambdas)
         if args.verify_points < 1 or not (math.isfinite(args.verify_span) and 0 < args.verify_span < 0.5):
             raise ValueError("--verify-points must be >= 1 and --verify-span in (0, 0.5)")
+        if not (0 < args.thermal_fraction <= 1 and args.thermal_timeout >= 0):
+            raise ValueError("--thermal-fraction must be in (0, 1] and --thermal-timeout >= 0")
     except ValueError as exc:
         print(f"airdamper tune: {exc}", file=sys.stderr)
         return 2
@@ -206,6 +221,7 @@ class Tune:
         from airdamper_rig.model.tuning import commanded_zeta_a
 
         target = commanded_zeta_a(nominal, pressure_pa, *window) if zeta_a is None else zeta_a
+        self._settle_thermally(name, target, nominal)
         folder = self.out / name
         folder.mkdir(parents=True, exist_ok=True)  # sweep.run() would; Sweep itself expects the folder
         argv = [
@@ -236,6 +252,53 @@ class Tune:
             raise TuneError(f"{name}: the sweep gave no curve (exit {status}; see {folder})")
         return folder
 
+    def _settle_thermally(self, name: str, target_zeta_a: float, nominal: Any) -> None:
+        """Command the sweep's setting, wait for the pressure to settle, then for the gas to reach the wall
+        temperature: a fill heats the tank gas (a vent cools it) and the controller's holding valve command
+        decays with the tanks' thermal time constant (20-60 s, PHYSICS.md). Measured warm, the tank spring is
+        stiffer by about half the relative excess temperature, which biases the fit."""
+        from sensor_msgs.msg import FluidPressure
+        from std_msgs.msg import Float64
+
+        from airdamper_rig.model.damper import pressure_for_zeta_a
+        from airdamper_rig.rosclient import RosClient
+
+        if self.args.thermal_fraction >= 1.0:
+            return
+        observer = sweep.SweepObserver()
+        valve: list[tuple[float, float]] = []
+        with RosClient("airdamper_tune_settle") as client:
+            client.subscribe("/damper/pressure", FluidPressure, observer.on_pressure)
+            client.subscribe("/damper/pressure_setpoint", FluidPressure, observer.on_setpoint)
+            client.subscribe(
+                "/damper/valve_command", Float64, lambda m: valve.append((time.monotonic(), m.data))
+            )
+            observer.expect_setpoint(float(pressure_for_zeta_a(nominal, target_zeta_a)))
+            reason = client.set_parameters("/pressure_controller", {"target_zeta_a": target_zeta_a})[0]
+            if reason:
+                raise TuneError(f"{name}: target_zeta_a = {target_zeta_a:.6g} refused: {reason}")
+            deadline = time.monotonic() + self.args.settle_timeout
+            while not observer.pressure_settled(window_s=2.0, rel_tol=0.01):
+                if time.monotonic() > deadline:
+                    raise TuneError(
+                        f"{name}: the pressure did not settle in {self.args.settle_timeout:.0f} s"
+                    )
+                time.sleep(0.5)
+            settled = time.monotonic()
+            while True:
+                time.sleep(1.0)
+                state = thermal_state(valve, settled, time.monotonic(), THERMAL_WINDOW_S)
+                if state is not None and state <= self.args.thermal_fraction:
+                    return
+                waited = time.monotonic() - settled
+                if waited > self.args.thermal_timeout:
+                    print(f"{name}: gas still not at wall temperature after {waited:.0f} s; measuring anyway",
+                          file=sys.stderr)  # fmt: skip
+                    return
+                if state is not None:
+                    print(f"{name}: waiting for the tank gas to reach the wall temperature: holding valve at "
+                          f"{100 * state:.0f} % of its first value", file=sys.stderr)  # fmt: skip
+
     def _plot(self, result: Any, plan: Any, start: Any, tuned: Any) -> None:
         from airdamper_rig.model import tuning
         from airdamper_rig.report.identification_figures import plot_tune
@@ -244,6 +307,24 @@ class Tune:
             result.geometry, plan.pressure_min_pa, plan.pressure_max_pa, plan.model
         )
         plot_tune(plan, result.geometry, landscape, start, tuned, self.out / "tune.png")
+
+
+def thermal_state(
+    valve: list[tuple[float, float]], settled_s: float, now_s: float, window_s: float
+) -> float | None:
+    """|mean valve command| of the last window over that of the first window after ``settled_s`` (samples
+    (t [s], command)). 0 when the last window's mean is indistinguishable from zero: within
+    3 std / sqrt(window [s]) of its samples (about one independent sample per second behind the controller's
+    0.3 Hz pressure filter). None until both windows are full (the second starts where the first ends)."""
+    if now_s - settled_s < 2.0 * window_s:
+        return None
+    first = np.array([v for t, v in valve if settled_s <= t < settled_s + window_s])
+    last = np.array([v for t, v in valve if now_s - window_s <= t <= now_s])
+    if first.size < 2 or last.size < 2:
+        return None
+    if abs(last.mean()) <= 3.0 * last.std() / math.sqrt(window_s) or first.mean() == 0.0:
+        return 0.0
+    return float(abs(last.mean() / first.mean()))
 
 
 def tune_summary(
