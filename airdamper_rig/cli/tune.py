@@ -225,19 +225,10 @@ class Tune:
         folder = self.out / name
         folder.mkdir(parents=True, exist_ok=True)  # sweep.run() would; Sweep itself expects the folder
         argv = [
-            "--zeta-a",
-            repr(target),
-            "--out",
-            str(folder),
-            "--lambda",
-            ",".join(repr(v) for v in lambdas),
-        ]
-        argv += [
-            "--point-timeout",
-            str(self.args.point_timeout),
-            "--settle-timeout",
-            str(self.args.settle_timeout),
-        ]
+            "--zeta-a", repr(target), "--out", str(folder), "--lambda", ",".join(repr(v) for v in lambdas),
+            "--point-timeout", str(self.args.point_timeout),
+            "--settle-timeout", str(self.args.settle_timeout),
+        ]  # fmt: skip
         argv += ["--sim"] * self.args.sim + ["--no-record"] * self.args.no_record
         parser = argparse.ArgumentParser()
         sweep.add_arguments(parser)
