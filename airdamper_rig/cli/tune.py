@@ -276,6 +276,7 @@ class Tune:
                     )
                 time.sleep(0.5)
             settled = time.monotonic()
+            progress, reported = sweep.Progress(1), settled
             while True:
                 time.sleep(1.0)
                 state = thermal_state(valve, settled, time.monotonic(), THERMAL_WINDOW_S)
@@ -286,9 +287,12 @@ class Tune:
                     print(f"{name}: gas still not at wall temperature after {waited:.0f} s; measuring anyway",
                           file=sys.stderr)  # fmt: skip
                     return
-                if state is not None:
-                    print(f"{name}: waiting for the tank gas to reach the wall temperature: holding valve at "
-                          f"{100 * state:.0f} % of its first value", file=sys.stderr)  # fmt: skip
+                if state is not None and (progress.tty or time.monotonic() - reported >= 15.0):
+                    reported = time.monotonic()
+                    progress.update(
+                        f"{name}: gas to wall temperature: holding valve at {100 * state:.0f} % of its first "
+                        f"value ({waited:.0f} s)"
+                    )
 
     def _plot(self, result: Any, plan: Any, start: Any, tuned: Any) -> None:
         from airdamper_rig.model import tuning
