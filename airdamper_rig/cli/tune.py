@@ -17,7 +17,7 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -205,8 +205,8 @@ class Tune:
         with RosClient("airdamper_tune") as client:
             values = client.dump_parameters("/pressure_controller", timeout_s=30.0)
             cam = client.dump_parameters("/cam_motor", timeout_s=30.0)
-        window = (float(values["pressure_min_pa"]), float(values["pressure_max_pa"]))
-        return RigGeometry.from_mapping(values), window, float(cam.get("max_excitation_hz", math.inf))
+        window = (cast(float, values["pressure_min_pa"]), cast(float, values["pressure_max_pa"]))
+        return RigGeometry.from_mapping(values), window, cast(float, cam.get("max_excitation_hz", math.inf))
 
     def _sweep(
         self,

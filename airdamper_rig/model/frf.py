@@ -116,8 +116,8 @@ MODELS = ("case1", "paper", "physical")
 def frf_model(
     model: str,
     frequency_ratio: float | np.ndarray,
-    k: float,
-    zeta_a: float,
+    k: float | np.ndarray,
+    zeta_a: float | np.ndarray,
     zeta1: float,
     tank_volume_ratio: float | None = None,
 ) -> np.ndarray:

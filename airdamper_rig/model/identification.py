@@ -111,8 +111,8 @@ def curve_from_rows(
         f_std = float(row.get("frequency_std_hz", 0.0))
         kept.append((f, mt1, phase, std, phase_std, p, f_std if math.isfinite(f_std) else 0.0))
     kept.sort()
-    columns = np.array(kept, dtype=float).reshape(-1, 7).T
-    curve = MeasuredCurve(*columns, label=label)
+    c = np.array(kept, dtype=float).reshape(-1, 7).T
+    curve = MeasuredCurve(c[0], c[1], c[2], c[3], c[4], c[5], c[6], label=label)
     missing = ~np.isfinite(curve.pressure_pa) | (curve.pressure_pa <= 0)
     if curve.size and np.any(missing):
         raise IdentificationError(
@@ -545,12 +545,12 @@ def _solve(problem: _Problem, x0: np.ndarray) -> np.ndarray:
     """Levenberg-Marquardt from x0; if the misfit stays significant, the best of a few other starts."""
     best = least_squares(problem.residuals, x0, method="lm", xtol=1e-12, ftol=1e-12)
     if _p_value(2.0 * best.cost, problem.f.size * 2 - x0.size) >= MISFIT_P_VALUE:
-        return best.x
+        return np.asarray(best.x, dtype=float)
     for shift in _restarts(problem.free):
         trial = least_squares(problem.residuals, x0 + shift, method="lm", xtol=1e-12, ftol=1e-12)
         if trial.cost < best.cost:
             best = trial
-    return best.x
+    return np.asarray(best.x, dtype=float)
 
 
 def _restarts(free: tuple[str, ...]) -> list[np.ndarray]:
@@ -628,15 +628,13 @@ def _result(problem: _Problem, curves: Sequence[MeasuredCurve], x: np.ndarray, j
     nominal = rig_parameters(g, p_ref)
 
     def estimate(
-        fun: Callable[[dict[str, float]], float], nominal_value: float, free: bool = False
+        fun: Callable[[Mapping[str, float]], float], nominal_value: float, free: bool = False
     ) -> Estimate:
         value = fun(problem.values(x))
         grad = _central_jacobian(lambda y: np.array([fun(problem.values(y))]), x)[0]
         return Estimate(value, math.sqrt(max(float(grad @ cov @ grad), 0.0)), nominal_value, free)
 
-    parameters = {
-        name: estimate(lambda v, n=name: v[n], nominal[name], name in problem.free) for name in PARAMETERS
-    }
+    parameters = {name: estimate(_scaled(name), nominal[name], name in problem.free) for name in PARAMETERS}
     implied = _implied(problem, estimate)
     curve_fits = []
     offset = 0
@@ -650,8 +648,8 @@ def _result(problem: _Problem, curves: Sequence[MeasuredCurve], x: np.ndarray, j
             CurveFit(
                 curve=curve,
                 pressure_pa=curve.operating_pressure_pa,
-                k=estimate(lambda v, r=ratio: v["k"] * r, float(props.k)),
-                zeta_a=estimate(lambda v, r=ratio: v["zeta_a"] / math.sqrt(r), float(props.zeta_a)),
+                k=estimate(_scaled("k", ratio), float(props.k)),
+                zeta_a=estimate(_scaled("zeta_a", 1.0 / math.sqrt(ratio)), float(props.zeta_a)),
                 frf=problem.frf_at(x, curve.frequency_hz, curve.pressure_pa),
                 mt1_residual=-residuals[rows],
                 phase_residual=-residuals[n_rows + rows.start : n_rows + rows.stop],
@@ -673,6 +671,11 @@ def _result(problem: _Problem, curves: Sequence[MeasuredCurve], x: np.ndarray, j
         nominal_geometry=g,
         geometry=identified_geometry(g, values, p_ref),
     )
+
+
+def _scaled(name: str, factor: float = 1.0) -> Callable[[Mapping[str, float]], float]:
+    """The parameter ``name`` times ``factor``, as a function of the parameter values."""
+    return lambda v: v[name] * factor
 
 
 def _implied(problem: _Problem, estimate: Callable[..., Estimate]) -> dict[str, Estimate]:
@@ -705,7 +708,9 @@ def _implied(problem: _Problem, estimate: Callable[..., Estimate]) -> dict[str, 
 def pipe_diameter_for_dashpot(geometry: RigGeometry, dashpot_n_s_per_m: float) -> float:
     """Capillary diameter [m] that gives dashpot c_a = 2 s^2 / c_r with the geometry's pipe length and mu."""
     conductance = 2.0 * geometry.piston_area_m2**2 / dashpot_n_s_per_m
-    return (conductance * 128.0 * geometry.air_viscosity_pa_s * geometry.pipe_length_m / math.pi) ** 0.25
+    return float(
+        (conductance * 128.0 * geometry.air_viscosity_pa_s * geometry.pipe_length_m / math.pi) ** 0.25
+    )
 
 
 def identified_geometry(
