@@ -1,7 +1,8 @@
 """The rig's plant ODE (pure, no ROS): sprung mass, cam, chamber/tank pressures, valves, thermal relaxation.
 
-State vector (SI, indices below): x1 [m], v1 [m/s], p_c1, p_c2 (chambers), p_t1, p_t2 (tanks) [Pa abs],
-T_t1, T_t2 (tank gas) [K], cam angle [rad], cam speed [rad/s], y [m] (Maxwell internal node, paper model).
+State vector (SI; indices X1 ... Y, defined with the compiled core and re-exported here): x1 [m], v1 [m/s],
+p_c1, p_c2 (chambers), p_t1, p_t2 (tanks) [Pa abs], T_t1, T_t2 (tank gas) [K], cam angle [rad], cam speed
+[rad/s], y [m] (Maxwell internal node, paper model).
 
 ``physical`` (default, PHYSICS.md "Physical model"): z = x1 - u, V_c1,2 = v_c -/+ s z, capillary mass flow
 m_i = c_r (p_ci^2 - p_ti^2) / (2 R T0) from chamber i to tank i, polytropic chambers
@@ -13,15 +14,21 @@ m1 x1'' = -k1 z - c1 z' - s (p_c1 - p_c2).
 (both chambers and tanks at one pressure, all four pressure states equal) that the valve fills and vents.
 Cam: speed follows the commanded speed with a first-order lag; base u = U sin(angle).
 
-Integration: LSODA (scipy ``odeint``, stiff/non-stiff switching) over each chunk of constant inputs, with its
-dense output evaluated at the requested sample instants; inputs change only at chunk boundaries.
+Integration (``integrator``): ``dopri5`` (default) is an adaptive Dormand-Prince 5(4) scheme compiled with
+numba (``model/plant_kernel.py``): one call per chunk, the step size carried from chunk to chunk (an input
+change costs no restart), the local error held below ``rtol`` / ``atol`` per step, and the states at the
+sample instants taken from its 4th-order continuous extension. Where the plant is too stiff for an explicit
+scheme (a step budget per plant second runs out, e.g. a far larger capillary), that chunk and the next
+second are integrated with LSODA. ``lsoda`` (scipy ``odeint``, stiff/non-stiff switching, dense output at
+the sample instants) is the reference that every fast-path test compares against. Both integrate the same
+compiled right-hand side; inputs change only at chunk boundaries.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import odeint
@@ -36,14 +43,52 @@ from airdamper_rig.model.geometry import (
     check_non_negative,
     check_positive,
 )
-from airdamper_rig.model.pneumatics import (
-    DM3_PER_S_BAR_IN_SI,
-    capillary_mass_flow_kg_s,
-    iso6358_mass_flow_kg_s,
+from airdamper_rig.model.plant_kernel import ANGLE as ANGLE
+from airdamper_rig.model.plant_kernel import (
+    BAD_SAMPLES,
+    C_B,
+    C_C1,
+    C_CA,
+    C_CR,
+    C_ECC,
+    C_FILL_PORT,
+    C_K1,
+    C_KA_PER_P,
+    C_M1,
+    C_N,
+    C_P_ATM,
+    C_P_SUPPLY,
+    C_PAPER,
+    C_S,
+    C_T0,
+    C_TAU_M,
+    C_TAU_TH,
+    C_VC,
+    C_VENT_PORT,
+    C_VT,
+    N_CONSTANTS,
+    N_STATES,
+    OK,
+    U_CAM,
+    U_STALLED,
+    U_VALVE,
+    WORK_ROWS,
+    dopri5_advance,
+    rhs,
 )
+from airdamper_rig.model.plant_kernel import OMEGA as OMEGA
+from airdamper_rig.model.plant_kernel import PC1 as PC1
+from airdamper_rig.model.plant_kernel import PC2 as PC2
+from airdamper_rig.model.plant_kernel import PT1 as PT1
+from airdamper_rig.model.plant_kernel import PT2 as PT2
+from airdamper_rig.model.plant_kernel import TT1 as TT1
+from airdamper_rig.model.plant_kernel import TT2 as TT2
+from airdamper_rig.model.plant_kernel import V1 as V1
+from airdamper_rig.model.plant_kernel import X1 as X1
+from airdamper_rig.model.plant_kernel import Y as Y
+from airdamper_rig.model.pneumatics import DM3_PER_S_BAR_IN_SI
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
-X1, V1, PC1, PC2, PT1, PT2, TT1, TT2, ANGLE, OMEGA, Y = range(11)
 STATE_NAMES = (
     "sprung_mass",
     "sprung_mass_velocity",
@@ -58,8 +103,11 @@ STATE_NAMES = (
     "maxwell_node",
 )
 MODELS = ("physical", "paper")
-STALL_TIME_CONSTANT_S = 0.02
-TIME_RESOLUTION_S = 1e-9  # sample instants closer than this are one instant
+INTEGRATORS = ("dopri5", "lsoda")
+TIME_RESOLUTION_S = 1e-9  # LSODA: sample instants closer than this are one instant
+ABSOLUTE_TOLERANCES = (1e-12, 1e-10, 1e-4, 1e-4, 1e-4, 1e-4, 1e-7, 1e-7, 1e-10, 1e-9, 1e-12)  # per state, SI
+MAX_STEPS_PER_S = 50_000  # dopri5 step budget per plant second (plus 100 per chunk); beyond it: LSODA
+STIFF_RETRY_S = 1.0  # after a fallback, LSODA integrates this much plant time before dopri5 tries again
 _R = GAS_CONSTANT_AIR_J_PER_KG_K
 
 
@@ -79,10 +127,13 @@ class PlantConfig:
     critical_pressure_ratio: float = 0.3
     thermal_time_constant_s: float = 40.0
     rtol: float = 1.0e-8
+    integrator: str = "dopri5"  # INTEGRATORS: the fast path, or the LSODA reference
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
         for name in ("eccentricity_m", "motor_time_constant_s", "supply_pressure_pa", "air_temperature_k"):
             check_positive(name, getattr(self, name))
         check_positive("atmospheric_pressure_pa", self.atmospheric_pressure_pa)
@@ -136,124 +187,53 @@ class PlantInputs:
     motor_stalled: bool = False
 
 
-@dataclass
-class _Constants:
-    """Derived constants, precomputed once for the right-hand side (plain floats for speed)."""
-
-    m1: float
-    k1: float
-    c1: float
-    s: float
-    v_c: float
-    v_t: float
-    n: float
-    c_r: float
-    c_a: float
-    k_a_per_p: float
-    t0: float
-    p_supply: float
-    p_atm: float
-    c_fill_port: float
-    c_vent_port: float
-    b: float
-    tau_th: float
-    tau_m: float
-    ecc: float
-    paper: bool
-    atol: list[float] = field(default_factory=list)
-
-
-def _constants(cfg: PlantConfig) -> _Constants:
+def _constants(cfg: PlantConfig) -> np.ndarray:
+    """The derived constants of the compiled right-hand side (plant_kernel's C_* layout)."""
     g = cfg.geometry
-    return _Constants(
-        m1=g.sprung_mass_kg,
-        k1=g.spring_rate_n_per_m,
-        c1=g.system_damping_n_s_per_m,
-        s=g.piston_area_m2,
-        v_c=g.cylinder_volume_m3,
-        v_t=g.tank_volume_m3,
-        n=g.polytropic_index,
-        c_r=g.capillary_conductance_m3_per_pa_s,
-        c_a=dashpot_n_s_per_m(g),
-        k_a_per_p=spring_per_pi_over_nt_m(g) / g.tank_volume_ratio,
-        t0=cfg.air_temperature_k,
-        p_supply=cfg.supply_pressure_pa,
-        p_atm=cfg.atmospheric_pressure_pa,
-        c_fill_port=0.5 * cfg.fill_conductance_m3_per_s_pa,
-        c_vent_port=0.5 * cfg.vent_conductance_m3_per_s_pa,
-        b=cfg.critical_pressure_ratio,
-        tau_th=cfg.thermal_time_constant_s,
-        tau_m=cfg.motor_time_constant_s,
-        ecc=cfg.eccentricity_m,
-        paper=cfg.model == "paper",
-        atol=[1e-12, 1e-10, 1e-4, 1e-4, 1e-4, 1e-4, 1e-7, 1e-7, 1e-10, 1e-9, 1e-12],
+    c = np.zeros(N_CONSTANTS)
+    c[C_M1], c[C_K1], c[C_C1] = g.sprung_mass_kg, g.spring_rate_n_per_m, g.system_damping_n_s_per_m
+    c[C_S], c[C_VC], c[C_VT] = g.piston_area_m2, g.cylinder_volume_m3, g.tank_volume_m3
+    c[C_N], c[C_CR], c[C_CA] = g.polytropic_index, g.capillary_conductance_m3_per_pa_s, dashpot_n_s_per_m(g)
+    c[C_KA_PER_P] = spring_per_pi_over_nt_m(g) / g.tank_volume_ratio
+    c[C_T0], c[C_P_SUPPLY], c[C_P_ATM] = (
+        cfg.air_temperature_k,
+        cfg.supply_pressure_pa,
+        cfg.atmospheric_pressure_pa,
     )
+    c[C_FILL_PORT] = 0.5 * cfg.fill_conductance_m3_per_s_pa
+    c[C_VENT_PORT] = 0.5 * cfg.vent_conductance_m3_per_s_pa
+    c[C_B], c[C_TAU_TH], c[C_TAU_M] = (
+        cfg.critical_pressure_ratio,
+        cfg.thermal_time_constant_s,
+        cfg.motor_time_constant_s,
+    )
+    c[C_ECC], c[C_PAPER] = cfg.eccentricity_m, float(cfg.model == "paper")
+    return c
 
 
-def _valve_flow(c: _Constants, p_t: float, t_t: float, command: float) -> float:
-    """Mass flow [kg/s] into one tank port: fill from supply (command > 0) or vent to atmosphere (< 0)."""
-    if command > 0.0:
-        return iso6358_mass_flow_kg_s(c.p_supply, p_t, c.t0, t_t, command * c.c_fill_port, c.b)
-    if command < 0.0:
-        return -iso6358_mass_flow_kg_s(p_t, c.p_atm, t_t, c.t0, -command * c.c_vent_port, c.b)
-    return 0.0
-
-
-def _tank_rates(
-    c: _Constants, p: float, t: float, volume: float, m_pipe: float, m_valve: float
-) -> tuple[float, float]:
-    """(dp/dt, dT/dt) of a tank; inflows [kg/s] from pipe and valve arrive at T0, outflows leave at T."""
-    if c.tau_th <= 0.0:
-        return c.n * _R * c.t0 * (m_pipe + m_valve) / volume, 0.0
-    enthalpy = m_pipe * (c.t0 if m_pipe > 0.0 else t) + m_valve * (c.t0 if m_valve > 0.0 else t)
-    dp = c.n * _R * enthalpy / volume + p / t * (c.t0 - t) / c.tau_th
-    return dp, t * (dp / p - (m_pipe + m_valve) * _R * t / (p * volume))
-
-
-def _cam_rates(c: _Constants, omega: float, inputs: PlantInputs) -> float:
-    if inputs.motor_stalled:
-        return -omega / STALL_TIME_CONSTANT_S
-    return (inputs.cam_speed_command_rad_s - omega) / c.tau_m
-
-
-def _rhs_physical(y: list[float], c: _Constants, inputs: PlantInputs) -> list[float]:
-    x1, v1, pc1, pc2, pt1, pt2, tt1, tt2, angle, omega, _ = y
-    u = c.ecc * math.sin(angle)
-    du = c.ecc * math.cos(angle) * omega
-    z, dz = x1 - u, v1 - du
-    vc1, vc2 = c.v_c - c.s * z, c.v_c + c.s * z
-    m1 = capillary_mass_flow_kg_s(pc1, pt1, c.c_r, c.t0)
-    m2 = capillary_mass_flow_kg_s(pc2, pt2, c.c_r, c.t0)
-    dpc1 = c.n * (-_R * c.t0 * m1 + pc1 * c.s * dz) / vc1
-    dpc2 = c.n * (-_R * c.t0 * m2 - pc2 * c.s * dz) / vc2
-    valve = inputs.valve_command
-    dpt1, dtt1 = _tank_rates(c, pt1, tt1, c.v_t, m1, _valve_flow(c, pt1, tt1, valve))
-    dpt2, dtt2 = _tank_rates(c, pt2, tt2, c.v_t, m2, _valve_flow(c, pt2, tt2, valve))
-    a1 = (-c.k1 * z - c.c1 * dz - c.s * (pc1 - pc2)) / c.m1
-    return [v1, a1, dpc1, dpc2, dpt1, dpt2, dtt1, dtt2, omega, _cam_rates(c, omega, inputs), 0.0]
-
-
-def _rhs_paper(y: list[float], c: _Constants, inputs: PlantInputs) -> list[float]:
-    x1, v1, _, _, p, _, t, _, angle, omega, node = y
-    u = c.ecc * math.sin(angle)
-    du = c.ecc * math.cos(angle) * omega
-    k_a = c.k_a_per_p * p
-    force = k_a * (node - u)  # = c_a (x1' - y'), transmitted by the Maxwell element
-    dnode = v1 - force / c.c_a
-    valve = 2.0 * _valve_flow(c, p, t, inputs.valve_command)
-    dp, dt = _tank_rates(c, p, t, 2.0 * (c.v_c + c.v_t), 0.0, valve)
-    a1 = (-c.k1 * (x1 - u) - c.c1 * (v1 - du) - force) / c.m1
-    return [v1, a1, dp, dp, dp, dp, dt, dt, omega, _cam_rates(c, omega, inputs), dnode]
+def _input_vector(inputs: PlantInputs) -> np.ndarray:
+    u = np.empty(3)
+    u[U_CAM], u[U_VALVE] = inputs.cam_speed_command_rad_s, inputs.valve_command
+    u[U_STALLED] = 1.0 if inputs.motor_stalled else 0.0
+    return u
 
 
 class Plant:
-    """Integrates the plant from its current state; deterministic (no randomness inside)."""
+    """Integrates the plant from its current state; deterministic (no randomness inside).
+
+    ``steps`` counts the accepted dopri5 steps, ``lsoda_fallbacks`` the chunks the fast path handed to LSODA.
+    """
 
     def __init__(self, config: PlantConfig, initial_pressure_pa: float = 2.0e5) -> None:
         check_positive("initial_pressure_pa", initial_pressure_pa)
         self.config = config
         self._c = _constants(config)
-        self._rhs = _rhs_paper if self._c.paper else _rhs_physical
+        self._tol = np.array([config.rtol, *ABSOLUTE_TOLERANCES])
+        self._work = np.empty((WORK_ROWS, N_STATES))
+        self._h_s = 1e-4  # dopri5's next trial step, carried across chunks
+        self._lsoda_until_s = -math.inf
+        self.steps = 0
+        self.lsoda_fallbacks = 0
         t0 = config.air_temperature_k
         p = float(initial_pressure_pa)
         self.state = np.array([0.0, 0.0, p, p, p, p, t0, t0, 0.0, 0.0, 0.0])
@@ -261,7 +241,9 @@ class Plant:
 
     def derivative(self, state: Sequence[float], inputs: PlantInputs) -> np.ndarray:
         """Time derivative of ``state`` for ``inputs`` (the ODE right-hand side)."""
-        return np.asarray(self._rhs(list(state), self._c, inputs))
+        out = np.empty(N_STATES)
+        rhs(np.asarray(state, dtype=float), self._c, _input_vector(inputs), out)
+        return out
 
     def set_cam_speed(self, speed_rad_s: float) -> None:
         """Put the cam at a speed instantly (tests and steady-state experiments)."""
@@ -272,48 +254,75 @@ class Plant:
     ) -> np.ndarray:
         """Integrate to ``t_end_s`` with constant ``inputs``; return the states at ``sample_times_s`` (rows).
 
-        Sample times must be sorted and within (t_s, t_end_s]; the result has shape (len(samples), 11).
+        Sample times must be sorted and within [t_s, t_end_s]; the result has shape (len(samples), 11).
         """
-        samples = np.asarray(sample_times_s, dtype=float)
+        t_end_s = float(t_end_s)
         if t_end_s < self.t_s:
             raise ValueError(f"t_end_s ({t_end_s}) is before the plant time ({self.t_s})")
+        samples = np.asarray(sample_times_s, dtype=float).reshape(-1)
+        u = _input_vector(inputs)
+        if self.config.integrator == "lsoda" or self.t_s < self._lsoda_until_s:
+            rows = self._advance_lsoda(t_end_s, u, samples)
+        else:
+            rows = self._advance_dopri5(t_end_s, u, samples)
+        self.state[ANGLE] = math.fmod(self.state[ANGLE], 2.0 * math.pi)
+        self.t_s = t_end_s
+        return rows
+
+    def _advance_dopri5(self, t_end_s: float, u: np.ndarray, samples: np.ndarray) -> np.ndarray:
+        rows = np.empty((samples.size, N_STATES))
+        y = self.state.copy()
+        budget = 100 + int(MAX_STEPS_PER_S * (t_end_s - self.t_s))
+        status, h, steps = dopri5_advance(
+            y, self.t_s, t_end_s, self._h_s, self._c, u, self._tol, samples, rows, self._work, budget
+        )
+        if status == BAD_SAMPLES:
+            raise ValueError("sample_times_s must be sorted and within [t_s, t_end_s]")
+        if status != OK:  # too stiff for an explicit scheme here: LSODA takes over for a while
+            self.lsoda_fallbacks += 1
+            self._lsoda_until_s = t_end_s + STIFF_RETRY_S
+            return self._advance_lsoda(t_end_s, u, samples)
+        self.state, self._h_s = y, h
+        self.steps += steps
+        return rows
+
+    def _advance_lsoda(self, t_end_s: float, u: np.ndarray, samples: np.ndarray) -> np.ndarray:
         if samples.size and (samples[0] < self.t_s or samples[-1] > t_end_s or np.any(np.diff(samples) < 0)):
             raise ValueError("sample_times_s must be sorted and within [t_s, t_end_s]")
         times = np.concatenate(([self.t_s], samples, [t_end_s]))
         distinct = np.concatenate(([True], np.diff(times) > TIME_RESOLUTION_S))
         group = np.cumsum(distinct) - 1  # instants closer than the resolution share one state
         if group[-1] == 0:
-            self.t_s = float(t_end_s)
             return np.tile(self.state, (samples.size, 1))
+        c, out = self._c, np.empty(N_STATES)
+
+        def derivative(_t: float, y: np.ndarray) -> np.ndarray:
+            rhs(y, c, u, out)
+            return out  # odeint copies it before the next call
+
         result, info = odeint(
-            self._odeint_rhs,
+            derivative,
             self.state,
             times[distinct],
-            args=(inputs,),
             tfirst=True,
             rtol=self.config.rtol,
-            atol=self._c.atol,
+            atol=ABSOLUTE_TOLERANCES,
             full_output=True,
             mxstep=100000,
         )
         if info["message"] != "Integration successful.":
             raise RuntimeError(f"plant integration failed at t = {self.t_s:.6f} s: {info['message']}")
         self.state = result[-1].copy()
-        self.state[ANGLE] = math.fmod(self.state[ANGLE], 2.0 * math.pi)
-        self.t_s = float(t_end_s)
         return np.asarray(result[group[1:-1]])
-
-    def _odeint_rhs(self, _t: float, y: np.ndarray, inputs: PlantInputs) -> list[float]:
-        return self._rhs(y.tolist(), self._c, inputs)
 
     def base_position_m(self, states: np.ndarray) -> np.ndarray:
         """u = U sin(angle) [m] for state rows."""
-        return np.asarray(self._c.ecc * np.sin(np.asarray(states)[..., ANGLE]))
+        return np.asarray(self._c[C_ECC] * np.sin(np.asarray(states)[..., ANGLE]))
 
     def base_velocity_m_s(self, states: np.ndarray) -> np.ndarray:
         """u' = U cos(angle) omega [m/s] for state rows."""
         s = np.asarray(states)
-        return np.asarray(self._c.ecc * np.cos(s[..., ANGLE]) * s[..., OMEGA])
+        return np.asarray(self._c[C_ECC] * np.cos(s[..., ANGLE]) * s[..., OMEGA])
 
     def operating_pressure_pa(self, states: np.ndarray | None = None) -> np.ndarray:
         """Static operating pressure pi [Pa abs]: mean of the two tank pressures (what the theory uses)."""

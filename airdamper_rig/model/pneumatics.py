@@ -6,12 +6,16 @@
   Lipschitz at equilibrium.
 - Capillary (Hagen-Poiseuille, isothermal compressible): m = c_r (p_a^2 - p_b^2) / (2 R T).
 - Thermal relaxation of a gas volume towards its wall temperature with time constant tau.
+
+The laws are compiled with numba at import (``njit`` with explicit float64 signatures, cached on disk): the
+plant's compiled right-hand side calls them, and Python callers get the same machine code.
 """
 
 from __future__ import annotations
 
 import math
 
+from airdamper_rig.model.compiled import compiled
 from airdamper_rig.model.geometry import GAS_CONSTANT_AIR_J_PER_KG_K
 
 ANR_TEMPERATURE_K = 293.15
@@ -21,6 +25,7 @@ DM3_PER_S_BAR_IN_SI = 1.0e-8
 """1 dm^3/(s bar) in m^3/(s Pa)."""
 
 
+@compiled("f8(f8, f8)")
 def iso6358_flow_function(pressure_ratio: float, critical_ratio: float) -> float:
     """Flow fraction phi(p_down/p_up) in [0, 1]: 1 when choked (ratio <= b), elliptic above, 0 at ratio 1."""
     if pressure_ratio <= critical_ratio:
@@ -35,6 +40,7 @@ def iso6358_flow_function(pressure_ratio: float, critical_ratio: float) -> float
     return math.sqrt(1.0 - r * r)
 
 
+@compiled("f8(f8, f8, f8, f8, f8, f8)")
 def iso6358_mass_flow_kg_s(
     p_from_pa: float,
     p_to_pa: float,
@@ -61,6 +67,7 @@ def iso6358_mass_flow_kg_s(
     )
 
 
+@compiled("f8(f8, f8, f8, f8)")
 def capillary_mass_flow_kg_s(
     p_from_pa: float, p_to_pa: float, conductance_m3_per_pa_s: float, temperature_k: float
 ) -> float:
