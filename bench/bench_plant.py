@@ -69,7 +69,7 @@ def _rig_case(chunk_s: float, valve_period_s: float = 0.0, emit: bool = True) ->
         f", valve command changed every {valve_period_s * 1e3:g} ms" if valve_period_s else ", steady inputs"
     )
     return {
-        "case": f"rig loop ({what}), chunk {chunk_s * 1e3:g} ms{valve}, {rig.horizon.restarts} restarts",
+        "case": f"rig loop ({what}), chunk {chunk_s * 1e3:g} ms{valve}",
         "rtf_cpu": seconds / cpu,
         "rtf_wall": seconds / wall,
     }

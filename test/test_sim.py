@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -67,6 +68,8 @@ def run(rig: SimRig, seconds: float, hosts: list[Host], chunk_s: float = 0.01) -
         truths += rig.step(chunk_s)
         for h, f in zip(hosts, frames, strict=True):
             f += h.read()
+    for h, f in zip(hosts, frames, strict=True):
+        f += h.parser.feed(drain(h.serial, 0.05))  # the pty delivers the last bytes asynchronously
     return truths, frames
 
 
@@ -125,6 +128,19 @@ def test_valve_command_fills_and_pressure_board_reports_it(rig: SimRig, tmp_path
     board.close()
 
 
+def drain(port: serial.Serial, quiet_s: float = 0.2) -> bytes:
+    """Read until nothing has arrived for ``quiet_s``."""
+    data = b""
+    deadline = time.monotonic() + quiet_s
+    while time.monotonic() < deadline:
+        if chunk := port.read(65536):
+            data += chunk
+            deadline = time.monotonic() + quiet_s
+        else:
+            time.sleep(0.01)
+    return data
+
+
 def lvdt_bytes(seed: int, tmp_path: Path, name: str) -> bytes:
     config = SimConfig(seed=seed)
     sim = SimRig(config, open_boards(config, tmp_path / name))
@@ -135,6 +151,7 @@ def lvdt_bytes(seed: int, tmp_path: Path, name: str) -> bytes:
     for _ in range(100):
         sim.step(0.01)
         data += reader.read(65536)
+    data += drain(reader)  # the pty hands bytes to the slave asynchronously: wait for the last ones
     reader.close()
     sim.close()
     return data
@@ -234,4 +251,38 @@ def test_sample_counts_follow_board_rates_and_host_rate_changes(rig: SimRig, tmp
     assert rig.samples_emitted["lvdt_sprung"] - 1001 == pytest.approx(1000, abs=3)
     assert rig.samples_emitted["lvdt_base"] - 1001 == 500
     assert len(samples(frames, LvdtSample)) == rig.samples_emitted["lvdt_sprung"] - 1001
+    sprung.close()
+
+
+@pytest.mark.parametrize(("first_hz", "then_hz"), [(250.0, 1000.0), (150.0, 2000.0), (1000.0, 7.0)])
+def test_a_rate_change_between_samples_does_not_crash(
+    rig: SimRig, tmp_path: Path, first_hz: float, then_hz: float
+) -> None:
+    """Issue 14: RATE 1000 on a 250 Hz LVDT (last sample 2 ms before the chunk end) crashed the plant."""
+    sprung = host(tmp_path, "lvdt_sprung")
+    sprung.send(SetRate(first_hz))
+    run(rig, 0.03, [sprung])
+    sprung.send(SetRate(then_hz))
+    truths, (frames,) = run(rig, 0.5, [sprung])
+    times = [t.t_s for t in truths]
+    assert times == sorted(set(times))
+    seqs = [s.seq for s in samples(frames, LvdtSample)]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    assert len(seqs) == pytest.approx(0.5 * then_hz, abs=2)
+    sprung.close()
+
+
+def test_a_board_restart_at_a_new_rate_does_not_crash(rig: SimRig, tmp_path: Path) -> None:
+    """The restart fault puts the board back at its boot rate mid-chunk: the same path as a RATE command."""
+    sprung = host(tmp_path, "lvdt_sprung")
+    sprung.send(SetRate(110.0))  # the restart chunk ends 3.6 ms after its last sample; boot rate 500 Hz
+    run(rig, 0.03, [sprung])
+    rig.boards["lvdt_sprung"].inject_fault("restart")
+    _, (frames,) = run(rig, 0.5, [sprung])
+    lvdt = samples(frames, LvdtSample)
+    assert lvdt[0].seq == 0
+    assert [s.seq for s in lvdt] == list(range(len(lvdt)))
+    periods_us = np.diff([s.device_time_us for s in lvdt[2:]])  # at the boot rate from the next chunk on
+    assert np.all(np.abs(periods_us - 2000) <= 1)
+    assert 0.49 * 500 <= len(lvdt) <= 0.5 * 500 + 1
     sprung.close()

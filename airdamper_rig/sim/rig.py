@@ -1,8 +1,10 @@
 """The simulated rig: plant ODE + sensor models + the four emulated boards (contract C1), no rclpy.
 
-Each ``step(dt_s)`` reads the host commands (``service``), integrates the plant over the chunk with its
-states at every board's sample instants (plant time, at each board's current ``sample_rate_hz``), applies the
-sensor models and emits the frames, and returns ground-truth samples at ``ground_truth_rate_hz``.
+Each ``step(dt_s)`` reads the host commands (``service``), integrates the plant over the chunk (one
+``Plant.advance`` with constant inputs) with its states at every board's sample instants (plant time, at each
+board's current ``sample_rate_hz``; a rate change, by a host ``RATE`` or a board restart, applies from the
+chunk's start on), applies the sensor models and emits the frames, and returns ground-truth samples at
+``ground_truth_rate_hz``.
 The pressure board reports the tank-1 port pressure (Pa abs, with its ripple); the operating pressure of
 the theory is the static mean of both tanks (ground truth ``operating_pressure``).
 """
@@ -52,10 +54,9 @@ from airdamper_rig.model.sensors import (
     PressureTransducer,
 )
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
-from airdamper_rig.sim.horizon import Horizon, Schedule
+from airdamper_rig.sim.schedule import Schedule
 
-PLANT_QUANTUM_S = 1e-3  # chunk boundaries fall on multiples of this (restarts are exact there)
-HORIZON_S = 0.25  # integrate this far ahead while inputs stay constant
+PLANT_QUANTUM_S = 1e-3  # chunk boundaries (where inputs may change) fall on multiples of this
 BOARD_NAMES = ("cam_motor", "lvdt_base", "lvdt_sprung", "pressure")
 LVDT_DROPOUTS = ("", "base", "sprung", "both")
 TWO_PI = 2.0 * math.pi
@@ -229,20 +230,19 @@ class SimRig:
         self._schedules = {name: Schedule(self.boards[name].sample_rate_hz) for name in BOARD_NAMES}
         self._truth_schedule = Schedule(config.ground_truth_rate_hz)
         self._quanta = 0
-        self.horizon = Horizon(self.plant, PLANT_QUANTUM_S, HORIZON_S)
         self.faults = Faults()
         self.valve_opening = 0.0
         self.samples_emitted = dict.fromkeys(BOARD_NAMES, 0)
 
     @property
     def t_s(self) -> float:
-        """Plant time of the loop [s] (a multiple of PLANT_QUANTUM_S; the integrator may be ahead)."""
+        """Plant time of the loop [s] (a multiple of PLANT_QUANTUM_S)."""
         return self._quanta * PLANT_QUANTUM_S
 
     @property
     def state(self) -> np.ndarray:
-        """Plant state at ``t_s``."""
-        return self.horizon.state_at(self.t_s)
+        """Plant state at ``t_s`` (a copy)."""
+        return self.plant.state.copy()
 
     def operating_pressure_pa(self) -> float:
         return float(self.plant.operating_pressure_pa(self.state))
@@ -285,22 +285,24 @@ class SimRig:
         """Read commands, advance ``dt_s`` of plant time (rounded to the quantum), emit every sample due."""
         self.service()
         inputs = self.inputs()
-        for name, schedule in self._schedules.items():
-            schedule.set_rate(self.boards[name].sample_rate_hz)
         quanta = self._quanta + round(float(check_non_negative("dt_s", dt_s)) / PLANT_QUANTUM_S)
         if quanta == self._quanta:
             return []
         t_now, t_end = self.t_s, quanta * PLANT_QUANTUM_S
-        schedules = [*self._schedules.values(), self._truth_schedule]
-        key = (inputs, tuple(s.rate_hz for s in schedules))
-        self.horizon.prepare(t_now, t_end, inputs, key, schedules)
         for name, schedule in self._schedules.items():
-            times = schedule.take(t_end)
-            if times.size:
-                self._emit(name, times, self.horizon.states(times))
-        truth_times = self._truth_schedule.take(t_end)
-        truth_rows = self.horizon.states(truth_times)
+            schedule.set_rate(self.boards[name].sample_rate_hz, t_now)
+        due = [schedule.take(t_end) for schedule in (*self._schedules.values(), self._truth_schedule)]
+        times = np.concatenate(due)
+        order = np.argsort(times, kind="stable")
+        rows = np.empty((times.size, self.plant.state.size))
+        rows[order] = self.plant.advance(t_end, inputs, times[order])
         self._quanta = quanta
+        start = 0
+        for name, board_times in zip(self._schedules, due, strict=False):
+            if board_times.size:
+                self._emit(name, board_times, rows[start : start + board_times.size])
+            start += board_times.size
+        truth_times, truth_rows = due[-1], rows[start:]
         return [self._ground_truth(t, row) for t, row in zip(truth_times.tolist(), truth_rows, strict=True)]
 
     def _emit(self, name: str, times: np.ndarray, states: np.ndarray) -> None:

@@ -137,7 +137,8 @@ class SimStepper:
             "backlog_lines": rig.host_backlog_lines(),
             "rebases": self.pacer.rebases,
             "operating_pressure_pa": rig.operating_pressure_pa(),
-            "integrator_restarts": rig.horizon.restarts,
+            "integrator_steps": rig.plant.steps,
+            "integrator_lsoda_fallbacks": rig.plant.lsoda_fallbacks,
             **{f"samples_{k}": v for k, v in rig.samples_emitted.items()},
         }
         return SimStatus(level, message, values)
