@@ -10,7 +10,18 @@ import pytest
 from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.frf import frf_maxwell, frf_three_element
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.plant import OMEGA, TT1, X1, Plant, PlantConfig, PlantInputs
+from airdamper_rig.model.plant import (
+    INTEGRATORS,
+    OMEGA,
+    PC1,
+    PT2,
+    TT1,
+    TT2,
+    X1,
+    Plant,
+    PlantConfig,
+    PlantInputs,
+)
 from airdamper_rig.model.plant import steady_state_frf as plant_steady_state_frf
 from airdamper_rig.model.pneumatics import (
     DM3_PER_S_BAR_IN_SI,
@@ -32,26 +43,42 @@ GEOM_1900ML = GEOM.replace(tank_volume_ratio=0.95e-3 / GEOM.cylinder_volume_m3)
 
 
 def steady_state_frf(
-    model: str, lam: float, pressure_pa: float, stroke_m: float = 1e-5, thermal_s: float = 0.0
+    model: str,
+    lam: float,
+    pressure_pa: float,
+    stroke_m: float = 1e-5,
+    thermal_s: float = 0.0,
+    integrator: str = "dopri5",
 ) -> complex:
     """X1/U of the plant (small stroke by default), fitted over 10 cycles after 15 s of settling."""
-    cfg = PlantConfig(geometry=GEOM, model=model, eccentricity_m=stroke_m, thermal_time_constant_s=thermal_s)
+    cfg = PlantConfig(
+        geometry=GEOM,
+        model=model,
+        eccentricity_m=stroke_m,
+        thermal_time_constant_s=thermal_s,
+        integrator=integrator,
+    )
     return plant_steady_state_frf(cfg, lam, pressure_pa)
 
 
 def assert_frf_close(measured: complex, theory: complex) -> None:
-    assert abs(measured) / abs(theory) == pytest.approx(1.0, abs=2e-3)
-    assert math.degrees(np.angle(measured / theory)) == pytest.approx(0.0, abs=0.2)
+    """The 1e-5 level in magnitude (both integrators reach about 2e-6 and 3e-4 deg)."""
+    assert abs(measured) / abs(theory) == pytest.approx(1.0, abs=1e-5)
+    assert math.degrees(np.angle(measured / theory)) == pytest.approx(0.0, abs=1e-3)
 
 
+@pytest.mark.parametrize("integrator", INTEGRATORS)
 @pytest.mark.parametrize("pressure_pa", [2.0e5, 4.5e5])
 @pytest.mark.parametrize("lam", [0.5, 1.0, 1.4, 2.2])
-def test_physical_plant_linearised_matches_three_element_frf(lam: float, pressure_pa: float) -> None:
+def test_physical_plant_linearised_matches_three_element_frf(
+    lam: float, pressure_pa: float, integrator: str
+) -> None:
     d = damper_properties(GEOM, pressure_pa)
     theory = frf_three_element(
         lam, float(d.k), float(d.zeta_a), GEOM.system_damping_ratio, GEOM.tank_volume_ratio
     )
-    assert_frf_close(steady_state_frf("physical", lam, pressure_pa), complex(theory))
+    measured = steady_state_frf("physical", lam, pressure_pa, integrator=integrator)
+    assert_frf_close(measured, complex(theory))
 
 
 @pytest.mark.parametrize("lam", [1.0, 2.2])
@@ -66,11 +93,99 @@ def test_default_plant_full_stroke_stays_close_to_linear_theory(lam: float) -> N
     assert math.degrees(np.angle(measured / complex(theory))) == pytest.approx(0.0, abs=0.1)
 
 
+@pytest.mark.parametrize("lam", [0.5, 1.0, 2.2])
+def test_fast_path_matches_lsoda_at_full_stroke(lam: float) -> None:
+    """U = 1.5 mm, thermal relaxation on: the nonlinear plant, dopri5 against the LSODA reference."""
+    fast = steady_state_frf("physical", lam, 2.0e5, stroke_m=1.5e-3, thermal_s=40.0)
+    reference = steady_state_frf("physical", lam, 2.0e5, stroke_m=1.5e-3, thermal_s=40.0, integrator="lsoda")
+    assert abs(fast) / abs(reference) == pytest.approx(1.0, abs=1e-6)  # measured <= 1.6e-7
+    assert math.degrees(np.angle(fast / reference)) == pytest.approx(0.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
 @pytest.mark.parametrize("lam", [0.5, 1.0, 1.4, 2.2])
-def test_paper_plant_matches_maxwell_frf(lam: float) -> None:
+def test_paper_plant_matches_maxwell_frf(lam: float, integrator: str) -> None:
     d = damper_properties(GEOM, 2.0e5)
     theory = frf_maxwell(lam, float(d.k), float(d.zeta_a), GEOM.system_damping_ratio)
-    assert_frf_close(steady_state_frf("paper", lam, 2.0e5), complex(theory))
+    assert_frf_close(steady_state_frf("paper", lam, 2.0e5, integrator=integrator), complex(theory))
+
+
+def chunked_run(integrator: str, pressure_pa: float = 6.0e5, seconds: float = 3.0, **config: object) -> tuple:
+    """10 ms chunks with a new valve command every chunk (as the PID gives), the cam stepping from 3 to
+    6 Hz, full stroke, 7 samples at random instants per chunk; returns (rows, plant)."""
+    plant = Plant(PlantConfig(integrator=integrator, **config), pressure_pa)
+    rng = np.random.default_rng(1)
+    rows = []
+    for i in range(round(seconds / 0.01)):
+        t0, t1 = plant.t_s, round(plant.t_s + 0.01, 9)
+        speed = 2 * math.pi * (3.0 if i < seconds / 0.02 else 6.0)
+        inputs = PlantInputs(cam_speed_command_rad_s=speed, valve_command=float(rng.uniform(-1.0, 1.0)))
+        rows.append(plant.advance(t1, inputs, np.sort(rng.uniform(t0, t1, 7))))
+    return np.concatenate(rows), plant
+
+
+def test_fast_path_tracks_lsoda_through_input_changes_every_chunk() -> None:
+    fast, plant = chunked_run("dopri5")
+    reference, _ = chunked_run("lsoda")
+    error = np.abs(fast - reference).max(axis=0)
+    assert error[X1] < 1e-8  # m, of a 1.5 mm stroke (measured 1e-9)
+    assert np.all(error[PC1 : PT2 + 1] < 0.1)  # Pa at 6 bar (measured 0.014)
+    assert np.all(error[TT1 : TT2 + 1] < 1e-5)  # K
+    assert error[OMEGA] < 1e-6
+    assert plant.lsoda_fallbacks == 0
+    assert plant.steps < 2000 * 3.0  # steps per plant second: stable and cheap at 6 bar
+
+
+def test_sample_instants_do_not_change_the_trajectory() -> None:
+    """Dense output: asking for states at any instants leaves the integration itself bit for bit the same."""
+    finals = []
+    for samples_per_chunk in (0, 1, 50):
+        plant = Plant(PlantConfig(), 3.0e5)
+        inputs = PlantInputs(cam_speed_command_rad_s=20.0, valve_command=0.2)
+        for _ in range(100):
+            t0 = plant.t_s
+            plant.advance(t0 + 0.01, inputs, np.linspace(t0, t0 + 0.01, samples_per_chunk))
+        finals.append(plant.state)
+    assert np.array_equal(finals[0], finals[1]) and np.array_equal(finals[0], finals[2])
+
+
+def air_masses(integrator: str, polytropic_index: float) -> np.ndarray:
+    """air_mass_kg every 50 ms over 10 s: full stroke at 6 Hz, 6 bar, valve closed, tank heat exchange on."""
+    geometry = GEOM.replace(polytropic_index=polytropic_index)
+    plant = Plant(PlantConfig(geometry, integrator=integrator, thermal_time_constant_s=40.0), 6.0e5)
+    w = 2 * math.pi * 6.0
+    plant.set_cam_speed(w)
+    masses = [plant.air_mass_kg]
+    for _ in range(200):
+        plant.advance(plant.t_s + 0.05, PlantInputs(cam_speed_command_rad_s=w))
+        masses.append(plant.air_mass_kg)
+    return np.array(masses)
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_air_mass_is_conserved_with_the_valve_closed(integrator: str) -> None:
+    """Isothermal chambers (n = 1): the model conserves the air mass exactly; the integrators to 1e-9
+    (measured 5e-12 dopri5, 1e-10 LSODA)."""
+    masses = air_masses(integrator, 1.0)
+    assert np.max(np.abs(masses / masses[0] - 1.0)) < 1e-9
+
+
+def test_fast_path_keeps_the_air_mass_account_of_lsoda() -> None:
+    """n = 1.4: air_mass_kg counts chamber gas at T0, so the heat the damper dissipates into the chambers
+    shows as an apparent gain (model property, 3.6e-4 here); both integrators agree on it to 1e-9."""
+    fast, reference = air_masses("dopri5", 1.4), air_masses("lsoda", 1.4)
+    assert fast[-1] / fast[0] - 1.0 > 1e-4
+    np.testing.assert_allclose(fast, reference, rtol=1e-9)
+
+
+def test_a_plant_too_stiff_for_the_fast_path_falls_back_to_lsoda() -> None:
+    """A 20 mm capillary (fast pole about 2e6 1/s) exhausts dopri5's step budget: LSODA integrates, and the
+    result is LSODA's."""
+    stiff = GEOM.replace(pipe_diameter_m=0.02)
+    fast, plant = chunked_run("dopri5", 2.0e5, 0.5, geometry=stiff)
+    reference, _ = chunked_run("lsoda", 2.0e5, 0.5, geometry=stiff)
+    assert plant.lsoda_fallbacks >= 1
+    np.testing.assert_allclose(fast, reference, rtol=1e-6, atol=1e-9)
 
 
 def test_physical_and_paper_plants_differ_where_the_models_do() -> None:
@@ -80,12 +195,17 @@ def test_physical_and_paper_plants_differ_where_the_models_do() -> None:
 
 
 def time_to_cross(plant: Plant, inputs: PlantInputs, target_pa: float, rising: bool, limit_s: float) -> float:
+    """When the operating pressure crosses ``target_pa`` (linear between 10 ms samples)."""
+    t_before, p_before = plant.t_s, float(plant.operating_pressure_pa())
     while plant.t_s < limit_s:
         t = plant.t_s + np.linspace(0.01, 0.5, 50)
         p = plant.operating_pressure_pa(plant.advance(t[-1], inputs, t))
         hit = np.nonzero(p >= target_pa if rising else p <= target_pa)[0]
         if hit.size:
-            return float(t[hit[0]])
+            i = hit[0]
+            t0, p0 = (t[i - 1], p[i - 1]) if i else (t_before, p_before)
+            return float(t0 + (t[i] - t0) * (target_pa - p0) / (p[i] - p0))
+        t_before, p_before = t[-1], p[-1]
     raise AssertionError(f"pressure never crossed {target_pa} Pa within {limit_s} s")
 
 
@@ -97,13 +217,22 @@ def test_valve_fill_and_vent_times_in_physics_ranges(
 ) -> None:
     """PHYSICS.md: 1.9 L from 1 to 3 bar in 3-11 s, 6 to 1.5 bar in 14-55 s for C = 0.2 .. 0.05 dm^3/(s bar).
     Those are isothermal estimates; the plant's gas is adiabatic over seconds (tau 40 s), which fills and
-    vents faster by up to n = 1.4."""
+    vents faster by up to n = 1.4. The fast path's times are the LSODA reference's to 0.1 ms."""
     c = conductance_dm3_s_bar * DM3_PER_S_BAR_IN_SI
-    cfg = PlantConfig(geometry=GEOM_1900ML, fill_conductance_m3_per_s_pa=c, vent_conductance_m3_per_s_pa=c)
-    fill = time_to_cross(Plant(cfg, 1.0e5), PlantInputs(valve_command=1.0), 3.0e5, True, 60.0)
-    vent = time_to_cross(Plant(cfg, 6.0e5), PlantInputs(valve_command=-1.0), 1.5e5, False, 120.0)
-    assert fill_s / 1.45 <= fill <= fill_s
-    assert vent_s / 1.45 <= vent <= vent_s
+    times = {}
+    for integrator in INTEGRATORS:
+        cfg = PlantConfig(
+            geometry=GEOM_1900ML,
+            fill_conductance_m3_per_s_pa=c,
+            vent_conductance_m3_per_s_pa=c,
+            integrator=integrator,
+        )
+        fill = time_to_cross(Plant(cfg, 1.0e5), PlantInputs(valve_command=1.0), 3.0e5, True, 60.0)
+        vent = time_to_cross(Plant(cfg, 6.0e5), PlantInputs(valve_command=-1.0), 1.5e5, False, 120.0)
+        assert fill_s / 1.45 <= fill <= fill_s
+        assert vent_s / 1.45 <= vent <= vent_s
+        times[integrator] = np.array([fill, vent])
+    np.testing.assert_allclose(times["dopri5"], times["lsoda"], atol=1e-4)
 
 
 def test_adiabatic_fill_then_thermal_droop() -> None:

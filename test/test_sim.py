@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import math
+import shutil
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -10,10 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import serial
+from hypothesis import settings
+from hypothesis import strategies as st
+from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
 from airdamper_rig.contract import GROUND_TRUTH_NAMES
+from airdamper_rig.devices.emulators import FAULTS
 from airdamper_rig.devices.protocol import (
     CamSample,
+    IdentifyQuery,
     LineParser,
     LvdtSample,
     Ping,
@@ -21,12 +30,21 @@ from airdamper_rig.devices.protocol import (
     SetRate,
     SetSpeed,
     SetValve,
+    Stop,
     encode,
 )
-from airdamper_rig.model.plant import PlantConfig
-from airdamper_rig.model.sensors import LvdtSensorConfig
+from airdamper_rig.model.plant import INTEGRATORS, MODELS, PC1, PT2, TT1, TT2, PlantConfig
+from airdamper_rig.model.sensors import PRESSURE_FAILURES, LvdtSensorConfig
 from airdamper_rig.sim.pacing import Pacer
-from airdamper_rig.sim.rig import BOARD_NAMES, Faults, SimConfig, SimRig, open_boards
+from airdamper_rig.sim.rig import (
+    BOARD_NAMES,
+    LVDT_DROPOUTS,
+    Faults,
+    SimConfig,
+    SimRig,
+    open_boards,
+)
+from airdamper_rig.sim.schedule import Schedule
 
 
 class Host:
@@ -254,6 +272,21 @@ def test_sample_counts_follow_board_rates_and_host_rate_changes(rig: SimRig, tmp
     sprung.close()
 
 
+def test_schedule_continues_after_a_rate_change_on_the_new_grid() -> None:
+    schedule = Schedule(250.0)
+    assert schedule.take(0.03) == pytest.approx(np.arange(8) * 0.004)  # the last one at 28 ms
+    assert schedule.set_rate(1000.0, 0.03)
+    assert not schedule.set_rate(1000.0, 0.03)
+    assert schedule.take(0.035) == pytest.approx(
+        [0.031, 0.032, 0.033, 0.034, 0.035]
+    )  # none at or before 30 ms
+    schedule.set_rate(7.0, 0.0352)
+    assert schedule.take(0.2) == pytest.approx([0.035 + 1 / 7])
+    fresh = Schedule(100.0)
+    fresh.set_rate(500.0, 0.0)  # before anything is taken the grid still starts at 0
+    assert fresh.take(0.004) == pytest.approx([0.0, 0.002, 0.004])
+
+
 @pytest.mark.parametrize(("first_hz", "then_hz"), [(250.0, 1000.0), (150.0, 2000.0), (1000.0, 7.0)])
 def test_a_rate_change_between_samples_does_not_crash(
     rig: SimRig, tmp_path: Path, first_hz: float, then_hz: float
@@ -286,3 +319,232 @@ def test_a_board_restart_at_a_new_rate_does_not_crash(rig: SimRig, tmp_path: Pat
     assert np.all(np.abs(periods_us - 2000) <= 1)
     assert 0.49 * 500 <= len(lvdt) <= 0.5 * 500 + 1
     sprung.close()
+
+
+class FuzzHost:
+    """A host on one board's stable link that survives unplugs: it reopens the link when it is back."""
+
+    def __init__(self, link: Path) -> None:
+        self.link = link
+        self.host: Host | None = None
+
+    def _open(self) -> Host | None:
+        if self.host is None and self.link.exists():
+            try:
+                self.host = Host(str(self.link))
+            except (OSError, serial.SerialException):
+                self.host = None
+        return self.host
+
+    def send(self, command: object) -> None:
+        if (h := self._open()) is not None:
+            try:
+                h.send(command)
+            except (OSError, serial.SerialException):
+                self.close()
+
+    def read(self) -> list[object]:
+        if (h := self._open()) is None:
+            return []
+        try:
+            return h.read()
+        except (OSError, serial.SerialException):
+            self.close()
+            return []
+
+    def close(self) -> None:
+        if self.host is not None:
+            with contextlib.suppress(OSError, serial.SerialException):
+                self.host.close()
+            self.host = None
+
+
+RATES_HZ = st.one_of(st.floats(0.1, 5000.0), st.sampled_from([0.1, 1.0, 7.0, 110.0, 250.0, 1000.0, 2000.0]))
+STEPS_S = st.sampled_from([0.0, 0.0004, 0.001, 0.0025, 0.01, 0.01, 0.05, 0.2, 1.0])
+SIM_FAULTS = st.builds(
+    Faults,
+    lvdt_dropout=st.sampled_from(LVDT_DROPOUTS),
+    valve_stuck=st.booleans(),
+    pressure_sensor=st.sampled_from(PRESSURE_FAILURES),
+    serial_garbage=st.sampled_from(["", "all", "lvdt_base", "lvdt_sprung,pressure", "cam_motor"]),
+    motor_stall=st.booleans(),
+)
+
+
+class SimRigFuzz(RuleBasedStateMachine):
+    """Issue 14: every legal host command, rate, fault and board restart, in any order, over a plant drawn
+    from sim_plant's read-only ranges (cam stroke <= 5 mm: the model has no end stops). The rig must never
+    raise, the plant must stay physical, and the ground truth must tick on at its rate."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.dir = Path(tempfile.mkdtemp(prefix="simfuzz"))
+        self.rig: SimRig | None = None
+        self.hosts: dict[str, FuzzHost] = {}
+        self.truth_t = -math.inf
+        self.pressure_limit_pa = 0.0
+
+    @initialize(
+        model=st.sampled_from(MODELS),
+        integrator=st.sampled_from(INTEGRATORS),
+        seed=st.integers(0, 2**31 - 1),
+        initial_pressure_pa=st.floats(1e4, 1e6),
+        supply_pressure_pa=st.floats(1.1e5, 1e6),
+        conductance=st.sampled_from([0.0, 1e-10, 1e-9, 2e-9, 1e-8, 1e-7]),
+        critical_ratio=st.floats(0.0, 0.99),
+        thermal_s=st.sampled_from([0.0, 1.0, 40.0, 1e4]),
+        motor_s=st.sampled_from([0.001, 0.02, 0.3, 10.0]),
+        stroke_m=st.sampled_from([1e-6, 1.5e-3, 5e-3]),
+        boot_rates=st.tuples(st.floats(1.0, 2000.0), st.floats(1.0, 2000.0), st.floats(1.0, 2000.0)),
+        truth_hz=st.sampled_from([1.0, 100.0, 2000.0]),
+    )
+    def start(self, model, integrator, seed, initial_pressure_pa, supply_pressure_pa, conductance,
+              critical_ratio, thermal_s, motor_s, stroke_m, boot_rates, truth_hz) -> None:  # fmt: skip
+        plant = PlantConfig(
+            model=model,
+            integrator=integrator,
+            eccentricity_m=stroke_m,
+            motor_time_constant_s=motor_s,
+            supply_pressure_pa=supply_pressure_pa,
+            fill_conductance_m3_per_s_pa=conductance,
+            vent_conductance_m3_per_s_pa=conductance,
+            critical_pressure_ratio=critical_ratio,
+            thermal_time_constant_s=thermal_s,
+        )
+        config = SimConfig(
+            plant=plant,
+            initial_pressure_pa=initial_pressure_pa,
+            seed=seed,
+            lvdt_sample_rate_hz=boot_rates[0],
+            cam_sample_rate_hz=boot_rates[1],
+            pressure_sample_rate_hz=boot_rates[2],
+            ground_truth_rate_hz=truth_hz,
+        )
+        self.truth_period_s = 1.0 / truth_hz
+        self.rig = SimRig(config, open_boards(config, self.dir))
+        self.hosts = {name: FuzzHost(self.dir / name) for name in BOARD_NAMES}
+        self.pressure_limit_pa = 1.05 * max(initial_pressure_pa, supply_pressure_pa) + 5e4
+
+    @rule(board=st.sampled_from(BOARD_NAMES), rate_hz=RATES_HZ)
+    def host_sets_rate(self, board: str, rate_hz: float) -> None:
+        self.hosts[board].send(SetRate(rate_hz))
+
+    @rule(speed_hz=st.floats(0.0, 20.0))
+    def host_sets_speed(self, speed_hz: float) -> None:
+        self.hosts["cam_motor"].send(SetSpeed(speed_hz))
+
+    @rule(command=st.floats(-1.0, 1.0))
+    def host_sets_valve(self, command: float) -> None:
+        self.hosts["pressure"].send(SetValve(command))
+
+    @rule(board=st.sampled_from(BOARD_NAMES), command=st.sampled_from([Stop(), Ping(), IdentifyQuery()]))
+    def host_sends(self, board: str, command: object) -> None:
+        self.hosts[board].send(command)
+
+    @rule(board=st.sampled_from(BOARD_NAMES))
+    def host_reconnects(self, board: str) -> None:
+        self.hosts[board].close()
+
+    @rule(faults=SIM_FAULTS)
+    def set_sim_faults(self, faults: Faults) -> None:
+        self.rig.set_faults(faults)
+
+    @rule(board=st.sampled_from(BOARD_NAMES), fault=st.sampled_from(FAULTS), probability=st.floats(0.0, 1.0))
+    def board_fault(self, board: str, fault: str, probability: float) -> None:
+        self.rig.boards[board].inject_fault(fault, probability=probability)
+
+    @rule(board=st.sampled_from(BOARD_NAMES))
+    def board_faults_cleared(self, board: str) -> None:
+        self.rig.boards[board].clear_faults()
+
+    @rule(dt_s=STEPS_S)
+    def step(self, dt_s: float) -> None:
+        before = self.rig.t_s
+        truths = self.rig.step(dt_s)
+        for h in self.hosts.values():
+            h.read()
+        assert self.rig.t_s == pytest.approx(before + round(dt_s / 1e-3) * 1e-3, abs=1e-9)
+        times = [t.t_s for t in truths]
+        assert all(b > a for a, b in itertools.pairwise([self.truth_t, *times]))
+        assert all(before < t <= self.rig.t_s + 1e-12 or t == 0.0 for t in times)
+        if times:
+            if self.truth_t > -math.inf:
+                assert times[0] - self.truth_t == pytest.approx(self.truth_period_s, rel=1e-6)
+            self.truth_t = times[-1]
+        assert all(math.isfinite(v) for t in truths for v in (*t.positions, *t.velocities))
+
+    @invariant()
+    def plant_stays_physical(self) -> None:
+        if self.rig is None:
+            return
+        state = self.rig.state
+        assert np.all(np.isfinite(state))
+        assert np.all(state[PC1 : PT2 + 1] > 0.0) and np.all(state[PC1 : PT2 + 1] < self.pressure_limit_pa)
+        assert np.all(state[TT1 : TT2 + 1] > 0.0)
+
+    def teardown(self) -> None:
+        for h in self.hosts.values():
+            h.close()
+        if self.rig is not None:
+            self.rig.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+SimRigFuzz.TestCase.settings = settings(
+    max_examples=100, stateful_step_count=80, deadline=None, derandomize=True, print_blob=True
+)
+test_sim_rig_survives_every_legal_command_fault_and_restart = SimRigFuzz.TestCase
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_sim_rig_seeded_fuzz_campaign(seed: int) -> None:
+    """The same machine driven by a seeded random walk: longer runs (400 actions) than hypothesis explores,
+    uniform over the ranges instead of hypothesis' preference for edge values."""
+    rng = np.random.default_rng(seed)
+    machine = SimRigFuzz()
+
+    def pick(values: tuple | list) -> object:
+        return values[int(rng.integers(len(values)))]
+
+    machine.start(
+        model=pick(MODELS),
+        integrator="dopri5" if seed != 3 else "lsoda",
+        seed=seed,
+        initial_pressure_pa=float(rng.uniform(1e4, 1e6)),
+        supply_pressure_pa=float(rng.uniform(1.1e5, 1e6)),
+        conductance=float(10 ** rng.uniform(-10, -7)),
+        critical_ratio=float(rng.uniform(0.0, 0.99)),
+        thermal_s=pick([0.0, 40.0]),
+        motor_s=float(10 ** rng.uniform(-3, 1)),
+        stroke_m=float(rng.uniform(1e-6, 5e-3)),
+        boot_rates=tuple(float(r) for r in rng.uniform(1.0, 2000.0, 3)),
+        truth_hz=float(rng.uniform(1.0, 2000.0)),
+    )
+    board = lambda: pick(BOARD_NAMES)  # noqa: E731
+    actions = [
+        lambda: machine.host_sets_rate(board(), float(10 ** rng.uniform(-1, math.log10(5000.0)))),
+        lambda: machine.host_sets_speed(float(rng.uniform(0.0, 20.0))),
+        lambda: machine.host_sets_valve(float(rng.uniform(-1.0, 1.0))),
+        lambda: machine.host_sends(board(), pick([Stop(), Ping(), IdentifyQuery()])),
+        lambda: machine.host_reconnects(board()),
+        lambda: machine.set_sim_faults(
+            Faults(
+                lvdt_dropout=pick(LVDT_DROPOUTS),
+                valve_stuck=bool(rng.integers(2)),
+                pressure_sensor=pick(PRESSURE_FAILURES),
+                serial_garbage=pick(["", "all", "lvdt_base", "lvdt_sprung,pressure"]),
+                motor_stall=bool(rng.integers(2)),
+            )
+        ),
+        lambda: machine.board_fault(board(), pick(FAULTS), float(rng.uniform(0.0, 1.0))),
+        lambda: machine.board_faults_cleared(board()),
+    ]
+    try:
+        for _ in range(400):
+            if rng.uniform() < 0.5:
+                machine.step(float(pick([0.0004, 0.001, 0.0025, 0.01, 0.01, 0.01, 0.05, 0.2, 1.0])))
+            else:
+                pick(actions)()
+            machine.plant_stays_physical()
+    finally:
+        machine.teardown()

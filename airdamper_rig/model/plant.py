@@ -329,6 +329,18 @@ class Plant:
         s = self.state if states is None else np.asarray(states)
         return np.asarray(0.5 * (s[..., PT1] + s[..., PT2]))
 
+    @property
+    def air_mass_kg(self) -> float:
+        """Air in chambers and tanks [kg], the chambers counted at T0 (the integrators' conservation check:
+        exact for n = 1; with n > 1 the heat dissipated in the adiabatic chambers shows as a slow gain)."""
+        c, s = self._c, self.state
+        v_c, v_t, area, t0 = c[C_VC], c[C_VT], c[C_S], c[C_T0]
+        if c[C_PAPER]:
+            return float(s[PT1] * 2.0 * (v_c + v_t) / (_R * s[TT1]))
+        z = s[X1] - float(self.base_position_m(s))
+        chambers = (s[PC1] * (v_c - area * z) + s[PC2] * (v_c + area * z)) / (_R * t0)
+        return float(chambers + v_t * (s[PT1] / s[TT1] + s[PT2] / s[TT2]) / _R)
+
 
 def steady_state_frf(
     config: PlantConfig, frequency_ratio: float, pressure_pa: float, settle_s: float = 15.0, cycles: int = 10
