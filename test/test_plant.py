@@ -381,3 +381,17 @@ def test_pressure_transducer_failures_and_determinism() -> None:
         a.set_failure("melted")
     a.set_failure("")
     assert a.measure(2e7) == cfg.full_scale_pa
+
+
+def test_advance_takes_any_sequence_of_sample_times_and_any_state_array() -> None:
+    a, b = Plant(PlantConfig(), 2.0e5), Plant(PlantConfig(), 2.0e5)
+    b.state = list(b.state)  # a list, or a strided view, is converted for the compiled code
+    times = np.linspace(0.0, 0.1, 21)
+    rows_a = a.advance(0.1, PlantInputs(cam_speed_command_rad_s=10.0), times[::2])
+    rows_b = b.advance(0.1, PlantInputs(cam_speed_command_rad_s=10.0), tuple(times[::2]))
+    assert np.array_equal(rows_a, rows_b) and rows_a.shape == (11, 11)
+    assert np.array_equal(a.state, b.state)
+    with pytest.raises(ValueError, match="sample_times_s"):
+        a.advance(0.2, PlantInputs(), [0.05])  # before the plant time
+    with pytest.raises(ValueError, match="sample_times_s"):
+        a.advance(0.2, PlantInputs(), [0.3])  # after t_end

@@ -259,30 +259,29 @@ class Plant:
         t_end_s = float(t_end_s)
         if t_end_s < self.t_s:
             raise ValueError(f"t_end_s ({t_end_s}) is before the plant time ({self.t_s})")
-        samples = np.asarray(sample_times_s, dtype=float).reshape(-1)
+        samples = np.ascontiguousarray(sample_times_s, dtype=float).reshape(-1)
         u = _input_vector(inputs)
         if self.config.integrator == "lsoda" or self.t_s < self._lsoda_until_s:
             rows = self._advance_lsoda(t_end_s, u, samples)
         else:
             rows = self._advance_dopri5(t_end_s, u, samples)
-        self.state[ANGLE] = math.fmod(self.state[ANGLE], 2.0 * math.pi)
         self.t_s = t_end_s
         return rows
 
     def _advance_dopri5(self, t_end_s: float, u: np.ndarray, samples: np.ndarray) -> np.ndarray:
         rows = np.empty((samples.size, N_STATES))
-        y = self.state.copy()
+        self.state = np.ascontiguousarray(self.state, dtype=float)  # the compiled code takes C float64
         budget = 100 + int(MAX_STEPS_PER_S * (t_end_s - self.t_s))
         status, h, steps = dopri5_advance(
-            y, self.t_s, t_end_s, self._h_s, self._c, u, self._tol, samples, rows, self._work, budget
-        )
+            self.state, self.t_s, t_end_s, self._h_s, self._c, u, self._tol, samples, rows, self._work, budget
+        )  # the state in place; left as it was on a failure
         if status == BAD_SAMPLES:
             raise ValueError("sample_times_s must be sorted and within [t_s, t_end_s]")
         if status != OK:  # too stiff for an explicit scheme here: LSODA takes over for a while
             self.lsoda_fallbacks += 1
             self._lsoda_until_s = t_end_s + STIFF_RETRY_S
             return self._advance_lsoda(t_end_s, u, samples)
-        self.state, self._h_s = y, h
+        self._h_s = h
         self.steps += steps
         return rows
 
@@ -313,6 +312,7 @@ class Plant:
         if info["message"] != "Integration successful.":
             raise RuntimeError(f"plant integration failed at t = {self.t_s:.6f} s: {info['message']}")
         self.state = result[-1].copy()
+        self.state[ANGLE] = math.fmod(self.state[ANGLE], 2.0 * math.pi)
         return np.asarray(result[group[1:-1]])
 
     def base_position_m(self, states: np.ndarray) -> np.ndarray:

@@ -172,7 +172,8 @@ def dopri5_advance(
 ) -> tuple[int, float, int]:
     """Integrate ``y`` (in place) from ``t0`` to ``t_end`` with constant inputs; states at ``samples``
     (sorted, within [t0, t_end]) go to ``rows``. ``tol`` = [rtol, atol per state...]; ``h`` is the first
-    trial step. Returns (status, proposed next step, accepted steps); on a failure ``y`` is unchanged."""
+    trial step. Returns (status, proposed next step, accepted steps); at the end the cam angle is wrapped to
+    (-2 pi, 2 pi); on a failure ``y`` is unchanged."""
     n = y.size
     n_samples = samples.size
     for i in range(n_samples):
@@ -268,5 +269,6 @@ def dopri5_advance(
         err_old = max(err, 1e-4)
         h_next = h * factor
         if last:
+            y[ANGLE] = np.fmod(y[ANGLE], 2.0 * math.pi)
             return OK, max(h_next, h_proposed) if h < h_proposed else h_next, steps
         h = h_next
