@@ -285,7 +285,9 @@ class SimRig:
         """Read commands, advance ``dt_s`` of plant time (rounded to the quantum), emit every sample due."""
         self.service()
         inputs = self.inputs()
-        quanta = self._quanta + round(float(check_non_negative("dt_s", dt_s)) / PLANT_QUANTUM_S)
+        if not 0.0 <= dt_s < math.inf:
+            check_non_negative("dt_s", dt_s)  # raises, naming the bad value
+        quanta = self._quanta + round(dt_s / PLANT_QUANTUM_S)
         if quanta == self._quanta:
             return []
         t_now, t_end = self.t_s, quanta * PLANT_QUANTUM_S

@@ -32,26 +32,31 @@ class Schedule:
     def set_rate(self, rate_hz: float, t_s: float) -> bool:
         """Sample at ``rate_hz`` after plant time ``t_s`` (every instant up to ``t_s`` is taken by now);
         True if the rate changed. Before the first instant is taken the grid still starts at ``base_s``."""
-        rate = float(check_positive("rate_hz", rate_hz))
-        if rate == self.rate_hz:
+        if rate_hz == self.rate_hz:
             return False
+        rate = float(check_positive("rate_hz", rate_hz))
         if self.next_k == 0:
             self.rate_hz = rate
             return True
         self.base_s = self._at(self.next_k - 1)
         self.rate_hz = rate
-        k = max(1, math.ceil((t_s - self.base_s) * rate))
-        while self._at(k) <= t_s:
-            k += 1
-        while k > 1 and self._at(k - 1) > t_s:
-            k -= 1
-        self.next_k = k
+        self.next_k = max(1, self._last_k(t_s) + 1)
         return True
+
+    def _last_k(self, t_s: float) -> int:
+        """The largest k with ``base_s + k / rate_hz <= t_s`` (exact in floating point, as ``_at`` rounds)."""
+        k = math.floor((t_s - self.base_s) * self.rate_hz)
+        while self._at(k) > t_s:
+            k -= 1
+        while self._at(k + 1) <= t_s:
+            k += 1
+        return k
 
     def take(self, t_until_s: float) -> np.ndarray:
         """The untaken instants up to ``t_until_s`` (inclusive); they count as taken."""
-        k1 = math.floor((t_until_s - self.base_s) * self.rate_hz) + 2
-        times = self._at_all(np.arange(self.next_k, max(self.next_k, k1)))
-        times = times[times <= t_until_s]
-        self.next_k += times.size
+        k_last = self._last_k(t_until_s)
+        if k_last < self.next_k:
+            return np.empty(0)
+        times = self._at_all(np.arange(self.next_k, k_last + 1))
+        self.next_k = k_last + 1
         return times
