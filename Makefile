@@ -18,6 +18,8 @@ $(STAMP): requirements.lock setup.py setup.cfg package.xml
 	# PEP 660 editable install: console scripts land in .venv/bin (setup.py develop would honour setup.cfg's
 	# colcon script_dir and put them in .venv/lib/airdamper_rig instead)
 	$(PY) -m pip install --quiet --disable-pip-version-check --use-pep517 --no-deps --no-build-isolation -e .
+	# compile the plant's numba code once (cached in airdamper_rig/model/__pycache__), not in the first node
+	$(PY) -c "import airdamper_rig.model.plant"
 	touch $(STAMP)
 
 # Debian packages of sysdeps.txt (toolchains, simulators, browsers the tests drive); apt-get when root.

@@ -139,6 +139,7 @@ def test_sim_plant_holds_while_a_connected_host_does_not_read(processes, ros_pro
     ("override", "message"),
     [
         ("model:=maxwell", "model must be one of"),
+        ("integrator:=rk4", "integrator must be one of"),
         ("fault_serial_garbage:=toaster", "unknown board"),
         ("device_dir:=/proc/no_such_dir", "cannot create the board links"),
     ],

@@ -174,7 +174,16 @@ PLANT_PARAMETERS = ParameterTable(
         ("critical_pressure_ratio", "ISO 6358 critical ratio b [-]", 0.0, 0.99),
         ("thermal_time_constant_s", "tank heat exchange time constant [s] (0 = tanks at T0)", 0.0, 1e4),
     )
-) + ParameterTable([ParameterSpec("model", f"plant model: {' | '.join(MODELS)}", read_only=True)])
+) + ParameterTable(
+    [
+        ParameterSpec("model", f"plant model: {' | '.join(MODELS)}", read_only=True),
+        ParameterSpec(
+            "integrator",
+            f"plant integrator: {' | '.join(INTEGRATORS)} (lsoda: the reference)",
+            read_only=True,
+        ),
+    ]
+)
 """The sim plant's parameters of PlantConfig (the geometry is GEOMETRY_PARAMETERS, shared by every node)."""
 
 
