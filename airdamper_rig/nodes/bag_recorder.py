@@ -15,12 +15,12 @@ from typing import Any
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
 from airdamper_rig.bag.writer import STORAGES, BagWriter
-from airdamper_rig.nodes.common import Diagnostics, declare, reject_non_finite, spin
+from airdamper_rig.nodes.common import Diagnostics, declare, matching_qos, reject_non_finite, spin
 
 
 def default_output() -> str:
@@ -133,20 +133,9 @@ class BagRecorder(Node):
             topic, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=[_qos(p) for p in offered]
         )
         self.subscriptions_by_topic[topic] = self.create_subscription(
-            cls, topic, self._callback(topic), self._subscription_qos(offered), raw=True
+            cls, topic, self._callback(topic), matching_qos(offered, self.queue_depth), raw=True
         )
         self.get_logger().info(f"recording {topic} [{msgtype}]")
-
-    def _subscription_qos(self, offered: list[QoSProfile]) -> QoSProfile:
-        """Reliable / transient_local only when every publisher offers it (else the match would fail)."""
-        reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
-        latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
-        return QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=self.queue_depth,
-            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-        )
 
     def _callback(self, topic: str) -> Any:
         connection = self.connections[topic]

@@ -49,6 +49,20 @@ def qos_profile(qos: Qos) -> QoSProfile:
     )
 
 
+def matching_qos(offered: Iterable[QoSProfile], depth: int) -> QoSProfile:
+    """A subscription QoS that matches every offered publisher QoS: reliable / transient_local only when
+    every publisher offers it (a stricter request would not match)."""
+    offered = list(offered)
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
 def stamp_msg(t_s: float) -> Time:
     """A builtin_interfaces/Time for a time in seconds (sim or system time base)."""
     sec, nanosec = stamp_parts(t_s)
