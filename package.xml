@@ -27,7 +27,8 @@
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags is not in rosdep; it is installed from PyPI (see README) -->
+  <exec_depend>python3-websockets</exec_depend>
+  <!-- rosbags and foxglove-sdk are not in rosdep; they are installed from PyPI (see README) -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

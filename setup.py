@@ -14,6 +14,7 @@ NODE_EXECUTABLES = {
     "transmissibility_estimator": "airdamper_rig.nodes.transmissibility_estimator",
     "sim_plant": "airdamper_rig.nodes.sim_plant",
     "bag_recorder": "airdamper_rig.nodes.bag_recorder",
+    "foxglove_bridge": "airdamper_rig.nodes.foxglove_bridge",
 }
 
 setup(
@@ -23,9 +24,10 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.json")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
+    package_data={"airdamper_rig.view": ["static/*"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="airdamper_rig developers",

@@ -5,7 +5,8 @@ config/rig.yaml (shared geometry under /**), with sim:=true config/sim.yaml, the
 Crashed nodes are respawned after RESPAWN_DELAY_S (launch does not bound the count; ``airdamper up`` does).
 
 Arguments: ``sim`` (true|false, default false), ``params_file`` (extra ros2 params file, default none),
-``device_dir`` (sim only: where sim_plant puts the board links, default from sim.yaml).
+``device_dir`` (sim only: where sim_plant puts the board links, default from sim.yaml), ``view`` (true|false,
+default false: add the Foxglove bridge, as ``airdamper up --view``).
 """
 
 from __future__ import annotations
@@ -32,14 +33,16 @@ def without_node_remap(extra_args: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(out)
 
 
-def node_arguments(sim: bool, params_file: str = "", device_dir: str = "") -> list[dict[str, Any]]:
+def node_arguments(
+    sim: bool, params_file: str = "", device_dir: str = "", view: bool = False
+) -> list[dict[str, Any]]:
     """Keyword arguments of each launch_ros ``Node`` action, in start order (pure: no launch import)."""
     files: list[Any] = [str(p) for p in default_params_files(sim)]
     if params_file:
         files.append(params_file)
     devices = sim_device_parameters(Path(device_dir)) if sim and device_dir else {}
     actions = []
-    for spec in graph_nodes(sim):
+    for spec in graph_nodes(sim, view):
         parameters = [*files, *([devices[spec.name]] if spec.name in devices else [])]
         ros_arguments = list(without_node_remap(spec.extra_args))
         actions.append(
@@ -60,10 +63,13 @@ def node_arguments(sim: bool, params_file: str = "", device_dir: str = "") -> li
 def _nodes(context: Any) -> list[Any]:
     from launch_ros.actions import Node
 
-    sim = context.perform_substitution(_config("sim")).strip().lower() in ("true", "1", "yes")
+    sim, view = (
+        context.perform_substitution(_config(name)).strip().lower() in ("true", "1", "yes")
+        for name in ("sim", "view")
+    )
     params_file = context.perform_substitution(_config("params_file"))
     device_dir = context.perform_substitution(_config("device_dir"))
-    return [Node(**kwargs) for kwargs in node_arguments(sim, params_file, device_dir)]
+    return [Node(**kwargs) for kwargs in node_arguments(sim, params_file, device_dir, view)]
 
 
 def _config(name: str) -> Any:
@@ -83,6 +89,9 @@ def generate_launch_description() -> Any:
             ),
             DeclareLaunchArgument("params_file", default_value="", description="extra ros2 params file"),
             DeclareLaunchArgument("device_dir", default_value="", description="sim: board link folder"),
+            DeclareLaunchArgument(
+                "view", default_value="false", description="add the Foxglove bridge (127.0.0.1:8765)"
+            ),
             OpaqueFunction(function=_nodes),
         ]
     )

@@ -42,8 +42,9 @@ class NodeSpec:
     extra_args: tuple[str, ...] = ()
 
 
-def graph_nodes(sim: bool) -> list[NodeSpec]:
-    """The graph in start order: sim_plant first (sim only: it creates the device links), then the nodes."""
+def graph_nodes(sim: bool, view: bool = False) -> list[NodeSpec]:
+    """The graph in start order: sim_plant first (sim only: it creates the device links), then the nodes,
+    then (view) the Foxglove bridge."""
     nodes = [NodeSpec("sim_plant", "sim_plant")] if sim else []
     nodes += [
         NodeSpec("cam_motor", "cam_motor"),
@@ -52,6 +53,8 @@ def graph_nodes(sim: bool) -> list[NodeSpec]:
         NodeSpec("pressure_controller", "pressure_controller"),
         NodeSpec("transmissibility_estimator", "transmissibility_estimator"),
     ]
+    if view:
+        nodes.append(NodeSpec("foxglove_bridge", "foxglove_bridge"))
     return nodes
 
 
@@ -126,6 +129,7 @@ class Graph:
         run_dir: Path,
         *,
         sim: bool = True,
+        view: bool = False,
         params_files: Sequence[Path] = (),
         overrides: Mapping[str, Mapping[str, object]] = {},
         restart_limit: int = 3,
@@ -135,7 +139,7 @@ class Graph:
     ) -> None:
         self.run_dir = Path(run_dir).resolve()
         self.sim = sim
-        self.nodes = graph_nodes(sim)
+        self.nodes = graph_nodes(sim, view)
         self.report = report or _stderr_reporter
         self.stop_grace_s = stop_grace_s
         if restart_limit < 0:

@@ -18,6 +18,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "run": ("airdamper_rig.cli.run", "start one node, resolved like ros2 run"),
     "param": ("airdamper_rig.cli.param", "get/set/list/describe/dump/load parameters (like ros2 param)"),
     "bag": ("airdamper_rig.cli.bag", "record/play/info/replay rosbag2 bags (like ros2 bag)"),
+    "view": ("airdamper_rig.cli.view", "a local live page of the running graph (traces, curve, theory)"),
     "sweep": (
         "airdamper_rig.cli.sweep",
         "the experiment: set zeta_a, step lambda, measure Mt1, write the curve",

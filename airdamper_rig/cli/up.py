@@ -1,4 +1,4 @@
-"""`airdamper up [--sim] [--params FILE ...]`: start the whole graph, one process per node (like ros2 launch).
+"""`airdamper up [--sim] [--view] [--params FILE ...]`: the whole graph, one process per node (ros2 launch).
 
 Loads config/rig.yaml (shared geometry under /**), with --sim config/sim.yaml, then each --params FILE (later
 files win). Waits until every node is visible and answers its parameter services, prefixes each node's output
@@ -22,6 +22,11 @@ if TYPE_CHECKING:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", action="store_true", help="add sim_plant and point every node at its boards")
+    parser.add_argument(
+        "--view",
+        action="store_true",
+        help="add the Foxglove bridge (WebSocket on 127.0.0.1:8765, docs/view.md)",
+    )
     parser.add_argument(
         "--params",
         action="append",
@@ -70,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         graph = Graph(
             run_dir,
             sim=args.sim,
+            view=args.view,
             params_files=args.params,
             restart_limit=args.restart_limit,
             echo=not args.quiet,

@@ -1,0 +1,601 @@
+"""foxglove_bridge: the graph on a Foxglove WebSocket server (foxglove-sdk), for the Foxglove app.
+
+- Topics: every topic with a publisher is advertised with its ros2msg schema (airdamper_rig.view.schemas);
+  while a client subscribes, a raw rclpy subscription (QoS matched to the publishers) forwards the CDR bytes
+  unchanged. Log time = the message's leading stamp (header.stamp, Clock.clock), else the node clock (sim
+  time with use_sim_time).
+- Parameters: ``/node.param`` for every parameter of every node, get/set over the standard parameter
+  services. A refused set returns the unchanged value and an error status carrying the node's reason.
+  Subscribed parameters are pushed on /parameter_events.
+- Services: every service of the graph. rclpy clients take messages, not bytes, so the request CDR is
+  deserialized into the request type, called, and the response serialized back (topics are never decoded).
+- Time: the node clock is broadcast every ``time_period_s`` (sim time when use_sim_time is true).
+  On sim time the forwarding thread also feeds /clock to the node clock (take_over_clock).
+
+Threads: the forwarding runs on its own thread (Forwarder): raw subscriptions kept out of the node's
+executor, a wait set of only them, and every ready message taken in one go. rclpy's executor rebuilds its wait
+set of all the node's entities and schedules a task for every single message, which costs several times the
+forwarding itself at the LVDT rates. Foxglove's callbacks run on the SDK's threads; parameter and service
+clients are created on the executor thread (Executor.create_task) and the SDK thread waits for their futures
+with a timeout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import foxglove
+from foxglove import MessageSchema, Schema, Service, ServiceSchema, StatusLevel
+from foxglove.websocket import Capability, ChannelView, Client
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.clock import Clock, ClockType, ROSClock
+from rclpy.guard_condition import GuardCondition
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.time import Time
+from rclpy.type_support import check_is_valid_msg_type
+
+from airdamper_rig.bag.types import message_class
+from airdamper_rig.nodes.common import Diagnostics, declare, matching_qos, reject_non_finite, spin
+from airdamper_rig.view import params as fgparams
+from airdamper_rig.view.schemas import (
+    SchemaError,
+    cdr_stamp_ns,
+    message_schema,
+    service_schemas,
+    starts_with_stamp,
+)
+
+T = TypeVar("T")
+
+
+@dataclass
+class TopicChannel:
+    """One advertised topic: its Foxglove channel, ROS type, and the raw subscription while subscribed."""
+
+    channel: foxglove.Channel
+    msgtype: str
+    stamped: bool
+    subscribers: int = 0
+    forwarded: int = 0
+
+
+@dataclass
+class ServiceEntry:
+    srvtype: str
+    client: Any = None
+    calls: int = 0
+
+
+@dataclass
+class RawSubscription:
+    handle: Any  # _rclpy.Subscription
+    msg_class: Any
+    forward: Callable[[bytes], None]
+
+
+class Forwarder:
+    """The forwarding loop on its own thread: raw subscriptions that no executor sees, a wait set of only
+    them and a guard condition, and every message that is ready taken at once. After a wake it waits out the
+    rest of ``batch_s`` so that one wake forwards a batch (the LVDTs publish one message per sample); the
+    subscriptions' queues hold the messages meanwhile. ``on_tick`` runs every ``tick_s`` (the time
+    broadcast). Subscriptions are added and removed by that thread only."""
+
+    def __init__(self, node: Node, on_tick: Callable[[], None], tick_s: float, batch_s: float) -> None:
+        self._node, self._on_tick, self._tick_ns = node, on_tick, int(tick_s * 1e9)
+        self._batch_s = batch_s
+        self._context = node.context
+        self._guard = GuardCondition(None, None, context=self._context)
+        self._lock = threading.Lock()
+        self._changes: list[tuple[str, str, Any, Any, Any]] = []  # (op, key, (topic, class), qos, forward)
+        self._subs: dict[str, RawSubscription] = {}
+        self._stop = threading.Event()
+        self.error = ""
+        self._thread = threading.Thread(target=self._run, name="foxglove-forwarder", daemon=True)
+        self._thread.start()
+
+    def add(
+        self, key: str, topic: str, msg_class: Any, qos: QoSProfile, forward: Callable[[bytes], None]
+    ) -> None:
+        """Subscribe ``topic`` under ``key`` (replacing what had that key)."""
+        self._change(("add", key, (topic, msg_class), qos, forward))
+
+    def remove(self, key: str) -> None:
+        self._change(("remove", key, None, None, None))
+
+    def _change(self, change: tuple[str, str, Any, Any, Any]) -> None:
+        with self._lock:
+            self._changes.append(change)
+        self._guard.trigger()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._guard.trigger()
+        self._thread.join(5)
+
+    def _apply_changes(self) -> None:
+        with self._lock:
+            changes, self._changes = self._changes, []
+        for op, key, what, qos, forward in changes:
+            old = self._subs.pop(key, None)
+            if old is not None:
+                old.handle.destroy_when_not_in_use()
+            if op == "add":
+                topic, msg_class = what
+                check_is_valid_msg_type(msg_class)  # loads the type support
+                with self._node.handle:
+                    handle = _rclpy.Subscription(self._node.handle, msg_class, topic, qos.get_c_qos_profile())
+                self._subs[key] = RawSubscription(handle, msg_class, forward)
+
+    def _run(self) -> None:
+        next_tick, last_batch = time.monotonic_ns(), 0.0
+        try:
+            while not self._stop.is_set() and self._context.ok():
+                self._apply_changes()
+                subs = list(self._subs.values())
+                with contextlib.ExitStack() as stack:
+                    for entity in [self._context.handle, self._guard.handle, *(s.handle for s in subs)]:
+                        stack.enter_context(entity)
+                    wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, self._context.handle)
+                    wait_set.clear_entities()
+                    for sub in subs:
+                        wait_set.add_subscription(sub.handle)
+                    wait_set.add_guard_condition(self._guard.handle)
+                    wait_set.wait(max(next_tick - time.monotonic_ns(), 0))
+                    if wait_set.get_ready_entities("subscription"):
+                        self._stop.wait(last_batch + self._batch_s - time.monotonic())
+                        last_batch = time.monotonic()
+                        for sub in subs:
+                            self._drain(sub)
+                if time.monotonic_ns() >= next_tick:
+                    self._on_tick()
+                    next_tick = time.monotonic_ns() + self._tick_ns
+        except Exception as exc:  # shown on /diagnostics; an RCLError after shutdown is the normal way out
+            if self._context.ok():
+                self.error = f"{type(exc).__name__}: {exc}"
+                self._node.get_logger().error(f"forwarding stopped: {self.error}")
+        finally:
+            for sub in self._subs.values():
+                sub.handle.destroy_when_not_in_use()
+            self._subs.clear()
+
+    @staticmethod
+    def _drain(sub: RawSubscription) -> None:
+        """Take and forward every message the subscription holds."""
+        take, msg_class, forward = sub.handle.take_message, sub.msg_class, sub.forward
+        while (taken := take(msg_class, True)) is not None:
+            forward(taken[0])
+
+
+@dataclass
+class Listener:
+    """foxglove ServerListener: forwards each event to the bridge (called on the SDK's threads)."""
+
+    bridge: FoxgloveBridge
+    subscribed_parameters: set[str] = field(default_factory=set)
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        self.bridge.add_subscriber(channel.topic)
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        self.bridge.remove_subscriber(channel.topic)
+
+    def on_get_parameters(
+        self, client: Client, param_names: list[str], request_id: str | None = None
+    ) -> list[foxglove.Parameter]:
+        return self.bridge.get_parameters(param_names)
+
+    def on_set_parameters(
+        self, client: Client, parameters: list[foxglove.Parameter], request_id: str | None = None
+    ) -> list[foxglove.Parameter]:
+        return self.bridge.set_parameters(parameters)
+
+    def on_parameters_subscribe(self, param_names: list[str]) -> None:
+        self.subscribed_parameters.update(param_names)
+
+    def on_parameters_unsubscribe(self, param_names: list[str]) -> None:
+        self.subscribed_parameters.difference_update(param_names)
+
+
+class FoxgloveBridge(Node):
+    """Node ``foxglove_bridge``: a Foxglove WebSocket server for every topic, parameter and service."""
+
+    def __init__(self) -> None:
+        super().__init__("foxglove_bridge")
+        reject_non_finite(self)
+        address = declare(self, "address", "127.0.0.1", "address the WebSocket server binds", read_only=True)
+        port = declare(
+            self, "port", 8765, "WebSocket port (0 = any free port)", minimum=0, maximum=65535, read_only=True
+        )
+        topics = declare(
+            self,
+            "topics",
+            Parameter.Type.STRING_ARRAY,
+            "topics to offer (empty = every topic)",
+            read_only=True,
+        )
+        discovery_s = declare(
+            self, "discovery_period_s", 1.0, "wall-clock period of looking for new topics and services [s]",
+            minimum=0.1, maximum=60.0, read_only=True,
+        )  # fmt: skip
+        time_s = declare(
+            self, "time_period_s", 0.1, "wall-clock period of broadcasting the node clock [s]",
+            minimum=0.01, maximum=10.0, read_only=True,
+        )  # fmt: skip
+        batch_s = declare(
+            self, "batch_period_s", 0.02, "forward in batches, at most one per period [s] (0 = at once)",
+            minimum=0.0, maximum=1.0, read_only=True,
+        )  # fmt: skip
+        self.call_timeout_s = declare(
+            self, "call_timeout_s", 5.0, "timeout of one parameter or service call into the graph [s]",
+            minimum=0.1, maximum=120.0, read_only=True,
+        )  # fmt: skip
+        self.queue_depth = declare(
+            self, "queue_depth", 100, "depth of each forwarding subscription [messages]",
+            minimum=1, maximum=100_000, read_only=True,
+        )  # fmt: skip
+        backlog = declare(
+            self, "client_backlog_messages", 1024, "messages queued per client before the oldest is dropped",
+            minimum=16, maximum=1_000_000, read_only=True,
+        )  # fmt: skip
+        self.topics = {self.resolve_topic_name(t) for t in (topics or [])}
+        self.channels: dict[str, TopicChannel] = {}
+        self.service_entries: dict[str, ServiceEntry] = {}
+        self.skipped: set[str] = set()  # topics/services whose type has no installed definition
+        self._parameter_clients: dict[str, AsyncParameterClient] = {}
+        self._own_prefix = self.get_fully_qualified_name() + "/"
+        self._clock = self.get_clock()
+        self.context_fg = foxglove.Context()
+        self.listener = Listener(self)
+        try:
+            self.server = foxglove.start_server(
+                name="airdamper_rig",
+                host=address,
+                port=port,
+                capabilities=[Capability.Parameters, Capability.Services, Capability.Time],
+                server_listener=self.listener,
+                supported_encodings=["cdr"],
+                context=self.context_fg,
+                message_backlog_size=backlog,
+            )
+        except RuntimeError as exc:
+            raise ValueError(f"cannot start the WebSocket server on {address}:{port}: {exc}") from None
+        self.url = f"ws://{address}:{self.server.port}"
+        self.get_logger().info(f"Foxglove WebSocket server on {self.url}")
+        self.diagnostics = Diagnostics(self, hardware_id=self.url)
+        self._subscribers_lock = threading.Lock()
+        self.forwarder = Forwarder(self, self._broadcast_time, time_s, batch_s)
+        self.take_over_clock()
+        self.create_subscription(ParameterEvent, "/parameter_events", self._on_parameter_event, 100)
+        self.create_timer(discovery_s, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.discover()
+
+    # -- threads ---------------------------------------------------------------------------------------------
+    def run_soon(self, fn: Callable[[], Any]) -> Any:
+        """Schedule ``fn`` on the executor thread (thread-safe); returns the rclpy Task."""
+        executor = self.executor
+        if executor is None:
+            raise RuntimeError("the bridge is not spinning")
+        return executor.create_task(fn)
+
+    def on_executor(self, fn: Callable[[], T], timeout_s: float) -> T:
+        """Run ``fn`` on the executor thread and return its result (called from an SDK thread)."""
+        return self.wait(self.run_soon(fn), timeout_s)
+
+    def wait(self, future: Any, timeout_s: float) -> Any:
+        """Block (off the executor thread) until an rclpy future is done; TimeoutError otherwise."""
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout_s):
+            future.cancel()
+            raise TimeoutError(f"no answer from the graph in {timeout_s:g} s")
+        return future.result()
+
+    # -- topics ----------------------------------------------------------------------------------------------
+    def discover(self) -> None:
+        """Advertise new topics and services, withdraw those that left the graph."""
+        live = set()
+        for topic, types in self.get_topic_names_and_types():
+            if self.topics and topic not in self.topics:
+                continue
+            if not types or not self.get_publishers_info_by_topic(topic):
+                continue
+            live.add(topic)
+            if topic not in self.channels and topic not in self.skipped:
+                self._advertise_topic(topic, types[0])
+        for topic in [t for t in self.channels if t not in live]:
+            self._withdraw_topic(topic)
+        self._discover_services()
+        self.diagnostics.set(
+            "ERROR" if self.forwarder.error else "OK",
+            f"forwarding stopped: {self.forwarder.error}" if self.forwarder.error else f"serving {self.url}",
+            channels=len(self.channels),
+            services=len(self.service_entries),
+            subscribed_topics=sum(1 for c in self.channels.values() if c.subscribers),
+            forwarded=sum(c.forwarded for c in self.channels.values()),
+            skipped=",".join(sorted(self.skipped)),
+        )
+
+    def _advertise_topic(self, topic: str, msgtype: str) -> None:
+        try:
+            schema = message_schema(msgtype)
+            stamped = starts_with_stamp(msgtype)
+            message_class(msgtype)
+        except (SchemaError, ValueError) as exc:
+            self.get_logger().warning(f"not offering {topic} [{msgtype}]: {exc}")
+            self.skipped.add(topic)
+            return
+        channel = foxglove.Channel(
+            topic,
+            message_encoding="cdr",
+            schema=Schema(name=msgtype, encoding="ros2msg", data=schema.encode()),
+            context=self.context_fg,
+        )
+        self.channels[topic] = TopicChannel(channel, msgtype, stamped)
+        self.get_logger().info(f"offering {topic} [{msgtype}]")
+
+    def _withdraw_topic(self, topic: str) -> None:
+        with self._subscribers_lock:
+            entry = self.channels.pop(topic)
+            if entry.subscribers:
+                self.forwarder.remove(topic)
+        entry.channel.close()
+        self.get_logger().info(f"withdrew {topic}")
+
+    def add_subscriber(self, topic: str) -> None:
+        """A client subscribed (SDK thread): the first one starts the raw ROS subscription."""
+        with self._subscribers_lock:
+            entry = self.channels.get(topic)
+            if entry is None:
+                return
+            entry.subscribers += 1
+            if entry.subscribers == 1:
+                offered = [p.qos_profile for p in self.get_publishers_info_by_topic(topic)]
+                qos = (
+                    matching_qos(offered, self.queue_depth) if offered else QoSProfile(depth=self.queue_depth)
+                )
+                self.forwarder.add(topic, topic, message_class(entry.msgtype), qos, self._forwarder(entry))
+
+    def remove_subscriber(self, topic: str) -> None:
+        """A client left (SDK thread): the last one ends the ROS subscription."""
+        with self._subscribers_lock:
+            entry = self.channels.get(topic)
+            if entry is None or entry.subscribers == 0:
+                return
+            entry.subscribers -= 1
+            if entry.subscribers == 0:
+                self.forwarder.remove(topic)
+
+    def _forwarder(self, entry: TopicChannel) -> Callable[[bytes], None]:
+        """The raw callback: CDR bytes out unchanged, timed by their leading stamp or else the node clock."""
+        log, clock = entry.channel.log, self._clock
+
+        def forward(data: bytes) -> None:
+            stamp = cdr_stamp_ns(data) if entry.stamped else None
+            log(data, log_time=clock.now().nanoseconds if stamp is None else stamp)
+            entry.forwarded += 1
+
+        return forward
+
+    def take_over_clock(self) -> None:
+        """On sim time, read /clock on the forwarding thread instead of through rclpy's TimeSource.
+
+        The TimeSource's /clock subscription runs on the executor, whose per-message cost at the sim's 100 Hz
+        clock was most of the bridge's idle CPU. Its subscription is replaced by a raw one on the forwarder
+        that sets the node's clock as the TimeSource would (rclpy internals; left alone if they changed)."""
+        source = getattr(self, "_time_source", None)
+        if source is None or not source.ros_time_is_active or getattr(source, "_clock_sub", None) is None:
+            return
+        self.destroy_subscription(source._clock_sub)
+        source._clock_sub = None
+        clock = self._clock
+        if not isinstance(clock, ROSClock):
+            return
+
+        def on_clock(data: bytes) -> None:
+            stamp = cdr_stamp_ns(data)
+            if stamp is not None:
+                clock.set_ros_time_override(Time(nanoseconds=stamp, clock_type=ClockType.ROS_TIME))
+
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.forwarder.add("node clock", "/clock", message_class("rosgraph_msgs/msg/Clock"), qos, on_clock)
+
+    def _broadcast_time(self) -> None:
+        now = self._clock.now().nanoseconds
+        if now > 0:
+            self.server.broadcast_time(now)
+
+    # -- services --------------------------------------------------------------------------------------------
+    def _discover_services(self) -> None:
+        live = {}
+        for name, types in self.get_service_names_and_types():
+            if name.startswith(self._own_prefix) or not types:
+                continue
+            live[name] = types[0]
+        for name in [n for n in self.service_entries if n not in live]:
+            self.server.remove_services([name])
+            del self.service_entries[name]
+        for name, srvtype in live.items():
+            if name not in self.service_entries and name not in self.skipped:
+                self._advertise_service(name, srvtype)
+
+    def _advertise_service(self, name: str, srvtype: str) -> None:
+        try:
+            request, response = service_schemas(srvtype)
+            message_class(srvtype)
+        except (SchemaError, ValueError) as exc:
+            self.get_logger().warning(f"not offering service {name} [{srvtype}]: {exc}")
+            self.skipped.add(name)
+            return
+        schema = ServiceSchema(
+            srvtype,
+            request=MessageSchema(
+                encoding="cdr",
+                schema=Schema(name=f"{srvtype}_Request", encoding="ros2msg", data=request.encode()),
+            ),
+            response=MessageSchema(
+                encoding="cdr",
+                schema=Schema(name=f"{srvtype}_Response", encoding="ros2msg", data=response.encode()),
+            ),
+        )
+        self.service_entries[name] = ServiceEntry(srvtype)
+        self.server.add_services([Service(name, schema=schema, handler=self._service_handler(name))])
+
+    def _service_handler(self, name: str) -> Callable[[foxglove.ServiceRequest], bytes]:
+        def handle(request: foxglove.ServiceRequest) -> bytes:
+            """SDK thread: CDR request -> ROS call -> CDR response; an exception fails the call (its text)."""
+            if request.encoding != "cdr":
+                raise ValueError(f"{name}: only cdr requests are supported, got {request.encoding!r}")
+            entry = self.service_entries.get(name)
+            if entry is None:
+                raise RuntimeError(f"{name} is no longer in the graph")
+            srv = message_class(entry.srvtype)
+            client = self.on_executor(lambda: self._service_client(name, srv), self.call_timeout_s)
+            if not client.service_is_ready():
+                raise RuntimeError(f"{name} has no server")
+            ros_request = deserialize_message(bytes(request.payload), srv.Request)
+            response = self.wait(client.call_async(ros_request), self.call_timeout_s)
+            entry.calls += 1
+            return serialize_message(response)
+
+        return handle
+
+    def _service_client(self, name: str, srv: Any) -> Any:
+        entry = self.service_entries[name]
+        if entry.client is None:
+            entry.client = self.create_client(srv, name)
+        return entry.client
+
+    # -- parameters ------------------------------------------------------------------------------------------
+    def _parameter_client(self, node: str) -> AsyncParameterClient:
+        if node not in self._parameter_clients:
+            self._parameter_clients[node] = AsyncParameterClient(self, node)
+        return self._parameter_clients[node]
+
+    def _client_for(self, node: str) -> AsyncParameterClient | None:
+        """The node's parameter client when its services are up (None otherwise); SDK thread."""
+        client = self.on_executor(lambda: self._parameter_client(node), self.call_timeout_s)
+        return client if client.services_are_ready() else None
+
+    def _parameter_nodes(self) -> list[str]:
+        own = self.get_fully_qualified_name()
+        names = []
+        for name, namespace in self.get_node_names_and_namespaces():
+            full = f"{namespace.rstrip('/')}/{name}"
+            if full != own and not name.startswith("_"):
+                names.append(full)
+        return sorted(set(names))
+
+    def _node_values(self, node: str, names: list[str] | None) -> dict[str, Any]:
+        """{name: python value} of ``node`` (every parameter when ``names`` is None); SDK thread."""
+        client = self._client_for(node)
+        if client is None:
+            return {}
+        if names is None:
+            names = list(self.wait(client.list_parameters([], 0), self.call_timeout_s).result.names)
+        values = self.wait(client.get_parameters(names), self.call_timeout_s).values
+        return {n: parameter_value_to_python(v) for n, v in zip(names, values, strict=True)}
+
+    def get_parameters(self, full_names: list[str]) -> list[foxglove.Parameter]:
+        """Foxglove getParameters: every parameter of every node for [], else the named ones."""
+        if full_names:
+            try:
+                wanted: dict[str, list[str] | None] = dict(fgparams.group_by_node(full_names))
+            except ValueError as exc:
+                self.server.publish_status(str(exc), StatusLevel.Warning)
+                return []
+        else:
+            wanted = dict.fromkeys(self.on_executor(self._parameter_nodes, self.call_timeout_s))
+        out = []
+        for node, names in wanted.items():
+            try:
+                values = self._node_values(node, names)
+            except TimeoutError:
+                self.get_logger().warning(f"parameters of {node} did not answer")
+                continue
+            out += [
+                fgparams.to_foxglove(fgparams.foxglove_name(node, n), v) for n, v in sorted(values.items())
+            ]
+        return out
+
+    def set_parameters(self, parameters: list[foxglove.Parameter]) -> list[foxglove.Parameter]:
+        """Foxglove setParameters: forward each to its node; refusals become error statuses with the reason.
+
+        Returns the values the nodes hold afterwards (the unchanged value where refused)."""
+        requested: dict[str, dict[str, Any]] = {}
+        for p in parameters:
+            try:
+                node, name = fgparams.split_name(p.name)
+            except ValueError as exc:
+                self.server.publish_status(str(exc), StatusLevel.Error)
+                continue
+            requested.setdefault(node, {})[name] = p.get_value()
+        out = []
+        for node, values in requested.items():
+            try:
+                out += self._set_on_node(node, values)
+            except TimeoutError as exc:
+                self.server.publish_status(f"{node}: set parameters failed: {exc}", StatusLevel.Error)
+        return out
+
+    def _set_on_node(self, node: str, values: dict[str, Any]) -> list[foxglove.Parameter]:
+        client = self._client_for(node)
+        if client is None:
+            self.server.publish_status(f"{node} has no parameter services", StatusLevel.Error)
+            return []
+        names = list(values)
+        current = self._node_values(node, names)
+        ros = [Parameter(n, value=fgparams.coerce(values[n], current.get(n))) for n in names]
+        results = self.wait(client.set_parameters(ros), self.call_timeout_s).results
+        for p, result in zip(ros, results, strict=True):
+            full = fgparams.foxglove_name(node, p.name)
+            if result.successful:
+                self.server.remove_status([full])
+                self.get_logger().info(f"set {full} = {fgparams.describe(p.value)}")
+            else:
+                reason = result.reason or "refused"
+                text = f"{full} = {fgparams.describe(p.value)} refused: {reason}"
+                self.server.publish_status(text, StatusLevel.Error, id=full)
+                self.get_logger().warning(text)
+        after = self._node_values(node, names)
+        return [fgparams.to_foxglove(fgparams.foxglove_name(node, n), after.get(n)) for n in names]
+
+    def _on_parameter_event(self, event: ParameterEvent) -> None:
+        """Push changed values of subscribed parameters to the clients (executor thread)."""
+        subscribed = self.listener.subscribed_parameters
+        if not subscribed:
+            return
+        updates = []
+        for p in [*event.new_parameters, *event.changed_parameters]:
+            full = fgparams.foxglove_name(event.node, p.name)
+            if full in subscribed:
+                updates.append(fgparams.to_foxglove(full, parameter_value_to_python(p.value)))
+        updates += [
+            fgparams.to_foxglove(full, None)
+            for p in event.deleted_parameters
+            if (full := fgparams.foxglove_name(event.node, p.name)) in subscribed
+        ]
+        if updates:
+            self.server.publish_parameter_values(updates)
+
+    def close(self) -> None:
+        """Stop forwarding and the server (called on SIGINT/SIGTERM by common.spin)."""
+        self.forwarder.stop()
+        self.server.stop()
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin(FoxgloveBridge, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
