@@ -7,6 +7,8 @@ import asyncio
 import json
 import math
 import struct
+import subprocess
+import sys
 import threading
 import urllib.error
 import urllib.request
@@ -384,3 +386,10 @@ def test_view_adds_the_bridge_to_the_graph_and_the_launch_file() -> None:
     spec.loader.exec_module(launch)
     assert [a["name"] for a in launch.node_arguments(True, view=True)][-1] == "foxglove_bridge"
     assert "foxglove_bridge" not in [a["name"] for a in launch.node_arguments(True)]
+
+
+def test_view_refuses_bad_arguments_in_one_line() -> None:
+    airdamper = str(Path(sys.executable).parent / "airdamper")
+    for args, word in ((["--port", "70000"], "--port"), (["--window", "nan"], "--window")):
+        proc = subprocess.run([airdamper, "view", *args], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and word in proc.stderr and "Traceback" not in proc.stderr, proc.stderr

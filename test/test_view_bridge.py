@@ -8,11 +8,12 @@ ROS subscription behind a channel exists only while a client subscribes. One gra
 
 from __future__ import annotations
 
+import subprocess
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from conftest import RosProbe, random_domain_id, wait_until
+from conftest import VENV_BIN, RosProbe, random_domain_id, wait_until
 from test_bringup_graph import kill_leftovers, start_up, stop_up, wait_graph_up
 
 from airdamper_rig.estimation.curve import CURVE_COLUMNS
@@ -25,7 +26,7 @@ ZETA = "/pressure_controller.target_zeta_a"
 
 
 @pytest.fixture(scope="module")
-def bridge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[FoxgloveClient, RosProbe]]:
+def bridge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[FoxgloveClient, RosProbe, int]]:
     tmp = tmp_path_factory.mktemp("view_bridge")
     port = free_local_port()
     params = tmp / "bridge.yaml"
@@ -40,7 +41,7 @@ def bridge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[FoxgloveC
         try:
             wait_graph_up(up)
             client = FoxgloveClient(f"ws://127.0.0.1:{port}", timeout_s=60.0)
-            yield client, probe
+            yield client, probe, port
         finally:
             if client is not None:
                 client.close()
@@ -50,7 +51,7 @@ def bridge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[FoxgloveC
 
 
 def test_every_graph_topic_is_advertised_with_its_ros2msg_schema(bridge) -> None:
-    client, _ = bridge
+    client, _, _ = bridge
     info = client.state.server_info
     assert {"parameters", "services", "time"} <= set(info["capabilities"])
     expected = {
@@ -79,7 +80,7 @@ def test_lvdt_base_arrives_as_the_same_cdr_bytes_timed_by_its_stamp(bridge) -> N
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
 
-    client, probe = bridge
+    client, probe, _ = bridge
     direct: list[bytes] = []
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     probe.node.create_subscription(JointState, "/lvdt/base", direct.append, reliable, raw=True)
@@ -113,7 +114,7 @@ def test_curve_decodes_and_a_service_call_goes_through(bridge) -> None:
 
     from airdamper_rig.nodes.transmissibility_msgs import msg_to_rows
 
-    client, _ = bridge
+    client, _, _ = bridge
     sub = client.subscribe("/transmissibility/curve")
     first = client.messages(sub, 1, timeout_s=30)  # latched: delivered on subscription
     curve = deserialize_message(first[0].payload, Float64MultiArray)
@@ -136,7 +137,7 @@ def test_curve_decodes_and_a_service_call_goes_through(bridge) -> None:
 
 
 def test_parameters_read_set_and_refused_through_the_bridge(bridge) -> None:
-    client, probe = bridge
+    client, probe, _ = bridge
     every = client.get_parameters([], timeout_s=60)
     assert ZETA in every and "/cam_motor.excitation_hz" in every
     assert every["/pressure_controller.sprung_mass_kg"] == pytest.approx(4.0)
@@ -157,7 +158,7 @@ def test_parameters_read_set_and_refused_through_the_bridge(bridge) -> None:
 
 
 def test_parameter_changes_are_pushed_to_subscribed_clients(bridge) -> None:
-    client, probe = bridge
+    client, probe, _ = bridge
     client.subscribe_parameter_updates([ZETA])
     seen = len(client.state.parameter_values)
     assert probe.set_parameters("/pressure_controller", {"target_zeta_a": 0.31}) == [""]
@@ -173,7 +174,7 @@ def test_parameter_changes_are_pushed_to_subscribed_clients(bridge) -> None:
 
 
 def test_ros_subscription_exists_only_while_a_client_subscribes(bridge) -> None:
-    client, probe = bridge
+    client, probe, _ = bridge
 
     def bridge_subscribed() -> bool:
         infos = probe.node.get_subscriptions_info_by_topic("/damper/valve_command")
@@ -185,3 +186,23 @@ def test_ros_subscription_exists_only_while_a_client_subscribes(bridge) -> None:
     assert client.messages(sub, 5, timeout_s=30)
     client.unsubscribe(sub)
     assert wait_until(lambda: not bridge_subscribed(), 30)
+
+
+def test_a_second_bridge_on_a_taken_port_fails_in_one_line(bridge) -> None:
+    _, _, port = bridge
+    proc = subprocess.run(
+        [
+            str(VENV_BIN / "foxglove_bridge"),
+            "--ros-args",
+            "-p",
+            f"port:={port}",
+            "-r",
+            "__node:=second_bridge",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert f"cannot start the WebSocket server on 127.0.0.1:{port}" in proc.stderr
+    assert "Traceback" not in proc.stderr

@@ -307,7 +307,7 @@ class FoxgloveBridge(Node):
         for topic, types in self.get_topic_names_and_types():
             if self.topics and topic not in self.topics:
                 continue
-            if not types or not self.get_publishers_info_by_topic(topic):
+            if not types or not self.count_publishers(topic):  # cheaper than the publishers' info
                 continue
             live.add(topic)
             if topic not in self.channels and topic not in self.skipped:

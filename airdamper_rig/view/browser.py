@@ -9,6 +9,7 @@ the JavaScript expression is truthy.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import shutil
@@ -76,9 +77,12 @@ class HeadlessChromium:
                 start_new_session=True,
             )
         self._ids = itertools.count(1)
+        self._stack = contextlib.ExitStack()  # websockets wants its connection used as a context manager
         try:
             target = self._page_target(port)
-            self.ws = connect(target["webSocketDebuggerUrl"], max_size=None, open_timeout=timeout_s)
+            self.ws = self._stack.enter_context(
+                connect(target["webSocketDebuggerUrl"], max_size=None, open_timeout=timeout_s)
+            )
         except BaseException:
             self.close()
             raise
@@ -111,9 +115,7 @@ class HeadlessChromium:
         self.close()
 
     def close(self) -> None:
-        ws = getattr(self, "ws", None)
-        if ws is not None:
-            ws.close()
+        self._stack.close()
         if self.process.poll() is None:
             self.process.terminate()
             try:

@@ -7,6 +7,7 @@ A reader thread files every server message; the methods wait on what they asked 
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import struct
@@ -55,7 +56,10 @@ class FoxgloveClient:
 
     def __init__(self, url: str, timeout_s: float = 10.0) -> None:
         self.url, self.timeout_s = url, timeout_s
-        self.ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=timeout_s, max_size=None)
+        self._stack = contextlib.ExitStack()  # websockets wants its connection used as a context manager
+        self.ws = self._stack.enter_context(
+            connect(url, subprotocols=[SUBPROTOCOL], open_timeout=timeout_s, max_size=None)
+        )
         self.state = ClientState()
         self._cond = threading.Condition()
         self._ids = itertools.count(1)
@@ -71,7 +75,7 @@ class FoxgloveClient:
         self.close()
 
     def close(self) -> None:
-        self.ws.close()
+        self._stack.close()
         self._reader.join(5)
 
     # -- receiving -----------------------------------------------------------------------------------------

@@ -201,14 +201,21 @@ function line(ctx, map, xs, ys, color, width = 1.5, dash = []) {
   ctx.stroke(); ctx.setLineDash([]);
 }
 
-function legend(ctx, map, items) {
+// A boxed legend in a corner of the plot ("top-left", "top-right", "bottom-left", "bottom-right").
+function legend(ctx, map, items, corner = "top-left") {
   ctx.restore();  // out of the plot clip
   ctx.font = "11px system-ui, sans-serif"; ctx.textAlign = "left"; ctx.textBaseline = "middle";
-  let y = map.f.top + 10;
+  const width = 40 + Math.max(...items.map(([label]) => ctx.measureText(label).width));
+  const height = 8 + 14 * items.length;
+  const x0 = corner.endsWith("left") ? map.f.left + 4 : map.f.right - 4 - width;
+  const y0 = corner.startsWith("top") ? map.f.top + 4 : map.f.bottom - 4 - height;
+  ctx.fillStyle = "rgba(255, 255, 255, 0.85)"; ctx.fillRect(x0, y0, width, height);
+  ctx.strokeStyle = "#ccc"; ctx.lineWidth = 1; ctx.strokeRect(x0, y0, width, height);
+  let y = y0 + 11;
   for (const [label, color, dash] of items) {
     ctx.strokeStyle = color; ctx.lineWidth = 2; ctx.setLineDash(dash || []);
-    ctx.beginPath(); ctx.moveTo(map.f.left + 8, y); ctx.lineTo(map.f.left + 28, y); ctx.stroke();
-    ctx.setLineDash([]); ctx.fillStyle = "#333"; ctx.fillText(label, map.f.left + 33, y);
+    ctx.beginPath(); ctx.moveTo(x0 + 6, y); ctx.lineTo(x0 + 26, y); ctx.stroke();
+    ctx.setLineDash([]); ctx.fillStyle = "#333"; ctx.fillText(label, x0 + 32, y);
     y += 14;
   }
 }
@@ -235,7 +242,7 @@ function drawTraces(canvas, names, scale, yLabel, labels, dashes) {
 }
 
 // Mt1 or phase against lambda: theory lines and the measured points with their 95 % intervals.
-function drawCurve(canvas, key, lowKey, highKey, theoryKeys, yLabel) {
+function drawCurve(canvas, key, lowKey, highKey, theoryKeys, yLabel, corner) {
   const { ctx, w, h } = canvasContext(canvas);
   const points = state.curve.points.filter((p) => p[key] !== null);
   const th = state.curve.theory;
@@ -262,7 +269,7 @@ function drawCurve(canvas, key, lowKey, highKey, theoryKeys, yLabel) {
     ctx.beginPath(); ctx.arc(px, py, 3, 0, 2 * Math.PI); ctx.fill();
   }
   items.push([`measured, ${points.length} points (95 % interval)`, COLORS.measured]);
-  legend(ctx, map, items);
+  legend(ctx, map, items, corner);
   if (!points.length && !th) message(ctx, w, h, "waiting for the curve ...");
   canvas.dataset.drawn = String(points.length);
   return { points: points.length, theory: Boolean(th) };
@@ -273,8 +280,8 @@ function draw() {
   state.dirty = false;
   const lvdt = drawTraces($("lvdt"), ["base", "sprung"], 1e3, "displacement [mm]", ["base u", "sprung mass x1"], [[], []]);
   const pressure = drawTraces($("pressure"), ["pressure", "setpoint"], 1e-5, "pressure [bar abs]", ["measured", "setpoint"], [[], [6, 4]]);
-  const mt1 = drawCurve($("mt1"), "mt1", "mt1_low", "mt1_high", ["maxwell", "physical"], "Mt1 = |X1/U| [-]");
-  drawCurve($("phase"), "phase_deg", "phase_low", "phase_high", ["maxwell_phase", "physical_phase"], "phase [deg]");
+  const mt1 = drawCurve($("mt1"), "mt1", "mt1_low", "mt1_high", ["maxwell", "physical"], "Mt1 = |X1/U| [-]", "top-right");
+  drawCurve($("phase"), "phase_deg", "phase_low", "phase_high", ["maxwell_phase", "physical_phase"], "phase [deg]", "bottom-left");
   const d = document.body.dataset;
   d.lvdtSamples = String(lvdt);
   d.pressureSamples = String(pressure);
