@@ -16,7 +16,7 @@ import pytest
 from conftest import VENV_BIN, RosProbe, random_domain_id, wait_until
 from test_bringup_graph import kill_leftovers, start_up, stop_up, wait_graph_up
 
-from airdamper_rig.estimation.curve import CURVE_COLUMNS
+from airdamper_rig.contract import CURVE_COLUMNS, TOPICS
 from airdamper_rig.view import free_local_port
 from airdamper_rig.view.foxglove_client import FoxgloveClient, ServiceCallError
 from airdamper_rig.view.schemas import message_schema
@@ -54,21 +54,7 @@ def test_every_graph_topic_is_advertised_with_its_ros2msg_schema(bridge) -> None
     client, _, _ = bridge
     info = client.state.server_info
     assert {"parameters", "services", "time"} <= set(info["capabilities"])
-    expected = {
-        "/lvdt/base": "sensor_msgs/msg/JointState",
-        "/lvdt/sprung": "sensor_msgs/msg/JointState",
-        "/cam/joint_state": "sensor_msgs/msg/JointState",
-        "/damper/pressure": "sensor_msgs/msg/FluidPressure",
-        "/damper/pressure_setpoint": "sensor_msgs/msg/FluidPressure",
-        "/damper/valve_command": "std_msgs/msg/Float64",
-        "/damper/zeta_a": "std_msgs/msg/Float64",
-        "/damper/k": "std_msgs/msg/Float64",
-        "/transmissibility/point": "std_msgs/msg/Float64MultiArray",
-        "/transmissibility/curve": "std_msgs/msg/Float64MultiArray",
-        "/sim/ground_truth": "sensor_msgs/msg/JointState",
-        "/clock": "rosgraph_msgs/msg/Clock",
-        "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-    }
+    expected = {t.name: t.type for t in TOPICS}  # every topic of the graph's contract
     for topic, msgtype in expected.items():
         channel = client.channel(topic, timeout_s=30)
         assert (channel["encoding"], channel["schemaEncoding"]) == ("cdr", "ros2msg"), topic

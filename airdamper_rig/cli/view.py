@@ -17,6 +17,8 @@ import sys
 import threading
 from typing import Any
 
+from airdamper_rig import contract as c
+
 PRESSURE_CONTROLLER = "/pressure_controller"
 CAM_MOTOR = "/cam_motor"
 ZETA_PARAM = f"{PRESSURE_CONTROLLER}.target_zeta_a"
@@ -24,6 +26,17 @@ EXCITATION_PARAM = f"{CAM_MOTOR}.excitation_hz"
 SETTABLE = (ZETA_PARAM,)
 SHOWN_PARAMETERS = (ZETA_PARAM, EXCITATION_PARAM)
 FLUSH_PERIOD_S = 0.05  # wall time between bulk decodes of the buffered samples
+
+
+# taken raw and decoded in bulk
+SAMPLE_TOPICS = (
+    c.LVDT_BASE,
+    c.LVDT_SPRUNG,
+    c.DAMPER_PRESSURE,
+    c.DAMPER_PRESSURE_SETPOINT,
+    c.DAMPER_K,
+    c.DAMPER_ZETA_A,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,32 +52,31 @@ class RosFeed:
     FLUSH_PERIOD_S, the curve and diagnostics as messages, parameters polled and set over the services."""
 
     def __init__(self, client: Any, state: Any) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.clock import Clock, ClockType
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import FluidPressure, JointState
-        from std_msgs.msg import Float64, Float64MultiArray
+
+        from airdamper_rig.bag.types import message_class
+        from airdamper_rig.nodes.common import qos_profile
 
         self.client, self.state = client, state
         self._lock = threading.Lock()
         self._raw: dict[str, list[bytes]] = {}
         node = client.node
-        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        for topic, msg_type in (
-            ("/lvdt/base", JointState),
-            ("/lvdt/sprung", JointState),
-            ("/damper/pressure", FluidPressure),
-            ("/damper/pressure_setpoint", FluidPressure),
-            ("/damper/k", Float64),
-            ("/damper/zeta_a", Float64),
-        ):
-            self._raw[topic] = []
-            node.create_subscription(msg_type, topic, self._buffer(topic), reliable, raw=True)
-        latched = QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        for topic in SAMPLE_TOPICS:
+            self._raw[topic.name] = []
+            qos = qos_profile(topic.qos.with_depth(1000))
+            node.create_subscription(
+                message_class(topic.type), topic.name, self._buffer(topic.name), qos, raw=True
+            )
+        curve, diagnostics = c.TRANSMISSIBILITY_CURVE, c.DIAGNOSTICS
+        node.create_subscription(
+            message_class(curve.type), curve.name, self._on_curve, qos_profile(curve.qos)
         )
-        node.create_subscription(Float64MultiArray, "/transmissibility/curve", self._on_curve, latched)
-        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
+        node.create_subscription(
+            message_class(diagnostics.type),
+            diagnostics.name,
+            self._on_diagnostics,
+            qos_profile(diagnostics.qos),
+        )
         node.create_timer(FLUSH_PERIOD_S, self.flush, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _buffer(self, topic: str) -> Any:
@@ -90,18 +102,15 @@ class RosFeed:
             for msgs in self._raw.values():
                 msgs.clear()
         try:
-            for topic, stream in (("/lvdt/base", "base"), ("/lvdt/sprung", "sprung")):
-                if taken[topic]:
-                    cols = decode_joint_states(taken[topic])
+            for topic, stream in ((c.LVDT_BASE, "base"), (c.LVDT_SPRUNG, "sprung")):
+                if taken[topic.name]:
+                    cols = decode_joint_states(taken[topic.name])
                     self.state.add_samples(stream, cols.stamp_s, cols.position)
-            for topic, stream in (
-                ("/damper/pressure", "pressure"),
-                ("/damper/pressure_setpoint", "setpoint"),
-            ):
-                if taken[topic]:
-                    self.state.add_samples(stream, *decode_stamped_float64(taken[topic]))
-            k = decode_float64(taken["/damper/k"][-1:])
-            zeta_a = decode_float64(taken["/damper/zeta_a"][-1:])
+            for topic, stream in ((c.DAMPER_PRESSURE, "pressure"), (c.DAMPER_PRESSURE_SETPOINT, "setpoint")):
+                if taken[topic.name]:
+                    self.state.add_samples(stream, *decode_stamped_float64(taken[topic.name]))
+            k = decode_float64(taken[c.DAMPER_K.name][-1:])
+            zeta_a = decode_float64(taken[c.DAMPER_ZETA_A.name][-1:])
             self.state.set_live_operating_point(
                 float(k[-1]) if k.size else None, float(zeta_a[-1]) if zeta_a.size else None
             )
@@ -114,7 +123,7 @@ class RosFeed:
         try:
             self.state.set_curve(msg_to_rows(msg))
         except ValueError as exc:
-            self.client.node.get_logger().warning(f"/transmissibility/curve ignored: {exc}")
+            self.client.node.get_logger().warning(f"the transmissibility curve was ignored: {exc}")
 
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:

@@ -31,7 +31,7 @@ from typing import Any, TypeVar
 
 import foxglove
 from foxglove import MessageSchema, Schema, Service, ServiceSchema, StatusLevel
-from foxglove.websocket import Capability, ChannelView, Client
+from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.clock import Clock, ClockType, ROSClock
 from rclpy.guard_condition import GuardCondition
@@ -45,6 +45,7 @@ from rclpy.time import Time
 from rclpy.type_support import check_is_valid_msg_type
 
 from airdamper_rig.bag.types import message_class
+from airdamper_rig.contract import CLOCK
 from airdamper_rig.nodes.common import Diagnostics, declare, matching_qos, reject_non_finite, spin
 from airdamper_rig.view import params as fgparams
 from airdamper_rig.view.schemas import (
@@ -177,7 +178,7 @@ class Forwarder:
 
 
 @dataclass
-class Listener:
+class Listener(ServerListener):
     """foxglove ServerListener: forwards each event to the bridge (called on the SDK's threads)."""
 
     bridge: FoxgloveBridge
@@ -192,12 +193,12 @@ class Listener:
     def on_get_parameters(
         self, client: Client, param_names: list[str], request_id: str | None = None
     ) -> list[foxglove.Parameter]:
-        return self.bridge.get_parameters(param_names)
+        return self.bridge.get_remote_parameters(param_names)
 
     def on_set_parameters(
         self, client: Client, parameters: list[foxglove.Parameter], request_id: str | None = None
     ) -> list[foxglove.Parameter]:
-        return self.bridge.set_parameters(parameters)
+        return self.bridge.set_remote_parameters(parameters)
 
     def on_parameters_subscribe(self, param_names: list[str]) -> None:
         self.subscribed_parameters.update(param_names)
@@ -253,7 +254,6 @@ class FoxgloveBridge(Node):
         self.skipped: set[str] = set()  # topics/services whose type has no installed definition
         self._parameter_clients: dict[str, AsyncParameterClient] = {}
         self._own_prefix = self.get_fully_qualified_name() + "/"
-        self._clock = self.get_clock()
         self.context_fg = foxglove.Context()
         self.listener = Listener(self)
         try:
@@ -377,7 +377,7 @@ class FoxgloveBridge(Node):
 
     def _forwarder(self, entry: TopicChannel) -> Callable[[bytes], None]:
         """The raw callback: CDR bytes out unchanged, timed by their leading stamp or else the node clock."""
-        log, clock = entry.channel.log, self._clock
+        log, clock = entry.channel.log, self.get_clock()
 
         def forward(data: bytes) -> None:
             stamp = cdr_stamp_ns(data) if entry.stamped else None
@@ -397,7 +397,7 @@ class FoxgloveBridge(Node):
             return
         self.destroy_subscription(source._clock_sub)
         source._clock_sub = None
-        clock = self._clock
+        clock = self.get_clock()
         if not isinstance(clock, ROSClock):
             return
 
@@ -407,10 +407,10 @@ class FoxgloveBridge(Node):
                 clock.set_ros_time_override(Time(nanoseconds=stamp, clock_type=ClockType.ROS_TIME))
 
         qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.forwarder.add("node clock", "/clock", message_class("rosgraph_msgs/msg/Clock"), qos, on_clock)
+        self.forwarder.add("node clock", CLOCK.name, message_class(CLOCK.type), qos, on_clock)
 
     def _broadcast_time(self) -> None:
-        now = self._clock.now().nanoseconds
+        now = self.get_clock().now().nanoseconds
         if now > 0:
             self.server.broadcast_time(now)
 
@@ -505,7 +505,7 @@ class FoxgloveBridge(Node):
         values = self.wait(client.get_parameters(names), self.call_timeout_s).values
         return {n: parameter_value_to_python(v) for n, v in zip(names, values, strict=True)}
 
-    def get_parameters(self, full_names: list[str]) -> list[foxglove.Parameter]:
+    def get_remote_parameters(self, full_names: list[str]) -> list[foxglove.Parameter]:
         """Foxglove getParameters: every parameter of every node for [], else the named ones."""
         if full_names:
             try:
@@ -527,7 +527,7 @@ class FoxgloveBridge(Node):
             ]
         return out
 
-    def set_parameters(self, parameters: list[foxglove.Parameter]) -> list[foxglove.Parameter]:
+    def set_remote_parameters(self, parameters: list[foxglove.Parameter]) -> list[foxglove.Parameter]:
         """Foxglove setParameters: forward each to its node; refusals become error statuses with the reason.
 
         Returns the values the nodes hold afterwards (the unchanged value where refused)."""

@@ -11,4 +11,5 @@ def free_local_port() -> int:
     """A TCP port that is free on 127.0.0.1 now (for servers started right after)."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port

@@ -96,7 +96,8 @@ class HeadlessChromium:
                 with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=2) as response:
                     pages = [t for t in json.load(response) if t.get("type") == "page"]
                 if pages:
-                    return pages[0]
+                    page: dict[str, Any] = pages[0]
+                    return page
             except OSError:
                 pass
             time.sleep(0.2)
@@ -138,7 +139,8 @@ class HeadlessChromium:
             if reply.get("id") == call_id:
                 if "error" in reply:
                     raise BrowserError(f"{method}: {reply['error'].get('message', reply['error'])}")
-                return reply.get("result", {})
+                result: dict[str, Any] = reply.get("result", {})
+                return result
 
     def evaluate(self, expression: str) -> Any:
         """The value of a JavaScript expression in the page (JSON-serialisable values)."""

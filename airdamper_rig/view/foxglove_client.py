@@ -15,11 +15,13 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
+from websockets.typing import Subprotocol
 
+T = TypeVar("T")
 SUBPROTOCOL = "foxglove.sdk.v1"
 # binary opcodes, server -> client
 MESSAGE_DATA, TIME, SERVICE_CALL_RESPONSE = 0x01, 0x02, 0x03
@@ -58,7 +60,7 @@ class FoxgloveClient:
         self.url, self.timeout_s = url, timeout_s
         self._stack = contextlib.ExitStack()  # websockets wants its connection used as a context manager
         self.ws = self._stack.enter_context(
-            connect(url, subprotocols=[SUBPROTOCOL], open_timeout=timeout_s, max_size=None)
+            connect(url, subprotocols=[Subprotocol(SUBPROTOCOL)], open_timeout=timeout_s, max_size=None)
         )
         self.state = ClientState()
         self._cond = threading.Condition()
@@ -127,8 +129,8 @@ class FoxgloveClient:
             self.state.service_answers[call_id] = bytes(frame[13 + n :])
 
     def wait_for(
-        self, predicate: Callable[[ClientState], Any], what: str, timeout_s: float | None = None
-    ) -> Any:
+        self, predicate: Callable[[ClientState], T | None], what: str, timeout_s: float | None = None
+    ) -> T:
         """Wait until ``predicate(state)`` is truthy and return it; TimeoutError naming ``what``."""
         deadline = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
         with self._cond:
@@ -182,7 +184,8 @@ class FoxgloveClient:
             f"answer to {op}",
             timeout_s,
         )
-        return answer["parameters"]
+        params: list[dict[str, Any]] = answer["parameters"]
+        return params
 
     def get_parameters(self, names: list[str], timeout_s: float | None = None) -> dict[str, Any]:
         """{full name: value} of the named parameters (every parameter for [])."""

@@ -12,23 +12,28 @@ import sys
 
 import foxglove.layouts as fl
 
+from airdamper_rig import contract as c
 from airdamper_rig.estimation.sinefit import Z95
 
 CURVE_SCRIPT_OUTPUT = "/airdamper/curve"
 # what the layout subscribes to through the bridge (the bench measures the bridge with these)
-LAYOUT_TOPICS = (
-    "/lvdt/base",
-    "/lvdt/sprung",
-    "/damper/pressure",
-    "/damper/pressure_setpoint",
-    "/transmissibility/curve",
-    "/transmissibility/point",
-    "/diagnostics",
+LAYOUT_TOPICS = tuple(
+    t.name
+    for t in (
+        c.LVDT_BASE,
+        c.LVDT_SPRUNG,
+        c.DAMPER_PRESSURE,
+        c.DAMPER_PRESSURE_SETPOINT,
+        c.TRANSMISSIBILITY_CURVE,
+        c.TRANSMISSIBILITY_POINT,
+        c.DIAGNOSTICS,
+    )
 )
+CURVE = c.TRANSMISSIBILITY_CURVE.name
 TRACE_WINDOW_S = 10.0
 
 CURVE_SCRIPT = f"""\
-// /transmissibility/curve (rows x columns, row-major; dim[1].label = the column names) as one array per
+// {CURVE} (rows x columns, row-major; dim[1].label = the column names) as one array per
 // column, sorted by lambda, with 95 % intervals, for the Plot panels (x axis: {CURVE_SCRIPT_OUTPUT}.lambda).
 import {{ Input }} from "./types";
 
@@ -42,12 +47,12 @@ type Curve = {{
   phase_ci95_high: number[];
 }};
 
-export const inputs = ["/transmissibility/curve"];
+export const inputs = ["{CURVE}"];
 export const output = "{CURVE_SCRIPT_OUTPUT}";
 
 const Z95 = {Z95!r};
 
-export default function script(event: Input<"/transmissibility/curve">): Curve {{
+export default function script(event: Input<"{CURVE}">): Curve {{
   const dims = event.message.layout.dim;
   const columns = dims.length === 2 ? dims[1].label.split(",") : [];
   const rows = dims.length === 2 ? dims[0].size : 0;
@@ -141,8 +146,8 @@ def build_layout() -> fl.Layout:
                     "LVDT traces",
                     "displacement [m]",
                     [
-                        ("/lvdt/base.position[0]", "base u", "#1f77b4"),
-                        ("/lvdt/sprung.position[0]", "sprung mass x1", "#d62728"),
+                        (f"{c.LVDT_BASE.name}.position[0]", "base u", "#1f77b4"),
+                        (f"{c.LVDT_SPRUNG.name}.position[0]", "sprung mass x1", "#d62728"),
                     ],
                 )
             ),
@@ -151,8 +156,8 @@ def build_layout() -> fl.Layout:
                     "Tank pressure",
                     "pressure [Pa abs]",
                     [
-                        ("/damper/pressure.fluid_pressure", "measured", "#2ca02c"),
-                        ("/damper/pressure_setpoint.fluid_pressure", "setpoint", "#000000"),
+                        (f"{c.DAMPER_PRESSURE.name}.fluid_pressure", "measured", "#2ca02c"),
+                        (f"{c.DAMPER_PRESSURE_SETPOINT.name}.fluid_pressure", "setpoint", "#000000"),
                     ],
                 )
             ),
@@ -177,14 +182,16 @@ def build_layout() -> fl.Layout:
             fl.SplitItem(
                 content=fl.DiagnosticsSummaryPanel(
                     title="Diagnostics",
-                    config=fl.DiagnosticsSummaryConfig(topic_to_render="/diagnostics", sort_by_level=True),
+                    config=fl.DiagnosticsSummaryConfig(
+                        topic_to_render=c.DIAGNOSTICS.name, sort_by_level=True
+                    ),
                 )
             ),
             fl.SplitItem(content=fl.ParametersPanel(title="Parameters (target_zeta_a, excitation_hz, ...)")),
             fl.SplitItem(
                 content=fl.RawMessagesPanel(
                     title="Latest point",
-                    config=fl.RawMessagesConfig(topic_path="/transmissibility/point", expansion="all"),
+                    config=fl.RawMessagesConfig(topic_path=c.TRANSMISSIBILITY_POINT.name, expansion="all"),
                 )
             ),
         ],

@@ -72,7 +72,8 @@ def field_types(text: str, package: str) -> list[str]:
         name = _NAME.match(rest.lstrip())
         if name is None or rest.lstrip()[name.end() :].lstrip().startswith("="):
             continue  # not a field, or a constant (TYPE NAME=VALUE)
-        base = _TYPE_BASE.match(type_token).group()  # drop [N], [<=N], [] and <=N bounds
+        match = _TYPE_BASE.match(type_token)  # drops [N], [<=N], [] and <=N bounds
+        base = match.group() if match else type_token
         found.append(base if base in PRIMITIVES or "/" in base else f"{package}/{base}")
     return found
 

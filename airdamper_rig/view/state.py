@@ -167,8 +167,9 @@ class ViewState:
         return None
 
     def _update_theory(self, force: bool) -> None:
-        op = self.operating_point() if self.geometry is not None else None
-        if op is None:
+        geometry = self.geometry
+        op = self.operating_point() if geometry is not None else None
+        if geometry is None or op is None:
             if self._theory is not None or force:
                 self._theory, self.curve_version = None, self.curve_version + 1
             return
@@ -180,7 +181,7 @@ class ViewState:
         )
         if force or moved or source != self._theory_source:
             lambda_max = max((r["lambda"] for r in self.rows), default=0.0) * 1.1
-            self._theory = theory_curves(self.geometry, k, zeta_a, lambda_max)
+            self._theory = theory_curves(geometry, k, zeta_a, lambda_max)
             self._theory_source = source
             self.curve_version += 1
 
