@@ -123,7 +123,8 @@ def test_curve_decodes_and_a_service_call_goes_through(bridge) -> None:
 
 
 def test_parameters_read_set_and_refused_through_the_bridge(bridge) -> None:
-    client, probe, _ = bridge
+    client, probe, port = bridge
+    assert probe.dump_parameters("/foxglove_bridge")["port"] == port  # its own parameter services work
     every = client.get_parameters([], timeout_s=60)
     assert ZETA in every and "/cam_motor.excitation_hz" in every
     assert every["/pressure_controller.sprung_mass_kg"] == pytest.approx(4.0)

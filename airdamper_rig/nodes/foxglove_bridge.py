@@ -13,16 +13,15 @@
   On sim time the forwarding thread also feeds /clock to the node clock (take_over_clock).
 
 Threads: the forwarding runs on its own thread (Forwarder): raw subscriptions kept out of the node's
-executor, a wait set of only them, and every ready message taken in one go. rclpy's executor rebuilds its wait
-set of all the node's entities and schedules a task for every single message, which costs several times the
-forwarding itself at the LVDT rates. Foxglove's callbacks run on the SDK's threads; parameter and service
-clients are created on the executor thread (Executor.create_task) and the SDK thread waits for their futures
-with a timeout.
+executor, a wait set of only them (nodes/rclpy_adapter.RawWaitSet), every ready message taken in one go, in
+batches. rclpy's executor rebuilds its wait set of all the node's entities and schedules a task for every
+single message, which costs several times the forwarding itself at the LVDT rates (docs/view.md has the
+measurements). Foxglove's callbacks run on the SDK's threads; parameter and service clients are created on
+the executor thread (Executor.create_task) and the SDK thread waits for their futures with a timeout.
 """
 
 from __future__ import annotations
 
-import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -34,19 +33,17 @@ from foxglove import MessageSchema, Schema, Service, ServiceSchema, StatusLevel
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.clock import Clock, ClockType, ROSClock
-from rclpy.guard_condition import GuardCondition
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.time import Time
-from rclpy.type_support import check_is_valid_msg_type
 
 from airdamper_rig.bag.types import message_class
 from airdamper_rig.contract import CLOCK
 from airdamper_rig.nodes.common import Diagnostics, declare, matching_qos, reject_non_finite, spin
+from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, detach_clock_subscription
 from airdamper_rig.view import params as fgparams
 from airdamper_rig.view.schemas import (
     SchemaError,
@@ -61,7 +58,7 @@ T = TypeVar("T")
 
 @dataclass
 class TopicChannel:
-    """One advertised topic: its Foxglove channel, ROS type, and the raw subscription while subscribed."""
+    """One advertised topic: its Foxglove channel, ROS type, clients subscribed, messages forwarded."""
 
     channel: foxglove.Channel
     msgtype: str
@@ -72,109 +69,82 @@ class TopicChannel:
 
 @dataclass
 class ServiceEntry:
+    """One advertised service: its ROS type and (once called) the rclpy client."""
+
     srvtype: str
     client: Any = None
     calls: int = 0
 
 
-@dataclass
-class RawSubscription:
-    handle: Any  # _rclpy.Subscription
-    msg_class: Any
-    forward: Callable[[bytes], None]
-
-
 class Forwarder:
-    """The forwarding loop on its own thread: raw subscriptions that no executor sees, a wait set of only
-    them and a guard condition, and every message that is ready taken at once. After a wake it waits out the
-    rest of ``batch_s`` so that one wake forwards a batch (the LVDTs publish one message per sample); the
-    subscriptions' queues hold the messages meanwhile. ``on_tick`` runs every ``tick_s`` (the time
-    broadcast). Subscriptions are added and removed by that thread only."""
+    """The forwarding loop on its own thread, over a RawWaitSet (raw subscriptions no executor sees): every
+    message that is ready is taken at once. After a wake it waits out the rest of ``batch_s`` so that one
+    wake forwards a batch (the LVDTs publish one message per sample); the subscriptions' queues hold the
+    messages meanwhile. ``on_tick`` runs every ``tick_s`` (the time broadcast). Subscriptions are added and
+    removed on this thread (requests from other threads are queued)."""
 
     def __init__(self, node: Node, on_tick: Callable[[], None], tick_s: float, batch_s: float) -> None:
-        self._node, self._on_tick, self._tick_ns = node, on_tick, int(tick_s * 1e9)
-        self._batch_s = batch_s
-        self._context = node.context
-        self._guard = GuardCondition(None, None, context=self._context)
+        self._node, self._on_tick, self._tick_s, self._batch_s = node, on_tick, tick_s, batch_s
         self._lock = threading.Lock()
-        self._changes: list[tuple[str, str, Any, Any, Any]] = []  # (op, key, (topic, class), qos, forward)
-        self._subs: dict[str, RawSubscription] = {}
+        self._changes: list[tuple[str, Any]] = []  # (key, (topic, class, qos, forward) or None to remove)
+        self._forward: dict[str, Callable[[bytes], None]] = {}
         self._stop = threading.Event()
         self.error = ""
+        self._waitset = RawWaitSet(node)
         self._thread = threading.Thread(target=self._run, name="foxglove-forwarder", daemon=True)
         self._thread.start()
 
     def add(
         self, key: str, topic: str, msg_class: Any, qos: QoSProfile, forward: Callable[[bytes], None]
     ) -> None:
-        """Subscribe ``topic`` under ``key`` (replacing what had that key)."""
-        self._change(("add", key, (topic, msg_class), qos, forward))
+        """Subscribe ``topic`` under ``key`` (replacing what had that key); thread-safe."""
+        self._change(key, (topic, msg_class, qos, forward))
 
     def remove(self, key: str) -> None:
-        self._change(("remove", key, None, None, None))
+        self._change(key, None)
 
-    def _change(self, change: tuple[str, str, Any, Any, Any]) -> None:
+    def _change(self, key: str, what: Any) -> None:
         with self._lock:
-            self._changes.append(change)
-        self._guard.trigger()
+            self._changes.append((key, what))
+        self._waitset.wake()
 
     def stop(self) -> None:
         self._stop.set()
-        self._guard.trigger()
+        self._waitset.wake()
         self._thread.join(5)
 
     def _apply_changes(self) -> None:
         with self._lock:
             changes, self._changes = self._changes, []
-        for op, key, what, qos, forward in changes:
-            old = self._subs.pop(key, None)
-            if old is not None:
-                old.handle.destroy_when_not_in_use()
-            if op == "add":
-                topic, msg_class = what
-                check_is_valid_msg_type(msg_class)  # loads the type support
-                with self._node.handle:
-                    handle = _rclpy.Subscription(self._node.handle, msg_class, topic, qos.get_c_qos_profile())
-                self._subs[key] = RawSubscription(handle, msg_class, forward)
+        for key, what in changes:
+            self._forward.pop(key, None)
+            if what is None:
+                self._waitset.unsubscribe(key)
+            else:
+                topic, msg_class, qos, forward = what
+                self._waitset.subscribe(key, topic, msg_class, qos)
+                self._forward[key] = forward
 
     def _run(self) -> None:
-        next_tick, last_batch = time.monotonic_ns(), 0.0
+        next_tick, last_batch = time.monotonic(), 0.0
         try:
-            while not self._stop.is_set() and self._context.ok():
+            while not self._stop.is_set() and self._waitset.ok():
                 self._apply_changes()
-                subs = list(self._subs.values())
-                with contextlib.ExitStack() as stack:
-                    for entity in [self._context.handle, self._guard.handle, *(s.handle for s in subs)]:
-                        stack.enter_context(entity)
-                    wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, self._context.handle)
-                    wait_set.clear_entities()
-                    for sub in subs:
-                        wait_set.add_subscription(sub.handle)
-                    wait_set.add_guard_condition(self._guard.handle)
-                    wait_set.wait(max(next_tick - time.monotonic_ns(), 0))
-                    if wait_set.get_ready_entities("subscription"):
-                        self._stop.wait(last_batch + self._batch_s - time.monotonic())
-                        last_batch = time.monotonic()
-                        for sub in subs:
-                            self._drain(sub)
-                if time.monotonic_ns() >= next_tick:
+                if self._waitset.wait(next_tick - time.monotonic()):
+                    self._stop.wait(last_batch + self._batch_s - time.monotonic())
+                    last_batch = time.monotonic()
+                    for key, forward in self._forward.items():
+                        for data in self._waitset.take(key):
+                            forward(data)
+                if time.monotonic() >= next_tick:
                     self._on_tick()
-                    next_tick = time.monotonic_ns() + self._tick_ns
+                    next_tick = time.monotonic() + self._tick_s
         except Exception as exc:  # shown on /diagnostics; an RCLError after shutdown is the normal way out
-            if self._context.ok():
+            if self._waitset.ok():
                 self.error = f"{type(exc).__name__}: {exc}"
                 self._node.get_logger().error(f"forwarding stopped: {self.error}")
         finally:
-            for sub in self._subs.values():
-                sub.handle.destroy_when_not_in_use()
-            self._subs.clear()
-
-    @staticmethod
-    def _drain(sub: RawSubscription) -> None:
-        """Take and forward every message the subscription holds."""
-        take, msg_class, forward = sub.handle.take_message, sub.msg_class, sub.forward
-        while (taken := take(msg_class, True)) is not None:
-            forward(taken[0])
+            self._waitset.destroy()
 
 
 @dataclass
@@ -220,10 +190,10 @@ class FoxgloveBridge(Node):
         topics = declare(
             self,
             "topics",
-            Parameter.Type.STRING_ARRAY,
-            "topics to offer (empty = every topic)",
+            "",
+            "comma-separated topics to offer (empty = every topic)",
             read_only=True,
-        )
+        )  # a string: a typed but empty string array would be uninitialized, and break get_parameters
         discovery_s = declare(
             self, "discovery_period_s", 1.0, "wall-clock period of looking for new topics and services [s]",
             minimum=0.1, maximum=60.0, read_only=True,
@@ -248,7 +218,7 @@ class FoxgloveBridge(Node):
             self, "client_backlog_messages", 1024, "messages queued per client before the oldest is dropped",
             minimum=16, maximum=1_000_000, read_only=True,
         )  # fmt: skip
-        self.topics = {self.resolve_topic_name(t) for t in (topics or [])}
+        self.topics = {self.resolve_topic_name(t.strip()) for t in topics.split(",") if t.strip()}
         self.channels: dict[str, TopicChannel] = {}
         self.service_entries: dict[str, ServiceEntry] = {}
         self.skipped: set[str] = set()  # topics/services whose type has no installed definition
@@ -387,18 +357,10 @@ class FoxgloveBridge(Node):
         return forward
 
     def take_over_clock(self) -> None:
-        """On sim time, read /clock on the forwarding thread instead of through rclpy's TimeSource.
-
-        The TimeSource's /clock subscription runs on the executor, whose per-message cost at the sim's 100 Hz
-        clock was most of the bridge's idle CPU. Its subscription is replaced by a raw one on the forwarder
-        that sets the node's clock as the TimeSource would (rclpy internals; left alone if they changed)."""
-        source = getattr(self, "_time_source", None)
-        if source is None or not source.ros_time_is_active or getattr(source, "_clock_sub", None) is None:
-            return
-        self.destroy_subscription(source._clock_sub)
-        source._clock_sub = None
+        """On sim time, read /clock on the forwarding thread instead of through rclpy's TimeSource (whose
+        executor subscription was most of the bridge's idle CPU) and set the node clock from it."""
         clock = self.get_clock()
-        if not isinstance(clock, ROSClock):
+        if not isinstance(clock, ROSClock) or not detach_clock_subscription(self):
             return
 
         def on_clock(data: bytes) -> None:

@@ -5,6 +5,7 @@ Keep this module small: when rclpy grows a public API for one of these, use it a
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from typing import Any
@@ -54,3 +55,93 @@ def on_clock_ticks(node: Node, on_tick: ClockTick) -> None:
         tick(msg, info)
 
     sub.callback = shared  # a two-argument callback also gets the message info
+
+
+def detach_clock_subscription(node: Node) -> bool:
+    """Remove the /clock subscription of the node's TimeSource; True when there was one to remove.
+
+    rclpy 7.1.6's TimeSource keeps it in the private ``_clock_sub`` and runs it on the node's executor, whose
+    per-message cost at the sim's 100 Hz clock is most of what an otherwise idle node spends. A node that
+    reads /clock cheaper elsewhere sets its ROSClock itself (``set_ros_time_override``, public) after this.
+    False (nothing changed) when the node is not on sim time or the attribute is missing (another rclpy).
+    """
+    source = getattr(node, "_time_source", None)
+    sub = getattr(source, "_clock_sub", None)
+    if source is None or sub is None or not source.ros_time_is_active:
+        return False
+    node.destroy_subscription(sub)
+    source._clock_sub = None
+    return True
+
+
+class RawWaitSet:
+    """Raw subscriptions that no executor sees, waited on as one set, their serialized messages taken in bulk.
+
+    rclpy 7.1.6 has no public way to wait on subscriptions outside an executor; this uses the calls its own
+    ``wait_for_message`` makes (``_rclpy.WaitSet``, ``_rclpy.Subscription``). The executor's per-message
+    task scheduling and wait-set rebuild over all of a node's entities cost several times what forwarding a
+    message does. One thread owns the set (subscribe, unsubscribe, wait, take); ``wake`` may be called from
+    any thread.
+    """
+
+    def __init__(self, node: Node) -> None:
+        from rclpy.guard_condition import GuardCondition
+
+        self._node = node
+        self._context = node.context
+        self._guard = GuardCondition(None, None, context=self._context)
+        self._subs: dict[str, tuple[Any, Any]] = {}  # key -> (_rclpy.Subscription, message class)
+
+    def ok(self) -> bool:
+        return bool(self._context.ok())
+
+    def wake(self) -> None:
+        """End a wait early (thread-safe)."""
+        self._guard.trigger()
+
+    def subscribe(self, key: str, topic: str, msg_class: Any, qos: QoSProfile) -> None:
+        """A raw subscription of ``topic`` under ``key`` (replacing what had that key)."""
+        from rclpy.type_support import check_is_valid_msg_type
+
+        self.unsubscribe(key)
+        check_is_valid_msg_type(msg_class)  # also loads the type support
+        with self._node.handle:
+            handle = rclpy_implementation.Subscription(
+                self._node.handle, msg_class, topic, qos.get_c_qos_profile()
+            )
+        self._subs[key] = (handle, msg_class)
+
+    def unsubscribe(self, key: str) -> None:
+        old = self._subs.pop(key, None)
+        if old is not None:
+            old[0].destroy_when_not_in_use()
+
+    def keys(self) -> list[str]:
+        return list(self._subs)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait for a message on any subscription, a ``wake`` or the timeout; True when data is there."""
+
+        subs = [handle for handle, _ in self._subs.values()]
+        with contextlib.ExitStack() as stack:
+            for entity in [self._context.handle, self._guard.handle, *subs]:
+                stack.enter_context(entity)
+            wait_set = rclpy_implementation.WaitSet(len(subs), 1, 0, 0, 0, 0, self._context.handle)
+            wait_set.clear_entities()
+            for handle in subs:
+                wait_set.add_subscription(handle)
+            wait_set.add_guard_condition(self._guard.handle)
+            wait_set.wait(max(int(timeout_s * 1e9), 0))
+            return bool(wait_set.get_ready_entities("subscription"))
+
+    def take(self, key: str) -> list[bytes]:
+        """Every message the subscription holds now, serialized (CDR), oldest first."""
+        handle, msg_class = self._subs[key]
+        taken: list[bytes] = []
+        while (message := handle.take_message(msg_class, True)) is not None:
+            taken.append(message[0])
+        return taken
+
+    def destroy(self) -> None:
+        for key in self.keys():
+            self.unsubscribe(key)
