@@ -22,14 +22,22 @@ from rclpy.clock import Clock, ClockType, ROSClock
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+<<<<<<< HEAD
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock as ClockMsg
+=======
+from rclpy.qos import QoSProfile
+>>>>>>> view
 
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
 from airdamper_rig.bag.writer import STORAGES, BagWriter
+<<<<<<< HEAD
 from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, spin
+=======
+from airdamper_rig.nodes.common import Diagnostics, declare, matching_qos, reject_non_finite, spin
+>>>>>>> view
 
 
 def default_output() -> str:
@@ -181,10 +189,18 @@ class BagRecorder(Node):
             self.subscriptions_by_topic[topic] = None
             return
         msgdef, rihs01 = message_definition(msgtype)
+<<<<<<< HEAD
         bag_topic = self._guard(
             lambda: self.writer.add_topic(
                 topic, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=[_qos(p) for p in offered]
             )
+=======
+        self.connections[topic] = self.writer.add_topic(
+            topic, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=[_qos(p) for p in offered]
+        )
+        self.subscriptions_by_topic[topic] = self.create_subscription(
+            cls, topic, self._callback(topic), matching_qos(offered, self.queue_depth), raw=True
+>>>>>>> view
         )
         qos = self._subscription_qos(offered).get_c_qos_profile()
         with self.handle:  # an rcl subscription the executor does not wait on (drained by the timer)
@@ -194,6 +210,7 @@ class BagRecorder(Node):
         self.subscriptions_by_topic[topic] = handle
         self.get_logger().info(f"recording {topic} [{msgtype}]")
 
+<<<<<<< HEAD
     def _subscription_qos(self, offered: list[QoSProfile]) -> QoSProfile:
         """Reliable / transient_local only when every publisher offers it (else the match would fail)."""
         reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
@@ -207,6 +224,12 @@ class BagRecorder(Node):
 
     def drain(self) -> None:
         """Move every queued message of every subscription into the writer's pending batch.
+=======
+    def _callback(self, topic: str) -> Any:
+        connection = self.connections[topic]
+        clock = self.get_clock()
+        write = self.writer.write
+>>>>>>> view
 
         Stamps: the DDS receive time (system clock); with sim time, that receive time carried over to
         sim time (sim now - system now + receive time), kept within the sim time span since the last drain.
