@@ -279,12 +279,16 @@ def test_frequency_step_before_convergence_emits_the_point_unconverged(with_cam:
     assert t_step - 5.0 < p.t_end_s <= t_step  # ends before the step (no sample at 3 Hz in the window)
     assert abs(p.mt1 - abs(truth[0])) < 4.5 * p.mt1_std, (p, abs(truth[0]))
     assert abs(math.radians(p.phase_deg) - np.angle(truth[0])) < 4.5 * math.radians(p.phase_std_deg)
-    assert pipe.points_discarded == 0 and pipe.status["points_discarded"] == 0
-    # a window shorter than min_cycles (30 cycles = 15 s, the dwell leaves less) is discarded and counted
+    dwells = pipe.poll_dwells()
+    assert [d.point for d in dwells] == [True, True] and pipe.status["dwells_without_point"] == 0
+    # a window shorter than min_cycles (30 cycles = 15 s, the dwell leaves less): no point, and why
     short = TransmissibilityPipeline(EstimatorConfig(**never, min_cycles=30.0))
     points = _feed(short, rec, cam_hz=cam)
     assert all(round(q.frequency_hz, 3) != freqs[0] for q in points)
-    assert short.points_discarded == 1 and short.status["points_discarded"] == 1
+    first = short.poll_dwells()[0]
+    assert not first.point and first.frequency_hz == pytest.approx(freqs[0], rel=1e-3)
+    assert first.reason.startswith("too short (frequency stepped to") and "15 s needed" in first.reason
+    assert short.dwells_without_point == 2 and short.status["dwells_without_point"] == 2  # both too short
 
 
 def test_stream_buffer_drops_out_of_order_samples_and_stays_bounded() -> None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import MISSING, astuple, dataclass, fields
 from pathlib import Path
 
@@ -63,15 +63,20 @@ class TransmissibilityPoint:
         return cls(**values)
 
 
-def write_curve_csv(points: Sequence[TransmissibilityPoint], path: Path) -> None:
-    """Write curve.csv: a header of CURVE_COLUMNS and one row per point (sorted by frequency)."""
+def write_table_csv(path: Path, columns: Sequence[str], rows: Iterable[Mapping[str, float | str]]) -> None:
+    """A CSV file with a header of ``columns`` and one line per row (numbers to 10 significant digits)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(CURVE_COLUMNS)
-        for p in sorted(points, key=lambda q: q.frequency_hz):
-            writer.writerow(f"{v:.10g}" for v in p.as_row().values())
+        writer.writerow(columns)
+        for row in rows:
+            writer.writerow(v if isinstance(v, str) else f"{v:.10g}" for v in (row[c] for c in columns))
+
+
+def write_curve_csv(points: Sequence[TransmissibilityPoint], path: Path) -> None:
+    """Write curve.csv: a header of CURVE_COLUMNS and one row per point (sorted by frequency)."""
+    write_table_csv(path, CURVE_COLUMNS, (p.as_row() for p in sorted(points, key=lambda q: q.frequency_hz)))
 
 
 def read_curve_csv(path: Path) -> list[dict[str, float]]:

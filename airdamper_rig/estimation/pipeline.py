@@ -2,11 +2,22 @@
 
 Feed samples of the base u, sprung mass x (each on its own sample times, seconds of any monotonic time base),
 optionally the cam speed and the operating point, and call :meth:`TransmissibilityPipeline.poll`. The live
-node and offline bag replay both drive this one class, so the same samples give the same numbers.
+node, offline bag replay and the sweep all drive this one class, so the same samples give the same numbers.
 
-States: ``idle`` (no excitation, or the point at this frequency is done), ``settling`` (a new frequency:
-waiting for the steady-state test), ``measuring`` (accumulating one window until mt1_std / mt1 reaches
-``target_rel_std`` or ``max_dwell_s`` passes; a frequency step before that emits it unconverged).
+Every stretch of data at one excitation frequency is a *dwell*. A dwell starts when the cam frequency has
+arrived (it crossed the midpoint of its step) and is stable; it ends at the next step, when the excitation
+stops or at the end of the data, and then leaves a :class:`DwellRecord`: its point, or why there is none.
+Within a dwell (states ``settling`` -> ``measuring`` -> ``idle``):
+- the window may start once the leftover transient's bias is below ``settle_bias_rel``: predicted from the
+  poles of the physical model at the measured operating point and the measured cam approach
+  (:mod:`airdamper_rig.estimation.settle`); without a model, from the data alone;
+- the steady-state test on the window itself is the data check (a rig unlike the model fails it, and the
+  window start moves on by a cycle); the tested cycles are then measured, not discarded;
+- the point is done when mt1_std / mt1 <= ``target_rel_std``, the fit's variance inflation is at most
+  ``max_variance_inflation`` and the window holds ``min_cycles``, or when ``max_dwell_s`` passes; a dwell that
+  ends first still gives its point (converged = 0) if it has that much steady data.
+``transient_fit`` puts the plant's free response and the drive approach in the fit model, so the window may
+start during the transient (the covariance carries the cost).
 """
 
 from __future__ import annotations
@@ -19,39 +30,50 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from airdamper_rig.estimation.curve import TransmissibilityPoint
+from airdamper_rig.estimation.dwell import DwellRecord
+from airdamper_rig.estimation.settle import DwellTransient, PlantModel, fit_drive_tail
 from airdamper_rig.estimation.sinefit import (
+    Decay,
     SineFit,
     coarse_frequency_hz,
+    decay_columns,
     fit_sine,
     n_parameters,
     refine_frequency,
     transfer,
 )
-from airdamper_rig.estimation.steady_state import cycle_estimates, steady_state_test
-from airdamper_rig.parameters import ParameterSpec, ParameterTable
+from airdamper_rig.estimation.steady_state import SteadyState, cycle_estimates, steady_state_test
+from airdamper_rig.model.geometry import ParameterSpec, RigGeometry
 
 CLOCK_RESTART_S = 1.0
 """A stream going back in time by more than this [s] is a restarted clock: everything is reset."""
+DRIFT_SINE_CORRELATION = 24.0 / (4.0 * math.pi**2)
+"""corr^2 of the drift column with the fundamental over n whole cycles is this / n^2."""
+STEP_SEARCH_S = 10.0  # how far back the step's midpoint crossing is looked for in the cam samples [s]
 
 
 @dataclass
 class EstimatorConfig:
-    """Estimator settings (SI). Only the natural frequency has no default."""
+    """Estimator settings (SI). Only the natural frequency has no default; every other field is a dynamic
+    ROS parameter of the estimator node (ESTIMATOR_PARAMETERS)."""
 
     natural_frequency_hz: float
     target_rel_std: float = 2e-3  # a point is done when mt1_std / mt1 reaches this [-]
     max_dwell_s: float = 60.0  # ... or when its window is this long [s]
-    min_cycles: float = 10.0  # shortest measured window [cycles]
+    min_cycles: float = 2.0  # shortest measured window [cycles]
+    max_variance_inflation: float = 1.1  # ... and the fit's var / white-noise bound must be at most this
     harmonics: int = 5  # highest harmonic fitted (2..harmonics are nuisance columns)
-    steady_cycles: float = 8.0  # steady-state test window [cycles]
-    steady_tolerance: float = 1e-3  # per-cycle relative change regarded as steady [-]
+    steady_cycles: float = 8.0  # steady-state test window without a model [cycles]
+    steady_tolerance: float = 2e-4  # per-cycle relative change regarded as steady [-]
+    settle_bias_rel: float = 5e-5  # leftover-transient bias allowed at the window start (model) [-]
+    transient_fit: bool = False  # fit the free response and the drive approach beside the sine
     max_settle_s: float = 60.0  # measure anyway (steady = 0) after settling this long [s]
-    frequency_step_rel: float = 0.01  # relative change of the excitation frequency that starts a new point
+    frequency_step_rel: float = 0.01  # relative change of the excitation frequency that starts a new dwell
     min_frequency_hz: float = 0.2  # below this the excitation is off [Hz]
     max_frequency_hz: float = 20.0  # search limit when the frequency comes from u alone [Hz]
     min_base_amplitude_m: float = 5e-5  # below this base amplitude the excitation is off [m]
-    update_period_s: float = 0.5  # data time between evaluations [s]
-    cam_window_s: float = 1.0  # cam speed median window [s]
+    update_period_s: float = 0.25  # data time between evaluations [s]
+    cam_window_s: float = 0.25  # cam speed median window [s]
     cam_timeout_s: float = 3.0  # cam data older than this: frequency from u alone [s]
 
     def __post_init__(self) -> None:
@@ -61,6 +83,10 @@ class EstimatorConfig:
         """Raise ValueError naming the first bad setting."""
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.type in (bool, "bool"):
+                if not isinstance(value, bool):
+                    raise ValueError(f"{f.name} must be true or false, got {value!r}")
+                continue
             if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
             if value <= 0:
@@ -76,6 +102,45 @@ class EstimatorConfig:
             raise ValueError(
                 f"steady_cycles must be >= 4 (the test needs 4 blocks), got {self.steady_cycles}"
             )
+        if self.min_cycles < 1:
+            raise ValueError(f"min_cycles must be >= 1 (one whole cycle), got {self.min_cycles}")
+        if self.max_variance_inflation <= 1.0:
+            raise ValueError(f"max_variance_inflation must be > 1, got {self.max_variance_inflation}")
+
+    @property
+    def min_window_cycles(self) -> float:
+        """Shortest window [cycles]: ``min_cycles``, and long enough that the drift column costs the
+        fundamental at most ``max_variance_inflation`` (1 / (1 - 0.608 / n^2) <= inflation)."""
+        separation = math.sqrt(DRIFT_SINE_CORRELATION / (1.0 - 1.0 / self.max_variance_inflation))
+        return max(self.min_cycles, separation)
+
+
+ESTIMATOR_PARAMETERS: dict[str, ParameterSpec] = {
+    "target_rel_std": ParameterSpec("a point is done when mt1_std / mt1 reaches this [-]", 1e-5, 0.5),
+    "max_dwell_s": ParameterSpec("longest measuring window per point [s]", 0.5, 3600.0),
+    "min_cycles": ParameterSpec("shortest measuring window [cycles]", 1.0, 10000.0),
+    "max_variance_inflation": ParameterSpec(
+        "a point needs var(Mt1) at most this times the white-noise bound of its window [-]", 1.001, 100.0
+    ),
+    "harmonics": ParameterSpec("highest harmonic in the sine fit (2..H are nuisance columns)", 1, 10),
+    "steady_cycles": ParameterSpec("steady-state test window without a model [cycles]", 4.0, 1000.0),
+    "steady_tolerance": ParameterSpec("per-cycle relative change regarded as steady [-]", 1e-6, 0.1),
+    "settle_bias_rel": ParameterSpec(
+        "leftover-transient bias allowed at the window start, from the model's poles [-]", 1e-7, 0.1
+    ),
+    "transient_fit": ParameterSpec("fit the free response at the poles and the drive approach too", 0, 1),
+    "max_settle_s": ParameterSpec("measure anyway (steady = 0) after settling this long [s]", 0.5, 3600.0),
+    "frequency_step_rel": ParameterSpec("relative frequency change that starts a new dwell [-]", 1e-4, 0.5),
+    "min_frequency_hz": ParameterSpec("excitation below this is off [Hz]", 0.01, 100.0),
+    "max_frequency_hz": ParameterSpec("frequency search limit without the cam [Hz]", 0.1, 500.0),
+    "min_base_amplitude_m": ParameterSpec("base amplitude below this is no excitation [m]", 1e-9, 0.1),
+    "update_period_s": ParameterSpec("data time between evaluations [s]", 0.01, 60.0),
+    "cam_window_s": ParameterSpec("cam speed median window [s]", 0.01, 60.0),
+    "cam_timeout_s": ParameterSpec(
+        "cam data older than this: frequency from the base signal [s]", 0.1, 600.0
+    ),
+}
+"""Every EstimatorConfig setting but the natural frequency, as a ROS parameter (description, range)."""
 
 
 ESTIMATOR_PARAMETERS = ParameterTable(
@@ -202,19 +267,54 @@ def _stream_arrays(name: str, t_s: ArrayLike, values: ArrayLike) -> tuple[np.nda
     return (t, v) if ok.all() else (t[ok], v[ok])
 
 
-class TransmissibilityPipeline:
-    """Turns base/sprung displacement streams into transmissibility points (contract C2)."""
+@dataclass
+class _Dwell:
+    """The open dwell: what is known about its frequency, its transient and its window."""
 
-    def __init__(self, config: EstimatorConfig) -> None:
+    frequency_hz: float
+    from_hz: float  # frequency before the step (0: from rest)
+    t_start: float  # the frequency arrived (midpoint crossing of the step) [s]
+    t_window: float  # candidate start of the measured window [s]
+    settle_predicted_s: float = math.nan  # model-predicted settle time after t_start [s]
+    min_window_s: float = math.nan  # shortest window the plan allows [s]
+    fit_modes: bool = False  # the transient-aware fit carries the plant's ringing modes
+    transient: DwellTransient | None = None
+    state: str = "settling"  # settling | measuring | done
+    steady: bool = True
+    t_confirmed: float = math.nan  # the frequency was last confirmed on data from this time on [s]
+    measure_at: float = -math.inf  # measurements are skipped before this grid time [s]
+    point: TransmissibilityPoint | None = None
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class _Measurement:
+    point: TransmissibilityPoint
+    variance_inflation: float  # var(Mt1) / white-noise bound of the window [-]
+
+
+class TransmissibilityPipeline:
+    """Turns base/sprung displacement streams into transmissibility points and dwell records (contract C2).
+
+    ``geometry`` gives the physical model (zeta1, Nt, and k, zeta_a from the pressure when they are not
+    received): with it the settle time is predicted from the poles at the measured operating point;
+    without it, or before an operating point arrives, settling is judged from the data alone.
+    """
+
+    def __init__(self, config: EstimatorConfig, geometry: RigGeometry | None = None) -> None:
         config.validate()
         self.config = config
+        self.geometry = geometry
         self._base, self._sprung, self._cam = _Stream(), _Stream(), _Stream()
         self._ops: list[tuple[float, float, float, float]] = []  # (t, pressure, zeta_a, k), NaN = absent
         self._pending: list[TransmissibilityPoint] = []
-        self.status: dict[str, Any] = {}
-        self.points_discarded = 0  # measuring points lost to a frequency step before min_cycles
-        self.status["points_discarded"] = 0
-        self._reset_point(math.nan, math.nan)
+        self._pending_dwells: list[DwellRecord] = []
+        self.status: dict[str, Any] = {"dwells": 0, "dwells_without_point": 0}
+        self.dwells_without_point = 0
+        self._dwell: _Dwell | None = None
+        self._from_hz = 0.0  # frequency of the last dwell (0: from rest)
+        self._candidate_hz = math.nan  # no cam: the frequency found at the last evaluation in a transition
+        self.state = "idle"
         self._next_eval = -math.inf
 
     # ----- input -----
@@ -250,20 +350,21 @@ class TransmissibilityPipeline:
         if t.size == 0:
             return
         if len(stream) and t[0] < stream.last_t - CLOCK_RESTART_S:
+            self._close_dwell(stream.last_t, f"{name} clock restarted (jumped back in time)", usable=False)
             self.reset()
         stream.append(t, v)
 
     def reset(self) -> None:
-        """Forget all samples and the current point (e.g. a clock restart)."""
+        """Forget all samples and the current dwell (e.g. a clock restart)."""
         for s in (self._base, self._sprung, self._cam):
             s.clear()
         self._ops.clear()
-        self._reset_point(math.nan, math.nan)
+        self._dwell, self._from_hz, self.state = None, 0.0, "idle"
         self._next_eval = -math.inf
 
     # ----- output -----
     def poll(self) -> list[TransmissibilityPoint]:
-        """Points completed since the last poll.
+        """Points completed since the last poll (dwell records: :meth:`poll_dwells`).
 
         Evaluations run at data times on a fixed grid (multiples of ``update_period_s``), each on the samples
         up to its grid time, so the result does not depend on how the samples were chunked or when poll was
@@ -290,31 +391,23 @@ class TransmissibilityPipeline:
         return t_eval
 
     def finish(self) -> list[TransmissibilityPoint]:
-        """End of data: run the remaining evaluations, then close a measuring window with enough cycles."""
+        """End of data: run the remaining evaluations, then close the open dwell on all that is left."""
         self.poll()
         now = self._data_time(final=True)
-        if math.isfinite(now) and self.state == "measuring" and now - self._t_start >= self._min_window_s():
-            try:
-                self._emit(self._measure(self._t_start, now))
-            except (ValueError, np.linalg.LinAlgError) as exc:  # e.g. one stream has no samples left
-                self.status.update(reason=f"finish: {exc}")
+        if math.isfinite(now):
+            self._close_dwell(now, "end of data", changed=False)
         return self.poll_pending()
 
     def poll_pending(self) -> list[TransmissibilityPoint]:
         out, self._pending = self._pending, []
         return out
 
-    # ----- state machine -----
-    def _reset_point(self, frequency_hz: float, t_reset: float) -> None:
-        self.state = "idle" if not math.isfinite(frequency_hz) else "settling"
-        self._f_point = frequency_hz
-        self._t_reset = t_reset
-        self._t_start = math.nan
-        self._t_confirmed = math.nan  # the frequency was last confirmed on data from this time on [s]
-        self._measure_at = -math.inf  # measurements are skipped before this grid time [s]
-        self._steady = True
-        self._done = False
+    def poll_dwells(self) -> list[DwellRecord]:
+        """Dwells closed since the last call, in time order: each with its point or the reason for none."""
+        out, self._pending_dwells = self._pending_dwells, []
+        return out
 
+    # ----- dwell bookkeeping -----
     @property
     def _first_t(self) -> float:
         return max(self._base.first_t, self._sprung.first_t)
@@ -328,172 +421,327 @@ class TransmissibilityPipeline:
             now = min(now, self._cam.last_t)
         return now
 
-    def _min_window_s(self) -> float:
-        return self.config.min_cycles / self._f_point
+    def _min_window_s(self, frequency_hz: float) -> float:
+        return self.config.min_window_cycles / frequency_hz
 
-    def _steady_window_s(self, f: float) -> float:
-        return self.config.steady_cycles / f
+    def _dwell_window_s(self, d: _Dwell) -> float:
+        """The dwell's shortest window: the policy's, or longer when the plan fits the ringing modes."""
+        base = self._min_window_s(d.frequency_hz)
+        return max(base, d.min_window_s) if math.isfinite(d.min_window_s) else base
 
     def _evaluate(self, now: float) -> None:
         found = self._excitation_frequency(now)
         if found is None:
-            self._close_interrupted(now, "excitation off")
-            self._reset_point(math.nan, math.nan)
+            if self._dwell is not None:
+                self._from_hz = 0.0
+            self._close_dwell(now, "excitation stopped")
+            self._from_hz = 0.0
+            self._set_state("idle", "no excitation")
             self._trim(now - 5.0)
             return
         f_now, t_seen = found
-        if not math.isfinite(self._f_point) or abs(f_now - self._f_point) > (
-            self.config.frequency_step_rel * self._f_point
-        ):
-            self.status.update(reason=f"frequency step to {f_now:.4g} Hz")
-            self._close_interrupted(now, f"frequency step to {f_now:.4g} Hz")
-            self._reset_point(f_now, now)
-        else:
-            self._t_confirmed = t_seen
-        if self._done:
-            self.state = "idle"
-            self._trim(now - 2.0 * self._steady_window_s(self._f_point))
+        d = self._dwell
+        if d is not None and abs(f_now - d.frequency_hz) > self.config.frequency_step_rel * d.frequency_hz:
+            self._from_hz = d.frequency_hz
+            self._close_dwell(now, f"frequency stepped to {f_now:.4g} Hz")
+            d = None
+        if d is None:
+            if not self._frequency_stable(now, f_now):
+                self._set_state("settling", f"frequency moving ({f_now:.4g} Hz)")
+                self._trim(now - STEP_SEARCH_S)
+                return
+            d = self._open_dwell(now, f_now)
+        d.t_confirmed = t_seen
+        if d.state == "done":
+            self._set_state("idle", d.reason)
+            self._trim(now - 2.0 * self.config.steady_cycles / d.frequency_hz)
             return
-        if self.state == "settling":
-            self._settle(now)
-        if self.state == "measuring" and now >= self._measure_at:
-            self._check_measurement(now)
-        self.status.update(state=self.state, frequency_hz=self._f_point)
+        if d.state == "settling":
+            self._settle(d, now)
+        if d.state == "measuring" and now >= d.measure_at:
+            self._check_measurement(d, now)
+        self.status.update(frequency_hz=d.frequency_hz)
 
-    def _excitation_frequency(self, now: float) -> tuple[float, float] | None:
-        """(frequency [Hz], start of the data it was found from [s]) at ``now``; None = excitation off."""
+    def _set_state(self, state: str, reason: str) -> None:
+        self.state = state
+        self.status.update(state=state, reason=reason)
+
+    def _frequency_stable(self, now: float, f_now: float) -> bool:
+        """The frequency stays within half a step of ``f_now``: every cam speed of the last cam window,
+        or (no cam) the frequency of the last half of the base span."""
+        tolerance = 0.5 * self.config.frequency_step_rel * f_now
+        if not self._cam_fresh(now):  # the same frequency at the last evaluation and on the last half span
+            previous, self._candidate_hz = self._candidate_hz, f_now
+            if not abs(previous - f_now) <= tolerance:
+                return False
+            t, u = self._base.window(now - 0.5 * self._base_span_s(f_now), now)
+            try:
+                return abs(refine_frequency(t, u, f_now, self.config.harmonics)[0] - f_now) <= tolerance
+            except (ValueError, np.linalg.LinAlgError):
+                return False
+        _, speed = self._cam.window(now - self.config.cam_window_s, now)
+        if not speed.size:
+            return True
+        return float(np.max(np.abs(np.abs(speed) / (2.0 * math.pi) - f_now))) <= tolerance
+
+    def _cam_fresh(self, now: float) -> bool:
+        last = self._cam.last_before(now)
+        return last is not None and last[0] >= now - self.config.cam_timeout_s
+
+    def _cam_hz(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        t, speed = self._cam.window(t0, t1)
+        return t, np.abs(speed) / (2.0 * math.pi)
+
+    def _open_dwell(self, now: float, f_now: float) -> _Dwell:
+        """A new dwell at ``f_now``: it started where the cam crossed the step's midpoint (without a cam, at
+        ``now``); the settle time follows from the model at the operating point, when there is one."""
+        t_start = now
+        if self._cam_fresh(now):
+            t, f = self._cam_hz(now - STEP_SEARCH_S, now)
+            half = 0.5 * abs(f_now - self._from_hz) if self._from_hz > 0 else 0.5 * f_now
+            away = np.flatnonzero(np.abs(f - f_now) > half)
+            if away.size and away[-1] + 1 < t.size:
+                t_start = float(t[away[-1] + 1])
+            elif t.size:
+                t_start = float(t[0])
+        d = _Dwell(frequency_hz=f_now, from_hz=self._from_hz, t_start=t_start, t_window=t_start)
+        self._dwell = d
+        self._predict_settle(d, now)
+        self.status.update(reason=f"dwell at {f_now:.4g} Hz", settle_predicted_s=d.settle_predicted_s)
+        self.state = "settling"
+        return d
+
+    def _plant_model(self, t: float) -> PlantModel | None:
+        """The physical model at the latest operating point before ``t`` (None: no geometry or no data)."""
+        if self.geometry is None or not self._ops:
+            return None
+        ops = np.array(self._ops, dtype=float)
+        ops = ops[ops[:, 0] <= t]
+        latest = {}
+        for col, name in ((1, "pressure"), (2, "zeta_a"), (3, "k")):
+            finite = ops[np.isfinite(ops[:, col]) & (ops[:, col] > 0), col]
+            latest[name] = float(finite[-1]) if finite.size else math.nan
+        f1 = self.config.natural_frequency_hz
+        if math.isfinite(latest["k"]) and math.isfinite(latest["zeta_a"]):
+            return PlantModel.at(self.geometry, f1, latest["k"], latest["zeta_a"])
+        if math.isfinite(latest["pressure"]):
+            return PlantModel.at_pressure(self.geometry, f1, latest["pressure"])
+        return None
+
+    def _predict_settle(self, d: _Dwell, now: float) -> None:
+        """(Re)compute the dwell's transient and the window start it allows; the tail is re-fitted on the
+        newest cam samples while settling."""
         cfg = self.config
-        last_cam = self._cam.last_before(now)
-        if last_cam is not None and last_cam[0] >= now - cfg.cam_timeout_s:
-            t_seen = now - cfg.cam_window_s
-            _, speed = self._cam.window(t_seen, now)
-            if speed.size:
-                f = abs(_median(speed)) / (2.0 * math.pi)
-            else:  # a slow cam stream: its last sample before now
-                t_seen, f = last_cam[0], abs(last_cam[1]) / (2.0 * math.pi)
-            self.status.update(frequency_source="cam")
-            return (f, t_seen) if f >= cfg.min_frequency_hz else None
-        self.status.update(frequency_source="base")
-        span = max(3.0, self._steady_window_s(self._f_point) if math.isfinite(self._f_point) else 0.0)
-        t, u = self._base.window(now - span, now)
-        if t.size < 4 * n_parameters(cfg.harmonics) or t[-1] - t[0] < 0.5 * span:
-            return None
-        try:
-            fit = None
-            if math.isfinite(self._f_point):  # cheap path: the frequency has not moved far
-                fit = self._frequency_fit(t, u, self._f_point)
-            if fit is None or fit.residual_rms_m > 0.2 * fit.amplitude_m:
-                fit = self._frequency_fit(
-                    t, u, coarse_frequency_hz(t, u, cfg.min_frequency_hz, cfg.max_frequency_hz)
-                )
-        except (ValueError, np.linalg.LinAlgError):
-            return None
-        f = fit.frequency_hz
-        if (
-            fit.amplitude_m < cfg.min_base_amplitude_m
-            or not cfg.min_frequency_hz <= f <= cfg.max_frequency_hz
-        ):
-            return None
-        return f, float(t[0])
-
-    def _frequency_fit(self, t: np.ndarray, u: np.ndarray, f0: float) -> SineFit:
-        f, _ = refine_frequency(t, u, f0, self.config.harmonics)
-        return fit_sine(t, u, f, harmonics=self.config.harmonics)
-
-    def _settle(self, now: float) -> None:
-        cfg = self.config
-        span = self._steady_window_s(self._f_point)
-        t0 = now - span
-        self._trim(t0 - 1.0)
-        if t0 < self._t_reset:
-            self.status.update(reason="settling: collecting cycles after the frequency step")
+        plant = self._plant_model(now)
+        tail = None
+        if self._cam_fresh(now):
+            t, f = self._cam_hz(d.t_start, now)
+            _, recent = self._cam_hz(now - cfg.cam_window_s, now)
+            if recent.size:
+                final = _median(recent)
+                noise = 0.02 * cfg.frequency_step_rel * d.frequency_hz
+                tail = fit_drive_tail(t, f, final, d.t_start, noise)
+        free = plant.step(d.from_hz, d.frequency_hz) if plant is not None else None
+        d.transient = DwellTransient(d.frequency_hz, d.t_start, plant, free, tail)
+        window = self._min_window_s(d.frequency_hz)
+        if plant is None:
+            d.settle_predicted_s, d.min_window_s = math.nan, window
             return
-        tu, u = self._base.window(t0, now)
-        tx, x = self._sprung.window(t0, now)
+        plan = d.transient.plan(cfg.transient_fit, cfg.settle_bias_rel, window, cfg.max_variance_inflation)
+        d.settle_predicted_s, d.min_window_s, d.fit_modes = plan.settle_s, plan.window_s, plan.fit_modes
+        d.t_window = max(d.t_window, d.t_start + d.settle_predicted_s)
+
+    def _usable_end(self, d: _Dwell, now: float) -> float:
+        """Where the data at the dwell's frequency ends: the last cam sample still within a twentieth of a
+        step of it (no cam: the start of the data that last confirmed it)."""
+        if self._cam_fresh(now):
+            t, f = self._cam_hz(d.t_start, now)
+            off = np.flatnonzero(
+                np.abs(f - d.frequency_hz) > 0.05 * self.config.frequency_step_rel * d.frequency_hz
+            )
+            off = off[t[off] > d.t_window] if off.size else off
+            if off.size:
+                return float(t[off[0] - 1]) if off[0] > 0 else d.t_start
+            return now
+        return d.t_confirmed if math.isfinite(d.t_confirmed) else d.t_start
+
+    def _close_dwell(self, now: float, why: str, usable: bool = True, changed: bool = True) -> None:
+        """The dwell ends: give its point from the steady data it has (if not done yet; up to where the
+        frequency ``changed``, else up to ``now``), and record the dwell."""
+        d = self._dwell
+        if d is None:
+            return
+        self._dwell = None
+        if d.point is None and usable:
+            self._last_chance(d, self._usable_end(d, now) if changed else now, why)
+        elif d.point is None:
+            d.reason = why
+        self._record(d, now)
+
+    def _last_chance(self, d: _Dwell, t1: float, why: str) -> None:
+        """Emit the dwell's point on [t_window, t1] if that is enough steady data; else say why not."""
+        window = self._min_window_s(d.frequency_hz)
+        have = t1 - d.t_window
+        if have < window:
+            after = "after the predicted settle" if math.isfinite(d.settle_predicted_s) else "after the step"
+            d.reason = (
+                f"too short ({why}): {max(have, 0.0):.3g} s of data {after} "
+                f"({d.t_window - d.t_start:.3g} s in), {window:.3g} s needed"
+            )
+            return
+        if d.state == "settling":
+            try:
+                result = self._steady_test(d, d.t_window, t1)
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                d.reason = f"no fit ({why}): {exc}"
+                return
+            if not result.steady:
+                d.reason = f"not steady ({why}): {result.reason}"
+                return
         try:
-            f, _ = refine_frequency(tu, u, self._f_point, cfg.harmonics)
-            est = cycle_estimates(tu, u, tx, x, f, t0, now, cfg.harmonics)
+            m = self._measure(d, d.t_window, t1)
         except (ValueError, np.linalg.LinAlgError) as exc:
-            self.status.update(reason=f"settling: {exc}")
+            d.reason = f"no fit ({why}): {exc}"
             return
-        if est.base_amplitude_m.size and float(np.median(est.base_amplitude_m)) < cfg.min_base_amplitude_m:
-            self.status.update(reason="settling: base amplitude below min_base_amplitude_m")
+        self._emit(d, m.point)
+
+    def _record(self, d: _Dwell, now: float) -> None:
+        p = d.point
+        window = self._dwell_window_s(d)
+        if p is not None:
+            span = p.t_end_s - p.t_start_s
+            window = max(window, span * (p.mt1_std / p.mt1 / self.config.target_rel_std) ** 2)
+        else:
+            self.dwells_without_point += 1
+        rec = DwellRecord(
+            frequency_hz=d.frequency_hz,
+            lambda_=d.frequency_hz / self.config.natural_frequency_hz,
+            t_start_s=d.t_start,
+            t_end_s=now,
+            settle_predicted_s=d.settle_predicted_s,
+            min_window_s=window,
+            window_start_s=p.t_start_s if p is not None else math.nan,
+            window_end_s=p.t_end_s if p is not None else math.nan,
+            point=p is not None,
+            converged=bool(p is not None and p.converged),
+            mt1=p.mt1 if p is not None else math.nan,
+            mt1_std=p.mt1_std if p is not None else math.nan,
+            reason=d.reason,
+        )
+        self._pending_dwells.append(rec)
+        self.status.update(
+            dwells=self.status.get("dwells", 0) + 1,
+            dwells_without_point=self.dwells_without_point,
+            last_dwell=f"{d.frequency_hz:.4g} Hz: {d.reason}",
+        )
+
+    # ----- settling and measuring -----
+    def _settle(self, d: _Dwell, now: float) -> None:
+        cfg = self.config
+        self._predict_settle(d, now)
+        self._trim(min(d.t_start, d.t_window, now - self._base_span_s(d.frequency_hz)) - 1.0)
+        model = math.isfinite(d.settle_predicted_s)
+        span = self._dwell_window_s(d) if model else cfg.steady_cycles / d.frequency_hz
+        if now - d.t_window < span:
+            left = d.t_window + span - now
+            self._set_state("settling", f"settling: {left:.2g} s to the first steady-state test")
             return
-        result = steady_state_test(est, cfg.steady_tolerance)
+        try:
+            result = self._steady_test(d, d.t_window, now)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            self._set_state("settling", f"settling: {exc}")
+            return
         self.status.update(steady_trend_z=result.trend_z, steady_chi2=result.chi2_per_dof)
-        if result.steady or now - self._t_reset > cfg.max_settle_s:
-            self.state, self._t_start, self._steady = "measuring", now, result.steady
-            self.status.update(reason="measuring" if result.steady else f"settle timeout: {result.reason}")
+        if result.steady or now - d.t_start > cfg.max_settle_s:
+            d.state, d.steady = "measuring", result.steady
+            if not model:  # no settle prediction: the first half of the tested cycles is the guard band
+                d.t_window = 0.5 * (d.t_window + now)
+            self._set_state("measuring", "measuring" if result.steady else f"settle timeout: {result.reason}")
         else:
-            self.status.update(reason=f"settling: {result.reason}")
+            d.t_window = max(d.t_window + 1.0 / d.frequency_hz, now - span)
+            self._set_state("settling", f"settling: {result.reason}")
 
-    def _check_measurement(self, now: float) -> None:
+    def _check_measurement(self, d: _Dwell, now: float) -> None:
         cfg = self.config
-        elapsed = now - self._t_start
-        if elapsed < min(self._min_window_s(), cfg.max_dwell_s):
+        elapsed = now - d.t_window
+        if elapsed < min(self._dwell_window_s(d), cfg.max_dwell_s):
             return
         try:
-            point = self._measure(self._t_start, now)
+            m = self._measure(d, d.t_window, now)
         except (ValueError, np.linalg.LinAlgError) as exc:
-            self.status.update(reason=f"measuring: {exc}")
+            self._set_state("measuring", f"measuring: {exc}")
             return
-        rel = point.mt1_std / point.mt1
-        self.status.update(mt1_rel_std=rel)
-        if point.converged or elapsed >= cfg.max_dwell_s:
-            self._emit(point)
+        rel = m.point.mt1_std / m.point.mt1
+        self.status.update(mt1_rel_std=rel, variance_inflation=m.variance_inflation)
+        if m.point.converged or elapsed >= cfg.max_dwell_s:
+            self._emit(d, m.point)
             return
         # rel std falls as 1/sqrt(T): skip measurements (not the frequency checks) until the target is
         # about to be reached; the next measurement is at the first grid time at or after that
         needed = elapsed * (rel / cfg.target_rel_std) ** 2
-        target = min(self._t_start + 0.9 * needed, self._t_start + cfg.max_dwell_s)
+        target = min(d.t_window + 0.9 * needed, d.t_window + cfg.max_dwell_s)
         period = cfg.update_period_s
-        self._measure_at = period * math.ceil(target / period - 1e-9)
+        d.measure_at = period * math.ceil(target / period - 1e-9)
 
-    def _close_interrupted(self, now: float, reason: str) -> None:
-        """The excitation changed while measuring: emit the point as measured so far (converged = 0 unless
-        it just got there) on a window that ends where the data of the last check that still found the
-        point's frequency begins; discard it and count it when that window is shorter than ``min_cycles``."""
-        if self.state != "measuring" or self._done:
-            return
-        t0, t1 = self._t_start, self._t_confirmed
-        window = t1 - t0 if math.isfinite(t1) else 0.0
-        why = f"{reason} after {now - t0:.3g} s of measuring"
-        if window < self._min_window_s():
-            self._discard(f"{why}: {max(window, 0.0):.3g} s of usable window < min_cycles")
-            return
-        try:
-            point = self._measure(t0, t1)
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            self._discard(f"{why}: {exc}")
-            return
-        self._emit(point)
-        state = "converged" if point.converged else "unconverged"
-        self.status.update(reason=f"{why}: point at {point.frequency_hz:.4g} Hz emitted {state}")
-
-    def _discard(self, reason: str) -> None:
-        self.points_discarded += 1
-        self.status.update(points_discarded=self.points_discarded, reason=f"point discarded: {reason}")
-
-    def _emit(self, point: TransmissibilityPoint) -> None:
+    def _emit(self, d: _Dwell, point: TransmissibilityPoint) -> None:
         self._pending.append(point)
-        self._done = True
-        self.state = "idle"
-        self.status.update(state="idle", reason=f"point at {point.frequency_hz:.4g} Hz done")
+        d.point, d.state = point, "done"
+        d.reason = "point converged" if point.converged else "point (did not reach target_rel_std)"
+        self._set_state("idle", f"point at {point.frequency_hz:.4g} Hz done")
 
-    # ----- measurement -----
-    def _measure(self, t0: float, t1: float) -> TransmissibilityPoint:
+    # ----- fits -----
+    def _fits(self, d: _Dwell, t0: float, t1: float) -> tuple[SineFit, SineFit, float, list[Decay]]:
+        """u and x fits on [t0, t1] at the frequency refined on u: (fu, fx, f_std, x's decays); the
+        transient-aware fit models the drive (u and x) and, when planned, the ringing modes (x)."""
         cfg = self.config
         tu, u = self._base.window(t0, t1)
         tx, x = self._sprung.window(t0, t1)
-        f, f_std = refine_frequency(tu, u, self._f_point, cfg.harmonics)
+        mu = mx = None
+        decays: list[Decay] = []
+        if cfg.transient_fit and d.transient is not None:
+            mu, mx = d.transient.modulations()
+            decays = d.transient.decays(t0) if d.fit_modes else []
+        f, f_std = refine_frequency(tu, u, d.frequency_hz, cfg.harmonics, modulation=mu)
         t_ref = 0.5 * (t0 + t1)
-        fu = fit_sine(tu, u, f, t_ref, cfg.harmonics)
-        fx = fit_sine(tx, x, f, t_ref, cfg.harmonics)
+        fu = fit_sine(tu, u, f, t_ref, cfg.harmonics, modulation=mu)
+        fx = fit_sine(tx, x, f, t_ref, cfg.harmonics, decays=decays, modulation=mx)
+        return fu, fx, f_std, decays
+
+    def _steady_test(self, d: _Dwell, t0: float, t1: float) -> SteadyState:
+        """The data check: per-cycle ratio and phase on [t0, t1] show no trend and no excess scatter
+        (transient-aware: after removing the fitted decaying terms)."""
+        cfg = self.config
+        tu, u = self._base.window(t0, t1)
+        tx, x = self._sprung.window(t0, t1)
+        fu, fx, _, decays = self._fits(d, t0, t1)
+        if decays:
+            x = x - decay_columns(tx, decays) @ fx.decay_coefficients_m
+        est = cycle_estimates(tu, u, tx, x, fu.frequency_hz, t0, t1, cfg.harmonics)
+        if est.base_amplitude_m.size and float(np.median(est.base_amplitude_m)) < cfg.min_base_amplitude_m:
+            return SteadyState(
+                False, est.t_mid_s.size, math.nan, math.nan, "base amplitude below min_base_amplitude_m"
+            )
+        return steady_state_test(est, cfg.steady_tolerance, min_blocks=2)
+
+    def _measure(self, d: _Dwell, t0: float, t1: float) -> _Measurement:
+        cfg = self.config
+        fu, fx, f_std, _ = self._fits(d, t0, t1)
         tr = transfer(fu, fx)
         low, high = tr.ratio_ci95
         pressure, zeta_a, k = self._operating_point(t0, t1)
+        crb = 2.0 * (
+            fu.residual_rms_m**2 / (fu.n_samples * fu.amplitude_m**2)
+            + fx.residual_rms_m**2 / (fx.n_samples * fx.amplitude_m**2)
+        )
+        inflation = (tr.ratio_std / tr.ratio) ** 2 / crb
         self.status.update(snr_base_db=fu.snr_db, snr_sprung_db=fx.snr_db, thd_base=fu.thd, thd_sprung=fx.thd)
-        return TransmissibilityPoint(
+        converged = (
+            tr.ratio_std / tr.ratio <= cfg.target_rel_std
+            and inflation <= cfg.max_variance_inflation
+            and t1 - t0 >= self._min_window_s(d.frequency_hz) - 1e-9
+        )
+        f = fu.frequency_hz
+        point = TransmissibilityPoint(
             frequency_hz=f,
             lambda_=f / cfg.natural_frequency_hz,
             mt1=tr.ratio,
@@ -514,9 +762,56 @@ class TransmissibilityPipeline:
             zeta_a=zeta_a,
             pressure_pa=pressure,
             frequency_std_hz=f_std,
-            steady=float(self._steady),
-            converged=float(tr.ratio_std / tr.ratio <= cfg.target_rel_std),
+            steady=float(d.steady),
+            converged=float(converged),
         )
+        return _Measurement(point, inflation)
+
+    # ----- frequency, operating point, memory -----
+    def _excitation_frequency(self, now: float) -> tuple[float, float] | None:
+        """(frequency [Hz], start of the data it was found from [s]) at ``now``; None = excitation off."""
+        cfg = self.config
+        last_cam = self._cam.last_before(now)
+        if last_cam is not None and last_cam[0] >= now - cfg.cam_timeout_s:
+            t_seen = now - cfg.cam_window_s
+            _, speed = self._cam.window(t_seen, now)
+            if speed.size:
+                f = abs(_median(speed)) / (2.0 * math.pi)
+            else:  # a slow cam stream: its last sample before now
+                t_seen, f = last_cam[0], abs(last_cam[1]) / (2.0 * math.pi)
+            self.status.update(frequency_source="cam")
+            return (f, t_seen) if f >= cfg.min_frequency_hz else None
+        self.status.update(frequency_source="base")
+        f_point = self._dwell.frequency_hz if self._dwell is not None else math.nan
+        span = self._base_span_s(f_point)
+        t, u = self._base.window(now - span, now)
+        if t.size < 4 * n_parameters(cfg.harmonics) or t[-1] - t[0] < min(0.5 * span, 1.5):
+            return None
+        try:
+            fit = None
+            if math.isfinite(f_point):  # cheap path: the frequency has not moved far
+                fit = self._frequency_fit(t, u, f_point)
+            if fit is None or fit.residual_rms_m > 0.2 * fit.amplitude_m:
+                fit = self._frequency_fit(
+                    t, u, coarse_frequency_hz(t, u, cfg.min_frequency_hz, cfg.max_frequency_hz)
+                )
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        f = fit.frequency_hz
+        if (
+            fit.amplitude_m < cfg.min_base_amplitude_m
+            or not cfg.min_frequency_hz <= f <= cfg.max_frequency_hz
+        ):
+            return None
+        return f, float(t[0])
+
+    def _base_span_s(self, frequency_hz: float) -> float:
+        """Data span [s] the frequency is found from without a cam: 3 s or ``steady_cycles``."""
+        return max(3.0, self.config.steady_cycles / frequency_hz if math.isfinite(frequency_hz) else 0.0)
+
+    def _frequency_fit(self, t: np.ndarray, u: np.ndarray, f0: float) -> SineFit:
+        f, _ = refine_frequency(t, u, f0, self.config.harmonics)
+        return fit_sine(t, u, f, harmonics=self.config.harmonics)
 
     def _operating_point(self, t0: float, t1: float) -> tuple[float, float, float]:
         """Mean of each quantity over [t0, t1]; else its last value before t1; else NaN."""

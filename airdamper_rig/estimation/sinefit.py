@@ -5,12 +5,17 @@ Model of one stream, with tau = t - t_ref and w = 2 pi f:
 i.e. the fundamental is A cos(w tau + phi) with a1 = A cos phi, b1 = -A sin phi. With white noise the fit
 attains the Cramer-Rao bound var(A)/A^2 = 2 sigma^2 / (N A^2) (PHYSICS.md); the covariance below is
 sigma_hat^2 (X^T X)^-1 with sigma_hat^2 = RSS / (N - p).
+
+Transient-aware fits add decaying terms (:class:`Decay`): exp(-r (t - t0)) (cos w_d (t - t0), sin ...)
+columns beside the sine, e.g. the free response at a pole of the plant. Their correlation with the
+fundamental is in the same covariance, so the reported variance stays honest.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -36,6 +41,12 @@ class SineFit:
     drift_m_per_s: float
     residual_rms_m: float
     n_samples: int
+    decay_coefficients_m: np.ndarray = field(default_factory=lambda: np.zeros(0))  # decay columns' betas
+
+    @property
+    def variance_inflation(self) -> float:
+        """var(A) over the white-noise bound 2 sigma^2 / N of an ideal fit (>= 1 up to the noise) [-]."""
+        return float(self.amplitude_var_m2 * self.n_samples / (2.0 * self.residual_rms_m**2))
 
     @property
     def thd(self) -> float:
@@ -65,6 +76,47 @@ class Transfer:
         return self.ratio - Z95 * self.ratio_std, self.ratio + Z95 * self.ratio_std
 
 
+@dataclass(frozen=True)
+class Modulation:
+    """A known deviation from the steady sinusoid (e.g. the cam still approaching its frequency):
+    ``phase(t)`` [rad] adds to the argument of every harmonic, ``gain(t)`` (complex, optional) multiplies
+    the fundamental. The fitted amplitude and phase are those of the steady sinusoid it tends to."""
+
+    phase: Callable[[np.ndarray], np.ndarray]
+    gain: Callable[[np.ndarray], np.ndarray] | None = None
+
+    def at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        return self.phase(t_s), (self.gain(t_s) if self.gain is not None else None)
+
+
+@dataclass(frozen=True)
+class Decay:
+    """A decaying term of a transient-aware fit: exp(-rate (t - t0)) times cos and sin of w (t - t0)
+    (one column, the exponential alone, when ``angular_frequency_rad_s`` is 0)."""
+
+    rate_per_s: float
+    angular_frequency_rad_s: float
+    t0_s: float
+
+    @property
+    def n_columns(self) -> int:
+        return 2 if self.angular_frequency_rad_s > 0.0 else 1
+
+
+def decay_columns(t_s: np.ndarray, decays: Sequence[Decay]) -> np.ndarray:
+    """The columns of ``decays`` at the sample times, shape (N, sum of n_columns)."""
+    cols = []
+    for d in decays:
+        tau = t_s - d.t0_s
+        envelope = np.exp(-d.rate_per_s * tau)
+        if d.n_columns == 2:
+            arg = d.angular_frequency_rad_s * tau
+            cols += [envelope * np.cos(arg), envelope * np.sin(arg)]
+        else:
+            cols.append(envelope)
+    return np.column_stack(cols) if cols else np.empty((t_s.size, 0))
+
+
 def as_stream(t_s: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Sample times [s] and values as finite 1-D float arrays of one length (ValueError otherwise)."""
     t = check_finite("t_s", t_s).ravel()
@@ -74,9 +126,21 @@ def as_stream(t_s: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     return t, v
 
 
-def design_matrix(tau_s: np.ndarray, frequency_hz: float, harmonics: int, drift: bool = True) -> np.ndarray:
-    """Columns cos h w tau, sin h w tau for h = 1..harmonics, then 1 and (if drift) tau [s]."""
+def design_matrix(
+    tau_s: np.ndarray,
+    frequency_hz: float,
+    harmonics: int,
+    drift: bool = True,
+    modulation: tuple[np.ndarray, np.ndarray | None] | None = None,
+) -> np.ndarray:
+    """Columns cos h w tau, sin h w tau for h = 1..harmonics, then 1 and (if drift) tau [s].
+
+    ``modulation`` = (theta, g) per sample: the argument of harmonic h is h (w tau + theta), and the
+    fundamental's pair becomes Re and Im of g exp(j (w tau + theta)) (g None: 1).
+    """
     arg = 2.0 * math.pi * frequency_hz * tau_s
+    if modulation is not None:
+        arg = arg + modulation[0]
     x = np.empty((n_parameters(harmonics, drift), tau_s.size))  # rows, transposed at the end
     c, s = x[:harmonics], x[harmonics : 2 * harmonics]
     np.cos(arg, out=c[0])
@@ -84,6 +148,9 @@ def design_matrix(tau_s: np.ndarray, frequency_hz: float, harmonics: int, drift:
     for k in range(1, harmonics):  # angle addition: cos/sin of (k+1) w tau from k w tau (to ~k ulp)
         np.subtract(c[k - 1] * c[0], s[k - 1] * s[0], out=c[k])
         np.add(s[k - 1] * c[0], c[k - 1] * s[0], out=s[k])
+    if modulation is not None and modulation[1] is not None:
+        g = modulation[1]
+        c[0], s[0] = g.real * c[0] - g.imag * s[0], g.real * s[0] + g.imag * c[0]
     x[2 * harmonics] = 1.0
     if drift:
         x[2 * harmonics + 1] = tau_s
@@ -121,8 +188,11 @@ def fit_sine(
     t_ref_s: float | None = None,
     harmonics: int = 5,
     drift: bool = True,
+    decays: Sequence[Decay] = (),
+    modulation: Modulation | None = None,
 ) -> SineFit:
-    """Fit the fundamental at ``frequency_hz`` [Hz], harmonics 2..``harmonics``, offset and drift.
+    """Fit the fundamental at ``frequency_hz`` [Hz], harmonics 2..``harmonics``, offset, drift and the
+    decaying terms ``decays`` (transient-aware fit).
 
     ``t_ref_s`` is the phase reference (default: the middle of the samples); use one common reference for
     streams whose phases are compared.
@@ -131,12 +201,16 @@ def fit_sine(
     f = float(check_positive("frequency_hz", frequency_hz))
     if harmonics < 1:
         raise ValueError(f"harmonics must be >= 1, got {harmonics}")
-    p = n_parameters(harmonics, drift)
+    q = n_parameters(harmonics, drift)
+    p = q + sum(d.n_columns for d in decays)
     if t.size <= p + 1:
         raise ValueError(f"need more than {p + 1} samples for a fit with {p} parameters, got {t.size}")
     t_ref = 0.5 * (t.min() + t.max()) if t_ref_s is None else float(t_ref_s)
     tau = t - t_ref
-    beta, xtx_inv, rss = _solve(design_matrix(tau, f, harmonics, drift), v)
+    x = design_matrix(tau, f, harmonics, drift, modulation.at(t) if modulation is not None else None)
+    if decays:
+        x = np.hstack([x, decay_columns(t, decays)])
+    beta, xtx_inv, rss = _solve(x, v)
     sigma2 = rss / (t.size - p)
     a, b = beta[0], beta[harmonics]
     amp = math.hypot(a, b)
@@ -159,6 +233,7 @@ def fit_sine(
         drift_m_per_s=float(beta[2 * harmonics + 1]) if drift else 0.0,
         residual_rms_m=math.sqrt(sigma2),
         n_samples=int(t.size),
+        decay_coefficients_m=np.array(beta[q:]),
     )
 
 
@@ -270,10 +345,19 @@ def coarse_frequency_hz(
 
 
 class _Model:
-    """The sine model at one frequency fitted to (tau, v): design matrix, normal equations, solution."""
+    """The sine model at one frequency fitted to (tau, v): design matrix, normal equations, solution;
+    ``extra`` columns (decaying terms, independent of the frequency) come after the sine model's."""
 
-    def __init__(self, tau: np.ndarray, v: np.ndarray, frequency_hz: float, harmonics: int) -> None:
-        self.x = design_matrix(tau, frequency_hz, harmonics)
+    def __init__(
+        self,
+        tau: np.ndarray,
+        v: np.ndarray,
+        frequency_hz: float,
+        harmonics: int,
+        extra: np.ndarray,
+        modulation: tuple[np.ndarray, np.ndarray | None] | None,
+    ) -> None:
+        self.x = np.hstack([design_matrix(tau, frequency_hz, harmonics, True, modulation), extra])
         self.gram, self.xty = self.x.T @ self.x, self.x.T @ v
         self.beta, _ = _normal_solve(self.gram, self.xty)
         resid = v - self.x @ self.beta
@@ -281,9 +365,16 @@ class _Model:
 
 
 def refine_frequency(
-    t_s: ArrayLike, y: ArrayLike, frequency_hz: float, harmonics: int = 5, iterations: int = 6
+    t_s: ArrayLike,
+    y: ArrayLike,
+    frequency_hz: float,
+    harmonics: int = 5,
+    iterations: int = 6,
+    decays: Sequence[Decay] = (),
+    modulation: Modulation | None = None,
 ) -> tuple[float, float]:
-    """Gauss-Newton frequency fit of the sine model around ``frequency_hz``: (f [Hz], its std [Hz]).
+    """Gauss-Newton frequency fit of the sine model (plus ``decays``) around ``frequency_hz``:
+    (f [Hz], its std [Hz]).
 
     Steps are limited to a quarter of the resolution 1/T, and a step that raises the residual is halved, so
     a start within about 1/(4 T) of the truth converges.
@@ -292,12 +383,14 @@ def refine_frequency(
     f = float(check_positive("frequency_hz", frequency_hz))
     tau = t - 0.5 * (t.min() + t.max())
     span = float(tau.max() - tau.min())
-    p = n_parameters(harmonics) + 1
+    extra = decay_columns(t, decays)
+    mod = modulation.at(t) if modulation is not None else None
+    p = n_parameters(harmonics) + extra.shape[1] + 1
     if t.size <= p + 1 or span <= 0.0:
         raise ValueError(f"need more than {p + 1} samples over a positive time span to fit a frequency")
     h = np.arange(1, harmonics + 1)
     f_std = math.inf
-    model = _Model(tau, v, f, harmonics)  # at f, reused from the accepted step of each iteration
+    model = _Model(tau, v, f, harmonics, extra, mod)  # at f, reused from the accepted step of each iteration
     for _ in range(iterations):
         x, beta, q = model.x, model.beta, p - 1
         # d model / d f: sum_h 2 pi h tau (b_h cos h w tau - a_h sin h w tau)
@@ -311,7 +404,7 @@ def refine_frequency(
         f_std = math.sqrt(max(float(resid @ resid), 0.0) / (t.size - p) * cov_aug[-1, -1])
         step = float(np.clip(beta_aug[-1], -0.25 / span, 0.25 / span))
         for _halving in range(8):
-            trial = _Model(tau, v, f + step, harmonics)
+            trial = _Model(tau, v, f + step, harmonics, extra, mod)
             if trial.rss <= model.rss:
                 break
             step *= 0.5

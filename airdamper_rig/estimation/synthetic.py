@@ -112,6 +112,110 @@ def steady_record(
     return Record(tu, u, tx, x, frequency_hz, base_amplitude_m, ratio, phase_rad, base, sprung)
 
 
+@dataclass(frozen=True)
+class Drive:
+    """How the cam reaches each commanded frequency: a ramp limit, then the motor's first-order lag."""
+
+    ramp_hz_per_s: float = math.inf  # inf: the command steps
+    motor_time_constant_s: float = 0.0  # 0: the cam follows the command at once (phase-continuous steps)
+    cam_rate_hz: float = 100.0  # encoder speed samples
+    cam_lsb_rad_s: float = 1e-3  # speed quantisation (the board reports mrad/s)
+
+
+@dataclass(frozen=True)
+class SteppedRecord:
+    """A stepped-sine record through a linear plant, with the cam speed the encoder reports."""
+
+    record: Record
+    truth: list[complex]  # steady H(j w) per commanded frequency
+    cam_t: np.ndarray
+    cam_speed_rad_s: np.ndarray
+    edges_s: np.ndarray  # command times (record time base), len(frequencies) + 1
+
+
+def frequency_trajectory(
+    grid_s: np.ndarray, commands_hz: np.ndarray, drive: Drive, start_hz: float
+) -> np.ndarray:
+    """Cam frequency on the uniform ``grid_s`` [s] for the commanded frequency per grid point: the command
+    ramp-limited, then the motor's first-order lag (exact on the grid)."""
+    ramped = np.asarray(commands_hz, dtype=float).copy()
+    if math.isfinite(drive.ramp_hz_per_s):
+        changes = np.flatnonzero(np.diff(commands_hz)) + 1
+        level = start_hz
+        for i, j in zip([0, *changes.tolist()], [*changes.tolist(), grid_s.size], strict=True):
+            target = float(commands_hz[i])
+            t = grid_s[i:j] - grid_s[i]
+            ramped[i:j] = level + np.clip(target - level, -drive.ramp_hz_per_s * t, drive.ramp_hz_per_s * t)
+            level = float(ramped[j - 1])
+    if drive.motor_time_constant_s <= 0:
+        return ramped
+    from scipy.signal import lfilter
+
+    a = math.exp(-float(grid_s[1] - grid_s[0]) / drive.motor_time_constant_s)
+    out, _ = lfilter([1.0 - a], [1.0, -a], ramped, zi=[a * start_hz])
+    return out
+
+
+def stepped_record(
+    rng: np.random.Generator,
+    *,
+    frequencies_hz: Sequence[float],
+    dwell_s: Sequence[float],
+    transfer: tuple[Sequence[float], Sequence[float]],
+    natural_frequency_hz: float = 2.478,
+    drive: Drive | None = None,
+    base_amplitude_m: float = 1.5e-3,
+    base: StreamSpec | None = None,
+    sprung: StreamSpec | None = None,
+    t0_s: float = 1000.0,
+    start_hz: float | None = None,
+) -> SteppedRecord:
+    """Base excitation stepped through ``frequencies_hz`` (each held ``dwell_s``) driving the linear plant
+    X1/U = N(s/w1) / D(s/w1) (``transfer`` = (N, D) coefficients, highest power first; e.g.
+    model.poles.frf_polynomials). The cam follows the commands through ``drive``; x1 is integrated
+    (scipy lsim on a 10 kHz grid, then evaluated at the sprung sample instants), so every step has its
+    true transient. ``start_hz`` (default the first frequency) is where the cam runs in steady state
+    before the record starts."""
+    from scipy import signal
+
+    base = base or StreamSpec()
+    sprung = sprung or StreamSpec(rate_hz=500.0, clock_offset_s=0.7e-3, clock_drift_ppm=40.0)
+    drive = drive or Drive()
+    w1 = 2.0 * math.pi * natural_frequency_hz
+    num, den = (np.asarray(c, dtype=float) for c in transfer)
+    scale_num = num / w1 ** np.arange(num.size - 1, -1, -1)  # N(s / w1) in powers of s
+    scale_den = den / w1 ** np.arange(den.size - 1, -1, -1)
+    duration = float(sum(dwell_s))
+    first = float(frequencies_hz[0]) if start_hz is None else float(start_hz)
+    warm = 20.0 if first > 0 else 0.0  # steady state at the start frequency first (0: from rest)
+    grid = np.arange(-warm, duration + 1e-3, 1e-4)
+    edges = np.cumsum([0.0, *dwell_s])
+    commands = np.asarray(frequencies_hz, dtype=float)[
+        np.clip(np.searchsorted(edges[1:-1], grid, side="right"), 0, len(dwell_s) - 1)
+    ]
+    commands = np.where(grid < 0.0, first, commands)
+    f_grid = frequency_trajectory(grid, commands, drive, first)
+    theta = np.concatenate([[0.0], np.cumsum(2.0 * math.pi * f_grid[:-1] * np.diff(grid))])
+    theta += rng.uniform(-math.pi, math.pi)
+    u_grid = base_amplitude_m * np.sin(theta)
+    _, x_grid, _ = signal.lsim(signal.lti(scale_num, scale_den), u_grid, grid - grid[0])
+    tu, tx = sample_times(base, t0_s, duration), sample_times(sprung, t0_s, duration)
+    th_u, th_x = np.interp(tu - t0_s, grid, theta), np.interp(tx - t0_s, grid, theta)
+    u = measure(base, tu, base_amplitude_m * np.sin(th_u), th_u, base_amplitude_m, rng)
+    x = measure(sprung, tx, _cubic(grid, x_grid, tx - t0_s), th_x, base_amplitude_m, rng)
+    truth = [complex(np.polyval(scale_num, 2j * math.pi * f) / np.polyval(scale_den, 2j * math.pi * f))
+             for f in frequencies_hz]  # fmt: skip
+    cam_t = t0_s + np.arange(0.0, duration, 1.0 / drive.cam_rate_hz)
+    speed = 2.0 * math.pi * np.interp(cam_t - t0_s, grid, f_grid)
+    if drive.cam_lsb_rad_s > 0:
+        speed = np.round(speed / drive.cam_lsb_rad_s) * drive.cam_lsb_rad_s
+    h = truth[-1]
+    rec = Record(
+        tu, u, tx, x, float(frequencies_hz[-1]), base_amplitude_m, abs(h), float(np.angle(h)), base, sprung
+    )
+    return SteppedRecord(rec, truth, cam_t, speed, t0_s + edges)
+
+
 def sdof_step_record(
     rng: np.random.Generator,
     *,
@@ -124,35 +228,16 @@ def sdof_step_record(
     sprung: StreamSpec | None = None,
     t0_s: float = 1000.0,
 ) -> tuple[Record, list[complex]]:
-    """Base excitation stepped through ``frequencies_hz`` (phase-continuous) driving a real SDOF system.
-
-    x1 is integrated (scipy lsim on a 10 kHz grid, then evaluated at the sprung sample instants), so every
-    step has its true transient. Returns the record and the steady truth H(j w) for each frequency.
-    """
-    from scipy import signal
-
-    base = base or StreamSpec()
-    sprung = sprung or StreamSpec(rate_hz=500.0, clock_offset_s=0.7e-3, clock_drift_ppm=40.0)
-    duration = float(sum(dwell_s))
-    wn, z = 2.0 * math.pi * natural_frequency_hz, damping_ratio
-    grid = np.arange(0.0, duration + 1e-3, 1e-4)
-    edges = np.cumsum([0.0, *dwell_s])
-    f_grid = np.asarray(frequencies_hz, dtype=float)[np.searchsorted(edges[1:-1], grid, side="right")]
-    theta = np.concatenate([[0.0], np.cumsum(2.0 * math.pi * f_grid[:-1] * np.diff(grid))])
-    u_grid = base_amplitude_m * np.sin(theta)
-    system = signal.lti([2.0 * z * wn, wn**2], [1.0, 2.0 * z * wn, wn**2])
-    _, x_grid, _ = signal.lsim(system, u_grid, grid)
-    tu, tx = sample_times(base, t0_s, duration), sample_times(sprung, t0_s, duration)
-    th_u, th_x = np.interp(tu - t0_s, grid, theta), np.interp(tx - t0_s, grid, theta)
-    u = measure(base, tu, base_amplitude_m * np.sin(th_u), th_u, base_amplitude_m, rng)
-    x = measure(sprung, tx, _cubic(grid, x_grid, tx - t0_s), th_x, base_amplitude_m, rng)
-    truth = []
-    for f in frequencies_hz:
-        s = 2j * math.pi * f
-        truth.append(complex((2.0 * z * wn * s + wn**2) / (s * s + 2.0 * z * wn * s + wn**2)))
-    f_last = float(frequencies_hz[-1])
-    h = truth[-1]
-    return Record(tu, u, tx, x, f_last, base_amplitude_m, abs(h), float(np.angle(h)), base, sprung), truth
+    """Base excitation stepped through ``frequencies_hz`` (phase-continuous) driving a real SDOF system
+    X1/U = (2 z s + 1) / (s^2 + 2 z s + 1), s in units of w_n (:func:`stepped_record`). Returns the record
+    and the steady truth H(j w) for each frequency."""
+    z = damping_ratio
+    rec = stepped_record(
+        rng, frequencies_hz=frequencies_hz, dwell_s=dwell_s, transfer=([2 * z, 1.0], [1.0, 2 * z, 1.0]),
+        natural_frequency_hz=natural_frequency_hz, base_amplitude_m=base_amplitude_m, base=base,
+        sprung=sprung, t0_s=t0_s, start_hz=0.0,
+    )  # fmt: skip
+    return rec.record, rec.truth
 
 
 def _cubic(grid: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:

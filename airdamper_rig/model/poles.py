@@ -1,0 +1,168 @@
+"""Poles and free response of the base-excited rig models: how long a frequency step rings.
+
+The FRFs of :mod:`airdamper_rig.model.frf` are rational in s = j lambda (time in units of 1/w1):
+  X1/U = N(s) / D(s),  D = (1 + 2 zeta1 s + s^2) E(s) + F(s),  N = (1 + 2 zeta1 s) E(s) + F(s),
+with Z = F / E the element impedance: E = 1, F = 0 (case 1); E = k + alpha s, F = alpha k s (paper,
+Maxwell); E = K_c + k + alpha s, F = K_c (k + alpha s) (physical, K_c = Nt k), alpha = 2 sqrt(k) zeta_a.
+The roots of D, times w1, are the poles [rad/s]: for the default rig a lightly damped pair near the
+natural frequency (-5.24 +/- 17.7j rad/s at k 0.40, zeta_a 0.33) and, for the physical model, one fast real
+pole of the damper's internal node (about -900 rad/s).
+
+A phase-continuous step of the excitation frequency leaves the state of the old steady state, which differs
+from the new one's: the difference rings down as the free response C exp(A t) dx, one decaying term per
+pole. :func:`step_free_response` gives each term's amplitude relative to the new forced amplitude (the
+largest over the phase at which the step happens) and :func:`settle_time_s` the time until the bias that
+the leftover transient puts on a sine fit over a window falls below a tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from airdamper_rig.model.geometry import check_non_negative, check_positive
+
+MODELS = ("case1", "paper", "physical")
+STEP_PHASES = 64  # phases of the step instant searched for the largest free response
+
+
+def frf_polynomials(
+    model: str, k: float, zeta_a: float, zeta1: float, tank_volume_ratio: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N, D): coefficients, highest power first, of X1/U = N(s)/D(s) in the dimensionless s = j lambda."""
+    z1 = float(check_non_negative("zeta1", zeta1))
+    if model == "case1":
+        e, f = np.poly1d([1.0]), np.poly1d([0.0])
+    else:
+        k_ = float(check_positive("k", k))
+        alpha = 2.0 * math.sqrt(k_) * float(check_positive("zeta_a", zeta_a))
+        if model == "paper":
+            e, f = np.poly1d([alpha, k_]), np.poly1d([alpha * k_, 0.0])
+        elif model == "physical":
+            if tank_volume_ratio is None:
+                raise ValueError("tank_volume_ratio is required for model 'physical'")
+            kc = float(check_positive("tank_volume_ratio", tank_volume_ratio)) * k_
+            e, f = np.poly1d([alpha, kc + k_]), np.poly1d([kc * alpha, kc * k_])
+        else:
+            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+    support = np.poly1d([2.0 * z1, 1.0])
+    num = support * e + f
+    den = (support + np.poly1d([1.0, 0.0, 0.0])) * e + f
+    return np.atleast_1d(num.coeffs).astype(float), np.atleast_1d(den.coeffs).astype(float)
+
+
+def poles_rad_s(
+    model: str,
+    k: float,
+    zeta_a: float,
+    zeta1: float,
+    natural_frequency_rad_s: float,
+    tank_volume_ratio: float | None = None,
+) -> np.ndarray:
+    """Poles of X1/U [rad/s], one per mode (a complex pair once, with Im > 0), slowest decay first."""
+    _, den = frf_polynomials(model, k, zeta_a, zeta1, tank_volume_ratio)
+    roots = np.roots(den) * float(check_positive("natural_frequency_rad_s", natural_frequency_rad_s))
+    modes = roots[roots.imag >= -1e-12 * np.abs(roots)]
+    return modes[np.argsort(-modes.real)]
+
+
+@dataclass(frozen=True)
+class FreeResponse:
+    """The transient after a frequency step: one decaying term per mode.
+
+    ``poles_rad_s[i]`` (Im >= 0; a pair stands for both conjugates) rings with amplitude
+    ``amplitude_rel[i] * exp(Re(pole) t)`` relative to the forced response amplitude at the new frequency.
+    """
+
+    poles_rad_s: np.ndarray
+    amplitude_rel: np.ndarray
+
+
+def _state_space(num: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A, B, C of a strictly proper N/D (controllable canonical form)."""
+    den = np.asarray(den, dtype=float)
+    num = np.asarray(num, dtype=float)
+    n = den.size - 1
+    if num.size > n:
+        raise ValueError("the FRF must be strictly proper (no direct feedthrough)")
+    a_n = den[0]
+    a = np.zeros((n, n))
+    a[0, :] = -den[1:] / a_n
+    a[1:, :-1] = np.eye(n - 1)
+    b = np.zeros(n)
+    b[0] = 1.0
+    c = np.zeros(n)
+    c[n - num.size :] = num / a_n
+    return a, b, c
+
+
+def step_free_response(
+    num: np.ndarray,
+    den: np.ndarray,
+    natural_frequency_rad_s: float,
+    from_ratio: float,
+    to_ratio: float,
+) -> FreeResponse:
+    """Free response left by a phase-continuous step of lambda from ``from_ratio`` to ``to_ratio``.
+
+    ``from_ratio`` <= 0 starts from rest (the excitation switched on). The amplitude of each mode is the
+    largest over the phase of the step instant, relative to |H(j to_ratio)| (the new forced amplitude).
+    """
+    w1 = float(check_positive("natural_frequency_rad_s", natural_frequency_rad_s))
+    to_ = float(check_positive("to_ratio", to_ratio))
+    a, b, c = _state_space(num, den)
+    n = a.shape[0]
+    eye = np.eye(n)
+
+    def steady_state(ratio: float) -> np.ndarray:  # complex state amplitude for u = exp(j lambda tau)
+        return np.linalg.solve(1j * ratio * eye - a, b.astype(complex))
+
+    new = steady_state(to_)
+    old = steady_state(float(from_ratio)) if from_ratio > 0 else np.zeros(n, dtype=complex)
+    forced = abs(complex(c @ new))
+    eigenvalues, vectors = np.linalg.eig(a)
+    weights = np.linalg.solve(vectors, np.eye(n))  # rows: left eigenvectors
+    theta = np.linspace(0.0, math.pi, STEP_PHASES, endpoint=False)
+    dx = np.real(np.outer(np.exp(1j * theta), old - new))  # state mismatch at the step, per phase
+    terms = (c @ vectors)[None, :] * (dx @ weights.T)  # modal output coefficients, per phase
+    keep = eigenvalues.imag >= -1e-12 * np.abs(eigenvalues)
+    pair = np.abs(eigenvalues.imag) > 1e-12 * np.abs(eigenvalues)
+    amplitude = np.max(np.abs(terms), axis=0) * np.where(pair, 2.0, 1.0) / forced
+    order = np.argsort(-eigenvalues[keep].real)
+    return FreeResponse(eigenvalues[keep][order] * w1, amplitude[keep][order])
+
+
+def window_bias_factor(decay_rate_per_s: float, window_s: float) -> float:
+    """Mean of exp(-r t) over a window of length ``window_s`` [s] (1 for an empty window)."""
+    x = decay_rate_per_s * window_s
+    return 1.0 if x <= 1e-12 else float(-math.expm1(-x) / x)
+
+
+def leftover_bias(free: FreeResponse, elapsed_s: float, window_s: float) -> float:
+    """Upper bound of the relative bias a sine fit over [elapsed, elapsed + window] after the step takes
+    from the leftover free response: sum of each mode's envelope averaged over the window."""
+    total = 0.0
+    for pole, amp in zip(free.poles_rad_s, free.amplitude_rel, strict=True):
+        rate = -float(pole.real)
+        total += float(amp) * math.exp(-rate * max(elapsed_s, 0.0)) * window_bias_factor(rate, window_s)
+    return total
+
+
+def settle_time_s(free: FreeResponse, tolerance_rel: float, window_s: float = 0.0) -> float:
+    """Shortest time after the step [s] from which a window of ``window_s`` sees a leftover-transient bias
+    of at most ``tolerance_rel`` (relative); inf if a mode does not decay."""
+    tol = float(check_positive("tolerance_rel", tolerance_rel))
+    if np.any(free.poles_rad_s.real >= 0.0) and np.any(free.amplitude_rel > 0.0):
+        return math.inf
+    if leftover_bias(free, 0.0, window_s) <= tol:
+        return 0.0
+    hi = 1.0
+    while leftover_bias(free, hi, window_s) > tol:
+        hi *= 2.0
+    lo = 0.0
+    for _ in range(50):  # bisection to ~1e-15 of hi
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if leftover_bias(free, mid, window_s) > tol else (lo, mid)
+    return hi
