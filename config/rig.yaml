@@ -21,7 +21,7 @@ cam_motor:            # docs/hardware_nodes.md
     port: /dev/ttyUSB0
     excitation_hz: 0.0        # dynamic; 0 stops
     max_excitation_hz: 6.0
-    ramp_hz_per_s: 0.5        # dynamic
+    ramp_hz_per_s: 5.0        # dynamic; fast: a sweep step is over in well under a cycle (docs/estimator.md)
     sample_rate_hz: 100.0     # encoder feedback
 
 lvdt_base:
@@ -53,13 +53,16 @@ pressure_controller:
     pressure_timeout_s: 0.5   # no pressure frame this long (steady clock) -> valve closed, hold
     sample_rate_hz: 100.0
 
-transmissibility_estimator:
+transmissibility_estimator:   # docs/estimator.md
   ros__parameters:
     target_rel_std: 0.002       # a point is done when mt1_std / mt1 reaches this
     max_dwell_s: 60.0           # ... or when its measuring window is this long [s]
-    min_cycles: 10.0            # shortest measuring window [cycles]
+    min_cycles: 2.0             # shortest measuring window [cycles] (about 2.6 with the inflation limit)
+    max_variance_inflation: 1.1 # a point needs var(Mt1) <= this x the white-noise bound of its window
     harmonics: 5                # harmonics 2..5 fitted as nuisance columns
-    steady_cycles: 8.0          # steady-state test window [cycles]
-    steady_tolerance: 0.001     # per-cycle relative change regarded as steady
+    settle_bias_rel: 5.0e-05    # leftover-transient bias allowed at the window start (poles of the model)
+    transient_fit: true         # model the cam approach (and, when faster, the ringing modes) in the fit
+    steady_cycles: 8.0          # steady-state test window without a model [cycles]
+    steady_tolerance: 0.0002    # per-cycle relative change regarded as steady
     max_settle_s: 60.0          # measure anyway (steady = 0) after settling this long [s]
-    frequency_step_rel: 0.01    # cam frequency change that starts a new point
+    frequency_step_rel: 0.01    # cam frequency change that starts a new dwell

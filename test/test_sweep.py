@@ -14,19 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from airdamper_rig.cli.sweep import parse_lambdas
 from airdamper_rig.model import frf
 from airdamper_rig.model.geometry import RigGeometry
 
 VENV_BIN = Path(sys.executable).parent
-
-
-def test_parse_lambdas_list_and_range() -> None:
-    assert parse_lambdas("0.8,1.0, 1.15") == [0.8, 1.0, 1.15]
-    assert parse_lambdas("0.5:0.8:0.1") == [0.5, 0.6, 0.7, 0.8]
-    for bad in ["", "a,b", "1:0:0.1", "0.5:1:0", "nan", "-1"]:
-        with pytest.raises(ValueError, match="lambda"):
-            parse_lambdas(bad)
 
 
 def test_sweep_refuses_bad_arguments_without_traceback(tmp_path: Path) -> None:

@@ -4,7 +4,9 @@ Needs ``/lvdt/base`` and ``/lvdt/sprung`` (sensor_msgs/JointState, sample time i
 ``/cam/joint_state`` (velocity [rad/s] -> excitation frequency), ``/damper/pressure`` (FluidPressure),
 ``/damper/zeta_a`` and ``/damper/k`` (Float64) when present. Samples are decoded in bulk
 (:mod:`airdamper_rig.bag.cdr`) and fed in bag (arrival) order in slices of ``FEED_PERIOD_S`` of bag
-time, polling after each slice, as the live node sees them arrive.
+time, polling after each slice, as the live node sees them arrive. Every dwell (a stretch at one
+frequency) leaves a record; replay_bag writes them to dwells.csv beside curve.csv, with the reason for
+each dwell that gave no point.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.fastread import NotIndexedError, Payloads, read_mcap_topics
 from airdamper_rig.bag.reader import messages, open_bag
 from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
+from airdamper_rig.estimation.dwell import DwellRecord, write_dwells_csv
 from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
 from airdamper_rig.model.geometry import RigGeometry
 
@@ -229,10 +232,16 @@ def _slices(bag_ns: np.ndarray, edges: np.ndarray) -> np.ndarray:
 
 
 def run_pipeline(
-    streams: BagStreams, config: EstimatorConfig, feed_period_s: float = FEED_PERIOD_S
+    streams: BagStreams,
+    config: EstimatorConfig,
+    feed_period_s: float = FEED_PERIOD_S,
+    geometry: RigGeometry | None = None,
+    dwells_out: list[DwellRecord] | None = None,
 ) -> list[TransmissibilityPoint]:
-    """Feed the streams to a TransmissibilityPipeline in arrival order; all points, finish() included."""
-    pipeline = TransmissibilityPipeline(config)
+    """Feed the streams to a TransmissibilityPipeline (with the model of ``geometry``, as the live node
+    has it) in arrival order; all points, finish() included. The dwell records go to ``dwells_out``."""
+    pipeline = TransmissibilityPipeline(config, geometry)
+    dwells = dwells_out if dwells_out is not None else []
     step = int(feed_period_s * 1e9)
     all_ns = [s.bag_ns for s in (streams.base, streams.sprung, streams.cam) if s is not None]
     all_ns += [s.bag_ns for s in streams.operating.values()]
@@ -261,7 +270,9 @@ def run_pipeline(
                 pipeline.add_operating_point(float(s.t_s[j]), **{key: float(s.value[j])})
             lo[key] = b
         points.extend(pipeline.poll())
+        dwells.extend(pipeline.poll_dwells())
     points.extend(pipeline.finish())
+    dwells.extend(pipeline.poll_dwells())
     return points
 
 
@@ -287,15 +298,21 @@ def replay_bag(
     out_dir: Path,
     geometry: RigGeometry | None = None,
     config: EstimatorConfig | None = None,
+    dwells_out: list[DwellRecord] | None = None,
 ) -> list[TransmissibilityPoint]:
-    """Replay a bag offline: returns the points and writes ``out_dir``/curve.csv and curve.png."""
+    """Replay a bag offline: returns the points and writes ``out_dir``/curve.csv, dwells.csv (every dwell,
+    with the reason when it gave no point; also appended to ``dwells_out``) and curve.png."""
     geometry = geometry or RigGeometry()
     config = config or EstimatorConfig(natural_frequency_hz=geometry.natural_frequency_hz)
     streams = load_streams(bag)
-    points = run_pipeline(streams, config)
+    dwells: list[DwellRecord] = []
+    points = run_pipeline(streams, config, geometry=geometry, dwells_out=dwells)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_curve_csv(points, out_dir / "curve.csv")
+    write_dwells_csv(dwells, out_dir / "dwells.csv")
+    if dwells_out is not None:
+        dwells_out.extend(dwells)
     _plot(points, geometry, out_dir / "curve.png", title=f"replay of {Path(bag).name}")
     return points
 

@@ -1,9 +1,10 @@
 """`airdamper sweep`: the paper's experiment in one command.
 
-Sets target_zeta_a, waits for the damper pressure to settle, steps the cam through the lambda list, waits
-for each converged transmissibility point, records a bag of the run, and writes curve.csv, curve.png,
-params.yaml and a summary (peak and lambda at peak against theory at the measured operating point) into the
-run folder.
+Sets target_zeta_a, waits for the damper pressure (and after a change, the tank gas temperature) to settle,
+steps the cam through the lambda list, moving on the moment the estimator's point for a step arrives,
+records a bag of the run, and writes curve.csv, dwells.csv (every dwell, with the reason when it gave no
+point), curve.png, params.yaml and a summary (peak and lambda at peak against theory at the measured
+operating point) into the run folder. The stepping logic is ROS-free: airdamper_rig.estimation.sweep_plan.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import math
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -20,47 +22,36 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from airdamper_rig import contract
-
-# lambda = w / w1: 0.5 .. 2.0, denser near resonance
-DEFAULT_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.4, 1.6, 1.8, 2.0)
-RECORDED_TOPICS = tuple(
-    t.name
-    for t in (
-        contract.LVDT_BASE,
-        contract.LVDT_SPRUNG,
-        contract.CAM_JOINT_STATE,
-        contract.DAMPER_PRESSURE,
-        contract.DAMPER_PRESSURE_SETPOINT,
-        contract.DAMPER_VALVE_COMMAND,
-        contract.DAMPER_ZETA_A,
-        contract.DAMPER_K,
-        contract.TRANSMISSIBILITY_POINT,
-        contract.TRANSMISSIBILITY_CURVE,
-        contract.SIM_GROUND_TRUTH,
-        contract.CLOCK,
-        contract.DIAGNOSTICS,
-    )
+from airdamper_rig.estimation.dwell import DwellRecord
+from airdamper_rig.estimation.sweep_plan import (
+    DEFAULT_LAMBDAS,
+    TANK_TIME_CONSTANT_S,
+    matches,
+    missing_reasons,
+    parse_lambdas,
+    pressure_settled,
+    select_points,
+    summary_text,
+    thermal_wait,
 )
 
-
-def parse_lambdas(text: str) -> list[float]:
-    """'0.8,1.0,1.2' or 'START:STOP:STEP' (inclusive) -> frequency ratios; ValueError on bad input."""
-    text = text.strip()
-    try:
-        if ":" in text:
-            start, stop, step = (float(v) for v in text.split(":"))
-            if not step > 0 or stop < start:
-                raise ValueError
-            count = math.floor((stop - start) / step + 1e-9) + 1
-            values = [round(start + i * step, 10) for i in range(count)]
-        else:
-            values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise ValueError(f"--lambda must be a list '0.8,1.0' or START:STOP:STEP, got {text!r}") from None
-    if not values or not all(math.isfinite(v) and v > 0 for v in values):
-        raise ValueError(f"--lambda values must be finite and > 0, got {text!r}")
-    return values
+__all__ = ["DEFAULT_LAMBDAS", "parse_lambdas", "summary_text"]
+RECORDED_TOPICS = (
+    "/lvdt/base",
+    "/lvdt/sprung",
+    "/cam/joint_state",
+    "/damper/pressure",
+    "/damper/pressure_setpoint",
+    "/damper/valve_command",
+    "/damper/zeta_a",
+    "/damper/k",
+    "/transmissibility/point",
+    "/transmissibility/curve",
+    "/transmissibility/dwell",
+    "/sim/ground_truth",
+    "/clock",
+    "/diagnostics",
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -109,6 +100,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=180.0,
         help="wall seconds to wait for the damper pressure to settle",
     )
+    parser.add_argument(
+        "--tank-time-constant",
+        type=float,
+        default=TANK_TIME_CONSTANT_S,
+        help="thermal time constant of the tanks [s]: after a pressure change the sweep waits until the "
+        f"tank gas is back near the wall temperature (default {TANK_TIME_CONSTANT_S:g}; 0: no wait)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -116,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
         lambdas = parse_lambdas(args.lambdas)
         if not (math.isfinite(args.zeta_a) and args.zeta_a > 0):
             raise ValueError(f"--zeta-a must be finite and > 0, got {args.zeta_a}")
+        if not (math.isfinite(args.tank_time_constant) and args.tank_time_constant >= 0):
+            raise ValueError(f"--tank-time-constant must be finite and >= 0, got {args.tank_time_constant}")
     except ValueError as exc:
         print(f"airdamper sweep: {exc}", file=sys.stderr)
         return 2
@@ -135,12 +135,16 @@ def _interrupt(signum: int, frame: Any) -> None:
 
 @dataclass
 class SweepObserver:
-    """What the sweep hears from the graph: pressure, setpoint and transmissibility points."""
+    """What the sweep hears from the graph: pressure, setpoint, transmissibility points and dwell records
+    (callbacks run on the client's spin thread; ``arrived`` wakes the sweep the moment a point comes)."""
 
     pressure: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=2000))  # (stamp s, Pa)
     setpoint_pa: float = math.nan
     expected_setpoint_pa: float = math.nan
     points: list[dict[str, float]] = field(default_factory=list)
+    dwells: list[DwellRecord] = field(default_factory=list)
+    bad_dwell_messages: int = 0
+    arrived: threading.Event = field(default_factory=threading.Event)
 
     def expect_setpoint(self, setpoint_pa: float) -> None:
         """From now on, settle only on this setpoint and on pressure samples received after this call."""
@@ -157,18 +161,23 @@ class SweepObserver:
         from airdamper_rig.nodes.transmissibility_msgs import msg_to_rows
 
         self.points.extend(msg_to_rows(msg))
+        self.arrived.set()
+
+    def on_dwell(self, msg: Any) -> None:
+        try:
+            self.dwells.append(DwellRecord.from_json(msg.data))
+        except ValueError:
+            self.bad_dwell_messages += 1
+        self.arrived.set()
 
     def pressure_settled(self, window_s: float, rel_tol: float) -> bool:
         """True when all pressure samples of the last window_s (stamp time) are within rel_tol of setpoint."""
-        if not self.pressure or not math.isfinite(self.setpoint_pa):
-            return False
         if abs(self.setpoint_pa - self.expected_setpoint_pa) > 1e-3 * self.expected_setpoint_pa:
             return False  # the controller still publishes the previous setpoint
-        newest = self.pressure[-1][0]
-        if newest - self.pressure[0][0] < window_s:
-            return False
-        recent = [p for t, p in self.pressure if t >= newest - window_s]
-        return all(abs(p - self.setpoint_pa) <= rel_tol * self.setpoint_pa for p in recent)
+        return pressure_settled(list(self.pressure), self.setpoint_pa, window_s, rel_tol)
+
+    def last_stamp_s(self) -> float:
+        return self.pressure[-1][0] if self.pressure else math.nan
 
 
 class Progress:
@@ -218,6 +227,7 @@ class Sweep:
                     self._write_params(client)
                 finally:
                     self._stop_cam(client)
+                    self._wait_last_dwell(geometry)
         except (TimeoutError, RuntimeError, ValueError, OSError) as exc:
             print(f"\nairdamper sweep: {exc}", file=sys.stderr)
             status = 1
@@ -285,14 +295,13 @@ class Sweep:
     def _subscribe(self, client: Any) -> None:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import FluidPressure
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, String
 
         client.subscribe(contract.DAMPER_PRESSURE.name, FluidPressure, self.observer.on_pressure)
         client.subscribe(contract.DAMPER_PRESSURE_SETPOINT.name, FluidPressure, self.observer.on_setpoint)
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-        client.subscribe(
-            contract.TRANSMISSIBILITY_POINT.name, Float64MultiArray, self.observer.on_point, reliable
-        )
+        client.subscribe("/transmissibility/point", Float64MultiArray, self.observer.on_point, reliable)
+        client.subscribe("/transmissibility/dwell", String, self.observer.on_dwell, reliable)
 
     def _geometry(self, client: Any) -> Any:
         from airdamper_rig.model.geometry import RigGeometry
@@ -303,12 +312,18 @@ class Sweep:
     def _measure(self, client: Any, geometry: Any) -> int:
         from airdamper_rig.model.damper import pressure_for_zeta_a
 
-        self.observer.expect_setpoint(float(pressure_for_zeta_a(geometry, self.args.zeta_a)))
+        progress = Progress(len(self.lambdas))
+        pressure_before = self._pressure_before(progress)
+        setpoint = float(pressure_for_zeta_a(geometry, self.args.zeta_a))
+        self.observer.expect_setpoint(setpoint)
         reasons = client.set_parameters("/pressure_controller", {"target_zeta_a": float(self.args.zeta_a)})
         if reasons[0]:
             raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused: {reasons[0]}")
-        progress = Progress(len(self.lambdas))
         self._wait_pressure(progress)
+        wait = thermal_wait(geometry, pressure_before, setpoint, self.lambdas, self.args.tank_time_constant)
+        if wait.wait_s > 0:
+            print(f"\n{wait.describe()}", file=sys.stderr)
+            self._wait_plant_time(progress, wait.wait_s)
         missing = 0
         for lam in self.lambdas:
             frequency_hz = float(geometry.frequency_hz(lam))
@@ -317,16 +332,14 @@ class Sweep:
             if point is None:
                 missing += 1
                 progress.update(
-                    f"lambda {lam:.3f}: no converged point in {self.args.point_timeout:.0f} s", advance=True
+                    f"lambda {lam:.3f}: no point in {self.args.point_timeout:.0f} s", advance=True
                 )
             else:
                 progress.update(
                     f"lambda {lam:.3f}: Mt1 {point['mt1']:.4f} +/- {point['mt1_std']:.1e}", advance=True
                 )
         if missing:
-            print(
-                f"airdamper sweep: {missing} of {len(self.lambdas)} points did not converge", file=sys.stderr
-            )
+            print(f"airdamper sweep: {missing} of {len(self.lambdas)} points missing", file=sys.stderr)
         return 1 if missing else 0
 
     @staticmethod
@@ -355,24 +368,45 @@ class Sweep:
                 + f" (logs in {self.out / 'logs'})"
             )
 
+    def _pressure_before(self, progress: Progress, timeout_s: float = 30.0) -> float:
+        """The damper pressure before the sweep changes it (NaN if none arrives in ``timeout_s``)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.observer.pressure and time.monotonic() < deadline:
+            self._check_graph()
+            progress.update("waiting for /damper/pressure")
+            time.sleep(0.1)
+        return self.observer.pressure[-1][1] if self.observer.pressure else math.nan
+
     def _wait_pressure(self, progress: Progress) -> None:
         deadline = time.monotonic() + self.args.settle_timeout
         while not self.observer.pressure_settled(window_s=2.0, rel_tol=0.01):
             self._check_graph()
             if time.monotonic() > deadline:
-                last = self.observer.pressure[-1][1] if self.observer.pressure else math.nan
                 raise TimeoutError(
                     f"damper pressure did not settle to {self.observer.setpoint_pa:.6g} Pa "
-                    f"(last {last:.6g} Pa) in {self.args.settle_timeout:.0f} s"
+                    f"(last {self._last_pressure():.6g} Pa) in {self.args.settle_timeout:.0f} s"
                 )
             progress.update(f"pressure {self._last_pressure():.4g} Pa -> {self.observer.setpoint_pa:.4g} Pa")
+            time.sleep(0.2)
+
+    def _wait_plant_time(self, progress: Progress, wait_s: float) -> None:
+        """Let ``wait_s`` of plant time pass (pressure stamps: sim or hardware time)."""
+        until = self.observer.last_stamp_s() + wait_s
+        deadline = time.monotonic() + wait_s * 10.0 + 60.0
+        while not self.observer.last_stamp_s() >= until:
+            self._check_graph()
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"plant time did not advance {wait_s:.0f} s (no pressure samples?)")
+            progress.update(f"tank gas relaxing: {until - self.observer.last_stamp_s():.0f} s")
             time.sleep(0.5)
 
     def _last_pressure(self) -> float:
         return self.observer.pressure[-1][1] if self.observer.pressure else math.nan
 
     def _measure_point(self, client: Any, frequency_hz: float) -> dict[str, float] | None:
+        """Command the frequency and return its point the moment it arrives (None after point_timeout)."""
         seen = len(self.observer.points)
+        self.observer.arrived.clear()
         reasons = client.set_parameters("/cam_motor", {"excitation_hz": frequency_hz})
         if reasons[0]:
             raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused by cam_motor: {reasons[0]}")
@@ -380,10 +414,22 @@ class Sweep:
         while time.monotonic() < deadline:
             self._check_graph()
             for point in self.observer.points[seen:]:
-                if abs(point["frequency_hz"] - frequency_hz) <= 0.02 * frequency_hz:
+                if matches(point["frequency_hz"], frequency_hz):
                     return point
-            time.sleep(0.1)
+            self.observer.arrived.wait(0.2)
+            self.observer.arrived.clear()
         return None
+
+    def _wait_last_dwell(self, geometry: Any, timeout_s: float = 5.0) -> None:
+        """After the cam stopped: give the estimator a moment to close and publish the last dwell."""
+        if not self.observer.points:
+            return
+        deadline = time.monotonic() + timeout_s
+        last_hz = float(geometry.frequency_hz(self.lambdas[-1]))
+        while time.monotonic() < deadline:
+            if any(matches(d.frequency_hz, last_hz) for d in self.observer.dwells):
+                return
+            time.sleep(0.1)
 
     # -- outputs -------------------------------------------------------------------------------------------
     def _write_params(self, client: Any) -> None:
@@ -401,60 +447,18 @@ class Sweep:
 
     def _write_outputs(self, geometry: Any) -> None:
         from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
+        from airdamper_rig.estimation.dwell import write_dwells_csv
         from airdamper_rig.estimation.plot import plot_curve
 
-        points = [TransmissibilityPoint.from_row(r) for r in self._unique_points()]
+        rows = select_points(self.lambdas, self.observer.points)
+        points = [TransmissibilityPoint.from_row(r) for r in rows]
         write_curve_csv(points, self.out / "curve.csv")
+        write_dwells_csv(self.observer.dwells, self.out / "dwells.csv")
         plot_curve(
             points, geometry, self.out / "curve.png", title=f"Sweep at target zeta_a = {self.args.zeta_a:g}"
         )
         print(summary_text(points, geometry))
-        print(f"run folder: {self.out}")
-
-    def _unique_points(self) -> list[dict[str, float]]:
-        """The converged point per commanded frequency (the first that matched), in sweep order."""
-        chosen: list[dict[str, float]] = []
-        for lam in self.lambdas:
-            for row in self.observer.points:
-                target = lam
-                if abs(row["lambda"] - target) <= 0.02 * target and row not in chosen:
-                    chosen.append(row)
-                    break
-        return chosen
-
-
-def summary_text(points: Sequence[Any], geometry: Any) -> str:
-    """Peak and lambda at peak, measured vs physical and paper theory at the mean operating point."""
-    import numpy as np
-
-    from airdamper_rig.model import frf
-
-    rows = [p.as_row() for p in points]
-    lam = np.array([r["lambda"] for r in rows])
-    mt1 = np.array([r["mt1"] for r in rows])
-    k = float(np.nanmean([r["k"] for r in rows]))
-    zeta_a = float(np.nanmean([r["zeta_a"] for r in rows]))
-    zeta1, nt = geometry.system_damping_ratio, geometry.tank_volume_ratio
-    lines = [
-        f"operating point (mean of the rows): k = {k:.4f}, zeta_a = {zeta_a:.4f}",
-        " lambda   Mt1 meas  +/- std    physical  error    paper",
-    ]
-    for r in rows:
-        phys = float(np.abs(frf.frf_three_element(r["lambda"], r["k"], r["zeta_a"], zeta1, nt)))
-        paper = float(np.abs(frf.frf_maxwell(r["lambda"], r["k"], r["zeta_a"], zeta1)))
-        lines.append(
-            f" {r['lambda']:6.3f}  {r['mt1']:8.4f}  {r['mt1_std']:8.1e}  {phys:8.4f}  "
-            f"{100 * (r['mt1'] / phys - 1):+6.2f}%  {paper:7.4f}"
-        )
-    grid = np.linspace(0.3, 2.5, 4401)
-    phys_curve = np.abs(frf.frf_three_element(grid, k, zeta_a, zeta1, nt))
-    paper_curve = np.abs(frf.frf_maxwell(grid, k, zeta_a, zeta1))
-    i = int(np.argmax(mt1))
-    lines.append(f"peak measured: Mt1 = {mt1[i]:.4f} at lambda = {lam[i]:.3f} (of the swept points)")
-    lines.append(
-        f"peak physical theory: Mt1 = {phys_curve.max():.4f} at lambda = {grid[phys_curve.argmax()]:.3f}"
-    )
-    lines.append(
-        f"peak paper theory:    Mt1 = {paper_curve.max():.4f} at lambda = {grid[paper_curve.argmax()]:.3f}"
-    )
-    return "\n".join(lines)
+        missing = missing_reasons(self.lambdas, geometry.natural_frequency_hz, rows, self.observer.dwells)
+        for lam, why in missing.items():
+            print(f"no point at lambda {lam:.3f}: {why}")
+        print(f"run folder: {self.out} (dwells.csv: every dwell, with the reason when it gave no point)")

@@ -66,7 +66,7 @@ class EstimatorConfig:
     steady_cycles: float = 8.0  # steady-state test window without a model [cycles]
     steady_tolerance: float = 2e-4  # per-cycle relative change regarded as steady [-]
     settle_bias_rel: float = 5e-5  # leftover-transient bias allowed at the window start (model) [-]
-    transient_fit: bool = False  # fit the free response and the drive approach beside the sine
+    transient_fit: bool = True  # model the drive approach (and, when faster, the ringing modes) in the fit
     max_settle_s: float = 60.0  # measure anyway (steady = 0) after settling this long [s]
     frequency_step_rel: float = 0.01  # relative change of the excitation frequency that starts a new dwell
     min_frequency_hz: float = 0.2  # below this the excitation is off [Hz]

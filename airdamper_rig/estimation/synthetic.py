@@ -9,11 +9,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 LVDT_LSB_M = 50e-3 / 4096
 """12-bit ADC over +/-25 mm [m]."""
+GRID_S = 2.5e-4
+"""Integration grid of the stepped records [s] (lsim, input linear between grid points: 1e-5 at 6 Hz)."""
 
 
 @dataclass(frozen=True)
@@ -173,7 +176,7 @@ def stepped_record(
     """Base excitation stepped through ``frequencies_hz`` (each held ``dwell_s``) driving the linear plant
     X1/U = N(s/w1) / D(s/w1) (``transfer`` = (N, D) coefficients, highest power first; e.g.
     model.poles.frf_polynomials). The cam follows the commands through ``drive``; x1 is integrated
-    (scipy lsim on a 10 kHz grid, then evaluated at the sprung sample instants), so every step has its
+    (scipy lsim on a 4 kHz grid, then evaluated at the sprung sample instants), so every step has its
     true transient. ``start_hz`` (default the first frequency) is where the cam runs in steady state
     before the record starts."""
     from scipy import signal
@@ -187,18 +190,22 @@ def stepped_record(
     scale_den = den / w1 ** np.arange(den.size - 1, -1, -1)
     duration = float(sum(dwell_s))
     first = float(frequencies_hz[0]) if start_hz is None else float(start_hz)
-    warm = 20.0 if first > 0 else 0.0  # steady state at the start frequency first (0: from rest)
-    grid = np.arange(-warm, duration + 1e-3, 1e-4)
+    grid = np.arange(0.0, duration + 1e-3, GRID_S)
     edges = np.cumsum([0.0, *dwell_s])
     commands = np.asarray(frequencies_hz, dtype=float)[
         np.clip(np.searchsorted(edges[1:-1], grid, side="right"), 0, len(dwell_s) - 1)
     ]
-    commands = np.where(grid < 0.0, first, commands)
     f_grid = frequency_trajectory(grid, commands, drive, first)
-    theta = np.concatenate([[0.0], np.cumsum(2.0 * math.pi * f_grid[:-1] * np.diff(grid))])
-    theta += rng.uniform(-math.pi, math.pi)
+    theta0 = rng.uniform(-math.pi, math.pi)
+    theta = theta0 + np.concatenate([[0.0], np.cumsum(math.pi * (f_grid[:-1] + f_grid[1:]) * np.diff(grid))])
     u_grid = base_amplitude_m * np.sin(theta)
-    _, x_grid, _ = signal.lsim(signal.lti(scale_num, scale_den), u_grid, grid - grid[0])
+    plant = signal.lti(scale_num, scale_den).to_ss()
+    x0 = None  # from rest, or in the steady state at the start frequency
+    if first > 0:
+        a, b = np.asarray(plant.A), np.asarray(plant.B)[:, 0]
+        phasor = np.linalg.solve(2j * math.pi * first * np.eye(a.shape[0]) - a, b)
+        x0 = np.imag(phasor * base_amplitude_m * np.exp(1j * theta0))
+    _, x_grid, _ = signal.lsim(plant, u_grid, grid, X0=x0)
     tu, tx = sample_times(base, t0_s, duration), sample_times(sprung, t0_s, duration)
     th_u, th_x = np.interp(tu - t0_s, grid, theta), np.interp(tx - t0_s, grid, theta)
     u = measure(base, tu, base_amplitude_m * np.sin(th_u), th_u, base_amplitude_m, rng)
@@ -243,4 +250,35 @@ def sdof_step_record(
 def _cubic(grid: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
     from scipy.interpolate import CubicSpline
 
-    return np.asarray(CubicSpline(grid, values)(t))
+    return CubicSpline(grid, values)(t)
+
+
+def feed_stepped_record(
+    pipeline: Any,
+    stepped: SteppedRecord,
+    chunk_s: float = 0.1,
+    pressure_pa: float | None = None,
+) -> tuple[list[Any], list[Any]]:
+    """Feed a stepped record to a TransmissibilityPipeline in chunks of ``chunk_s`` of data time, as a
+    live node sees it (cam speeds, and the operating pressure once per chunk when given); returns
+    (points, dwell records), finish() included."""
+    rec = stepped.record
+    points: list[Any] = []
+    dwells: list[Any] = []
+    edges = np.arange(rec.tu[0], max(rec.tu[-1], rec.tx[-1]) + chunk_s, chunk_s)
+    cut = {name: np.searchsorted(t, edges, side="right") for name, t in
+           (("u", rec.tu), ("x", rec.tx), ("cam", stepped.cam_t))}  # fmt: skip
+    for k in range(1, edges.size):
+        a, b = cut["u"][k - 1], cut["u"][k]
+        pipeline.add_base(rec.tu[a:b], rec.u[a:b])
+        a, b = cut["x"][k - 1], cut["x"][k]
+        pipeline.add_sprung(rec.tx[a:b], rec.x[a:b])
+        a, b = cut["cam"][k - 1], cut["cam"][k]
+        pipeline.add_cam(stepped.cam_t[a:b], stepped.cam_speed_rad_s[a:b])
+        if pressure_pa is not None:
+            pipeline.add_operating_point(float(edges[k]), pressure_pa=pressure_pa)
+        points += pipeline.poll()
+        dwells += pipeline.poll_dwells()
+    points += pipeline.finish()
+    dwells += pipeline.poll_dwells()
+    return points, dwells

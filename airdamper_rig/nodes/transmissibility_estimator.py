@@ -1,5 +1,6 @@
 """transmissibility_estimator: /lvdt/base + /lvdt/sprung (+ /cam/joint_state, operating point) ->
-/transmissibility/point and the latched /transmissibility/curve (layouts in transmissibility_msgs).
+/transmissibility/point, the latched /transmissibility/curve (layouts in transmissibility_msgs) and one
+/transmissibility/dwell record per dwell (its point, or why there is none).
 
 All maths is in airdamper_rig.estimation.pipeline; this node only wires ROS messages to it.
 """
@@ -13,21 +14,21 @@ from dataclasses import dataclass
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from airdamper_rig.contract import (
-    CAM_JOINT_STATE,
-    DAMPER_K,
-    DAMPER_PRESSURE,
-    DAMPER_ZETA_A,
-    LVDT_BASE,
-    LVDT_QOS,
-    LVDT_SPRUNG,
-    TRANSMISSIBILITY_CURVE,
-    TRANSMISSIBILITY_POINT,
-    Level,
-    Qos,
+from airdamper_rig.estimation.curve import TransmissibilityPoint
+from airdamper_rig.estimation.pipeline import (
+    ESTIMATOR_PARAMETERS,
+    EstimatorConfig,
+    TransmissibilityPipeline,
+)
+from airdamper_rig.nodes.common import (
+    Diagnostics,
+    declare,
+    declare_rig_geometry,
+    reject_non_finite,
+    spin,
     stamp_s,
 )
 from airdamper_rig.estimation.curve import TransmissibilityPoint
@@ -45,34 +46,43 @@ from airdamper_rig.nodes.transmissibility_msgs import curve_to_msg, point_to_msg
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 
-@dataclass(frozen=True)
-class StreamSettings:
-    """How the node takes its inputs: LVDT subscription depth and the wall-clock poll period."""
-
-    queue_depth: int = 2000
-    poll_period_s: float = 0.2
-
-
-STREAM_PARAMETERS = ParameterTable(
-    [
-        ParameterSpec(
-            "queue_depth", "subscription queue per LVDT stream [samples]", 100, 100000, read_only=True
-        ),
-        ParameterSpec("poll_period_s", "wall-clock period of pipeline polls [s]", 0.01, 10.0, read_only=True),
-    ]
-)
-
-
 class TransmissibilityEstimator(Node):
     def __init__(self) -> None:
         super().__init__("transmissibility_estimator")
         reject_non_finite(self)
         self.geometry = declare_rig_geometry(self)
         defaults = EstimatorConfig(natural_frequency_hz=self.geometry.natural_frequency_hz)
-        self.parameters = DeclaredParameters(self, ESTIMATOR_PARAMETERS, defaults, on_change=self._on_change)
-        self.config = self.parameters.config  # a bad combination is a clear startup error
-        streams = declare_parameters(self, STREAM_PARAMETERS, StreamSettings())
-        self.pipeline = TransmissibilityPipeline(self.config)
+        values = {
+            name: declare(
+                self,
+                name,
+                getattr(defaults, name),
+                spec.description,
+                minimum=spec.minimum,
+                maximum=spec.maximum,
+            )
+            for name, spec in ESTIMATOR_PARAMETERS.items()
+        }
+        self.config = replace(defaults, **values)  # validates: a bad combination is a clear startup error
+        depth = declare(
+            self,
+            "queue_depth",
+            2000,
+            "subscription queue per LVDT stream [samples]",
+            minimum=100,
+            maximum=100000,
+            read_only=True,
+        )
+        poll_s = declare(
+            self,
+            "poll_period_s",
+            0.2,
+            "wall-clock period of pipeline polls [s]",
+            minimum=0.01,
+            maximum=10.0,
+            read_only=True,
+        )
+        self.pipeline = TransmissibilityPipeline(self.config, self.geometry)
         self.curve: list[TransmissibilityPoint] = []
         self.received = {"base": 0, "sprung": 0, "cam": 0}
         self.bad_messages = 0
@@ -90,6 +100,8 @@ class TransmissibilityEstimator(Node):
         self.curve_pub = self.create_publisher(
             Float64MultiArray, TRANSMISSIBILITY_CURVE.name, qos_profile(TRANSMISSIBILITY_CURVE.qos)
         )
+        self.curve_pub = self.create_publisher(Float64MultiArray, "/transmissibility/curve", latched)
+        self.dwell_pub = self.create_publisher(String, "/transmissibility/dwell", 50)
         self.create_service(Trigger, "~/clear_curve", self._clear_curve)
         self.diagnostics = Diagnostics(self, hardware_id="transmissibility_estimator")
         self.diagnostics.set(Level.OK, "idle: waiting for /lvdt/base and /lvdt/sprung", state="idle")
@@ -101,9 +113,21 @@ class TransmissibilityEstimator(Node):
         )
 
     # ----- parameters -----
-    def _on_change(self, config: EstimatorConfig, names: set[str]) -> None:
-        self.config = config
-        self.pipeline.config = config
+    def _config_with(self, parameters: list[Parameter]) -> EstimatorConfig:
+        names = {f.name for f in fields(EstimatorConfig)}
+        changes = {p.name: p.value for p in parameters if p.name in names and p.name in ESTIMATOR_PARAMETERS}
+        return replace(self.config, **changes)
+
+    def _validate(self, parameters: list[Parameter]) -> SetParametersResult:
+        try:
+            self._config_with(parameters)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply(self, parameters: list[Parameter]) -> None:
+        self.config = self._config_with(parameters)
+        self.pipeline.config = self.config
 
     # ----- inputs -----
     def _sample(self, msg: JointState, value: list[float], key: str) -> tuple[float, float] | None:
@@ -166,6 +190,10 @@ class TransmissibilityEstimator(Node):
             )
         if points:
             self.curve_pub.publish(curve_to_msg(self.curve))
+        for d in self.pipeline.poll_dwells():
+            self.dwell_pub.publish(String(data=d.to_json()))
+            if not d.point:
+                self.get_logger().warn(f"dwell at {d.frequency_hz:.4f} Hz gave no point: {d.reason}")
         self._update_diagnostics()
 
     def _update_diagnostics(self) -> None:

@@ -1,0 +1,184 @@
+"""The sweep's stepping logic, without ROS: which frequencies, when the pressure (and the tank gas) has
+settled, which point belongs to which step, what to tell the user. ``airdamper sweep`` wires it to the graph.
+
+The sweep moves to the next frequency the moment the estimator's point for the current one arrives; the cam
+ramps fast (cam_motor ``ramp_hz_per_s``, 5 Hz/s), so a step is over in well under a cycle and the estimator's
+settle prediction (poles of the model at the operating point, the measured cam approach) decides when the
+window starts. After a pressure change the sweep also waits until the tank gas is back near the wall
+temperature (:mod:`airdamper_rig.model.thermal`): a warm tank is a stiffer spring, and the theory at the
+operating point assumes the wall temperature.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from airdamper_rig.estimation.dwell import DwellRecord
+from airdamper_rig.model import frf
+from airdamper_rig.model.damper import damper_properties
+from airdamper_rig.model.geometry import RigGeometry
+from airdamper_rig.model.thermal import fill_temperature_ratio, relaxation_time_s, temperature_sensitivity
+
+# lambda = w / w1: 0.5 .. 2.0, denser near resonance
+DEFAULT_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.4, 1.6, 1.8, 2.0)
+MATCH_REL = 0.02  # a point belongs to a step when its frequency is within this of the commanded one
+THERMAL_TOLERANCE_REL = 2e-4  # Mt1 error the warm tank may still cause when the sweep starts measuring
+TANK_TIME_CONSTANT_S = 40.0  # thermal time constant of the tanks (PHYSICS.md: 20-60 s; the sim plant's)
+
+
+def parse_lambdas(text: str) -> list[float]:
+    """'0.8,1.0,1.2' or 'START:STOP:STEP' (inclusive) -> frequency ratios; ValueError on bad input."""
+    text = text.strip()
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            if not step > 0 or stop < start:
+                raise ValueError
+            count = math.floor((stop - start) / step + 1e-9) + 1
+            values = [round(start + i * step, 10) for i in range(count)]
+        else:
+            values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"--lambda must be a list '0.8,1.0' or START:STOP:STEP, got {text!r}") from None
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"--lambda values must be finite and > 0, got {text!r}")
+    return values
+
+
+def matches(frequency_hz: float, commanded_hz: float) -> bool:
+    """A point (or dwell) at ``frequency_hz`` belongs to the step commanded at ``commanded_hz``."""
+    return abs(frequency_hz - commanded_hz) <= MATCH_REL * commanded_hz
+
+
+def pressure_settled(
+    samples: Sequence[tuple[float, float]], setpoint_pa: float, window_s: float, rel_tol: float
+) -> bool:
+    """All (stamp [s], pressure [Pa]) samples of the last ``window_s`` (stamp time) are within ``rel_tol``
+    of the setpoint, and the samples span at least that window."""
+    if not samples or not math.isfinite(setpoint_pa):
+        return False
+    newest = samples[-1][0]
+    if newest - samples[0][0] < window_s:
+        return False
+    return all(abs(p - setpoint_pa) <= rel_tol * setpoint_pa for t, p in samples if t >= newest - window_s)
+
+
+@dataclass(frozen=True)
+class ThermalWait:
+    """How long to let the tank gas relax after a pressure change before measuring."""
+
+    wait_s: float
+    temperature_excess: float  # |T/T0 - 1| right after the change (no heat exchange during it)
+    sensitivity: float  # largest |d ln Mt1 / d (T/T0)| over the swept lambdas
+
+    def describe(self) -> str:
+        return (
+            f"tank gas up to {100 * self.temperature_excess:.1f} % off the wall temperature after the "
+            f"pressure change: {self.wait_s:.0f} s for it to move Mt1 by less than "
+            f"{100 * THERMAL_TOLERANCE_REL:.2g} %"
+        )
+
+
+def thermal_wait(
+    geometry: RigGeometry,
+    pressure_from_pa: float,
+    pressure_to_pa: float,
+    lambdas: Sequence[float],
+    time_constant_s: float = TANK_TIME_CONSTANT_S,
+    tolerance_rel: float = THERMAL_TOLERANCE_REL,
+) -> ThermalWait:
+    """The wait after a change from ``pressure_from_pa`` to ``pressure_to_pa`` (0 s when it is too small
+    to matter, or ``time_constant_s`` is 0)."""
+    if not (math.isfinite(pressure_from_pa) and pressure_from_pa > 0):
+        pressure_from_pa = pressure_to_pa  # unknown start: nothing to wait for
+    excess = abs(fill_temperature_ratio(pressure_from_pa, pressure_to_pa, geometry.polytropic_index) - 1.0)
+    props = damper_properties(geometry, pressure_to_pa)
+    sens = temperature_sensitivity(
+        np.asarray(lambdas, dtype=float),
+        float(props.k),
+        float(props.zeta_a),
+        geometry.system_damping_ratio,
+        geometry.tank_volume_ratio,
+    )
+    worst = float(np.max(np.abs(sens)))
+    return ThermalWait(relaxation_time_s(excess, worst, tolerance_rel, time_constant_s), excess, worst)
+
+
+def select_points(lambdas: Sequence[float], rows: Sequence[Mapping[str, float]]) -> list[Mapping[str, float]]:
+    """The first point per commanded lambda (each row used once), in sweep order."""
+    chosen: list[Mapping[str, float]] = []
+    for lam in lambdas:
+        for row in rows:
+            if matches(row["lambda"], lam) and not any(row is c for c in chosen):
+                chosen.append(row)
+                break
+    return chosen
+
+
+def missing_reasons(
+    lambdas: Sequence[float],
+    natural_frequency_hz: float,
+    points: Sequence[Mapping[str, float]],
+    dwells: Sequence[DwellRecord],
+) -> dict[float, str]:
+    """lambda -> why no point arrived for it (the estimator's dwell reasons at that frequency; 'no dwell
+    at this frequency was recorded' when it never saw one)."""
+    out = {}
+    for lam in lambdas:
+        if any(matches(p["lambda"], lam) for p in points):
+            continue
+        f = lam * natural_frequency_hz
+        reasons = [d.reason for d in dwells if matches(d.frequency_hz, f) and not d.point]
+        out[lam] = "; ".join(dict.fromkeys(reasons)) or "no dwell at this frequency was recorded"
+    return out
+
+
+def plant_time_per_point(points: Sequence[Mapping[str, float]]) -> list[float]:
+    """Data (plant) time between the ends of successive points' windows [s], in sweep order."""
+    ends = [float(p["t_end_s"]) for p in points]
+    return [b - a for a, b in itertools.pairwise(ends)]
+
+
+def summary_text(points: Sequence[object], geometry: RigGeometry) -> str:
+    """Peak and lambda at peak, measured vs physical and paper theory at the mean operating point."""
+    rows = [p.as_row() if hasattr(p, "as_row") else p for p in points]  # type: ignore[attr-defined]
+    lam = np.array([r["lambda"] for r in rows])
+    mt1 = np.array([r["mt1"] for r in rows])
+    k = float(np.nanmean([r["k"] for r in rows]))
+    zeta_a = float(np.nanmean([r["zeta_a"] for r in rows]))
+    zeta1, nt = geometry.system_damping_ratio, geometry.tank_volume_ratio
+    lines = [
+        f"operating point (mean of the rows): k = {k:.4f}, zeta_a = {zeta_a:.4f}",
+        " lambda   Mt1 meas  +/- std    physical  error    paper",
+    ]
+    for r in rows:
+        phys = float(np.abs(frf.frf_three_element(r["lambda"], r["k"], r["zeta_a"], zeta1, nt)))
+        paper = float(np.abs(frf.frf_maxwell(r["lambda"], r["k"], r["zeta_a"], zeta1)))
+        lines.append(
+            f" {r['lambda']:6.3f}  {r['mt1']:8.4f}  {r['mt1_std']:8.1e}  {phys:8.4f}  "
+            f"{100 * (r['mt1'] / phys - 1):+6.2f}%  {paper:7.4f}"
+        )
+    grid = np.linspace(0.3, 2.5, 4401)
+    phys_curve = np.abs(frf.frf_three_element(grid, k, zeta_a, zeta1, nt))
+    paper_curve = np.abs(frf.frf_maxwell(grid, k, zeta_a, zeta1))
+    i = int(np.argmax(mt1))
+    lines.append(f"peak measured: Mt1 = {mt1[i]:.4f} at lambda = {lam[i]:.3f} (of the swept points)")
+    lines.append(
+        f"peak physical theory: Mt1 = {phys_curve.max():.4f} at lambda = {grid[phys_curve.argmax()]:.3f}"
+    )
+    lines.append(
+        f"peak paper theory:    Mt1 = {paper_curve.max():.4f} at lambda = {grid[paper_curve.argmax()]:.3f}"
+    )
+    per_point = plant_time_per_point(rows)
+    if per_point:
+        first = float(rows[0]["t_end_s"]) - float(rows[0]["t_start_s"])
+        lines.append(
+            f"plant time: {sum(per_point):.1f} s for points 2..{len(rows)} "
+            f"({np.mean(per_point):.2f} s per point; the first point's window {first:.2f} s)"
+        )
+    return "\n".join(lines)
