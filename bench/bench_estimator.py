@@ -1,10 +1,16 @@
-"""Estimator benchmark: this sine-fit estimator vs sdynpy's harmonic_mag_phase vs scipy Welch H1.
+"""Estimator benchmark.
 
-All three see identical synthetic records with known truth (white noise, 12-bit quantisation, harmonics,
-two board clocks with different rates and sample instants, optionally a slow drift). Per method: variance
-of Mt1 and phase over the Cramer-Rao bound, bias, 95% interval coverage and time per point. sdynpy 0.23.0
-(bench/requirements-nodeps.txt, installed with --no-deps by `make bench`) is loaded module-by-module so its
-GUI dependencies (PyQt5, vtk) are never imported. Trials: AIRDAMPER_BENCH_TRIALS (default 1000).
+1. The sine fit vs sdynpy's harmonic_mag_phase vs scipy Welch H1 on identical steady synthetic records with
+   known truth (white noise, 12-bit quantisation, harmonics, two board clocks with different rates and
+   sample instants, optionally a slow drift): variance of Mt1 and phase over the Cramer-Rao bound, bias,
+   95% interval coverage and time per point. sdynpy 0.23.0 (bench/requirements-nodeps.txt, installed with
+   --no-deps by `make bench`) is loaded module-by-module so its GUI dependencies are never imported.
+2. The whole pipeline (dwell policy, settle prediction, transient-aware fit) in a Monte Carlo on stepped
+   records with real transients: the physical three-element model at the default operating point, the cam
+   ramped at 5 Hz/s behind a 0.3 s motor lag, 250 Hz LVDTs; coverage, bias and var/CRB of the window used.
+3. Short dwells: 5-s dwells at 2.0-4.4 Hz after steps (1 kHz LVDTs), and the shortest dwell with a point.
+4. The physical limit per point of the default sweep (settle from the poles + minimum window).
+Trials: AIRDAMPER_BENCH_TRIALS (default 1000; the stepped Monte Carlo runs a quarter of them, 5 dwells each).
 """
 
 from __future__ import annotations
@@ -22,8 +28,21 @@ from typing import Any
 import numpy as np
 
 from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
+from airdamper_rig.estimation.settle import DriveTail, DwellTransient, PlantModel
 from airdamper_rig.estimation.sinefit import Z95, fit_sine, refine_frequency, transfer
-from airdamper_rig.estimation.synthetic import Record, StreamSpec, sdof_step_record, steady_record
+from airdamper_rig.estimation.sweep_plan import DEFAULT_LAMBDAS
+from airdamper_rig.estimation.synthetic import (
+    Drive,
+    Record,
+    StreamSpec,
+    feed_stepped_record,
+    sdof_step_record,
+    steady_record,
+    stepped_record,
+)
+from airdamper_rig.model.damper import damper_properties
+from airdamper_rig.model.geometry import RigGeometry
+from airdamper_rig.model.poles import frf_polynomials
 
 FREQUENCY_HZ = 2.0
 DURATION_S = 10.3  # not a whole number of cycles, nor of Welch segments
@@ -155,6 +174,159 @@ def pipeline_throughput() -> dict[str, float]:
     return {"points": len(points), "data_s": data_s, "cpu_s": elapsed, "cpu_per_data_s": elapsed / data_s}
 
 
+GEOMETRY = RigGeometry()
+PRESSURE_PA = 2.0e5  # the default operating point: k 0.40, zeta_a 0.33
+SWEEP_DRIVE = Drive(ramp_hz_per_s=5.0, motor_time_constant_s=0.3)  # cam_motor's ramp, the sim's motor lag
+STEPPED_LAMBDAS = (0.8, 1.0, 1.1, 1.3, 2.0)
+STEPPED_DWELLS_S = (6.0, 4.0, 4.0, 4.0, 4.0)  # the first comes from rest-near (0.85 lambda) and rings longest
+CONFIGS = {"transient-aware (default)": {}, "plain sine fit": {"transient_fit": False}}
+
+
+def _plant_transfer() -> tuple[np.ndarray, np.ndarray]:
+    props = damper_properties(GEOMETRY, PRESSURE_PA)
+    return frf_polynomials(
+        "physical",
+        float(props.k),
+        float(props.zeta_a),
+        GEOMETRY.system_damping_ratio,
+        GEOMETRY.tank_volume_ratio,
+    )
+
+
+def _stepped_points(
+    rng: np.random.Generator, frequencies_hz: list[float], dwell_s: list[float], config: dict, rate_hz: float
+) -> tuple[list[dict[str, float]], list[Any]]:
+    """One stepped record through the whole pipeline: per point its error, z scores, its window's CRB."""
+    base = StreamSpec(rate_hz=rate_hz, harmonics={2: 0.01})
+    sprung = StreamSpec(rate_hz=rate_hz, clock_offset_s=1.3e-3, clock_drift_ppm=40.0)
+    sr = stepped_record(
+        rng, frequencies_hz=frequencies_hz, dwell_s=dwell_s, transfer=_plant_transfer(),
+        natural_frequency_hz=GEOMETRY.natural_frequency_hz, drive=SWEEP_DRIVE, base=base, sprung=sprung,
+        start_hz=0.85 * frequencies_hz[0],
+    )  # fmt: skip
+    pipe = TransmissibilityPipeline(
+        EstimatorConfig(natural_frequency_hz=GEOMETRY.natural_frequency_hz, **config), GEOMETRY
+    )
+    points, dwells = feed_stepped_record(pipe, sr, pressure_pa=PRESSURE_PA)
+    out = []
+    a_u = sr.record.base_amplitude_m
+    for p in points:
+        j = int(np.argmin([abs(p.frequency_hz - f) for f in frequencies_hz]))
+        h = sr.truth[j]
+        phase_err = math.remainder(math.radians(p.phase_deg) - float(np.angle(h)), 2.0 * math.pi)
+        crb = 2.0 * base.noise_var_m2 / (p.n_base * a_u**2) + 2.0 * sprung.noise_var_m2 / (
+            p.n_sprung * (abs(h) * a_u) ** 2
+        )
+        out.append({
+            "dwell": j, "rel_error": p.mt1 / abs(h) - 1.0, "z": (p.mt1 - abs(h)) / p.mt1_std,
+            "phase_error_rad": phase_err, "z_phase": phase_err / math.radians(p.phase_std_deg), "crb": crb,
+            "time_to_point_s": p.t_end_s - float(sr.edges_s[j]), "window_s": p.t_end_s - p.t_start_s,
+        })  # fmt: skip
+    return out, dwells
+
+
+def stepped_monte_carlo(trials: int) -> dict[str, Any]:
+    """Coverage, bias and var/CRB of the whole pipeline on stepped records with real transients."""
+    f1 = GEOMETRY.natural_frequency_hz
+    freqs = [lam * f1 for lam in STEPPED_LAMBDAS]
+    results: dict[str, Any] = {}
+    for name, config in CONFIGS.items():
+        rng = np.random.default_rng(77)
+        rows, lost = [], 0
+        start = time.process_time()
+        for _ in range(trials):
+            pts, dwells = _stepped_points(rng, freqs, list(STEPPED_DWELLS_S), config, 250.0)
+            rows += pts
+            lost += sum(not d.point for d in dwells)
+        e = np.array([r["rel_error"] for r in rows])
+        crb = np.array([r["crb"] for r in rows])
+        per_lambda = {}
+        for j, lam in enumerate(STEPPED_LAMBDAS):
+            sel = [r for r in rows if r["dwell"] == j]
+            ej = np.array([r["rel_error"] for r in sel])
+            per_lambda[str(lam)] = {
+                "points": len(sel),
+                "bias": float(ej.mean()),
+                "var_over_crb": float(np.mean(ej**2 / np.array([r["crb"] for r in sel]))),
+                "coverage_95": float(np.mean([abs(r["z"]) <= Z95 for r in sel])),
+                "time_to_point_s": float(np.mean([r["time_to_point_s"] for r in sel])),
+            }
+        results[name] = {
+            "trials": trials,
+            "points": len(rows),
+            "dwells_without_point": lost,
+            "coverage_95": float(np.mean(np.abs([r["z"] for r in rows]) <= Z95)),
+            "phase_coverage_95": float(np.mean(np.abs([r["z_phase"] for r in rows]) <= Z95)),
+            "bias": float(e.mean()),
+            "bias_se": float(e.std() / math.sqrt(e.size)),
+            "var_over_crb": float(np.mean(e**2 / crb)),
+            "max_abs_error": float(np.max(np.abs(e))),
+            "time_to_point_s": float(np.mean([r["time_to_point_s"] for r in rows])),
+            "cpu_s": time.process_time() - start,
+            "per_lambda": per_lambda,
+        }
+    return results
+
+
+SHORT_FREQUENCIES_HZ = (2.0, 2.4, 2.8, 3.2, 3.6, 4.0, 4.4)
+SHORT_SCAN_S = (2.0, 2.25, 2.5, 2.75, 3.0, 3.5, 4.0, 5.0)
+
+
+def short_dwells() -> dict[str, Any]:
+    """5-s dwells at 2.0-4.4 Hz after steps (10-22 cycles, 1 kHz LVDTs); and per frequency the shortest
+    dwell (of SHORT_SCAN_S) that still gives a point."""
+    freqs = list(SHORT_FREQUENCIES_HZ)
+    out: dict[str, Any] = {}
+    for name, config in CONFIGS.items():
+        pts, dwells = _stepped_points(np.random.default_rng(5), freqs, [5.0] * len(freqs), config, 1000.0)
+        shortest: dict[str, float] = {}
+        for dwell in SHORT_SCAN_S:
+            got, _ = _stepped_points(np.random.default_rng(6), freqs, [dwell] * len(freqs), config, 1000.0)
+            for r in got:
+                shortest.setdefault(str(freqs[r["dwell"]]), dwell)
+        out[name] = {
+            "points": len(pts),
+            "dwells": len(freqs),
+            "errors": {str(freqs[r["dwell"]]): r["rel_error"] for r in pts},
+            "max_abs_error": max((abs(r["rel_error"]) for r in pts), default=math.nan),
+            "reasons": [d.reason for d in dwells if not d.point],
+            "shortest_dwell_s": shortest,
+        }
+    return out
+
+
+def physical_limit() -> list[dict[str, float]]:
+    """Per point of the default sweep: the model's settle time after the step from the previous lambda
+    (both fits; the drive tail a 0.3 s lag after the step) and the minimum window; their sum is the
+    physical limit (precision aside)."""
+    config = EstimatorConfig(natural_frequency_hz=GEOMETRY.natural_frequency_hz)
+    props = damper_properties(GEOMETRY, PRESSURE_PA)
+    plant = PlantModel.at(GEOMETRY, GEOMETRY.natural_frequency_hz, float(props.k), float(props.zeta_a))
+    rows = []
+    previous = 0.0
+    for lam in DEFAULT_LAMBDAS:
+        f = lam * GEOMETRY.natural_frequency_hz
+        window = config.min_window_cycles / f
+        # at the midpoint crossing the lag still has half the step to go: delta = (f_prev - f) / 2
+        tail = DriveTail(
+            0.0, 0.5 * (previous - f) if previous else -0.5 * f, 1.0 / SWEEP_DRIVE.motor_time_constant_s
+        )
+        tr = DwellTransient(f, 0.0, plant, plant.step(previous, f), tail)
+        plans = {
+            fit: tr.plan(fit, config.settle_bias_rel, window, config.max_variance_inflation)
+            for fit in (True, False)
+        }
+        rows.append({
+            "lambda": lam, "frequency_hz": f,
+            "settle_s": plans[True].settle_s, "window_s": plans[True].window_s,
+            "limit_s": plans[True].settle_s + plans[True].window_s,
+            "plain_settle_s": plans[False].settle_s,
+            "plain_limit_s": plans[False].settle_s + plans[False].window_s,
+        })  # fmt: skip
+        previous = f
+    return rows
+
+
 def _fmt(v: float, spec: str) -> str:
     return "n/a" if not math.isfinite(v) else format(v, spec)
 
@@ -216,6 +388,63 @@ def run() -> dict[str, Any]:
         f"{thr['points']} points from {thr['data_s']:.0f} s of data in {thr['cpu_s']:.2f} s CPU "
         f"({100 * thr['cpu_per_data_s']:.1f}% of real time).",
     ]
+    trials_stepped = max(20, trials // 4)
+    mc = stepped_monte_carlo(trials_stepped)
+    results["stepped"] = mc
+    lines += [
+        "",
+        f"Whole pipeline on stepped records with real transients ({trials_stepped} records x "
+        f"{len(STEPPED_LAMBDAS)} dwells at lambda {', '.join(str(v) for v in STEPPED_LAMBDAS)}, "
+        f"{', '.join(f'{v:g}' for v in STEPPED_DWELLS_S)} s each; physical three-element plant at k 0.40 / "
+        "zeta_a 0.33; cam ramp 5 Hz/s behind a 0.3 s motor lag; 250 Hz LVDTs, 7 um + 12-bit; the model "
+        "knows the operating pressure). Goals: coverage 94-96 %, |bias| < 1e-4, var/CRB <= 1.1 (CRB of "
+        "the window used).",
+        "",
+        "| fit | points (dwells without) | coverage Mt1 / phase [%] | bias Mt1 (+/- se) | var/CRB "
+        "| max error | command to point [s] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in mc.items():
+        lines.append(
+            f"| {name} | {r['points']} ({r['dwells_without_point']}) | {100 * r['coverage_95']:.1f} / "
+            f"{100 * r['phase_coverage_95']:.1f} | {r['bias']:+.1e} (+/- {r['bias_se']:.0e}) | "
+            f"{r['var_over_crb']:.3f} | {100 * r['max_abs_error']:.2f} % | {r['time_to_point_s']:.2f} |"
+        )
+    short = short_dwells()
+    results["short_dwells"] = short
+    lines += [
+        "",
+        "5-s dwells at 2.0-4.4 Hz after steps (10-22 cycles, 1 kHz LVDTs): error of each point; shortest "
+        f"dwell of {', '.join(f'{v:g}' for v in SHORT_SCAN_S)} s that still gives a point.",
+        "",
+        "| fit | points | errors [%] | shortest dwell per frequency [s] |",
+        "|---|---|---|---|",
+    ]
+    for name, r in short.items():
+        errors = " ".join(f"{100 * e:+.3f}" for e in r["errors"].values())
+        shortest = ", ".join(f"{f} Hz: {v:g}" for f, v in r["shortest_dwell_s"].items())
+        lines.append(f"| {name} | {r['points']}/{r['dwells']} | {errors} | {shortest} |")
+    limit = physical_limit()
+    results["physical_limit"] = limit
+    lines += [
+        "",
+        "Physical limit per point of the default sweep (model at k 0.40 / zeta_a 0.33; settle after the step "
+        "from the previous lambda to a leftover bias of settle_bias_rel over the minimum window):",
+        "",
+        "| lambda | settle [s] | min window [s] | limit [s] | plain fit: settle / limit [s] |",
+        "|---|---|---|---|---|",
+    ]
+    for r in limit:
+        lines.append(
+            f"| {r['lambda']:.2f} | {r['settle_s']:.2f} | {r['window_s']:.2f} | {r['limit_s']:.2f} | "
+            f"{r['plain_settle_s']:.2f} / {r['plain_limit_s']:.2f} |"
+        )
+    total = sum(r["limit_s"] for r in limit[1:])
+    lines.append(
+        f"\nSum over points 2..{len(limit)}: {total:.1f} s ({total / (len(limit) - 1):.2f} s per point), "
+        "plus the cam's arrival at each step's midpoint (about 0.2 s with the 0.3 s lag) and the sweep's "
+        "reaction; precision (target_rel_std) does not bound these windows at the default 2e-3."
+    )
     results["markdown"] = "\n".join(lines)
     return results
 

@@ -24,8 +24,18 @@ from airdamper_rig.estimation.sinefit import (
     wrap_phase_rad,
 )
 from airdamper_rig.estimation.steady_state import cycle_estimates, steady_state_test
-from airdamper_rig.estimation.synthetic import StreamSpec, sdof_step_record, steady_record
+from airdamper_rig.estimation.synthetic import (
+    Drive,
+    SteppedRecord,
+    StreamSpec,
+    feed_stepped_record,
+    sdof_step_record,
+    steady_record,
+    stepped_record,
+)
+from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.geometry import RigGeometry
+from airdamper_rig.model.poles import frf_polynomials
 
 F1_HZ = RigGeometry().natural_frequency_hz
 DIRTY_BASE = StreamSpec(rate_hz=500.0, drift_m_per_s=5e-6, offset_m=2e-4, harmonics={2: 0.02, 3: 0.01})
@@ -307,3 +317,78 @@ def test_stream_buffer_drops_out_of_order_samples_and_stays_bounded() -> None:
     assert p.converged == 1.0
     for stream in (pipe._base, pipe._sprung):
         assert len(stream) < 10_000 and stream._t.size < 30_000  # of 60_000 samples fed
+
+
+GEOMETRY = RigGeometry()
+SWEEP_DRIVE = Drive(ramp_hz_per_s=5.0, motor_time_constant_s=0.3)
+
+
+def _physical_record(
+    seed: int, freqs: list[float], dwell_s: float, rate_hz: float = 1000.0, zeta1: float | None = None
+) -> SteppedRecord:
+    """Stepped dwells through the physical model at 2 bar (the estimator's model: zeta1 from the geometry
+    unless ``zeta1`` says the rig differs), the cam ramped and lagged as in the sim."""
+    props = damper_properties(GEOMETRY, 2.0e5)
+    z1 = GEOMETRY.system_damping_ratio if zeta1 is None else zeta1
+    transfer = frf_polynomials(
+        "physical", float(props.k), float(props.zeta_a), z1, GEOMETRY.tank_volume_ratio
+    )
+    return stepped_record(
+        np.random.default_rng(seed), frequencies_hz=freqs, dwell_s=[dwell_s] * len(freqs), transfer=transfer,
+        drive=SWEEP_DRIVE, base=StreamSpec(rate_hz=rate_hz), start_hz=0.85 * freqs[0],
+        sprung=StreamSpec(rate_hz=rate_hz, clock_offset_s=0.4e-3, clock_drift_ppm=30.0),
+    )  # fmt: skip
+
+
+def _pipeline(**settings: object) -> TransmissibilityPipeline:
+    return TransmissibilityPipeline(EstimatorConfig(natural_frequency_hz=F1_HZ, **settings), GEOMETRY)
+
+
+@pytest.mark.parametrize("transient_fit", [True, False])
+def test_five_second_dwells_after_steps_all_give_points_within_a_tenth_of_a_percent(
+    transient_fit: bool,
+) -> None:
+    freqs = [2.0, 2.4, 2.8, 3.2, 3.6, 4.0, 4.4]  # 10-22 cycles each, a transient after every step
+    rec = _physical_record(5, freqs, 5.0)
+    points, dwells = feed_stepped_record(_pipeline(transient_fit=transient_fit), rec, pressure_pa=2.0e5)
+    assert [round(p.frequency_hz, 1) for p in points] == freqs
+    assert len(dwells) == len(freqs) and all(d.point for d in dwells)
+    for p, h, t_step, d in zip(points, rec.truth, rec.edges_s[:-1], dwells, strict=True):
+        assert abs(p.mt1 / abs(h) - 1.0) < 1e-3, (p, abs(h))
+        assert abs(math.radians(p.phase_deg) - np.angle(h)) < 4.5 * math.radians(p.phase_std_deg)
+        assert p.steady == 1.0 and p.converged == 1.0
+        assert p.t_end_s - t_step < 4.5  # the transient, then a few cycles: inside the 5 s
+        assert d.settle_predicted_s < 2.5 and d.window_start_s >= d.t_start_s + d.settle_predicted_s - 1e-9
+
+
+def test_too_short_dwells_are_reported_with_their_reason() -> None:
+    freqs = [2.0, 2.8, 3.6]
+    points, dwells = feed_stepped_record(_pipeline(), _physical_record(7, freqs, 1.8), pressure_pa=2.0e5)
+    assert points == [] and len(dwells) == 3
+    for d in dwells:
+        assert not d.point and d.reason.startswith("too short (")
+        assert "s needed" in d.reason and math.isfinite(d.settle_predicted_s)
+
+
+def test_live_chunks_and_one_batch_give_identical_points_and_dwells() -> None:
+    rec = _physical_record(8, [2.2, 3.1], 4.0, rate_hz=250.0)
+    live = feed_stepped_record(_pipeline(), rec, chunk_s=0.037, pressure_pa=2.0e5)
+    batch = feed_stepped_record(_pipeline(), rec, chunk_s=100.0, pressure_pa=2.0e5)
+    assert len(live[0]) == 2
+    assert [p.as_row() for p in live[0]] == [p.as_row() for p in batch[0]]
+    assert [d.to_json() for d in live[1]] == [d.to_json() for d in batch[1]]
+
+
+def test_a_rig_that_rings_longer_than_the_model_is_not_measured_mid_transient() -> None:
+    freqs = [2.2, 2.6, 3.0]
+    rec = _physical_record(9, freqs, 6.0, zeta1=0.0)  # no structural damping: rings 1.7x longer
+    points, dwells = feed_stepped_record(_pipeline(), rec, pressure_pa=2.0e5)
+    assert len(points) == len(freqs)
+    for p, h, d in zip(points, rec.truth, dwells, strict=True):
+        assert abs(p.mt1 - abs(h)) < 4.5 * p.mt1_std, (p, abs(h))
+        assert p.t_start_s > d.t_start_s + d.settle_predicted_s + 0.3  # the data check moved the window on
+    # trusting the model alone would have measured mid-transient: the last point far off
+    blind = _pipeline(steady_tolerance=0.1)
+    blind._ringing_left = lambda *args: ""  # type: ignore[method-assign]
+    p = feed_stepped_record(blind, rec, pressure_pa=2.0e5)[0][-1]
+    assert abs(p.mt1 - abs(rec.truth[-1])) > 5.0 * p.mt1_std

@@ -34,6 +34,7 @@ from airdamper_rig.estimation.dwell import DwellRecord
 from airdamper_rig.estimation.settle import DwellTransient, PlantModel, fit_drive_tail
 from airdamper_rig.estimation.sinefit import (
     Decay,
+    Modulation,
     SineFit,
     coarse_frequency_hz,
     decay_columns,
@@ -44,11 +45,13 @@ from airdamper_rig.estimation.sinefit import (
 )
 from airdamper_rig.estimation.steady_state import SteadyState, cycle_estimates, steady_state_test
 from airdamper_rig.model.geometry import ParameterSpec, RigGeometry
+from airdamper_rig.model.poles import window_bias_factor
 
 CLOCK_RESTART_S = 1.0
 """A stream going back in time by more than this [s] is a restarted clock: everything is reset."""
 DRIFT_SINE_CORRELATION = 24.0 / (4.0 * math.pi**2)
 """corr^2 of the drift column with the fundamental over n whole cycles is this / n^2."""
+RINGING_CHI2 = 9.21  # chi-square (2 dof) above which a fitted ringing mode is significant (p = 1 %)
 STEP_SEARCH_S = 10.0  # how far back the step's midpoint crossing is looked for in the cam samples [s]
 
 
@@ -366,9 +369,10 @@ class TransmissibilityPipeline:
     def poll(self) -> list[TransmissibilityPoint]:
         """Points completed since the last poll (dwell records: :meth:`poll_dwells`).
 
-        Evaluations run at data times on a fixed grid (multiples of ``update_period_s``), each on the samples
-        up to its grid time, so the result does not depend on how the samples were chunked or when poll was
-        called: live and offline replay give the same numbers.
+        Evaluations run at data times on a fixed grid (multiples of ``update_period_s``), and also the moment
+        a dwell's window becomes long enough, each on the samples up to its time: the schedule depends on
+        the data only, so the result does not depend on how the samples were chunked or when poll was
+        called, and live and offline replay give the same numbers.
         """
         now = self._data_time()
         period = self.config.update_period_s
@@ -379,8 +383,22 @@ class TransmissibilityPipeline:
                 break
             self._next_eval = t_eval + period
             self._evaluate(t_eval)
-            self._next_eval = period * math.ceil(self._next_eval / period - 1e-9)
+            grid_next = period * (math.floor(t_eval / period + 1e-9) + 1)
+            self._next_eval = min(grid_next, self._window_due(t_eval))
         return self.poll_pending()
+
+    def _window_due(self, after: float) -> float:
+        """When the open dwell's window first reaches the length it needs (inf if not after ``after``)."""
+        d = self._dwell
+        if d is None or d.state == "done":
+            return math.inf
+        if d.state == "settling":
+            model = math.isfinite(d.settle_predicted_s)
+            span = self._dwell_window_s(d) if model else self.config.steady_cycles / d.frequency_hz
+            due = d.t_window + span
+        else:
+            due = max(d.measure_at, d.t_window + self._dwell_window_s(d))
+        return due if due > after + 1e-9 else math.inf
 
     def _skip_pause(self, t_eval: float, period: float) -> float:
         """After a pause in the base stream, jump to the grid time of its next sample (data-determined)."""
@@ -690,17 +708,21 @@ class TransmissibilityPipeline:
         self._set_state("idle", f"point at {point.frequency_hz:.4g} Hz done")
 
     # ----- fits -----
+    def _transient_model(
+        self, d: _Dwell, t0: float
+    ) -> tuple[tuple[Modulation | None, Modulation | None], list[Decay]]:
+        """The transient-aware fit's drive modulations (u, x) and x's decays (ringing modes, when planned)."""
+        if not self.config.transient_fit or d.transient is None:
+            return (None, None), []
+        return d.transient.modulations(), (d.transient.decays(t0) if d.fit_modes else [])
+
     def _fits(self, d: _Dwell, t0: float, t1: float) -> tuple[SineFit, SineFit, float, list[Decay]]:
         """u and x fits on [t0, t1] at the frequency refined on u: (fu, fx, f_std, x's decays); the
         transient-aware fit models the drive (u and x) and, when planned, the ringing modes (x)."""
         cfg = self.config
         tu, u = self._base.window(t0, t1)
         tx, x = self._sprung.window(t0, t1)
-        mu = mx = None
-        decays: list[Decay] = []
-        if cfg.transient_fit and d.transient is not None:
-            mu, mx = d.transient.modulations()
-            decays = d.transient.decays(t0) if d.fit_modes else []
+        (mu, mx), decays = self._transient_model(d, t0)
         f, f_std = refine_frequency(tu, u, d.frequency_hz, cfg.harmonics, modulation=mu)
         t_ref = 0.5 * (t0 + t1)
         fu = fit_sine(tu, u, f, t_ref, cfg.harmonics, modulation=mu)
@@ -709,19 +731,58 @@ class TransmissibilityPipeline:
 
     def _steady_test(self, d: _Dwell, t0: float, t1: float) -> SteadyState:
         """The data check: per-cycle ratio and phase on [t0, t1] show no trend and no excess scatter
-        (transient-aware: after removing the fitted decaying terms)."""
+        (transient-aware: each cycle fitted with the modelled drive terms, after removing the fitted
+        ringing modes, so a wrong model shows as a trend)."""
         cfg = self.config
         tu, u = self._base.window(t0, t1)
         tx, x = self._sprung.window(t0, t1)
         fu, fx, _, decays = self._fits(d, t0, t1)
         if decays:
             x = x - decay_columns(tx, decays) @ fx.decay_coefficients_m
-        est = cycle_estimates(tu, u, tx, x, fu.frequency_hz, t0, t1, cfg.harmonics)
+        modulations, _ = self._transient_model(d, t0)
+        ringing = self._ringing_left(d, tx, x, fx, t0, t1, modulations[1]) if not decays else ""
+        if ringing:
+            return SteadyState(False, 0, math.nan, math.nan, ringing)
+        est = cycle_estimates(tu, u, tx, x, fu.frequency_hz, t0, t1, cfg.harmonics, modulations)
         if est.base_amplitude_m.size and float(np.median(est.base_amplitude_m)) < cfg.min_base_amplitude_m:
             return SteadyState(
                 False, est.t_mid_s.size, math.nan, math.nan, "base amplitude below min_base_amplitude_m"
             )
         return steady_state_test(est, cfg.steady_tolerance, min_blocks=2)
+
+    def _ringing_left(
+        self,
+        d: _Dwell,
+        tx: np.ndarray,
+        x: np.ndarray,
+        fx: SineFit,
+        t0: float,
+        t1: float,
+        modulation: Modulation | None,
+    ) -> str:
+        """The model's ringing modes fitted beside the sine on [t0, t1]: a mode whose amplitude is
+        significant (chi-square, 2 dof, p < 1 %) and would bias the window by more than settle_bias_rel
+        is a transient the model did not predict (a rig unlike it); '' when none is left."""
+        if d.transient is None:
+            return ""
+        decays = d.transient.decays(t0)
+        if not decays:
+            return ""
+        fit = fit_sine(
+            tx, x, fx.frequency_hz, fx.t_ref_s, self.config.harmonics, decays=decays, modulation=modulation
+        )
+        for i, decay in enumerate(decays):
+            c = fit.decay_coefficients_m[2 * i : 2 * i + 2]
+            chi2 = float(
+                c @ np.linalg.solve(fit.decay_covariance_m2[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], c)
+            )
+            bias = math.hypot(*c) / fit.amplitude_m * window_bias_factor(decay.rate_per_s, t1 - t0)
+            if chi2 > RINGING_CHI2 and bias > self.config.settle_bias_rel:
+                return (
+                    f"ringing at {decay.angular_frequency_rad_s / (2 * math.pi):.3g} Hz left "
+                    f"({bias:.1e} of Mt1 over the window, chi2 {chi2:.0f})"
+                )
+        return ""
 
     def _measure(self, d: _Dwell, t0: float, t1: float) -> _Measurement:
         cfg = self.config

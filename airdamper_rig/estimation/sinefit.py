@@ -42,6 +42,7 @@ class SineFit:
     residual_rms_m: float
     n_samples: int
     decay_coefficients_m: np.ndarray = field(default_factory=lambda: np.zeros(0))  # decay columns' betas
+    decay_covariance_m2: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # and their covariance
 
     @property
     def variance_inflation(self) -> float:
@@ -234,6 +235,7 @@ def fit_sine(
         residual_rms_m=math.sqrt(sigma2),
         n_samples=int(t.size),
         decay_coefficients_m=np.array(beta[q:]),
+        decay_covariance_m2=sigma2 * xtx_inv[q:, q:],
     )
 
 
@@ -255,9 +257,11 @@ def fit_blocks(
     frequency_hz: float,
     t_ref_s: float,
     harmonics: int = 5,
+    modulation: Modulation | None = None,
 ) -> BlockFits:
-    """The fundamental of :func:`fit_sine` (with drift) on every block ``t[starts[i]:stops[i]]`` at once:
-    one design matrix, zero-padded stacks and batched solves instead of one small fit per block.
+    """The fundamental of :func:`fit_sine` (with drift, and ``modulation``) on every block
+    ``t[starts[i]:stops[i]]`` at once: one design matrix, zero-padded stacks and batched solves instead of
+    one small fit per block.
 
     ``t``, ``y`` are checked (:func:`as_stream`), ``frequency_hz`` [Hz] > 0, ``t_ref_s`` [s] the common
     phase reference.
@@ -271,7 +275,8 @@ def fit_blocks(
     block = np.repeat(np.arange(n_blocks), counts)
     pos = np.arange(total) - first[block]
     rows = pos + np.repeat(np.asarray(starts, dtype=np.int64), counts)
-    x = design_matrix(t[rows] - t_ref_s, frequency_hz, harmonics)
+    mod = modulation.at(t[rows]) if modulation is not None else None
+    x = design_matrix(t[rows] - t_ref_s, frequency_hz, harmonics, True, mod)
     xs = np.zeros((n_blocks, int(counts.max(initial=0)), p))
     ys = np.zeros(xs.shape[:2])
     xs[block, pos], ys[block, pos] = x, y[rows]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from airdamper_rig.estimation.sinefit import as_stream, fit_blocks, n_parameters
+from airdamper_rig.estimation.sinefit import Modulation, as_stream, fit_blocks, n_parameters
 
 
 @dataclass(frozen=True)
@@ -48,8 +48,10 @@ def cycle_estimates(
     t_start_s: float,
     t_end_s: float,
     harmonics: int = 5,
+    modulations: tuple[Modulation | None, Modulation | None] = (None, None),
 ) -> CycleEstimates:
-    """Fit every block of whole cycles in [t_start, t_end]; blocks hold enough samples for the fit."""
+    """Fit every block of whole cycles in [t_start, t_end]; blocks hold enough samples for the fit.
+    ``modulations`` (u, x) are the known drive terms of a transient-aware fit, applied in every block."""
     tu, u = as_stream(tu, u)
     tx, x = as_stream(tx, x)
     if not (math.isfinite(frequency_hz) and frequency_hz > 0) or harmonics < 1:
@@ -66,8 +68,8 @@ def cycle_estimates(
     u0, u1 = np.searchsorted(tu, lo), np.searchsorted(tu, hi)
     x0, x1 = np.searchsorted(tx, lo), np.searchsorted(tx, hi)
     ok = (u1 - u0 >= needed) & (x1 - x0 >= needed)  # a gap: too few samples in a block
-    fu = fit_blocks(tu, u, u0[ok], u1[ok], frequency_hz, t_ref, harmonics)
-    fx = fit_blocks(tx, x, x0[ok], x1[ok], frequency_hz, t_ref, harmonics)
+    fu = fit_blocks(tu, u, u0[ok], u1[ok], frequency_hz, t_ref, harmonics, modulations[0])
+    fx = fit_blocks(tx, x, x0[ok], x1[ok], frequency_hz, t_ref, harmonics, modulations[1])
     ratio = fx.amplitude_m / fu.amplitude_m  # as sinefit.transfer
     rel_std = np.sqrt(fx.amplitude_var_m2 / fx.amplitude_m**2 + fu.amplitude_var_m2 / fu.amplitude_m**2)
     phase = -((-(fx.phase_rad - fu.phase_rad) + math.pi) % (2.0 * math.pi) - math.pi)

@@ -260,14 +260,15 @@ def feed_stepped_record(
     pressure_pa: float | None = None,
 ) -> tuple[list[Any], list[Any]]:
     """Feed a stepped record to a TransmissibilityPipeline in chunks of ``chunk_s`` of data time, as a
-    live node sees it (cam speeds, and the operating pressure once per chunk when given); returns
-    (points, dwell records), finish() included."""
+    live node sees it (cam speeds, and when given the operating pressure, sampled at 10 Hz with its own
+    stamps); returns (points, dwell records), finish() included."""
     rec = stepped.record
     points: list[Any] = []
     dwells: list[Any] = []
     edges = np.arange(rec.tu[0], max(rec.tu[-1], rec.tx[-1]) + chunk_s, chunk_s)
+    t_op = np.arange(rec.tu[0], edges[-1], 0.1)
     cut = {name: np.searchsorted(t, edges, side="right") for name, t in
-           (("u", rec.tu), ("x", rec.tx), ("cam", stepped.cam_t))}  # fmt: skip
+           (("u", rec.tu), ("x", rec.tx), ("cam", stepped.cam_t), ("op", t_op))}  # fmt: skip
     for k in range(1, edges.size):
         a, b = cut["u"][k - 1], cut["u"][k]
         pipeline.add_base(rec.tu[a:b], rec.u[a:b])
@@ -276,7 +277,8 @@ def feed_stepped_record(
         a, b = cut["cam"][k - 1], cut["cam"][k]
         pipeline.add_cam(stepped.cam_t[a:b], stepped.cam_speed_rad_s[a:b])
         if pressure_pa is not None:
-            pipeline.add_operating_point(float(edges[k]), pressure_pa=pressure_pa)
+            for t in t_op[cut["op"][k - 1] : cut["op"][k]].tolist():
+                pipeline.add_operating_point(t, pressure_pa=pressure_pa)
         points += pipeline.poll()
         dwells += pipeline.poll_dwells()
     points += pipeline.finish()

@@ -76,8 +76,8 @@ class TransmissibilityEstimator(Node):
         poll_s = declare(
             self,
             "poll_period_s",
-            0.2,
-            "wall-clock period of pipeline polls [s]",
+            0.05,
+            "wall-clock period of pipeline polls [s] (a point is published at most this late)",
             minimum=0.01,
             maximum=10.0,
             read_only=True,
