@@ -5,10 +5,11 @@
     .venv/bin/python bags/make_sample_bag.py --from-run runs/X    # reuse a finished sweep run (runs/X/bag)
 
 The raw run bag has every topic; this copies /lvdt/base, /lvdt/sprung, /cam/joint_state and
-/damper/pressure (CDR bytes, QoS and definitions unchanged) into bags/sim_sweep (zstd level 19 chunks),
-then replays it and prints the replayed points next to the live estimator's (/transmissibility/point or
-the sweep's curve.csv). On a loaded machine the sim drops LVDT samples and dwell points may not converge:
-record on a quiet machine.
+/damper/pressure, /damper/zeta_a, /damper/k (the operating point the live estimator used) and the
+estimator's points and dwell records (CDR bytes, QoS and definitions unchanged) into bags/sim_sweep (zstd
+level 19 chunks), then replays it and prints the replayed points next to the live estimator's
+(/transmissibility/point or the sweep's curve.csv). On a loaded machine the sim drops LVDT samples and
+dwell points may not converge: record on a quiet machine.
 """
 
 from __future__ import annotations
@@ -31,8 +32,16 @@ from airdamper_rig.bag.replay import REQUIRED_TOPICS, recorded_points  # noqa: E
 
 TARGET = REPO / "bags" / "sim_sweep"
 MAX_BYTES = 2_000_000
-# zeta_a and k follow from the pressure (the plot derives them); leaving them out keeps the bag small
-SAMPLE_TOPICS = {*REQUIRED_TOPICS, "/cam/joint_state", "/damper/pressure", "/transmissibility/point"}
+# the operating point as the live estimator saw it: its settle prediction uses k and zeta_a
+SAMPLE_TOPICS = {
+    *REQUIRED_TOPICS,
+    "/cam/joint_state",
+    "/damper/pressure",
+    "/damper/zeta_a",
+    "/damper/k",
+    "/transmissibility/point",
+    "/transmissibility/dwell",
+}
 
 
 def run_sweep(out: Path, lambdas: str) -> Path:

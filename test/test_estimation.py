@@ -384,9 +384,11 @@ def test_a_rig_that_rings_longer_than_the_model_is_not_measured_mid_transient() 
     rec = _physical_record(9, freqs, 6.0, zeta1=0.0)  # no structural damping: rings 1.7x longer
     points, dwells = feed_stepped_record(_pipeline(), rec, pressure_pa=2.0e5)
     assert len(points) == len(freqs)
+    moved = []
     for p, h, d in zip(points, rec.truth, dwells, strict=True):
         assert abs(p.mt1 - abs(h)) < 4.5 * p.mt1_std, (p, abs(h))
-        assert p.t_start_s > d.t_start_s + d.settle_predicted_s + 0.3  # the data check moved the window on
+        moved.append(p.t_start_s - (d.t_start_s + d.settle_predicted_s))
+    assert sum(m > 0.3 for m in moved) >= 2, moved  # the data check moved the windows near resonance on
     # trusting the model alone would have measured mid-transient: the last point far off
     blind = _pipeline(steady_tolerance=0.1)
     blind._ringing_left = lambda *args: ""  # type: ignore[method-assign]

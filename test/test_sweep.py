@@ -1,7 +1,8 @@
 """The main job end to end: the whole graph against the simulated plant, a short sweep, the curve.
 
 Issue 5's acceptance: `airdamper sweep --sim --lambda 0.8,1.0,1.15,1.4 --zeta-a 0.30 --out DIR` lands within
-1% of the physical three-element theory at every point, at the operating point each row reports.
+1% of the physical three-element theory at every point, at the operating point each row reports; issue 9's
+dwells.csv accounts for every dwell, and after the pressure change the sweep waits for the tank gas.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from airdamper_rig.estimation.dwell import read_dwells_csv
 from airdamper_rig.model import frf
 from airdamper_rig.model.geometry import RigGeometry
 
@@ -53,7 +55,7 @@ def test_sim_sweep_within_one_percent_of_physical_theory(ros_domain: int, tmp_pa
         timeout=840,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-6000:]
-    for name in ["curve.csv", "curve.png", "params.yaml"]:
+    for name in ["curve.csv", "dwells.csv", "curve.png", "params.yaml"]:
         assert (out / name).is_file(), name
     assert (out / "bag" / "metadata.yaml").is_file()
     with open(out / "curve.csv") as f:
@@ -67,3 +69,10 @@ def test_sim_sweep_within_one_percent_of_physical_theory(ros_domain: int, tmp_pa
             np.abs(frf.frf_three_element(lam, k, zeta_a, geom.system_damping_ratio, geom.tank_volume_ratio))
         )
         assert float(row["mt1"]) == pytest.approx(theory, rel=0.01), row
+    # every dwell is accounted for: one per commanded lambda, each with its point
+    dwells = read_dwells_csv(out / "dwells.csv")
+    for lam in (0.8, 1.0, 1.15, 1.4):
+        (d,) = [d for d in dwells if abs(d.lambda_ / lam - 1.0) < 0.02]
+        assert d.point and d.reason == "point converged", d
+        assert d.time_to_point_s < 2.0 * d.physical_limit_s, d  # the policy, not a fixed cycle count
+    assert "tank gas" in proc.stderr  # 0.33 -> 0.30: the sweep let the tanks cool back first

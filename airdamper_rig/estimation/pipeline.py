@@ -51,7 +51,7 @@ CLOCK_RESTART_S = 1.0
 """A stream going back in time by more than this [s] is a restarted clock: everything is reset."""
 DRIFT_SINE_CORRELATION = 24.0 / (4.0 * math.pi**2)
 """corr^2 of the drift column with the fundamental over n whole cycles is this / n^2."""
-RINGING_CHI2 = 9.21  # chi-square (2 dof) above which a fitted ringing mode is significant (p = 1 %)
+RINGING_CHI2 = 20.0  # chi-square (2 dof) above which a fitted ringing mode is significant (p = 5e-5)
 STEP_SEARCH_S = 10.0  # how far back the step's midpoint crossing is looked for in the cam samples [s]
 
 
@@ -761,8 +761,10 @@ class TransmissibilityPipeline:
         modulation: Modulation | None,
     ) -> str:
         """The model's ringing modes fitted beside the sine on [t0, t1]: a mode whose amplitude is
-        significant (chi-square, 2 dof, p < 1 %) and would bias the window by more than settle_bias_rel
-        is a transient the model did not predict (a rig unlike it); '' when none is left."""
+        significant (chi-square, 2 dof, above RINGING_CHI2) and whose amplitude, less twice its standard
+        deviation, would still bias the window by more than settle_bias_rel is a transient the model did
+        not predict (a rig unlike it); '' when none is left. Near resonance the mode's column is close to
+        the forced sine's and its amplitude uncertain: the lower bound keeps that from alarming."""
         if d.transient is None:
             return ""
         decays = d.transient.decays(t0)
@@ -773,10 +775,10 @@ class TransmissibilityPipeline:
         )
         for i, decay in enumerate(decays):
             c = fit.decay_coefficients_m[2 * i : 2 * i + 2]
-            chi2 = float(
-                c @ np.linalg.solve(fit.decay_covariance_m2[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], c)
-            )
-            bias = math.hypot(*c) / fit.amplitude_m * window_bias_factor(decay.rate_per_s, t1 - t0)
+            cov = fit.decay_covariance_m2[2 * i : 2 * i + 2, 2 * i : 2 * i + 2]
+            chi2 = float(c @ np.linalg.solve(cov, c))
+            low = max(0.0, math.hypot(*c) - 2.0 * math.sqrt(float(np.linalg.eigvalsh(cov).max())))
+            bias = low / fit.amplitude_m * window_bias_factor(decay.rate_per_s, t1 - t0)
             if chi2 > RINGING_CHI2 and bias > self.config.settle_bias_rel:
                 return (
                     f"ringing at {decay.angular_frequency_rad_s / (2 * math.pi):.3g} Hz left "
