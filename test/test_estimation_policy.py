@@ -28,6 +28,7 @@ from airdamper_rig.estimation.sweep_plan import (
     pressure_settled,
     select_points,
     thermal_wait,
+    timing_text,
 )
 from airdamper_rig.estimation.synthetic import Drive, frequency_trajectory
 from airdamper_rig.model import frf
@@ -251,6 +252,11 @@ def test_sweep_plan_matches_points_and_explains_the_missing() -> None:
     dwells = [_dwell(1.2 * 2.478, False, "not steady (frequency stepped to 3 Hz): trend of 4.0 sigma")]
     why = missing_reasons([0.8, 1.0, 1.2, 1.4], 2.478, chosen, dwells)
     assert why == {1.2: dwells[0].reason, 1.4: "no dwell at this frequency was recorded"}
+    done = _dwell(2.0, True, "point converged")
+    done = DwellRecord(**{**done.__dict__, "window_start_s": 1.5, "window_end_s": 3.0})
+    assert timing_text([done, dwells[0]]).endswith("3.00 s; physical limit (settle from the poles + "
+                                                   "minimum window): 2.50 s; ratio 1.20")  # fmt: skip
+    assert timing_text(dwells) == ""
     samples = [(t, 2.0e5 + (500.0 if t < 1.0 else 0.0)) for t in np.arange(0.0, 3.5, 0.01)]
     assert pressure_settled(samples, 2.0e5, 2.0, 1e-3)
     assert not pressure_settled(samples, 2.0e5, 3.0, 1e-3) and not pressure_settled([], 2.0e5, 2.0, 1e-3)

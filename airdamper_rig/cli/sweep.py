@@ -33,6 +33,7 @@ from airdamper_rig.estimation.sweep_plan import (
     select_points,
     summary_text,
     thermal_wait,
+    timing_text,
 )
 
 __all__ = ["DEFAULT_LAMBDAS", "parse_lambdas", "summary_text"]
@@ -458,6 +459,9 @@ class Sweep:
             points, geometry, self.out / "curve.png", title=f"Sweep at target zeta_a = {self.args.zeta_a:g}"
         )
         print(summary_text(points, geometry))
+        timing = timing_text(self.observer.dwells)
+        if timing:
+            print(timing)
         missing = missing_reasons(self.lambdas, geometry.natural_frequency_hz, rows, self.observer.dwells)
         for lam, why in missing.items():
             print(f"no point at lambda {lam:.3f}: {why}")

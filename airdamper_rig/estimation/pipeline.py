@@ -450,8 +450,6 @@ class TransmissibilityPipeline:
     def _evaluate(self, now: float) -> None:
         found = self._excitation_frequency(now)
         if found is None:
-            if self._dwell is not None:
-                self._from_hz = 0.0
             self._close_dwell(now, "excitation stopped")
             self._from_hz = 0.0
             self._set_state("idle", "no excitation")
@@ -570,17 +568,16 @@ class TransmissibilityPipeline:
         d.t_window = max(d.t_window, d.t_start + d.settle_predicted_s)
 
     def _usable_end(self, d: _Dwell, now: float) -> float:
-        """Where the data at the dwell's frequency ends: the last cam sample still within a twentieth of a
-        step of it (no cam: the start of the data that last confirmed it)."""
+        """Where the data at the dwell's frequency ends: the last cam sample within a twentieth of a step
+        of it (``now`` if the cam is still there; no cam: the start of the data that last confirmed it)."""
         if self._cam_fresh(now):
             t, f = self._cam_hz(d.t_start, now)
-            off = np.flatnonzero(
-                np.abs(f - d.frequency_hz) > 0.05 * self.config.frequency_step_rel * d.frequency_hz
+            inside = np.flatnonzero(
+                np.abs(f - d.frequency_hz) <= 0.05 * self.config.frequency_step_rel * d.frequency_hz
             )
-            off = off[t[off] > d.t_window] if off.size else off
-            if off.size:
-                return float(t[off[0] - 1]) if off[0] > 0 else d.t_start
-            return now
+            if not inside.size:
+                return d.t_start
+            return now if inside[-1] == t.size - 1 else float(t[inside[-1]])
         return d.t_confirmed if math.isfinite(d.t_confirmed) else d.t_start
 
     def _close_dwell(self, now: float, why: str, usable: bool = True, changed: bool = True) -> None:

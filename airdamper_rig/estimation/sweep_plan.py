@@ -138,6 +138,20 @@ def missing_reasons(
     return out
 
 
+def timing_text(dwells: Sequence[DwellRecord]) -> str:
+    """Measured time per point (from the frequency's arrival to the end of its window) next to the
+    physical limit (settle time predicted from the poles + minimum window); '' without such dwells."""
+    done = [d for d in dwells if d.point and math.isfinite(d.physical_limit_s)]
+    if not done:
+        return ""
+    took = float(np.mean([d.time_to_point_s for d in done]))
+    limit = float(np.mean([d.physical_limit_s for d in done]))
+    return (
+        f"time per point from the frequency's arrival: {took:.2f} s; physical limit (settle from the poles "
+        f"+ minimum window): {limit:.2f} s; ratio {took / limit:.2f}"
+    )
+
+
 def plant_time_per_point(points: Sequence[Mapping[str, float]]) -> list[float]:
     """Data (plant) time between the ends of successive points' windows [s], in sweep order."""
     ends = [float(p["t_end_s"]) for p in points]
