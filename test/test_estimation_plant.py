@@ -27,7 +27,9 @@ def test_short_sweep_on_the_physical_plant_is_within_one_percent_of_theory() -> 
     plant = Plant(
         PlantConfig(geometry=geometry), initial_pressure_pa=float(pressure_for_zeta_a(geometry, 0.30))
     )
-    pipe = TransmissibilityPipeline(EstimatorConfig(natural_frequency_hz=geometry.natural_frequency_hz))
+    pipe = TransmissibilityPipeline(
+        EstimatorConfig(natural_frequency_hz=geometry.natural_frequency_hz), geometry
+    )
     rng = np.random.default_rng(11)
     lambdas = [0.8, 1.0, 1.15, 1.4]
     points, t = [], 0.0

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from airdamper_rig.estimation.dwell import DwellRecord
 from airdamper_rig.estimation.sweep_plan import (
     DEFAULT_LAMBDAS,
@@ -369,10 +371,14 @@ class Sweep:
                 + f" (logs in {self.out / 'logs'})"
             )
 
-    def _pressure_before(self, progress: Progress, timeout_s: float = 30.0) -> float:
-        """The damper pressure before the sweep changes it (NaN if none arrives in ``timeout_s``)."""
+    def _pressure_before(self, progress: Progress, timeout_s: float = 30.0, span_s: float = 1.0) -> float:
+        """The damper pressure before the sweep changes it: the median of ``span_s`` of samples (the
+        transducer's noise and the tank ripple averaged out); NaN if none arrive in ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
-        while not self.observer.pressure and time.monotonic() < deadline:
+        while time.monotonic() < deadline:
+            samples = list(self.observer.pressure)
+            if samples and samples[-1][0] - samples[0][0] >= span_s:
+                return float(np.median([p for t, p in samples if t >= samples[-1][0] - span_s]))
             self._check_graph()
             progress.update("waiting for /damper/pressure")
             time.sleep(0.1)

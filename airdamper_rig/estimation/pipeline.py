@@ -53,6 +53,9 @@ DRIFT_SINE_CORRELATION = 24.0 / (4.0 * math.pi**2)
 """corr^2 of the drift column with the fundamental over n whole cycles is this / n^2."""
 RINGING_CHI2 = 20.0  # chi-square (2 dof) above which a fitted ringing mode is significant (p = 5e-5)
 STEP_SEARCH_S = 10.0  # how far back the step's midpoint crossing is looked for in the cam samples [s]
+TIME_TOLERANCE_S = 1e-9  # a window this much short of its length is long enough (float rounding) [s]
+OPERATING_POINT_LAG_S = 1.0  # the model uses operating-point samples at least this old: all have arrived [s]
+OPERATING_POINT_SPAN_S = 1.0  # ... and the median of those over this span (noise, ripple) [s]
 
 
 @dataclass
@@ -528,20 +531,28 @@ class TransmissibilityPipeline:
         return d
 
     def _plant_model(self, t: float) -> PlantModel | None:
-        """The physical model at the latest operating point before ``t`` (None: no geometry or no data)."""
+        """The physical model at the operating point before ``t`` (None: no geometry or no data): the
+        median pressure (stamped samples; else k and zeta_a) over OPERATING_POINT_SPAN_S ending
+        OPERATING_POINT_LAG_S before ``t``, so that live and replay use the same samples whatever their
+        arrival order (the latest sample before that when the span holds none)."""
         if self.geometry is None or not self._ops:
             return None
         ops = np.array(self._ops, dtype=float)
-        ops = ops[ops[:, 0] <= t]
+        t1 = t - OPERATING_POINT_LAG_S
+        ops = ops[ops[:, 0] <= t1]
+        recent = ops[:, 0] >= t1 - OPERATING_POINT_SPAN_S
         latest = {}
         for col, name in ((1, "pressure"), (2, "zeta_a"), (3, "k")):
-            finite = ops[np.isfinite(ops[:, col]) & (ops[:, col] > 0), col]
-            latest[name] = float(finite[-1]) if finite.size else math.nan
+            good = np.isfinite(ops[:, col]) & (ops[:, col] > 0)
+            if np.any(good & recent):
+                latest[name] = float(np.median(ops[good & recent, col]))
+            else:
+                latest[name] = float(ops[good, col][-1]) if np.any(good) else math.nan
         f1 = self.config.natural_frequency_hz
-        if math.isfinite(latest["k"]) and math.isfinite(latest["zeta_a"]):
-            return PlantModel.at(self.geometry, f1, latest["k"], latest["zeta_a"])
         if math.isfinite(latest["pressure"]):
             return PlantModel.at_pressure(self.geometry, f1, latest["pressure"])
+        if math.isfinite(latest["k"]) and math.isfinite(latest["zeta_a"]):
+            return PlantModel.at(self.geometry, f1, latest["k"], latest["zeta_a"])
         return None
 
     def _predict_settle(self, d: _Dwell, now: float) -> None:
@@ -567,13 +578,22 @@ class TransmissibilityPipeline:
         d.settle_predicted_s, d.min_window_s, d.fit_modes = plan.settle_s, plan.window_s, plan.fit_modes
         d.t_window = max(d.t_window, d.t_start + d.settle_predicted_s)
 
+    def _settled_hz(self, d: _Dwell, now: float) -> float:
+        """The frequency the cam settled on in the dwell: the median cam speed from the window start to
+        the last confirming check (the dwell's first median while the motor still approached it, no cam)."""
+        if not self._cam_fresh(now):
+            return d.frequency_hz
+        _, f = self._cam_hz(d.t_window, d.t_confirmed + self.config.cam_window_s)
+        return _median(f) if f.size else d.frequency_hz
+
     def _usable_end(self, d: _Dwell, now: float) -> float:
         """Where the data at the dwell's frequency ends: the last cam sample within a twentieth of a step
-        of it (``now`` if the cam is still there; no cam: the start of the data that last confirmed it)."""
+        of the frequency it settled on (``now`` if the cam is still there; no cam: the start of the data
+        that last confirmed it)."""
         if self._cam_fresh(now):
             t, f = self._cam_hz(d.t_start, now)
             inside = np.flatnonzero(
-                np.abs(f - d.frequency_hz) <= 0.05 * self.config.frequency_step_rel * d.frequency_hz
+                np.abs(f - self._settled_hz(d, now)) <= 0.05 * self.config.frequency_step_rel * d.frequency_hz
             )
             if not inside.size:
                 return d.t_start
@@ -587,17 +607,18 @@ class TransmissibilityPipeline:
         if d is None:
             return
         self._dwell = None
+        settled_hz = self._settled_hz(d, now)
         if d.point is None and usable:
             self._last_chance(d, self._usable_end(d, now) if changed else now, why)
         elif d.point is None:
             d.reason = why
-        self._record(d, now)
+        self._record(d, now, settled_hz)
 
     def _last_chance(self, d: _Dwell, t1: float, why: str) -> None:
         """Emit the dwell's point on [t_window, t1] if that is enough steady data; else say why not."""
         window = self._min_window_s(d.frequency_hz)
         have = t1 - d.t_window
-        if have < window:
+        if have < window - TIME_TOLERANCE_S:
             after = "after the predicted settle" if math.isfinite(d.settle_predicted_s) else "after the step"
             d.reason = (
                 f"too short ({why}): {max(have, 0.0):.3g} s of data {after} "
@@ -620,7 +641,7 @@ class TransmissibilityPipeline:
             return
         self._emit(d, m.point)
 
-    def _record(self, d: _Dwell, now: float) -> None:
+    def _record(self, d: _Dwell, now: float, settled_hz: float) -> None:
         p = d.point
         window = self._dwell_window_s(d)
         if p is not None:
@@ -628,9 +649,10 @@ class TransmissibilityPipeline:
             window = max(window, span * (p.mt1_std / p.mt1 / self.config.target_rel_std) ** 2)
         else:
             self.dwells_without_point += 1
+        f = p.frequency_hz if p is not None else settled_hz
         rec = DwellRecord(
-            frequency_hz=d.frequency_hz,
-            lambda_=d.frequency_hz / self.config.natural_frequency_hz,
+            frequency_hz=f,
+            lambda_=f / self.config.natural_frequency_hz,
             t_start_s=d.t_start,
             t_end_s=now,
             settle_predicted_s=d.settle_predicted_s,
@@ -657,7 +679,7 @@ class TransmissibilityPipeline:
         self._trim(min(d.t_start, d.t_window, now - self._base_span_s(d.frequency_hz)) - 1.0)
         model = math.isfinite(d.settle_predicted_s)
         span = self._dwell_window_s(d) if model else cfg.steady_cycles / d.frequency_hz
-        if now - d.t_window < span:
+        if now - d.t_window < span - TIME_TOLERANCE_S:
             left = d.t_window + span - now
             self._set_state("settling", f"settling: {left:.2g} s to the first steady-state test")
             return
@@ -679,7 +701,7 @@ class TransmissibilityPipeline:
     def _check_measurement(self, d: _Dwell, now: float) -> None:
         cfg = self.config
         elapsed = now - d.t_window
-        if elapsed < min(self._dwell_window_s(d), cfg.max_dwell_s):
+        if elapsed < min(self._dwell_window_s(d), cfg.max_dwell_s) - TIME_TOLERANCE_S:
             return
         try:
             m = self._measure(d, d.t_window, now)
@@ -798,7 +820,7 @@ class TransmissibilityPipeline:
         converged = (
             tr.ratio_std / tr.ratio <= cfg.target_rel_std
             and inflation <= cfg.max_variance_inflation
-            and t1 - t0 >= self._min_window_s(d.frequency_hz) - 1e-9
+            and t1 - t0 >= self._min_window_s(d.frequency_hz) - TIME_TOLERANCE_S
         )
         f = fu.frequency_hz
         point = TransmissibilityPoint(
