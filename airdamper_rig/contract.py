@@ -18,6 +18,7 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 FLUID_PRESSURE = "sensor_msgs/msg/FluidPressure"
 FLOAT64 = "std_msgs/msg/Float64"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+STRING = "std_msgs/msg/String"
 CLOCK_MSG = "rosgraph_msgs/msg/Clock"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
@@ -60,6 +61,7 @@ DAMPER_ZETA_A = Topic("/damper/zeta_a", FLOAT64, Qos(10))
 DAMPER_K = Topic("/damper/k", FLOAT64, Qos(10))
 TRANSMISSIBILITY_POINT = Topic("/transmissibility/point", FLOAT64_MULTI_ARRAY, Qos(50))
 TRANSMISSIBILITY_CURVE = Topic("/transmissibility/curve", FLOAT64_MULTI_ARRAY, LATCHED_QOS)
+TRANSMISSIBILITY_DWELL = Topic("/transmissibility/dwell", STRING, Qos(50))  # one JSON DwellRecord per dwell
 SIM_GROUND_TRUTH = Topic("/sim/ground_truth", JOINT_STATE, Qos(100))
 CLOCK = Topic("/clock", CLOCK_MSG, Qos(10))
 DIAGNOSTICS = Topic("/diagnostics", DIAGNOSTIC_ARRAY, Qos(10))
@@ -77,6 +79,7 @@ TOPICS: tuple[Topic, ...] = (
     DAMPER_K,
     TRANSMISSIBILITY_POINT,
     TRANSMISSIBILITY_CURVE,
+    TRANSMISSIBILITY_DWELL,
     SIM_GROUND_TRUTH,
     CLOCK,
     DIAGNOSTICS,

@@ -213,7 +213,7 @@ def _publisher_qos(connection: Any) -> Any:
 
 def _replay(args: argparse.Namespace) -> int:
     from airdamper_rig.bag.replay import replay_bag
-    from airdamper_rig.estimation.dwell import missing_points_text
+    from airdamper_rig.estimation.dwell import DwellRecord, missing_points_text
     from airdamper_rig.estimation.pipeline import EstimatorConfig
     from airdamper_rig.model.geometry import RigGeometry, geometry_from_params_file
 
@@ -222,7 +222,7 @@ def _replay(args: argparse.Namespace) -> int:
         args.natural_frequency_hz if args.natural_frequency_hz is not None else geometry.natural_frequency_hz
     )
     start = time.perf_counter()
-    dwells: list = []
+    dwells: list[DwellRecord] = []
     points = replay_bag(args.bag, args.out, geometry, EstimatorConfig(natural_frequency_hz=f_n), dwells)
     elapsed = time.perf_counter() - start
     print(

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from airdamper_rig import contract
 from airdamper_rig.estimation.dwell import DwellRecord
 from airdamper_rig.estimation.sweep_plan import (
     DEFAULT_LAMBDAS,
@@ -39,21 +40,24 @@ from airdamper_rig.estimation.sweep_plan import (
 )
 
 __all__ = ["DEFAULT_LAMBDAS", "parse_lambdas", "summary_text"]
-RECORDED_TOPICS = (
-    "/lvdt/base",
-    "/lvdt/sprung",
-    "/cam/joint_state",
-    "/damper/pressure",
-    "/damper/pressure_setpoint",
-    "/damper/valve_command",
-    "/damper/zeta_a",
-    "/damper/k",
-    "/transmissibility/point",
-    "/transmissibility/curve",
-    "/transmissibility/dwell",
-    "/sim/ground_truth",
-    "/clock",
-    "/diagnostics",
+RECORDED_TOPICS = tuple(
+    t.name
+    for t in (
+        contract.LVDT_BASE,
+        contract.LVDT_SPRUNG,
+        contract.CAM_JOINT_STATE,
+        contract.DAMPER_PRESSURE,
+        contract.DAMPER_PRESSURE_SETPOINT,
+        contract.DAMPER_VALVE_COMMAND,
+        contract.DAMPER_ZETA_A,
+        contract.DAMPER_K,
+        contract.TRANSMISSIBILITY_POINT,
+        contract.TRANSMISSIBILITY_CURVE,
+        contract.TRANSMISSIBILITY_DWELL,
+        contract.SIM_GROUND_TRUTH,
+        contract.CLOCK,
+        contract.DIAGNOSTICS,
+    )
 )
 
 
@@ -303,8 +307,10 @@ class Sweep:
         client.subscribe(contract.DAMPER_PRESSURE.name, FluidPressure, self.observer.on_pressure)
         client.subscribe(contract.DAMPER_PRESSURE_SETPOINT.name, FluidPressure, self.observer.on_setpoint)
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-        client.subscribe("/transmissibility/point", Float64MultiArray, self.observer.on_point, reliable)
-        client.subscribe("/transmissibility/dwell", String, self.observer.on_dwell, reliable)
+        client.subscribe(
+            contract.TRANSMISSIBILITY_POINT.name, Float64MultiArray, self.observer.on_point, reliable
+        )
+        client.subscribe(contract.TRANSMISSIBILITY_DWELL.name, String, self.observer.on_dwell, reliable)
 
     def _geometry(self, client: Any) -> Any:
         from airdamper_rig.model.geometry import RigGeometry

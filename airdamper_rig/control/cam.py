@@ -16,7 +16,7 @@ class CamMotorConfig:
 
     max_excitation_hz: float = 6.0
     excitation_hz: float = 0.0
-    ramp_hz_per_s: float = 0.5
+    ramp_hz_per_s: float = 5.0  # fast: a sweep step is over in well under a cycle (docs/estimator.md)
     sample_rate_hz: float = 100.0
     control_rate_hz: float = 20.0
     stall: StallLimits = field(default_factory=StallLimits)

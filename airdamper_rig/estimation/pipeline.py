@@ -44,8 +44,9 @@ from airdamper_rig.estimation.sinefit import (
     transfer,
 )
 from airdamper_rig.estimation.steady_state import SteadyState, cycle_estimates, steady_state_test
-from airdamper_rig.model.geometry import ParameterSpec, RigGeometry
+from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.poles import window_bias_factor
+from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 CLOCK_RESTART_S = 1.0
 """A stream going back in time by more than this [s] is a restarted clock: everything is reset."""
@@ -121,32 +122,44 @@ class EstimatorConfig:
         return max(self.min_cycles, separation)
 
 
-ESTIMATOR_PARAMETERS: dict[str, ParameterSpec] = {
-    "target_rel_std": ParameterSpec("a point is done when mt1_std / mt1 reaches this [-]", 1e-5, 0.5),
-    "max_dwell_s": ParameterSpec("longest measuring window per point [s]", 0.5, 3600.0),
-    "min_cycles": ParameterSpec("shortest measuring window [cycles]", 1.0, 10000.0),
-    "max_variance_inflation": ParameterSpec(
-        "a point needs var(Mt1) at most this times the white-noise bound of its window [-]", 1.001, 100.0
-    ),
-    "harmonics": ParameterSpec("highest harmonic in the sine fit (2..H are nuisance columns)", 1, 10),
-    "steady_cycles": ParameterSpec("steady-state test window without a model [cycles]", 4.0, 1000.0),
-    "steady_tolerance": ParameterSpec("per-cycle relative change regarded as steady [-]", 1e-6, 0.1),
-    "settle_bias_rel": ParameterSpec(
-        "leftover-transient bias allowed at the window start, from the model's poles [-]", 1e-7, 0.1
-    ),
-    "transient_fit": ParameterSpec("fit the free response at the poles and the drive approach too", 0, 1),
-    "max_settle_s": ParameterSpec("measure anyway (steady = 0) after settling this long [s]", 0.5, 3600.0),
-    "frequency_step_rel": ParameterSpec("relative frequency change that starts a new dwell [-]", 1e-4, 0.5),
-    "min_frequency_hz": ParameterSpec("excitation below this is off [Hz]", 0.01, 100.0),
-    "max_frequency_hz": ParameterSpec("frequency search limit without the cam [Hz]", 0.1, 500.0),
-    "min_base_amplitude_m": ParameterSpec("base amplitude below this is no excitation [m]", 1e-9, 0.1),
-    "update_period_s": ParameterSpec("data time between evaluations [s]", 0.01, 60.0),
-    "cam_window_s": ParameterSpec("cam speed median window [s]", 0.01, 60.0),
-    "cam_timeout_s": ParameterSpec(
-        "cam data older than this: frequency from the base signal [s]", 0.1, 600.0
-    ),
-}
-"""Every EstimatorConfig setting but the natural frequency, as a ROS parameter (description, range)."""
+ESTIMATOR_PARAMETERS = ParameterTable(
+    ParameterSpec(name, description, minimum, maximum)
+    for name, description, minimum, maximum in (
+        ("target_rel_std", "a point is done when mt1_std / mt1 reaches this [-]", 1e-5, 0.5),
+        ("max_dwell_s", "longest measuring window per point [s]", 0.5, 3600.0),
+        ("min_cycles", "shortest measuring window [cycles]", 1.0, 10000.0),
+        (
+            "max_variance_inflation",
+            "a point needs var(Mt1) at most this times the white-noise bound of its window [-]",
+            1.001,
+            100.0,
+        ),
+        ("harmonics", "highest harmonic in the sine fit (2..H are nuisance columns)", 1, 10),
+        ("steady_cycles", "steady-state test window without a model [cycles]", 4.0, 1000.0),
+        ("steady_tolerance", "per-cycle relative change regarded as steady [-]", 1e-6, 0.1),
+        (
+            "settle_bias_rel",
+            "leftover-transient bias allowed at the window start, from the model's poles [-]",
+            1e-7,
+            0.1,
+        ),
+        (
+            "transient_fit",
+            "model the cam approach (and, when faster, the ringing modes) in the fit",
+            None,
+            None,
+        ),
+        ("max_settle_s", "measure anyway (steady = 0) after settling this long [s]", 0.5, 3600.0),
+        ("frequency_step_rel", "relative frequency change that starts a new dwell [-]", 1e-4, 0.5),
+        ("min_frequency_hz", "excitation below this is off [Hz]", 0.01, 100.0),
+        ("max_frequency_hz", "frequency search limit without the cam [Hz]", 0.1, 500.0),
+        ("min_base_amplitude_m", "base amplitude below this is no excitation [m]", 1e-9, 0.1),
+        ("update_period_s", "data time between evaluations [s]", 0.01, 60.0),
+        ("cam_window_s", "cam speed median window [s]", 0.01, 60.0),
+        ("cam_timeout_s", "cam data older than this: frequency from the base signal [s]", 0.1, 600.0),
+    )
+)
+"""The estimator node's dynamic parameters: every EstimatorConfig field but the natural frequency."""
 
 
 ESTIMATOR_PARAMETERS = ParameterTable(

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from airdamper_rig.estimation.curve import TransmissibilityPoint
 from airdamper_rig.estimation.dwell import DwellRecord
 from airdamper_rig.model import frf
 from airdamper_rig.model.damper import damper_properties
@@ -158,9 +159,9 @@ def plant_time_per_point(points: Sequence[Mapping[str, float]]) -> list[float]:
     return [b - a for a, b in itertools.pairwise(ends)]
 
 
-def summary_text(points: Sequence[object], geometry: RigGeometry) -> str:
+def summary_text(points: Sequence[TransmissibilityPoint | Mapping[str, float]], geometry: RigGeometry) -> str:
     """Peak and lambda at peak, measured vs physical and paper theory at the mean operating point."""
-    rows = [p.as_row() if hasattr(p, "as_row") else p for p in points]  # type: ignore[attr-defined]
+    rows = [p.as_row() if isinstance(p, TransmissibilityPoint) else p for p in points]
     lam = np.array([r["lambda"] for r in rows])
     mt1 = np.array([r["mt1"] for r in rows])
     k = float(np.nanmean([r["k"] for r in rows]))

@@ -156,7 +156,7 @@ def frequency_trajectory(
 
     a = math.exp(-float(grid_s[1] - grid_s[0]) / drive.motor_time_constant_s)
     out, _ = lfilter([1.0 - a], [1.0, -a], ramped, zi=[a * start_hz])
-    return out
+    return np.asarray(out, dtype=float)
 
 
 def stepped_record(
@@ -250,7 +250,7 @@ def sdof_step_record(
 def _cubic(grid: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
     from scipy.interpolate import CubicSpline
 
-    return CubicSpline(grid, values)(t)
+    return np.asarray(CubicSpline(grid, values)(t))
 
 
 def feed_stepped_record(

@@ -65,7 +65,7 @@ def poles_rad_s(
     _, den = frf_polynomials(model, k, zeta_a, zeta1, tank_volume_ratio)
     roots = np.roots(den) * float(check_positive("natural_frequency_rad_s", natural_frequency_rad_s))
     modes = roots[roots.imag >= -1e-12 * np.abs(roots)]
-    return modes[np.argsort(-modes.real)]
+    return np.asarray(modes[np.argsort(-modes.real)], dtype=complex)
 
 
 @dataclass(frozen=True)

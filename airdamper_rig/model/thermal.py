@@ -30,7 +30,7 @@ def fill_temperature_ratio(pressure_from_pa: float, pressure_to_pa: float, polyt
     n = float(check_positive("polytropic_index", polytropic_index))
     if p2 >= p1:
         return p2 / (p1 + (p2 - p1) / n)
-    return (p2 / p1) ** ((n - 1.0) / n)
+    return float((p2 / p1) ** ((n - 1.0) / n))
 
 
 def warm_tank_frf(
@@ -55,7 +55,7 @@ def temperature_sensitivity(
     step = 1e-4
     warm = np.abs(warm_tank_frf(frequency_ratio, k, zeta_a, zeta1, tank_volume_ratio, 1.0 + step))
     cold = np.abs(warm_tank_frf(frequency_ratio, k, zeta_a, zeta1, tank_volume_ratio, 1.0 - step))
-    return (np.log(warm) - np.log(cold)) / (2.0 * step)
+    return np.asarray((np.log(warm) - np.log(cold)) / (2.0 * step), dtype=float)
 
 
 def relaxation_time_s(

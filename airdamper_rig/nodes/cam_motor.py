@@ -33,14 +33,8 @@ class CamMotor(BoardNode):
         self.pub_state = self.create_publisher(
             JointState, CAM_JOINT_STATE.name, qos_profile(CAM_JOINT_STATE.qos)
         )
-        ramp = declare(
-            self,
-            "ramp_hz_per_s",
-            5.0,
-            "how fast the cam frequency may change [Hz/s] (fast: the transient of a step is then set by the "
-            "plant's poles and the motor, not by the ramp)",
-            minimum=0.01,
-            maximum=20.0,
+        self.pub_commanded = self.create_publisher(
+            Float64, CAM_COMMANDED_HZ.name, qos_profile(CAM_COMMANDED_HZ.qos)
         )
         self.create_service(Trigger, "~/stop", self._stop_service)
         self.create_timer(1.0 / config.control_rate_hz, self._tick)

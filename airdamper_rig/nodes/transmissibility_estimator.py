@@ -17,18 +17,19 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from airdamper_rig.estimation.curve import TransmissibilityPoint
-from airdamper_rig.estimation.pipeline import (
-    ESTIMATOR_PARAMETERS,
-    EstimatorConfig,
-    TransmissibilityPipeline,
-)
-from airdamper_rig.nodes.common import (
-    Diagnostics,
-    declare,
-    declare_rig_geometry,
-    reject_non_finite,
-    spin,
+from airdamper_rig.contract import (
+    CAM_JOINT_STATE,
+    DAMPER_K,
+    DAMPER_PRESSURE,
+    DAMPER_ZETA_A,
+    LVDT_BASE,
+    LVDT_QOS,
+    LVDT_SPRUNG,
+    TRANSMISSIBILITY_CURVE,
+    TRANSMISSIBILITY_DWELL,
+    TRANSMISSIBILITY_POINT,
+    Level,
+    Qos,
     stamp_s,
 )
 from airdamper_rig.estimation.curve import TransmissibilityPoint
@@ -46,42 +47,34 @@ from airdamper_rig.nodes.transmissibility_msgs import curve_to_msg, point_to_msg
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 
+@dataclass(frozen=True)
+class StreamSettings:
+    """How the node takes its inputs: LVDT subscription depth and the wall-clock poll period (a point is
+    published at most that late)."""
+
+    queue_depth: int = 2000
+    poll_period_s: float = 0.05
+
+
+STREAM_PARAMETERS = ParameterTable(
+    [
+        ParameterSpec(
+            "queue_depth", "subscription queue per LVDT stream [samples]", 100, 100000, read_only=True
+        ),
+        ParameterSpec("poll_period_s", "wall-clock period of pipeline polls [s]", 0.01, 10.0, read_only=True),
+    ]
+)
+
+
 class TransmissibilityEstimator(Node):
     def __init__(self) -> None:
         super().__init__("transmissibility_estimator")
         reject_non_finite(self)
         self.geometry = declare_rig_geometry(self)
         defaults = EstimatorConfig(natural_frequency_hz=self.geometry.natural_frequency_hz)
-        values = {
-            name: declare(
-                self,
-                name,
-                getattr(defaults, name),
-                spec.description,
-                minimum=spec.minimum,
-                maximum=spec.maximum,
-            )
-            for name, spec in ESTIMATOR_PARAMETERS.items()
-        }
-        self.config = replace(defaults, **values)  # validates: a bad combination is a clear startup error
-        depth = declare(
-            self,
-            "queue_depth",
-            2000,
-            "subscription queue per LVDT stream [samples]",
-            minimum=100,
-            maximum=100000,
-            read_only=True,
-        )
-        poll_s = declare(
-            self,
-            "poll_period_s",
-            0.05,
-            "wall-clock period of pipeline polls [s] (a point is published at most this late)",
-            minimum=0.01,
-            maximum=10.0,
-            read_only=True,
-        )
+        self.parameters = DeclaredParameters(self, ESTIMATOR_PARAMETERS, defaults, on_change=self._on_change)
+        self.config = self.parameters.config  # a bad combination is a clear startup error
+        streams = declare_parameters(self, STREAM_PARAMETERS, StreamSettings())
         self.pipeline = TransmissibilityPipeline(self.config, self.geometry)
         self.curve: list[TransmissibilityPoint] = []
         self.received = {"base": 0, "sprung": 0, "cam": 0}
@@ -100,8 +93,9 @@ class TransmissibilityEstimator(Node):
         self.curve_pub = self.create_publisher(
             Float64MultiArray, TRANSMISSIBILITY_CURVE.name, qos_profile(TRANSMISSIBILITY_CURVE.qos)
         )
-        self.curve_pub = self.create_publisher(Float64MultiArray, "/transmissibility/curve", latched)
-        self.dwell_pub = self.create_publisher(String, "/transmissibility/dwell", 50)
+        self.dwell_pub = self.create_publisher(
+            String, TRANSMISSIBILITY_DWELL.name, qos_profile(TRANSMISSIBILITY_DWELL.qos)
+        )
         self.create_service(Trigger, "~/clear_curve", self._clear_curve)
         self.diagnostics = Diagnostics(self, hardware_id="transmissibility_estimator")
         self.diagnostics.set(Level.OK, "idle: waiting for /lvdt/base and /lvdt/sprung", state="idle")
@@ -113,21 +107,9 @@ class TransmissibilityEstimator(Node):
         )
 
     # ----- parameters -----
-    def _config_with(self, parameters: list[Parameter]) -> EstimatorConfig:
-        names = {f.name for f in fields(EstimatorConfig)}
-        changes = {p.name: p.value for p in parameters if p.name in names and p.name in ESTIMATOR_PARAMETERS}
-        return replace(self.config, **changes)
-
-    def _validate(self, parameters: list[Parameter]) -> SetParametersResult:
-        try:
-            self._config_with(parameters)
-        except ValueError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        return SetParametersResult(successful=True)
-
-    def _apply(self, parameters: list[Parameter]) -> None:
-        self.config = self._config_with(parameters)
-        self.pipeline.config = self.config
+    def _on_change(self, config: EstimatorConfig, names: set[str]) -> None:
+        self.config = config
+        self.pipeline.config = config
 
     # ----- inputs -----
     def _sample(self, msg: JointState, value: list[float], key: str) -> tuple[float, float] | None:
@@ -185,7 +167,7 @@ class TransmissibilityEstimator(Node):
             self.get_logger().info(
                 f"point: f = {p.frequency_hz:.4f} Hz, lambda = {p.lambda_:.4f}, Mt1 = {p.mt1:.5f} "
                 f"+/- {p.mt1_std:.2g}, phase = {p.phase_deg:.3f} deg"
-                + ("" if p.converged else " (dwell timeout)")
+                + ("" if p.converged else " (did not reach target_rel_std)")
                 + ("" if p.steady else " (never steady)")
             )
         if points:
