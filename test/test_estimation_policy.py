@@ -111,17 +111,23 @@ def test_drive_tail_fit_and_its_phase() -> None:
     t = np.arange(0.0, 2.0, 0.01)
     f = 2.5 + 0.2 * np.exp(-(t - 0.1) / 0.3)
     f = np.round(f * 2 * math.pi / 1e-3) * 1e-3 / (2 * math.pi)  # the board's mrad/s
-    tail = fit_drive_tail(t, f, 2.5, 0.1, noise_hz=5e-4)
-    assert tail is not None
+    fit = fit_drive_tail(t, f, 0.1, 5e-4, float(np.median(f[-25:])))
+    tail = fit.tail
+    assert tail is not None and fit.final_hz == pytest.approx(2.5, abs=1e-4)
     assert tail.rate_per_s == pytest.approx(1 / 0.3, rel=0.02)
     assert tail.delta_hz * math.exp(-tail.rate_per_s * (0.1 - tail.t0_s)) == pytest.approx(0.2, rel=0.02)
+    # only the first half second seen: the final frequency is still fitted, not the last samples' median
+    early = fit_drive_tail(t[:50], f[:50], 0.1, 5e-4, float(np.median(f[25:50])))
+    assert early.tail is not None and early.final_hz == pytest.approx(2.5, abs=2e-3)
     # dtheta is the phase still to be gained on the final sinusoid: -2 pi integral of the excess frequency
     tt = np.linspace(0.5, 8.0, 20001)
     excess = 2 * math.pi * np.trapezoid(tail.delta_hz * np.exp(-tail.rate_per_s * (tt - tail.t0_s)), tt)
     assert float(tail.phase_rad(0.5)) == pytest.approx(-excess, rel=1e-4)
-    assert fit_drive_tail(t, np.full_like(t, 2.5), 2.5, 0.0, 5e-4) is None  # arrived: nothing to fit
-    wobbly = 2.5 + 0.01 * np.sin(2 * math.pi * t)  # not a one-sided approach
-    assert fit_drive_tail(t, wobbly, 2.5, 0.0, 5e-4) is None
+    steady = fit_drive_tail(t, np.full_like(t, 2.5), 0.0, 5e-4, 2.5)  # arrived: nothing to model
+    assert steady.tail is None and steady.arrived_s == 0.0
+    wobbly = 2.5 + 0.01 * np.sin(2 * math.pi * t) * np.exp(-t)  # not one exponential: wait it out
+    odd = fit_drive_tail(t, wobbly, 0.0, 5e-4, 2.5)
+    assert odd.tail is None and 1.0 < odd.arrived_s < 2.0
 
 
 def test_modulated_and_decaying_fits_recover_the_steady_sine_exactly() -> None:

@@ -574,13 +574,15 @@ class TransmissibilityPipeline:
         cfg = self.config
         plant = self._plant_model(now)
         tail = None
+        arrived = d.t_start
         if self._cam_fresh(now):
             t, f = self._cam_hz(d.t_start, now)
             _, recent = self._cam_hz(now - cfg.cam_window_s, now)
-            if recent.size:
-                final = _median(recent)
-                noise = 0.02 * cfg.frequency_step_rel * d.frequency_hz
-                tail = fit_drive_tail(t, f, final, d.t_start, noise)
+            last = _median(recent) if recent.size else d.frequency_hz
+            drive = fit_drive_tail(t, f, d.t_start, 0.02 * cfg.frequency_step_rel * d.frequency_hz, last)
+            tail = drive.tail
+            if tail is None:  # nothing left to model, or an approach unlike one exponential: wait it out
+                arrived = drive.arrived_s
         free = plant.step(d.from_hz, d.frequency_hz) if plant is not None else None
         d.transient = DwellTransient(d.frequency_hz, d.t_start, plant, free, tail)
         window = self._min_window_s(d.frequency_hz)
@@ -589,7 +591,7 @@ class TransmissibilityPipeline:
             return
         plan = d.transient.plan(cfg.transient_fit, cfg.settle_bias_rel, window, cfg.max_variance_inflation)
         d.settle_predicted_s, d.min_window_s, d.fit_modes = plan.settle_s, plan.window_s, plan.fit_modes
-        d.t_window = max(d.t_window, d.t_start + d.settle_predicted_s)
+        d.t_window = max(d.t_window, d.t_start + d.settle_predicted_s, arrived)
 
     def _settled_hz(self, d: _Dwell, now: float) -> float:
         """The frequency the cam settled on in the dwell: the median cam speed from the window start to

@@ -97,26 +97,62 @@ class DriveTail:
         )
 
 
+@dataclass(frozen=True)
+class DriveFit:
+    """What the cam samples since the step say about the approach: the fitted tail (None when it is over,
+    or does not look like one exponential), the final frequency, and from when on every sample is within
+    the noise of it (the approach is over there, whatever its shape)."""
+
+    tail: DriveTail | None
+    final_hz: float
+    arrived_s: float
+
+
+TAIL_RATES_PER_S = np.geomspace(0.2, MAX_TAIL_RATE_PER_S, 80)  # the exponential fit's rate grid [1/s]
+
+
 def fit_drive_tail(
-    t_s: np.ndarray, frequency_hz: np.ndarray, final_hz: float, t_from_s: float, noise_hz: float
-) -> DriveTail | None:
-    """Exponential fit (log-linear, least squares) of the cam samples from ``t_from_s`` on that still
-    differ from ``final_hz`` by more than ``noise_hz``, all on one side; None when there are too few
-    (the approach is over, or too fast to see) or they do not decay."""
+    t_s: np.ndarray, frequency_hz: np.ndarray, t_from_s: float, noise_hz: float, recent_hz: float
+) -> DriveFit:
+    """Fit f(t) = f_final + d exp(-r (t - t0)) to the cam samples from ``t_from_s`` on, starting where the
+    observed approach is half done (a ramp before that is not exponential): least squares in f_final and d
+    for each r of a grid, then the best r refined on its neighbours. ``recent_hz`` is the latest median
+    speed (where the approach seems to end). The tail is None when the approach is within ``noise_hz`` of
+    its end (nothing left to model) or the fit leaves more than half the noise (not one exponential: an
+    overshooting or stepping speed loop); ``arrived_s`` then says from when on it is over."""
     keep = t_s >= t_from_s
-    t, d = t_s[keep], frequency_hz[keep] - final_hz
-    above = np.abs(d) > noise_hz
-    if np.count_nonzero(above) < MIN_TAIL_SAMPLES:
-        return None
-    last = int(np.flatnonzero(above)[-1])
-    t, d = t[: last + 1], d[: last + 1]
-    if not (np.all(d > 0) or np.all(d < 0)):
-        return None  # not a one-sided approach (overshoot, noise): leave it to the data check
-    slope, intercept = np.polyfit(t - t[0], np.log(np.abs(d)), 1)
-    rate = -float(slope)
-    if not 0.0 < rate <= MAX_TAIL_RATE_PER_S:
-        return None
-    return DriveTail(float(t[0]), float(math.copysign(math.exp(intercept), d[0])), rate)
+    t, f = t_s[keep], frequency_hz[keep]
+    if t.size < MIN_TAIL_SAMPLES:
+        return DriveFit(None, recent_hz, float(t[0]) if t.size else t_from_s)
+    gap = np.abs(f - recent_hz)
+    half = int(np.flatnonzero(gap <= 0.5 * gap.max())[0]) if gap.max() > noise_hz else 0
+    fit_t, fit_f = t[half:], f[half:]
+    tau = fit_t - fit_t[0]
+
+    def solve(rate: float) -> tuple[float, float, float]:
+        basis = np.column_stack([np.ones_like(tau), np.exp(-rate * tau)])
+        coef, *_ = np.linalg.lstsq(basis, fit_f, rcond=None)
+        resid = fit_f - basis @ coef
+        return float(resid @ resid), float(coef[0]), float(coef[1])
+
+    tail: DriveTail | None = None
+    final = recent_hz
+    if fit_t.size >= MIN_TAIL_SAMPLES:
+        fits = [solve(r) for r in TAIL_RATES_PER_S]
+        i = int(np.argmin([x[0] for x in fits]))
+        lo, hi = TAIL_RATES_PER_S[max(i - 1, 0)], TAIL_RATES_PER_S[min(i + 1, TAIL_RATES_PER_S.size - 1)]
+        (rss, f_end, delta), rate = min(
+            ((solve(r), r) for r in np.geomspace(lo, hi, 21)), key=lambda x: x[0][0]
+        )
+        good = math.sqrt(rss / fit_t.size) <= 0.5 * noise_hz and rate < MAX_TAIL_RATE_PER_S
+        if good:
+            final = f_end
+            if abs(delta) > noise_hz:
+                tail = DriveTail(float(fit_t[0]), delta, float(rate))
+    off = np.flatnonzero(np.abs(f - final) > noise_hz)
+    # the first sample after the last one off the final frequency (still off at the end: not arrived yet)
+    arrived = float(t[min(int(off[-1]) + 1, t.size - 1)]) if off.size else float(t[0])
+    return DriveFit(tail, final, arrived)
 
 
 def mode_inflation(pole_rad_s: complex, frequency_hz: float, window_s: float) -> float:
