@@ -173,11 +173,7 @@ class Graph:
     ) -> None:
         self.run_dir = Path(run_dir).resolve()
         self.sim = sim
-<<<<<<< HEAD
-        self.nodes = select_nodes(graph_nodes(sim), only)
-=======
-        self.nodes = graph_nodes(sim, view)
->>>>>>> view
+        self.nodes = select_nodes(graph_nodes(sim, view), only)
         self.report = report or _stderr_reporter
         self.stop_grace_s = stop_grace_s
         if restart_limit < 0:

@@ -42,7 +42,7 @@ from rclpy.time import Time
 
 from airdamper_rig.bag.types import message_class
 from airdamper_rig.contract import CLOCK
-from airdamper_rig.nodes.common import Diagnostics, declare, matching_qos, reject_non_finite, spin
+from airdamper_rig.nodes.common import Diagnostics, declare, matching_qos, guard_parameter_sets, spin
 from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, detach_clock_subscription
 from airdamper_rig.view import params as fgparams
 from airdamper_rig.view.schemas import (
@@ -182,7 +182,7 @@ class FoxgloveBridge(Node):
 
     def __init__(self) -> None:
         super().__init__("foxglove_bridge")
-        reject_non_finite(self)
+        guard_parameter_sets(self)
         address = declare(self, "address", "127.0.0.1", "address the WebSocket server binds", read_only=True)
         port = declare(
             self, "port", 8765, "WebSocket port (0 = any free port)", minimum=0, maximum=65535, read_only=True

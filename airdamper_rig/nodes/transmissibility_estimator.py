@@ -1,5 +1,6 @@
 """transmissibility_estimator: /lvdt/base + /lvdt/sprung (+ /cam/joint_state, operating point) ->
-/transmissibility/point and the latched /transmissibility/curve (layouts in transmissibility_msgs).
+/transmissibility/point, the latched /transmissibility/curve (layouts in transmissibility_msgs) and one
+/transmissibility/dwell record per dwell (its point, or why there is none).
 
 All maths is in airdamper_rig.estimation.pipeline; this node only wires ROS messages to it.
 """
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from airdamper_rig.contract import (
@@ -25,6 +26,7 @@ from airdamper_rig.contract import (
     LVDT_QOS,
     LVDT_SPRUNG,
     TRANSMISSIBILITY_CURVE,
+    TRANSMISSIBILITY_DWELL,
     TRANSMISSIBILITY_POINT,
     Level,
     Qos,
@@ -47,10 +49,11 @@ from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 @dataclass(frozen=True)
 class StreamSettings:
-    """How the node takes its inputs: LVDT subscription depth and the wall-clock poll period."""
+    """How the node takes its inputs: LVDT subscription depth and the wall-clock poll period (a point is
+    published at most that late)."""
 
     queue_depth: int = 2000
-    poll_period_s: float = 0.2
+    poll_period_s: float = 0.05
 
 
 STREAM_PARAMETERS = ParameterTable(
@@ -72,7 +75,7 @@ class TransmissibilityEstimator(Node):
         self.parameters = DeclaredParameters(self, ESTIMATOR_PARAMETERS, defaults, on_change=self._on_change)
         self.config = self.parameters.config  # a bad combination is a clear startup error
         streams = declare_parameters(self, STREAM_PARAMETERS, StreamSettings())
-        self.pipeline = TransmissibilityPipeline(self.config)
+        self.pipeline = TransmissibilityPipeline(self.config, self.geometry)
         self.curve: list[TransmissibilityPoint] = []
         self.received = {"base": 0, "sprung": 0, "cam": 0}
         self.bad_messages = 0
@@ -89,6 +92,9 @@ class TransmissibilityEstimator(Node):
         )
         self.curve_pub = self.create_publisher(
             Float64MultiArray, TRANSMISSIBILITY_CURVE.name, qos_profile(TRANSMISSIBILITY_CURVE.qos)
+        )
+        self.dwell_pub = self.create_publisher(
+            String, TRANSMISSIBILITY_DWELL.name, qos_profile(TRANSMISSIBILITY_DWELL.qos)
         )
         self.create_service(Trigger, "~/clear_curve", self._clear_curve)
         self.diagnostics = Diagnostics(self, hardware_id="transmissibility_estimator")
@@ -161,11 +167,15 @@ class TransmissibilityEstimator(Node):
             self.get_logger().info(
                 f"point: f = {p.frequency_hz:.4f} Hz, lambda = {p.lambda_:.4f}, Mt1 = {p.mt1:.5f} "
                 f"+/- {p.mt1_std:.2g}, phase = {p.phase_deg:.3f} deg"
-                + ("" if p.converged else " (dwell timeout)")
+                + ("" if p.converged else " (did not reach target_rel_std)")
                 + ("" if p.steady else " (never steady)")
             )
         if points:
             self.curve_pub.publish(curve_to_msg(self.curve))
+        for d in self.pipeline.poll_dwells():
+            self.dwell_pub.publish(String(data=d.to_json()))
+            if not d.point:
+                self.get_logger().warn(f"dwell at {d.frequency_hz:.4f} Hz gave no point: {d.reason}")
         self._update_diagnostics()
 
     def _update_diagnostics(self) -> None:
