@@ -42,7 +42,7 @@ from rclpy.time import Time
 
 from airdamper_rig.bag.types import message_class
 from airdamper_rig.contract import CLOCK
-from airdamper_rig.nodes.common import Diagnostics, declare, matching_qos, guard_parameter_sets, spin
+from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, matching_qos, spin
 from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, detach_clock_subscription
 from airdamper_rig.view import params as fgparams
 from airdamper_rig.view.schemas import (
