@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export MPLBACKEND ?= Agg
 
-.PHONY: venv sysdeps test lint unit integration demo bench colcon clean
+.PHONY: venv sysdeps test lint unit integration demo bench colcon clean firmware flash
 
 venv: $(STAMP)
 
@@ -23,6 +23,15 @@ $(STAMP): requirements.lock setup.py setup.cfg package.xml
 # Debian packages of sysdeps.txt (toolchains, simulators, browsers the tests drive); apt-get when root.
 sysdeps:
 	scripts/sysdeps.sh
+
+# The board firmware (ATmega328P @ 16 MHz: Uno / Nano) and its simavr harnesses in firmware/build/, with the
+# flash and RAM use of each image (docs/firmware.md). The firmware tests build it themselves.
+firmware:
+	$(MAKE) -C firmware
+
+# make flash BOARD=lvdt|cam_motor|pressure PORT=/dev/ttyACM0 [NAME=lvdt_base]: avrdude through the bootloader
+flash:
+	$(MAKE) -C firmware flash BOARD="$(BOARD)" PORT="$(PORT)" NAME="$(NAME)"
 
 lint: venv
 	$(VENV)/bin/ruff check .
@@ -52,4 +61,4 @@ colcon: venv
 	$(VENV)/bin/colcon --log-base log/colcon build --base-paths . --build-base build/colcon --install-base install/colcon
 
 clean:
-	rm -rf build install log .pytest_cache .ruff_cache runs
+	rm -rf build install log .pytest_cache .ruff_cache runs firmware/build
