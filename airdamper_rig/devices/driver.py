@@ -6,7 +6,8 @@ sample instant mapped from device time to host time (:class:`ClockMapper`), for 
 time. Garbage never reaches ``on_frame``: it is only counted. While ``host_time_s()`` returns None (a sim
 clock not yet received) frames cannot be stamped and are discarded (counted as ``unclocked``). The driver
 re-sends its keepalive command (the last actuator command, else ``PING``) every ``keepalive_s`` so the
-board's watchdog stays quiet.
+board's watchdog stays quiet. Every ``IDN`` from the board (its boot announcement, or the answer at connect)
+re-sends the setup commands and the keepalive: a board that reset lost its rate and setpoint.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from airdamper_rig.devices.protocol import (
 )
 
 SAMPLE_TYPES = (LvdtSample, CamSample, PressureSample)
+BAUDRATE = 1_000_000  # the protocol's line rate (README); ptys and sockets ignore it
 
 
 class SequenceTracker:
@@ -102,7 +104,7 @@ class BoardDriver:
         *,
         host_time_s: Callable[[], float | None] = time.time,
         setup: Sequence[Command] = (),
-        baudrate: int = 115200,
+        baudrate: int = BAUDRATE,
         keepalive_s: float = 0.2,
         read_timeout_s: float = 0.05,
         backoff_initial_s: float = 0.1,
@@ -232,9 +234,13 @@ class BoardDriver:
         self._parser.feed(b"\n")  # drop any partial line from before
         self.sequence.reset()
         self.mapper.reset(count=False)
-        for command in [IdentifyQuery(), *self._setup, self._keepalive]:
-            self.send(command)
+        self.send(IdentifyQuery())
+        self._send_setup()
         return True
+
+    def _send_setup(self) -> None:
+        for command in [*self._setup, self._keepalive]:
+            self.send(command)
 
     def _read_until_error(self) -> None:
         ser = self._serial
@@ -256,6 +262,9 @@ class BoardDriver:
             frames = self._parser.feed(data)
         for frame in frames:
             self._frames += 1
+            if isinstance(frame, Identify):  # (re)booted, or answering our IDN: set it up (again)
+                self._identity = frame
+                self._send_setup()
             restarted = isinstance(frame, SAMPLE_TYPES) and self.sequence.update(frame.seq)
             if host_time_s is None:
                 self._unclocked += 1
@@ -266,8 +275,6 @@ class BoardDriver:
                 if restarted:
                     self.mapper.reset()
                 stamp = self.mapper.map(frame.device_time_us, host_time_s)
-            elif isinstance(frame, Identify):
-                self._identity = frame
             elif isinstance(frame, Nak):
                 self._last_nak = f"{frame.command}: {frame.reason}"
             elif isinstance(frame, Fault):

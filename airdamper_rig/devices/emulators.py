@@ -225,7 +225,7 @@ class BoardEmulator:
         if isinstance(command, SetRate):
             lo, hi = self.rate_range_hz
             if not lo <= command.sample_rate_hz <= hi:
-                return f"rate outside [{lo:g}, {hi:g}] Hz"
+                return f"rate outside {lo:g}..{hi:g} Hz"  # the firmware's words (firmware/common/main.c)
             self.sample_rate_hz = command.sample_rate_hz
         return ""
 
