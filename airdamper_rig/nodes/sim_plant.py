@@ -16,6 +16,7 @@ from sensor_msgs.msg import JointState
 
 from airdamper_rig.contract import CLOCK, GROUND_TRUTH_NAMES, SIM_GROUND_TRUTH
 from airdamper_rig.devices.emulators import BoardEmulator
+from airdamper_rig.devices.firmware import FirmwareUnavailableError
 from airdamper_rig.nodes.common import (
     DeclaredParameters,
     Diagnostics,
@@ -26,6 +27,7 @@ from airdamper_rig.nodes.common import (
     stamp_msg,
 )
 from airdamper_rig.nodes.rclpy_adapter import RCLError
+from airdamper_rig.sim.firmware_boards import FIRMWARE_PARAMETERS, FirmwareBoardsConfig, open_sim_boards
 from airdamper_rig.sim.rig import (
     FAULT_PARAMETERS,
     SIM_PARAMETERS,
@@ -33,7 +35,6 @@ from airdamper_rig.sim.rig import (
     GroundTruth,
     SimConfig,
     SimRig,
-    open_boards,
 )
 from airdamper_rig.sim.stepping import RUN_PARAMETERS, SimRunConfig, SimStepper
 
@@ -48,7 +49,8 @@ class SimPlant(Node):
         self.run = DeclaredParameters(self, RUN_PARAMETERS, SimRunConfig(), on_change=self._on_run_change)
         # start-up faults are allowed; bad values stop here, before any pty is made
         self.faults = DeclaredParameters(self, FAULT_PARAMETERS, Faults(), on_change=self._on_faults)
-        boards = self._open_boards(config, self.run.config.device_dir)
+        firmware = declare_parameters(self, FIRMWARE_PARAMETERS, FirmwareBoardsConfig())
+        boards = self._open_boards(config, self.run.config.device_dir, firmware.firmware_boards)
         self.rig = SimRig(config, boards)
         self.rig.set_faults(self.faults.config)
         self.stepper = SimStepper(self.rig, self.run.config)
@@ -60,13 +62,15 @@ class SimPlant(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.run.config.tick_period_s, self._tick, clock=steady)
         for name, board in boards.items():
-            self.get_logger().info(f"board {name} on {board.port}")
+            self.get_logger().info(f"board {name} on {board.port} ({type(board).__name__})")
         self.get_logger().info(f"sim_plant up: model {config.plant.model}, seed {config.seed}")
 
     @staticmethod
-    def _open_boards(config: SimConfig, device_dir: str) -> dict[str, BoardEmulator]:
+    def _open_boards(config: SimConfig, device_dir: str, firmware_boards: str) -> dict[str, BoardEmulator]:
         try:
-            return open_boards(config, Path(device_dir) if device_dir else None)
+            return open_sim_boards(config, Path(device_dir) if device_dir else None, firmware_boards)
+        except FirmwareUnavailableError as exc:
+            raise ValueError(f"firmware_boards: {exc}") from exc
         except OSError as exc:
             raise ValueError(f"device_dir {device_dir!r}: cannot create the board links: {exc}") from exc
 
