@@ -76,8 +76,6 @@ void board_init(void) {
     clock_start_control_tick((uint16_t)CONTROL_TICKS);
 }
 
-void board_rate_changed(uint32_t rate_uhz) { (void)rate_uhz; }
-
 uint8_t board_supports(command_t command) { return command == CMD_SPEED; }
 
 const char *board_command(const command_frame_t *frame) {
@@ -107,7 +105,8 @@ static void encoder_edge(void) {
 ISR(INT0_vect) { encoder_edge(); }
 ISR(INT1_vect) { encoder_edge(); }
 
-void board_sample_instant(uint16_t seq, uint64_t ticks) {
+void board_sample_instant(uint16_t seq, uint64_t ticks, uint32_t rate_uhz) {
+    (void)rate_uhz;
     int32_t angle = encoder_count % COUNTS_PER_REV;
     if (angle < 0) angle += COUNTS_PER_REV;
     sample_t sample = {seq, ticks_to_us(ticks), angle, speed_mrad_s};

@@ -11,13 +11,10 @@ const char board_kind[] PROGMEM = "lvdt";
 const uint32_t board_boot_rate_uhz = 250000000UL;
 const uint8_t board_line_bytes = 32; /* $LVD,65535,4294967295,-2048*HH\r\n */
 
-static volatile uint8_t oversampling = OVERSAMPLE_FULL;
 
 void board_safe(void) {}
 
 void board_init(void) { adc_init(0); }
-
-void board_rate_changed(uint32_t rate_uhz) { oversampling = adc_oversampling_for(rate_uhz); }
 
 uint8_t board_supports(command_t command) {
     (void)command;
@@ -29,8 +26,8 @@ const char *board_command(const command_frame_t *frame) {
     return 0;
 }
 
-void board_sample_instant(uint16_t seq, uint64_t ticks) {
-    uint8_t count = oversampling;
+void board_sample_instant(uint16_t seq, uint64_t ticks, uint32_t rate_uhz) {
+    uint8_t count = adc_oversampling_for(rate_uhz);
     uint32_t t_us = ticks_to_us(ticks + ADC_CENTROID_TICKS(count));
     if (!adc_start_burst(seq, t_us, count)) samples_dropped++; /* the previous burst still runs */
 }

@@ -24,7 +24,6 @@ const char board_kind[] PROGMEM = "pressure";
 const uint32_t board_boot_rate_uhz = 100000000UL;
 const uint8_t board_line_bytes = 40; /* $PRS,65535,4294967295,2000000,-1000*HH\r\n */
 
-static volatile uint8_t oversampling = OVERSAMPLE_FULL;
 static volatile int16_t valve_permille; /* the command being applied */
 
 static void valve_outputs(uint8_t fill, uint8_t vent) {
@@ -54,8 +53,6 @@ void board_init(void) {
     adc_init(0);
 }
 
-void board_rate_changed(uint32_t rate_uhz) { oversampling = adc_oversampling_for(rate_uhz); }
-
 uint8_t board_supports(command_t command) { return command == CMD_VALVE; }
 
 const char *board_command(const command_frame_t *frame) {
@@ -67,8 +64,8 @@ const char *board_command(const command_frame_t *frame) {
     return 0;
 }
 
-void board_sample_instant(uint16_t seq, uint64_t ticks) {
-    uint8_t count = oversampling;
+void board_sample_instant(uint16_t seq, uint64_t ticks, uint32_t rate_uhz) {
+    uint8_t count = adc_oversampling_for(rate_uhz);
     uint32_t t_us = ticks_to_us(ticks + ADC_CENTROID_TICKS(count));
     if (!adc_start_burst(seq, t_us, count)) samples_dropped++;
 }

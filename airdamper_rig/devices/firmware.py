@@ -30,11 +30,12 @@ FIRMWARE_PACKAGES = (
     "libsimavr-dev",
     "libsimavrparts1",
     "libelf-dev",
+    "gcc",
 )
 INSTALL_COMMAND = "sudo apt-get update && sudo apt-get install -y --no-install-recommends " + " ".join(
     FIRMWARE_PACKAGES
 )
-_TOOLS = ("avr-gcc", "avr-objcopy", "avr-size", "gcc", "make")
+_TOOLS = ("avr-gcc", "avr-objcopy", "avr-size", "avr-nm", "gcc", "make")
 _HEADERS = ("/usr/include/simavr/sim_avr.h", "/usr/lib/avr/include/avr/io.h", "/usr/include/libelf.h")
 REPLY_TIMEOUT_S = 10.0
 

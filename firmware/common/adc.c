@@ -2,7 +2,6 @@
 
 #include <avr/interrupt.h>
 #include <avr/io.h>
-#include <util/atomic.h>
 
 #include "clock.h"
 
@@ -14,10 +13,16 @@ static uint16_t burst_sum;
 static uint16_t burst_seq;
 static uint32_t burst_t_us;
 volatile uint16_t adc_overruns;
-static volatile uint8_t result_ready; /* the last completed burst, until adc_poll() takes it */
-static uint8_t result_count;
-static uint16_t result_sum, result_seq;
-static uint32_t result_t_us;
+/* Completed bursts until adc_poll() takes them: a few, so a main loop busy with a command (parsing,
+ * answering: up to about a millisecond) loses nothing at 2000 Hz. */
+#define RESULTS 4U /* power of two */
+typedef struct {
+    uint16_t sum, seq;
+    uint32_t t_us;
+    uint8_t count;
+} result_t;
+static result_t results[RESULTS];
+static volatile uint8_t results_head, results_tail;
 
 void adc_init(uint8_t channel) {
     DIDR0 = (uint8_t)_BV(channel);           /* digital input buffer off on the analog pin */
@@ -54,23 +59,23 @@ ISR(ADC_vect) {
     if (--remaining) ADCSRA = ADCSRA_IDLE | _BV(ADSC);
     burst_sum += value;
     if (remaining) return;
-    if (result_ready) adc_overruns++; /* the main loop missed one (never at the rates allowed) */
-    result_sum = burst_sum;
-    result_seq = burst_seq;
-    result_t_us = burst_t_us;
-    result_count = burst_count;
-    result_ready = 1;
+    uint8_t head = results_head, next = (uint8_t)((head + 1U) & (RESULTS - 1U));
+    if (next == results_tail) { /* the main loop is four samples behind: this one is lost (a gap) */
+        adc_overruns++;
+        return;
+    }
+    results[head].sum = burst_sum;
+    results[head].seq = burst_seq;
+    results[head].t_us = burst_t_us;
+    results[head].count = burst_count;
+    results_head = next;
     wake_events |= EVENT_BURST;
 }
 
 void adc_poll(void) {
-    uint16_t sum, seq;
-    uint32_t t_us;
-    uint8_t count;
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        if (!result_ready) return;
-        result_ready = 0;
-        sum = result_sum, seq = result_seq, t_us = result_t_us, count = result_count;
+    while (results_tail != results_head) {
+        result_t r = results[results_tail]; /* the interrupt only writes at results_head */
+        results_tail = (uint8_t)((results_tail + 1U) & (RESULTS - 1U));
+        board_burst_done(r.seq, r.t_us, r.sum, r.count);
     }
-    board_burst_done(seq, t_us, sum, count);
 }

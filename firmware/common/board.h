@@ -29,8 +29,6 @@ uint8_t board_supports(command_t command);
 void board_poll(void);
 /* Append the sample's body ("LVD,seq,t,counts") to ``line``. */
 void board_format(const sample_t *sample, line_t *line);
-/* The new rate was accepted (e.g. adapt the oversampling). */
-void board_rate_changed(uint32_t rate_uhz);
 
 /* Sample queue: interrupt or main-loop producers, main-loop consumer. Returns 0 (dropped) when full. */
 uint8_t sample_push(const sample_t *sample);

@@ -11,7 +11,9 @@
 static volatile uint32_t overflows;  /* TCNT1 wraps since boot */
 static uint64_t next_q16;            /* next sample instant [ticks << 16] */
 static uint64_t period_q16;          /* sample period [ticks << 16] */
-static uint32_t rate_uhz;
+static uint32_t rate_uhz;          /* the rate last set (what IDN reports) */
+static uint32_t period_rate_uhz;   /* the rate of period_q16 */
+static volatile uint32_t pending_rate_uhz;
 static volatile uint64_t pending_period_q16;
 static volatile uint8_t rate_changed;
 static uint16_t sample_seq;
@@ -30,7 +32,7 @@ static void arm_compare_a(void) {
 }
 
 void clock_init(uint32_t uhz) {
-    rate_uhz = uhz;
+    rate_uhz = period_rate_uhz = uhz;
     period_q16 = period_for(uhz);
     TCCR1A = 0;
     TCNT1 = 0;
@@ -53,8 +55,10 @@ uint64_t clock_ticks(void) {
 }
 
 void clock_set_rate(uint32_t uhz) {
+    uint64_t period = period_for(uhz); /* a 64-bit division: outside the atomic block */
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        pending_period_q16 = period_for(uhz);
+        pending_period_q16 = period;
+        pending_rate_uhz = uhz;
         rate_changed = 1;
         rate_uhz = uhz;
     }
@@ -93,11 +97,12 @@ ISR(TIMER1_COMPA_vect) {
     if (count < target_low) high--; /* the match happened before the wrap that is now pending or done */
     uint64_t target = next_q16 >> 16;
     if (high != (uint32_t)(target >> 16)) return; /* an earlier wrap: the instant is further ahead */
-    board_sample_instant(sample_seq++, target);
     if (rate_changed) {
         period_q16 = pending_period_q16;
+        period_rate_uhz = pending_rate_uhz;
         rate_changed = 0;
     }
+    board_sample_instant(sample_seq++, target, period_rate_uhz);
     next_q16 += period_q16;
     arm_compare_a();
 }

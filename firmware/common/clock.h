@@ -12,13 +12,14 @@ uint64_t clock_ticks(void);
 /* Device time [us] as the protocol's 32-bit counter (wraps after 71.6 min). */
 static inline uint32_t ticks_to_us(uint64_t ticks) { return (uint32_t)(ticks / TICKS_PER_US); }
 static inline uint32_t clock_us(void) { return ticks_to_us(clock_ticks()); }
-/* New sample rate [micro-Hz]: the instant already armed keeps the old period, the ones after it the new. */
+/* New sample rate [micro-Hz]: the instant already armed comes at the old period, the ones after it at the new. */
 void clock_set_rate(uint32_t rate_uhz);
 uint32_t clock_rate_uhz(void);
 
 /* Called from the compare-A interrupt at every sample instant: ``ticks`` is the instant the timer set,
- * ``seq`` the sample's 16-bit sequence number. Provided by the board. */
-void board_sample_instant(uint16_t seq, uint64_t ticks);
+ * ``seq`` the sample's 16-bit sequence number, ``rate_uhz`` the rate until the next instant (a new rate
+ * takes effect at an instant: a burst sized for it fits before the next). Provided by the board. */
+void board_sample_instant(uint16_t seq, uint64_t ticks, uint32_t rate_uhz);
 
 /* Compare B: a fixed control tick (cam speed loop); ``period_ticks`` < 65536, 0 = off. */
 void clock_start_control_tick(uint16_t period_ticks);

@@ -76,6 +76,11 @@ static void line_name(line_t *line) {
     for (uint8_t i = 0; i < n; i++) line_char(line, name[i]);
 }
 
+/* An answer (IDN, ACK, NAK) waits for transmit space; meanwhile the board keeps collecting its samples. */
+static void line_send(line_t *line) {
+    while (!line_try_send(line)) board_poll();
+}
+
 static void send_identity(void) {
     line_t line;
     line_start(&line);
@@ -87,9 +92,10 @@ static void send_identity(void) {
     line_send(&line);
 }
 
-static const char *check_rate(int64_t micro) {
-    if (micro < (int64_t)RATE_MIN_UHZ || micro > (int64_t)RATE_MAX_UHZ) return reason_rate;
-    if ((uint64_t)micro > LINK_MAX_RATE_UHZ(board_line_bytes)) return reason_link;
+static const char *check_rate(const command_frame_t *frame) {
+    if (proto_compare(frame, (int64_t)RATE_MIN_UHZ) < 0 || proto_compare(frame, (int64_t)RATE_MAX_UHZ) > 0)
+        return reason_rate;
+    if (proto_compare(frame, (int64_t)LINK_MAX_RATE_UHZ(board_line_bytes)) > 0) return reason_link;
     return 0;
 }
 
@@ -103,11 +109,8 @@ static void handle(const command_frame_t *frame) {
         send_identity();
         return;
     case CMD_RATE:
-        reason = check_rate(frame->micro);
-        if (!reason) {
-            clock_set_rate((uint32_t)frame->micro);
-            board_rate_changed((uint32_t)frame->micro);
-        }
+        reason = check_rate(frame);
+        if (!reason) clock_set_rate((uint32_t)frame->micro);
         break;
     case CMD_STOP:
         board_safe();

@@ -124,6 +124,12 @@ static int8_t compare_decimal(const decimal_t *x, int64_t bound) {
     return x->sticky ? -1 : 0;
 }
 
+int8_t proto_compare(const command_frame_t *frame, int64_t bound_micro) {
+    decimal_t x = {.negative = frame->micro < 0, .sticky = frame->inexact, .huge = 0};
+    x.micro = frame->micro < 0 ? (uint64_t)(-frame->micro) : (uint64_t)frame->micro;
+    return compare_decimal(&x, bound_micro);
+}
+
 static uint8_t parse_line(char *line, uint8_t n, command_frame_t *out) {
     /* line = "$BODY*HH": the last '*' must leave exactly two hex digits */
     uint8_t star = n;
@@ -156,6 +162,7 @@ static uint8_t parse_line(char *line, uint8_t n, command_frame_t *out) {
         if (commas != spec.fields) return 0;
         out->command = (command_t)c;
         out->micro = 0;
+        out->inexact = 0;
         if (spec.fields == 0) return 1;
         const char *field = body + type_len + 1;
         uint8_t field_len = (uint8_t)(body_len - type_len - 1);
@@ -165,6 +172,7 @@ static uint8_t parse_line(char *line, uint8_t n, command_frame_t *out) {
         if (!parse_decimal(field, field_len, &value)) return 0;
         if (compare_decimal(&value, spec.lo) < 0 || compare_decimal(&value, spec.hi) > 0) return 0;
         out->micro = value.negative ? -(int64_t)value.micro : (int64_t)value.micro;
+        out->inexact = value.sticky;
         return 1;
     }
     return 0; /* unknown type */
@@ -296,9 +304,4 @@ uint8_t line_try_send(line_t *line) {
     line_finish(line);
     uart_write((const uint8_t *)line->text, line->len);
     return 1;
-}
-
-void line_send(line_t *line) {
-    while (!line_try_send(line)) {
-    }
 }

@@ -50,6 +50,7 @@ typedef struct {
     double garbage_probability;
     unsigned long tx_bytes, rx_bytes, tx_dropped, garbage_lines, resets;
     uint64_t sleep_cycles;
+    unsigned long armed;
     int midline; /* the pty got part of a line: its rest must follow before anything is dropped */
     uint8_t tccr1b; /* last value the firmware wrote (the hook may run after simavr stored the new one) */
     /* pacing */
@@ -258,10 +259,19 @@ static avr_cycle_count_t model_tick(struct avr_t *avr, avr_cycle_count_t when, v
 }
 
 /* avr_reset() (RESET command, hardware watchdog) drops every cycle timer: re-arm ours. */
+/* Never fires (2^50 cycles = 2.2 years): while it is registered no reset has cleared the timers. */
+static avr_cycle_count_t sentinel_tick(struct avr_t *avr, avr_cycle_count_t when, void *param) {
+    (void)avr;
+    (void)param;
+    return when + (1ULL << 50);
+}
+
 static void arm_timers(sim_t *s) {
     avr_t *avr = s->h.avr;
-    if (!avr_cycle_timer_status(avr, service_tick, s)) {
-        s->tccr1b = 0; /* a reset cleared the IO registers */
+    if (!avr_cycle_timer_status(avr, sentinel_tick, s)) {
+        if (s->armed++) s->resets++; /* a reset (RESET or the hardware watchdog) cleared the timers */
+        s->tccr1b = 0;               /* ... and the IO registers */
+        avr_cycle_timer_register(avr, 1ULL << 50, sentinel_tick, s);
         avr_cycle_timer_register(avr, s->service_cycles, service_tick, s);
         if (s->h.model->step)
             avr_cycle_timer_register(avr, (avr_cycle_count_t)llround(s->h.model->step_s * s->h.cycles_per_s),
@@ -436,7 +446,6 @@ static void command_status(sim_t *s) {
 
 static void do_reset(sim_t *s) {
     avr_reset(s->h.avr);
-    s->resets++;
     s->host_in_len = 0;
     s->uart_xoff = 0;
     arm_timers(s);
