@@ -65,14 +65,20 @@ def test_sim_sweep_within_one_percent_of_physical_theory(ros_domain: int, tmp_pa
     for name in ["curve.csv", "curve.png", "params.yaml"]:
         assert (out / name).is_file(), name
     assert (out / "bag" / "metadata.yaml").is_file()
-    with open(out / "curve.csv") as f:
+    check_curve(out / "curve.csv", points=4, zeta_a=0.30, rel=0.01)
+
+
+def check_curve(curve_csv: Path, points: int, zeta_a: float, rel: float) -> None:
+    """Every row at the commanded zeta_a (3 %) and within ``rel`` of the physical three-element theory at
+    the operating point (k, zeta_a) the row reports."""
+    with open(curve_csv) as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 4
+    assert len(rows) == points
     geom = RigGeometry()
     for row in rows:
-        lam, k, zeta_a = float(row["lambda"]), float(row["k"]), float(row["zeta_a"])
-        assert zeta_a == pytest.approx(0.30, rel=0.03)
+        lam, k, zeta = float(row["lambda"]), float(row["k"]), float(row["zeta_a"])
+        assert zeta == pytest.approx(zeta_a, rel=0.03)
         theory = float(
-            np.abs(frf.frf_three_element(lam, k, zeta_a, geom.system_damping_ratio, geom.tank_volume_ratio))
+            np.abs(frf.frf_three_element(lam, k, zeta, geom.system_damping_ratio, geom.tank_volume_ratio))
         )
-        assert float(row["mt1"]) == pytest.approx(theory, rel=0.01), row
+        assert float(row["mt1"]) == pytest.approx(theory, rel=rel), row

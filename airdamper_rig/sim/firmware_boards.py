@@ -1,14 +1,14 @@
 """Firmware boards in the simulated rig: the real LVDT image under simavr, in lockstep with the plant.
 
 ``sim_plant`` with ``firmware_boards: lvdt_base,lvdt_sprung`` swaps those emulators for
-:class:`FirmwareLvdtBoard`. To the rig such a board looks like an emulator (``emit`` / ``service``): the rig
-"samples" it on a fixed input grid (``INPUT_GRID_HZ``, plant time) with the LVDT sensor model, the board turns
-each position into the conditioner's voltage (0..5 V for -25..+25 mm), and on the next ``service`` sends
-those points to its harness (``PTS``) and advances the AVR to the last of them (``RUN``). The firmware then
-samples ADC0 whenever its own timer says, at its own rate, on its own crystal (``clock_ppm``), and the
-harness interpolates the grid for every conversion. The run overlaps the rig's next chunk (it is answered at
-the following ``service``), so the plant and the AVR use both cores. Device time is the AVR's; the host
-driver maps it like any board's.
+:class:`FirmwareLvdtBoard`. To the rig such a board looks like an emulator (``emit`` / ``service``): the
+rig "samples" it on a fixed input grid (``INPUT_GRID_HZ``, plant time) with the LVDT sensor model, the board
+turns each position into the conditioner's voltage (0..5 V for -25..+25 mm), and on the next ``service``
+sends those points to its harness (``PTS``) and advances the AVR to one grid step short of the last
+(``RUN``). The firmware then samples ADC0 whenever its own timer says, at its own rate, on its own crystal
+(``clock_ppm``), and the harness interpolates the grid for every conversion. The run overlaps the rig's next
+chunk (it is answered at the following ``service``), so the plant and the AVR use both cores. Device time
+is the AVR's; the host driver maps it like any board's.
 """
 
 from __future__ import annotations
@@ -116,7 +116,9 @@ class FirmwareLvdtBoard:
         if self._pending:
             self._send_points()
         if self._last_t is not None:  # without new points this only refreshes the backlog count
-            self.firmware.send(f"RUN {self._last_t!r}")
+            # one grid step short of the last point: a conversion's sample-and-hold instant (12 us after it
+            # starts) then still falls inside the table
+            self.firmware.send(f"RUN {self._last_t - 1.0 / self.sample_rate_hz!r}")
             self._running = True
 
     def inject_fault(self, fault: str, **options: float) -> None:

@@ -1,0 +1,85 @@
+"""The LVDT firmware in lockstep with the simulated rig (no ROS): the plant's physics drives ADC0 of the real
+image, its own timer and crystal decide when it samples, a pyserial host reads what it sends."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_firmware import built
+
+from airdamper_rig.devices.link import ProtocolLink
+from airdamper_rig.devices.protocol import LvdtSample, Ping, SetRate
+from airdamper_rig.model.sensors import LvdtSensorConfig
+from airdamper_rig.sim.firmware_boards import (
+    FirmwareLvdtBoard,
+    conditioner_volts,
+    open_sim_boards,
+    parse_firmware_boards,
+)
+from airdamper_rig.sim.rig import SimConfig, SimRig
+
+LSB_M = 50e-3 / 4096
+
+
+def test_firmware_board_names_and_the_conditioner_scale() -> None:
+    assert parse_firmware_boards("") == ()
+    assert parse_firmware_boards("lvdt") == ("lvdt_base", "lvdt_sprung")
+    assert parse_firmware_boards(" lvdt_sprung ,lvdt_sprung") == ("lvdt_sprung",)
+    with pytest.raises(ValueError, match="cam_motor"):
+        parse_firmware_boards("lvdt_base,cam_motor")
+    assert (
+        conditioner_volts(0.0) == 2.5 and conditioner_volts(0.025) == 5.0 and conditioner_volts(-1.0) == 0.0
+    )
+    assert conditioner_volts(math.nan) == 0.0
+
+
+@pytest.mark.integration
+def test_lvdt_firmware_in_lockstep_samples_the_plant_on_its_own_clock(tmp_path: Path) -> None:
+    built()
+    ideal = LvdtSensorConfig(noise_rms_m=0.0, bandwidth_hz=0.0, nonlinearity_fs=0.0)  # the board alone
+    config = SimConfig(seed=5, lvdt_base=ideal, lvdt_sprung=ideal, lvdt_clock_drift_ppm=50.0)
+    rig = SimRig(config, open_sim_boards(config, tmp_path / "devices", "lvdt_base,lvdt_sprung"))
+    try:
+        boards = [rig.boards["lvdt_base"], rig.boards["lvdt_sprung"]]
+        assert all(isinstance(b, FirmwareLvdtBoard) for b in boards)
+        hosts = [ProtocolLink(str(tmp_path / "devices" / name)) for name in ("lvdt_base", "lvdt_sprung")]
+        frames: list[list] = [[], []]
+        rig.boards["cam_motor"].commanded_speed_hz = 2.5
+        truths = []
+        for i in range(500):  # 5 s of plant time in 10 ms steps, as sim_plant runs it
+            if i % 20 == 0:
+                for h in hosts:
+                    h.send(SetRate(500.0) if i == 20 else Ping())  # after the boot (bytes before it are lost)
+            truths += rig.step(0.01)
+            for h, f in zip(hosts, frames, strict=True):
+                f += h.read()
+        for board in boards:
+            board.finish()
+        t_truth = np.array([t.t_s for t in truths])
+        for index, (board, got) in enumerate(zip(boards, frames, strict=True)):
+            samples = [f for f in got if isinstance(f, LvdtSample)][-1500:]  # the last 3 s at 500 Hz
+            assert len(samples) == 1500
+            assert np.all(np.diff([s.seq for s in samples]) % 65536 == 1)
+            t_us = np.array([s.device_time_us for s in samples], dtype=float)
+            assert np.all(np.diff(t_us) == 2000)  # exact in device time
+            assert (
+                board.firmware.status()["extrapolated"] == 0
+            )  # every conversion fell inside the plant's grid
+            assert board.firmware.peek("samples_dropped") == 0
+            # device time -> plant time through the board's crystal (off by its drawn drift)
+            base = board.firmware.timebase()
+            t_plant = (base["timer1_start_cycle"] + 16 * t_us) / base["cycles_per_s"]
+            truth = np.interp(t_plant, t_truth, [t.positions[index] for t in truths])
+            error = np.array([s.counts for s in samples]) * LSB_M - truth
+            assert np.sqrt(np.mean(error**2)) < 0.6 * LSB_M, np.sqrt(np.mean(error**2)) / LSB_M
+            assert abs(np.mean(error)) < 0.3 * LSB_M
+        drifts = [b.firmware.timebase()["cycles_per_s"] / 16e6 - 1 for b in boards]
+        assert drifts[0] != drifts[1] and all(abs(d) <= 50e-6 for d in drifts)
+        for h in hosts:
+            assert h.parser.error_count == 0
+            h.close()
+    finally:
+        rig.close()
