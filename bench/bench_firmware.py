@@ -43,11 +43,11 @@ def _percentiles(values: list[float], scale: float = 1e3) -> dict[str, float]:
 
 def _ping_latency() -> dict[str, Any]:
     from airdamper_rig.devices.firmware import FirmwareBoard
-    from airdamper_rig.devices.link import ProtocolLink
     from airdamper_rig.devices.protocol import Ack, Ping
+    from airdamper_rig.devices.protocol_client import ProtocolClient
 
     rng = random.Random(1)
-    with FirmwareBoard("lvdt") as board, ProtocolLink(board.port) as link:
+    with FirmwareBoard("lvdt") as board, ProtocolClient(board.port) as link:
         link.collect(0.5, keepalive=Ping())
         latencies = []
         for _ in range(LATENCY_PINGS):
@@ -117,13 +117,13 @@ def _topic_latency() -> dict[str, Any]:
 
 def _cpu_loads() -> list[dict[str, Any]]:
     from airdamper_rig.devices.firmware import FirmwareBoard
-    from airdamper_rig.devices.link import ProtocolLink
     from airdamper_rig.devices.protocol import CamSample, LvdtSample, Ping, PressureSample, SetRate
+    from airdamper_rig.devices.protocol_client import ProtocolClient
 
     rows = []
     for kind, rate in LOAD_POINTS:
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        with FirmwareBoard(kind) as board, ProtocolLink(board.port) as link:
+        with FirmwareBoard(kind) as board, ProtocolClient(board.port) as link:
             link.send(SetRate(rate))
             link.collect(0.3, keepalive=Ping())
             frames = link.collect(2.0, keepalive=Ping())

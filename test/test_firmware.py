@@ -24,7 +24,6 @@ import pytest
 from airdamper_rig.devices import firmware
 from airdamper_rig.devices.emulators import LvdtBoard
 from airdamper_rig.devices.firmware import FIRMWARE_BOARDS, FirmwareBoard
-from airdamper_rig.devices.link import ProtocolLink
 from airdamper_rig.devices.protocol import (
     Ack,
     CamSample,
@@ -42,6 +41,7 @@ from airdamper_rig.devices.protocol import (
     encode,
     frame_line,
 )
+from airdamper_rig.devices.protocol_client import ProtocolClient
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[1]
@@ -56,24 +56,24 @@ def built() -> None:
 
 
 @pytest.fixture(scope="module")
-def lvdt() -> Iterator[tuple[FirmwareBoard, ProtocolLink]]:
+def lvdt() -> Iterator[tuple[FirmwareBoard, ProtocolClient]]:
     yield from _board("lvdt")
 
 
 @pytest.fixture(scope="module")
-def cam() -> Iterator[tuple[FirmwareBoard, ProtocolLink]]:
+def cam() -> Iterator[tuple[FirmwareBoard, ProtocolClient]]:
     yield from _board("cam_motor")
 
 
 @pytest.fixture(scope="module")
-def pressure() -> Iterator[tuple[FirmwareBoard, ProtocolLink]]:
+def pressure() -> Iterator[tuple[FirmwareBoard, ProtocolClient]]:
     yield from _board("pressure")
 
 
-def _board(kind: str) -> Iterator[tuple[FirmwareBoard, ProtocolLink]]:
+def _board(kind: str) -> Iterator[tuple[FirmwareBoard, ProtocolClient]]:
     built()
     board = FirmwareBoard(kind, seed=7)
-    link = ProtocolLink(board.port)
+    link = ProtocolClient(board.port)
     link.wait_for(lambda f: isinstance(f, Identify), 10.0)  # the boot announcement
     yield board, link
     link.close()
@@ -83,7 +83,7 @@ def _board(kind: str) -> Iterator[tuple[FirmwareBoard, ProtocolLink]]:
 SAMPLES = (LvdtSample, CamSample, PressureSample)
 
 
-def exchange(link: ProtocolLink, data: bytes, pings: int = 0, service=None, timeout_s: float = 5.0) -> list:
+def exchange(link: ProtocolClient, data: bytes, pings: int = 0, service=None, timeout_s: float = 5.0) -> list:
     """Write ``data`` then a PING; the non-sample frames that arrive before that PING's ACK (the
     ``pings + 1``-th ACK PING, when ``data`` holds ``pings`` PINGs itself). ``service`` polls an emulator."""
     link.read()
@@ -177,7 +177,7 @@ def test_a_missing_toolchain_fails_with_the_install_command(monkeypatch: pytest.
 
 
 # ---- LVDT: timing and conversion ---------------------------------------------------------------------------
-def lvdt_samples(link: ProtocolLink, seconds: float) -> list[LvdtSample]:
+def lvdt_samples(link: ProtocolClient, seconds: float) -> list[LvdtSample]:
     return [f for f in link.collect(seconds, keepalive=Ping()) if isinstance(f, LvdtSample)]
 
 
@@ -286,7 +286,7 @@ def test_firmware_accepts_exactly_what_the_host_parser_accepts_and_answers_like_
 ) -> None:
     _, link = lvdt
     emulator = LvdtBoard("lvdt", link_path=tmp_path / "emu")
-    emu_link = ProtocolLink(emulator.port)
+    emu_link = ProtocolClient(emulator.port)
     try:
         for line in corpus():
             parsed = LineParser("host").feed(line)

@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 from test_firmware import built
 
-from airdamper_rig.devices.link import ProtocolLink
 from airdamper_rig.devices.protocol import LvdtSample, Ping, SetRate
+from airdamper_rig.devices.protocol_client import ProtocolClient
 from airdamper_rig.model.sensors import LvdtSensorConfig
 from airdamper_rig.sim.firmware_boards import (
+    FIRMWARE_PARAMETERS,
+    FirmwareBoardsConfig,
     FirmwareLvdtBoard,
     conditioner_volts,
     open_sim_boards,
@@ -34,6 +36,11 @@ def test_firmware_board_names_and_the_conditioner_scale() -> None:
         conditioner_volts(0.0) == 2.5 and conditioner_volts(0.025) == 5.0 and conditioner_volts(-1.0) == 0.0
     )
     assert conditioner_volts(math.nan) == 0.0
+    base = FirmwareBoardsConfig()
+    assert FIRMWARE_PARAMETERS.build(base, FIRMWARE_PARAMETERS.values_of(base)) == base
+    assert FIRMWARE_PARAMETERS["firmware_boards"].read_only
+    with pytest.raises(ValueError, match="lvdt_base, lvdt_sprung"):
+        FIRMWARE_PARAMETERS.build(base, {"firmware_boards": "pressure"})
 
 
 @pytest.mark.integration
@@ -45,7 +52,7 @@ def test_lvdt_firmware_in_lockstep_samples_the_plant_on_its_own_clock(tmp_path: 
     try:
         boards = [rig.boards["lvdt_base"], rig.boards["lvdt_sprung"]]
         assert all(isinstance(b, FirmwareLvdtBoard) for b in boards)
-        hosts = [ProtocolLink(str(tmp_path / "devices" / name)) for name in ("lvdt_base", "lvdt_sprung")]
+        hosts = [ProtocolClient(str(tmp_path / "devices" / name)) for name in ("lvdt_base", "lvdt_sprung")]
         frames: list[list] = [[], []]
         rig.boards["cam_motor"].commanded_speed_hz = 2.5
         truths = []

@@ -128,7 +128,7 @@ class FirmwareBoard:
         self,
         board: str,
         *,
-        link_path: str | os.PathLike | None = None,
+        link_path: str | os.PathLike[str] | None = None,
         lockstep: bool = False,
         real_time_factor: float = 1.0,
         name: str | None = None,
@@ -157,6 +157,8 @@ class FirmwareBoard:
         self._proc = subprocess.Popen(
             [*args, *extra_args], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log
         )
+        assert self._proc.stdin is not None and self._proc.stdout is not None  # both are pipes
+        self._stdin, self._stdout = self._proc.stdin, self._proc.stdout
         self._buffer = b""
         first = self.read_reply()
         if not first.startswith("PTY "):
@@ -177,15 +179,15 @@ class FirmwareBoard:
     def send(self, line: str) -> None:
         """Write one control line without waiting for a reply (PTS, RUN)."""
         try:
-            self._proc.stdin.write(line.encode() + b"\n")
-            self._proc.stdin.flush()
+            self._stdin.write(line.encode() + b"\n")
+            self._stdin.flush()
         except (BrokenPipeError, ValueError) as exc:
             raise RuntimeError(f"{self.board} harness is gone: {self._stderr()}") from exc
 
     def read_reply(self, timeout_s: float = REPLY_TIMEOUT_S) -> str:
         """The next reply line (RuntimeError when the harness dies or stays silent ``timeout_s``)."""
         deadline = time.monotonic() + timeout_s
-        fd = self._proc.stdout.fileno()
+        fd = self._stdout.fileno()
         while b"\n" not in self._buffer:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -245,14 +247,14 @@ class FirmwareBoard:
     def close(self) -> None:
         if self._proc.poll() is None:
             with contextlib.suppress(OSError, ValueError, RuntimeError):
-                self._proc.stdin.write(b"QUIT\n")
-                self._proc.stdin.flush()
+                self._stdin.write(b"QUIT\n")
+                self._stdin.flush()
             try:
                 self._proc.wait(2.0)
             except subprocess.TimeoutExpired:
                 self._proc.kill()
                 self._proc.wait(2.0)
-        for stream in (self._proc.stdin, self._proc.stdout, self._log):
+        for stream in (self._stdin, self._stdout, self._log):
             with contextlib.suppress(OSError, ValueError):
                 if stream is not None:
                     stream.close()

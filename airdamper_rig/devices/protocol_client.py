@@ -50,7 +50,9 @@ class ProtocolClient:
             time.sleep(poll_s)
         raise TimeoutError(f"no matching frame within {timeout_s} s (got {len(frames)} others)")
 
-    def collect(self, seconds: float, keepalive: Command | None = None, keepalive_s: float = 0.2) -> list:
+    def collect(
+        self, seconds: float, keepalive: Command | None = None, keepalive_s: float = 0.2
+    ) -> list[DeviceFrame]:
         """Every frame for ``seconds``, sending ``keepalive`` every ``keepalive_s`` (the board's watchdog)."""
         frames: list[DeviceFrame] = []
         end = time.monotonic() + seconds

@@ -177,13 +177,13 @@ def open_sim_boards(
     try:
         for i, name in enumerate(names):
             boards[name].close()
-            board = FirmwareLvdtBoard(
+            firmware_board = FirmwareLvdtBoard(
                 name,
                 link_path=None if device_dir is None else Path(device_dir) / name,
                 seed=config.seed * 16 + i + 1,
                 clock_ppm=float(rng.uniform(-drift, drift)),
             )
-            boards[name] = cast(BoardEmulator, board)  # what the rig uses of a board, it has
+            boards[name] = cast(BoardEmulator, firmware_board)  # what the rig uses of a board, it has
     except Exception:
         for board in boards.values():
             board.close()
