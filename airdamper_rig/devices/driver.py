@@ -6,7 +6,8 @@ sample instant mapped from device time to host time (:class:`ClockMapper`), for 
 time. Garbage never reaches ``on_frame``: it is only counted. While ``host_time_s()`` returns None (a sim
 clock not yet received) frames cannot be stamped and are discarded (counted as ``unclocked``). The driver
 re-sends its keepalive command (the last actuator command, else ``PING``) every ``keepalive_s`` so the
-board's watchdog stays quiet.
+board's watchdog stays quiet. Every ``IDN`` from the board (its boot announcement, or the answer at connect)
+re-sends the setup commands and the keepalive: a board that reset lost its rate and setpoint.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from airdamper_rig.devices.protocol import (
 )
 
 SAMPLE_TYPES = (LvdtSample, CamSample, PressureSample)
+BAUDRATE = 1_000_000  # the protocol's line rate (README); ptys and sockets ignore it
 
 
 class SequenceTracker:
@@ -107,7 +109,7 @@ class BoardDriver:
         *,
         host_time_s: Callable[[], float | None] = time.time,
         setup: Sequence[Command] = (),
-        baudrate: int = 115200,
+        baudrate: int = BAUDRATE,
         keepalive_s: float = 0.2,
         read_timeout_s: float = 0.05,
         backoff_initial_s: float = 0.1,
@@ -282,6 +284,9 @@ class BoardDriver:
             frames = self._parser.feed(data)
         for frame in frames:
             self._frames += 1
+            if isinstance(frame, Identify):  # (re)booted, or answering our IDN: set it up (again)
+                self._identity = frame
+                self._send_setup()
             restarted = isinstance(frame, SAMPLE_TYPES) and self.sequence.update(frame.seq)
             if host_time_s is None:
                 self._unclocked += 1
@@ -307,13 +312,15 @@ class BoardDriver:
                 self._last_error = f"on_frame: {exc!r}"[:160]
 
     def _on_identity(self, frame: Identify) -> None:
-        """An IDN nobody asked for is a board that just booted: count it and send the setup again."""
+        """Every IDN gets the setup again: a real board may boot (DTR reset, bootloader) after the port
+        opened and lose what was sent before. An IDN nobody asked for is counted as a boot."""
         self._identity = frame
         if self._identify_pending > 0:
             self._identify_pending -= 1
-            return
-        self._boots += 1
-        self._send_setup()
+        else:
+            self._boots += 1
+        for command in [*self._setup, self._keepalive]:
+            self.send(command)
 
     def _close_port(self) -> None:
         ser, self._serial = self._serial, None
