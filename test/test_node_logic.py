@@ -1,9 +1,10 @@
-"""The logic the nodes delegate to, without DDS: link health, the sim stepper, the cam speed ramp, and the
-driver's command-with-keepalive."""
+"""The logic the nodes delegate to, without DDS: link health, the sim stepper, the cam speed ramp, the
+driver's command-with-keepalive, and the pressure controller's target refusal."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -12,10 +13,16 @@ from conftest import BoardPlant, wait_until
 
 from airdamper_rig.contract import Level
 from airdamper_rig.control.cam import CamSpeed
+from airdamper_rig.control.pressure_loop import (
+    PRESSURE_CONTROLLER_PARAMETERS,
+    PressureControllerConfig,
+    target_refusal,
+)
 from airdamper_rig.devices.driver import BoardDriver, DriverStats
 from airdamper_rig.devices.emulators import BoardEmulator, PressureBoard
 from airdamper_rig.devices.link import LinkMonitor, link_health
 from airdamper_rig.devices.protocol import Identify, SetValve
+from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.sim.rig import PLANT_QUANTUM_S, SimConfig, SimRig, open_boards
 from airdamper_rig.sim.stepping import MAX_CLOCKS_PER_TICK, SimRunConfig, SimStepper
 
@@ -135,3 +142,17 @@ def test_driver_command_sends_and_keeps_alive(tmp_path: Path) -> None:
     finally:
         driver.close()
         plant.close()
+
+
+def test_pressure_controller_target_refusal_names_the_reachable_interval() -> None:
+    geometry = RigGeometry()
+    config = PressureControllerConfig.for_rig(geometry)
+    values = PRESSURE_CONTROLLER_PARAMETERS.values_of(config)
+    assert target_refusal(geometry, values) == "" and config.plan(geometry).reachable
+    window = "reachable zeta_a is [0.19, 0.4624] for pressure [101325, 600000] Pa abs"
+    for bad in (math.nan, 0.1, -0.2):
+        reason = target_refusal(geometry, {**values, "target_zeta_a": bad})
+        assert reason.startswith("target_zeta_a") and reason.endswith(window), reason
+    narrowed = PRESSURE_CONTROLLER_PARAMETERS.build(config, {"pressure_max_pa": 3e5, "kp": 2e-5})
+    assert narrowed.limits.pressure_max_pa == 3e5 and narrowed.gains.kp == 2e-5
+    assert target_refusal(geometry, {**values, "pressure_max_pa": 3e5, "target_zeta_a": 0.25})

@@ -11,6 +11,7 @@ import yaml
 
 from airdamper_rig import contract
 from airdamper_rig.control.cam import CAM_MOTOR_PARAMETERS, CamMotorConfig
+from airdamper_rig.control.pressure_loop import PRESSURE_CONTROLLER_PARAMETERS, PressureControllerConfig
 from airdamper_rig.devices.calibration import LVDT_CHANNEL_PARAMETERS, LvdtChannelConfig
 from airdamper_rig.devices.link import BOARD_LINK_PARAMETERS, BoardLinkConfig
 from airdamper_rig.estimation.pipeline import ESTIMATOR_PARAMETERS, EstimatorConfig
@@ -29,6 +30,7 @@ TABLES = [
     (LVDT_CHANNEL_PARAMETERS, LvdtChannelConfig()),
     (ESTIMATOR_PARAMETERS, EstimatorConfig(natural_frequency_hz=2.5)),
     (GEOMETRY_PARAMETERS, RigGeometry()),
+    (PRESSURE_CONTROLLER_PARAMETERS, PressureControllerConfig.for_rig(RigGeometry())),
 ]
 
 
@@ -101,6 +103,10 @@ def test_every_default_lives_once_rig_yaml_agrees_with_the_dataclasses() -> None
         "lvdt_sprung": (LVDT_CHANNEL_PARAMETERS, LvdtChannelConfig(joint_name="sprung_mass")),
         "transmissibility_estimator": (ESTIMATOR_PARAMETERS, EstimatorConfig(natural_frequency_hz=2.5)),
         "/**": (GEOMETRY_PARAMETERS, RigGeometry()),
+        "pressure_controller": (
+            PRESSURE_CONTROLLER_PARAMETERS,
+            PressureControllerConfig.for_rig(RigGeometry()),
+        ),
     }
     for section, (table, config) in sections.items():
         defaults = table.values_of(config)

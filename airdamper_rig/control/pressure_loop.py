@@ -15,20 +15,110 @@ States (``LoopState``):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from enum import Enum
 
 from airdamper_rig.control.filters import LowPassFilter
 from airdamper_rig.control.pid import Pid, PidGains
 from airdamper_rig.control.pressure_safety import (
+    SAFETY_PARAMETERS,
+    VALVE_PARAMETERS,
     FrozenReading,
     SafetyLimits,
     TankPressureBounds,
     ValveModel,
 )
+from airdamper_rig.model.damper import PressureTarget, plan_pressure_target
+from airdamper_rig.model.geometry import RigGeometry, check_positive
+from airdamper_rig.parameters import ParameterSpec, ParameterTable, ParameterValue
 
 MAX_GAP_S = 1.0  # a gap in the sample stamps longer than this restarts the filter and the PID history
 SETPOINT_BAND = 0.02  # within this fraction of the setpoint the fill budget refills
+
+
+@dataclass(frozen=True, kw_only=True)
+class PressureControllerConfig:
+    """What the pressure_controller node runs (SI): the damping target and its pressure window, the loop's
+    tuning, the board rate, the valve model (its volumes from the rig geometry) and the safety limits."""
+
+    valve: ValveModel
+    pressure_min_pa: float = 101325.0
+    target_zeta_a: float = 0.33
+    gains: PidGains = field(default_factory=lambda: PidGains(kp=1.5e-5, ki=5e-8, kd=0.0))
+    filter_cutoff_hz: float = 0.3
+    pressure_timeout_s: float = 0.5
+    sample_rate_hz: float = 100.0
+    limits: SafetyLimits = field(default_factory=SafetyLimits)
+
+    def __post_init__(self) -> None:
+        for name in ("filter_cutoff_hz", "pressure_timeout_s", "sample_rate_hz"):
+            check_positive(name, getattr(self, name))
+
+    @classmethod
+    def for_rig(cls, geometry: RigGeometry) -> PressureControllerConfig:
+        """The defaults, with the valve model of this rig's tanks and chambers."""
+        return cls(valve=ValveModel.for_rig(geometry))
+
+    def plan(self, geometry: RigGeometry) -> PressureTarget:
+        """``target_zeta_a`` inverted to a pressure setpoint, checked against the pressure window."""
+        return plan_pressure_target(
+            geometry, self.target_zeta_a, self.pressure_min_pa, self.limits.pressure_max_pa
+        )
+
+
+def target_refusal(geometry: RigGeometry, values: Mapping[str, ParameterValue]) -> str:
+    """Why the ``target_zeta_a`` among PRESSURE_CONTROLLER_PARAMETERS ``values`` is refused (it needs a
+    pressure outside [pressure_min_pa, pressure_max_pa], or is not a positive number), or ''."""
+    target, low, high = (
+        value if isinstance(value, float | int) else math.nan
+        for value in (values[n] for n in ("target_zeta_a", "pressure_min_pa", "pressure_max_pa"))
+    )
+    return plan_pressure_target(geometry, target, low, high).reason
+
+
+PRESSURE_CONTROLLER_PARAMETERS = (
+    ParameterTable(
+        [
+            ParameterSpec(
+                "pressure_min_pa", "lowest pressure the rig may be set to [Pa abs]", 0.0, 2e6, read_only=True
+            )
+        ]
+    )
+    + SAFETY_PARAMETERS.select("pressure_max_pa").nested("limits")
+    + ParameterTable(
+        [
+            ParameterSpec(
+                "target_zeta_a",
+                "commanded air damping ratio zeta_a [-]; refused (with the pressure it needs and the "
+                "reachable interval) unless its pressure lies in [pressure_min_pa, pressure_max_pa]",
+            ),
+            ParameterSpec("kp", "proportional gain [1/Pa]", 0.0, 1.0, fields=("gains.kp",)),
+            ParameterSpec("ki", "integral gain [1/(Pa s)]", 0.0, 1.0, fields=("gains.ki",)),
+            ParameterSpec(
+                "kd", "derivative gain on the filtered pressure [s/Pa]", 0.0, 1.0, fields=("gains.kd",)
+            ),
+            ParameterSpec(
+                "filter_cutoff_hz",
+                "cutoff of the 2nd-order low-pass on the measured pressure [Hz] (well below the excitation)",
+                0.01,
+                10.0,
+            ),
+            ParameterSpec(
+                "pressure_timeout_s",
+                "no pressure frame for this long [s] -> valve closed, hold",
+                0.05,
+                60.0,
+                read_only=True,
+            ),
+            ParameterSpec("sample_rate_hz", "pressure board sample rate [Hz]", 1.0, 1000.0, read_only=True),
+        ]
+    )
+    + VALVE_PARAMETERS.nested("valve")
+    + SAFETY_PARAMETERS.without("pressure_max_pa").nested("limits")
+)
+"""pressure_controller's parameters of :class:`PressureControllerConfig`; ``target_zeta_a``, the gains and
+the filter cutoff are dynamic; a target is refused by :func:`target_refusal`."""
 
 
 class LoopState(Enum):
@@ -77,7 +167,17 @@ class PressureLoop:
         self._state_before_hold = LoopState.WAITING
         self._fill_valve_s = 0.0
 
+    @classmethod
+    def from_config(cls, config: PressureControllerConfig, setpoint_pa: float) -> PressureLoop:
+        return cls(config.gains, config.filter_cutoff_hz, config.valve, config.limits, setpoint_pa)
+
     # ---- inputs -----------------------------------------------------------------------------------------
+    def retune(self, gains: PidGains, filter_cutoff_hz: float) -> None:
+        """New PID gains (bumpless) and filter cutoff while running."""
+        if gains != self.pid.gains:
+            self.pid.set_gains(gains)
+        self.filter.cutoff_hz = filter_cutoff_hz
+
     def set_setpoint(self, setpoint_pa: float) -> None:
         self.setpoint_pa = setpoint_pa
         self._fill_valve_s = 0.0

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from airdamper_rig.model.geometry import GAS_CONSTANT_AIR_J_PER_KG_K, RigGeometry, check_positive
 from airdamper_rig.model.plant import PlantConfig
 from airdamper_rig.model.pneumatics import iso6358_mass_flow_kg_s
+from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 _PLANT_DEFAULTS = PlantConfig()
 
@@ -90,11 +91,43 @@ class ValveModel:
         return (min(slow, fast), max(slow, fast))
 
 
+VALVE_PARAMETERS = ParameterTable(
+    [
+        ParameterSpec("supply_pressure_pa", "fill valve supply [Pa abs]", 1.1e5, 2e6, read_only=True),
+        ParameterSpec("atmospheric_pressure_pa", "vent side [Pa abs]", 5e4, 1.2e5, read_only=True),
+        ParameterSpec(
+            "fill_conductance_m3_per_s_pa",
+            "nominal ISO 6358 sonic conductance of the fill path [m^3/(s Pa)] (1e-8 = 1 dm^3/(s bar))",
+            1e-12,
+            1e-7,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "vent_conductance_m3_per_s_pa",
+            "nominal ISO 6358 sonic conductance of the vent path [m^3/(s Pa)]",
+            1e-12,
+            1e-7,
+            read_only=True,
+        ),
+        ParameterSpec("critical_pressure_ratio", "ISO 6358 critical ratio b [-]", 0.0, 0.99, read_only=True),
+        ParameterSpec(
+            "air_temperature_k",
+            "supply air temperature [K]",
+            200.0,
+            400.0,
+            read_only=True,
+            fields=("temperature_k",),
+        ),
+    ]
+)
+"""The valve constants of :class:`ValveModel` a node sets (read-only; the volumes come from the geometry)."""
+
+
 @dataclass(frozen=True)
 class SafetyLimits:
     """What the safety layer allows (SI). See the module docstring for the observer's terms."""
 
-    pressure_max_pa: float
+    pressure_max_pa: float = 6.0e5  # never filled beyond (by reading or by the valve model), vented above
     plausible_min_pa: float = 5.0e4  # a vented tank sits at atmosphere: a reading below this is a failure
     tolerance_pa: float = 1.0e4  # |reading - true tank pressure| of a healthy transducer (noise + ripple)
     conductance_low_scale: float = 0.5  # the valve's true conductance is at least this x nominal ...
@@ -128,6 +161,73 @@ class SafetyLimits:
     @property
     def conductance_range(self) -> tuple[float, float]:
         return (self.conductance_low_scale, self.conductance_high_scale)
+
+
+SAFETY_PARAMETERS = ParameterTable(
+    [
+        ParameterSpec(
+            "pressure_max_pa",
+            "safety limit [Pa abs]: never filled beyond (by reading or by the valve model), vented above",
+            1e4,
+            2e6,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "plausible_min_pa",
+            "a reading below this is a failed transducer [Pa abs]",
+            0.0,
+            2e6,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "sensor_tolerance_pa",
+            "largest |reading - true tank pressure| of a healthy transducer, noise and ripple included [Pa]",
+            1.0,
+            1e6,
+            read_only=True,
+            fields=("tolerance_pa",),
+        ),
+        ParameterSpec(
+            "conductance_low_scale",
+            "the real valve's conductance is at least this x nominal [-]",
+            0.01,
+            1.0,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "conductance_high_scale",
+            "the real valve's conductance is at most this x nominal [-]",
+            1.0,
+            100.0,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "drift_pa_per_s", "thermal and leak drift with the valve closed [Pa/s]", 0.0, 1e6, read_only=True
+        ),
+        ParameterSpec(
+            "frozen_s",
+            "an unchanged reading for this long is a frozen transducer [s] (0: off)",
+            0.0,
+            600.0,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "frozen_change_pa",
+            "... or while the valve certainly moved the pressure this much [Pa] (0: off)",
+            0.0,
+            1e6,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "max_fill_valve_s",
+            "fill budget: integral of the fill command without reaching the setpoint [s] (0: off)",
+            0.0,
+            1e4,
+            read_only=True,
+        ),
+    ]
+)
+"""The parameters of :class:`SafetyLimits` (read-only hardware and safety constants)."""
 
 
 MAX_PREDICTION_STEP_S = 0.05  # sub-step of the interval propagation (the rates change with pressure)
