@@ -1,5 +1,5 @@
 """What the three hardware nodes share: a self-activating lifecycle node that owns one BoardDriver, hands its
-frames from the read thread to the executor (guard condition), and reports the link on /diagnostics."""
+frames from the read thread to the executor (an executor task), and reports the link on /diagnostics."""
 
 from __future__ import annotations
 
@@ -47,7 +47,6 @@ class BoardNode(LifecycleNode):
         self.driver: BoardDriver | None = None
         self.diagnostics = Diagnostics(self, hardware_id=f"{hardware_id}@{self.link.port}")
         self._queue: queue.SimpleQueue[tuple[DeviceFrame, float]] = queue.SimpleQueue()
-        self._wake = self.create_guard_condition(self._drain)
         self._steady = Clock(clock_type=STEADY)
         self._monitor = LinkMonitor()
         self._last_health_ros_ns: int | None = None
@@ -135,7 +134,13 @@ class BoardNode(LifecycleNode):
 
     def _push(self, frame: DeviceFrame, stamp_s: float) -> None:  # driver read thread
         self._queue.put((frame, stamp_s))
-        self._wake.trigger()
+        executor = self.executor
+        if executor is not None:
+            # A task, not a guard condition: rclpy's EventsExecutor (7.1.6) refuses nodes with guard
+            # conditions; create_task is thread-safe on both executors and a raising task stops the spin
+            # like a raising callback. Frames pushed before the node is added to an executor wait for the
+            # first push after it.
+            executor.create_task(self._drain)
 
     def _drain(self) -> None:  # executor thread
         while True:

@@ -4,8 +4,9 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Generic, TypeVar
 
 import rclpy
@@ -18,7 +19,8 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -241,10 +243,34 @@ def _format_value(value: DiagnosticValue) -> str:
 
 
 # ---- entry point -----------------------------------------------------------------------------------------
+EXECUTOR_ENV = "AIRDAMPER_EXECUTOR"
+"""Environment variable choosing the nodes' executor: ``events`` (default) or ``single``."""
+
+
+def make_executor() -> Executor:
+    """The executor the nodes spin on: rclpy's EventsExecutor (C++, reacts to each event instead of rebuilding
+    a wait set of every entity per callback: about half the CPU per message, bench/bench_graph_cpu.py), or
+    the SingleThreadedExecutor with ``AIRDAMPER_EXECUTOR=single`` (for comparison)."""
+    choice = os.environ.get(EXECUTOR_ENV, "events")
+    if choice == "single":
+        return SingleThreadedExecutor()
+    if choice != "events":
+        raise ValueError(f"{EXECUTOR_ENV} must be 'events' or 'single', got {choice!r}")
+    return EventsExecutor()
+
+
 def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Entry point body of every executable: init, build the node, spin until Ctrl-C/SIGTERM, clean up.
 
     A ValueError or ParameterException (bad parameters) is printed as a one-line error, exit code 2.
+    """
+    return spin_nodes([node_factory], args)
+
+
+def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
+    """:func:`spin` for several nodes in one process on one executor, built in order (nodes/container.py).
+
+    A node that cannot be built stops the start-up (exit 2); the ones built before it are closed.
     """
     ensure_dds_isolation()
     try:
@@ -252,15 +278,22 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
     except RCLError as exc:  # e.g. an unparsable --ros-args
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
-    node: Node | None = None
-    executor = SingleThreadedExecutor()
+    nodes: list[Node] = []
+    try:
+        executor = make_executor()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     try:
         try:
-            node = node_factory()
+            for factory in node_factories:
+                nodes.append(factory())
         except (ValueError, ParameterException) as exc:  # bad parameters at startup: one line, exit 2
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -269,7 +302,7 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
             raise  # a real bug in a callback: keep its traceback
         # else a callback caught mid-publish by Ctrl-C/SIGTERM saw the invalid context: a clean stop
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             close = getattr(node, "close", None)
             if callable(close):
                 close()
