@@ -240,7 +240,10 @@ class BoardDriver:
         ser = self._serial
         while ser is not None and not self._stop.is_set():
             try:
-                data = ser.read(max(1, ser.in_waiting))
+                data = ser.read(max(1, ser.in_waiting))  # blocks for the first byte (or the read timeout)
+                waiting = ser.in_waiting if data else 0
+                if waiting:  # drain the rest of the burst now: one pass (stamp, parse, hand-off) per burst
+                    data += ser.read(waiting)
             except (serial.SerialException, OSError, TypeError) as exc:
                 self._last_error = f"read: {exc}"[:160]
                 return

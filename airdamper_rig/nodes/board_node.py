@@ -1,5 +1,6 @@
 """What the three hardware nodes share: a self-activating lifecycle node that owns one BoardDriver, hands its
-frames from the read thread to the executor (an executor task), and reports the link on /diagnostics."""
+frames from the read thread to the executor (one executor task per burst), and reports the link on
+/diagnostics."""
 
 from __future__ import annotations
 
@@ -47,6 +48,7 @@ class BoardNode(LifecycleNode):
         self.driver: BoardDriver | None = None
         self.diagnostics = Diagnostics(self, hardware_id=f"{hardware_id}@{self.link.port}")
         self._queue: queue.SimpleQueue[tuple[DeviceFrame, float]] = queue.SimpleQueue()
+        self._wake_pending = False  # a drain task is queued on the executor and has not started yet
         self._steady = Clock(clock_type=STEADY)
         self._monitor = LinkMonitor()
         self._last_health_ros_ns: int | None = None
@@ -135,14 +137,16 @@ class BoardNode(LifecycleNode):
     def _push(self, frame: DeviceFrame, stamp_s: float) -> None:  # driver read thread
         self._queue.put((frame, stamp_s))
         executor = self.executor
-        if executor is not None:
+        if not self._wake_pending and executor is not None:  # one wake-up per burst of frames, not per frame
             # A task, not a guard condition: rclpy's EventsExecutor (7.1.6) refuses nodes with guard
             # conditions; create_task is thread-safe on both executors and a raising task stops the spin
             # like a raising callback. Frames pushed before the node is added to an executor wait for the
             # first push after it.
+            self._wake_pending = True
             executor.create_task(self._drain)
 
     def _drain(self) -> None:  # executor thread
+        self._wake_pending = False  # before draining: a frame pushed from now on queues another task
         while True:
             try:
                 frame, stamp = self._queue.get_nowait()
