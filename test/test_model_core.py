@@ -102,3 +102,11 @@ def test_three_element_tends_to_maxwell_of_cylinder_spring_as_tank_grows() -> No
         maxwell = frf.frf_maxwell(lam, kc, c_a_alpha / (2 * np.sqrt(kc)), 0.133)
         err = np.max(np.abs(three - maxwell))
         assert err < 10.0 / nt
+
+
+def test_pressure_scaling_equals_the_design_equations() -> None:
+    scaling = damper.PressureScaling.of(GEOM)
+    for pressure_pa in (1.01325e5, 2e5, 3.5e5, 6e5, 1.9e6):
+        props = damper.damper_properties(GEOM, pressure_pa)
+        assert scaling.k(pressure_pa) == pytest.approx(float(props.k), rel=1e-13)
+        assert scaling.zeta_a(pressure_pa) == pytest.approx(float(props.zeta_a), rel=1e-13)

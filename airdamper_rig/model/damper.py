@@ -79,6 +79,28 @@ def damper_properties(geom: RigGeometry, pressure_pa: float | np.ndarray) -> Dam
     )
 
 
+@dataclass(frozen=True)
+class PressureScaling:
+    """k and zeta_a at any operating pressure without the design equations: k_a (hence k) is proportional to
+    the pressure and zeta_a = c_a / (2 sqrt(m1 k_a)) to 1 / sqrt(pressure) (c_a does not depend on it). For
+    per-sample use (the pressure controller's /damper/k and /damper/zeta_a); equal to
+    :func:`damper_properties` to rounding."""
+
+    k_per_pa: float
+    zeta_a_sqrt_pa: float
+
+    @classmethod
+    def of(cls, geom: RigGeometry, reference_pa: float = 1e5) -> PressureScaling:
+        props = damper_properties(geom, reference_pa)
+        return cls(float(props.k) / reference_pa, float(props.zeta_a) * math.sqrt(reference_pa))
+
+    def k(self, pressure_pa: float) -> float:
+        return self.k_per_pa * pressure_pa
+
+    def zeta_a(self, pressure_pa: float) -> float:
+        return self.zeta_a_sqrt_pa / math.sqrt(pressure_pa)
+
+
 def zeta_a_at_pressure(geom: RigGeometry, pressure_pa: float | np.ndarray) -> np.ndarray:
     """zeta_a = Q1 (l/d^4) / sqrt(pi/Nt) for an absolute pressure [Pa]."""
     return damper_properties(geom, pressure_pa).zeta_a

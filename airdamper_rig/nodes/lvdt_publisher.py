@@ -5,11 +5,11 @@ from __future__ import annotations
 
 from sensor_msgs.msg import JointState
 
-from airdamper_rig.contract import LVDT_QOS, lvdt_joint_name, lvdt_topic_name
+from airdamper_rig.contract import LVDT_QOS, lvdt_joint_name, lvdt_topic_name, stamp_parts
 from airdamper_rig.devices.calibration import LVDT_CHANNEL_PARAMETERS, LvdtChannelConfig
 from airdamper_rig.devices.protocol import Command, DeviceFrame, LvdtSample, SetRate
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin, stamp_msg
+from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin
 
 
 class LvdtPublisher(BoardNode):
@@ -20,6 +20,8 @@ class LvdtPublisher(BoardNode):
         self.parameters = DeclaredParameters(self, LVDT_CHANNEL_PARAMETERS, base, on_change=self._on_change)
         self.channel = self.parameters.config
         self.publisher = self.create_publisher(JointState, self.channel.topic, qos_profile(LVDT_QOS))
+        # one message refilled per sample (publish copies it): no allocation on the 250 Hz path
+        self._msg = JointState(name=[self.channel.joint_name], position=[0.0])
         self.start()
 
     def setup_commands(self) -> list[Command]:
@@ -28,10 +30,10 @@ class LvdtPublisher(BoardNode):
     def on_frame(self, frame: DeviceFrame, stamp_s: float) -> None:
         if not (self.active and isinstance(frame, LvdtSample)):
             return
-        msg = JointState()
-        msg.header.stamp = stamp_msg(stamp_s)
-        msg.name = [self.channel.joint_name]
-        msg.position = [self.channel.calibration.to_meters(frame.counts)]
+        msg = self._msg
+        stamp = msg.header.stamp
+        stamp.sec, stamp.nanosec = stamp_parts(stamp_s)
+        msg.position[0] = self.channel.calibration.to_meters(frame.counts)
         self.publisher.publish(msg)
 
     def _on_change(self, channel: LvdtChannelConfig, names: set[str]) -> None:

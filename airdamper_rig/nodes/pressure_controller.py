@@ -7,11 +7,11 @@ from __future__ import annotations
 import math
 import time
 
-from builtin_interfaces.msg import Time
 from sensor_msgs.msg import FluidPressure
-from std_msgs.msg import Float64, Header
+from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
+from airdamper_rig.contract import stamp_parts
 from airdamper_rig.control.pressure_loop import (
     PRESSURE_CONTROLLER_PARAMETERS,
     LoopState,
@@ -21,9 +21,9 @@ from airdamper_rig.control.pressure_loop import (
 )
 from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.devices.protocol import Command, DeviceFrame, PressureSample, SetRate, SetValve
-from airdamper_rig.model.damper import damper_properties
+from airdamper_rig.model.damper import PressureScaling
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import DeclaredParameters, declare_rig_geometry, spin, stamp_msg
+from airdamper_rig.nodes.common import DeclaredParameters, declare_rig_geometry, spin
 
 
 class PressureController(BoardNode):
@@ -49,6 +49,10 @@ class PressureController(BoardNode):
         self.pub_valve = self.create_publisher(Float64, "/damper/valve_command", 10)
         self.pub_zeta = self.create_publisher(Float64, "/damper/zeta_a", 10)
         self.pub_k = self.create_publisher(Float64, "/damper/k", 10)
+        # one message per topic, refilled per frame (publish copies it): no allocation per sample
+        self._pressure_msgs = [FluidPressure() for _ in range(3)]  # measured, filtered, setpoint
+        self._zeta_msg, self._k_msg, self._valve_msg = Float64(), Float64(), Float64()
+        self._scaling = PressureScaling.of(self.geometry)
         self.create_service(Trigger, "~/reset_fault", self._reset_fault_service)
         self.create_timer(0.1, self._watchdog, clock=self._steady)
         self.start()
@@ -70,22 +74,28 @@ class PressureController(BoardNode):
         if self.active:
             self._command(step.valve_command)
         self._log_transition()
-        self._publish(stamp_msg(stamp_s), frame.pressure_pa, step.filtered_pa)
+        self._publish(stamp_s, frame.pressure_pa, step.filtered_pa)
 
     def _command(self, valve: float) -> None:
         if self.driver is not None:
             self.driver.command(SetValve(valve))
-        self.pub_valve.publish(Float64(data=valve))
+        self._valve_msg.data = valve
+        self.pub_valve.publish(self._valve_msg)
 
-    def _publish(self, stamp: Time, measured_pa: float, filtered_pa: float) -> None:
-        self.pub_pressure.publish(FluidPressure(header=Header(stamp=stamp), fluid_pressure=measured_pa))
-        self.pub_filtered.publish(FluidPressure(header=Header(stamp=stamp), fluid_pressure=filtered_pa))
-        self.pub_setpoint.publish(
-            FluidPressure(header=Header(stamp=stamp), fluid_pressure=self.plan.pressure_pa)
-        )
-        props = damper_properties(self.geometry, max(filtered_pa, 1.0))
-        self.pub_zeta.publish(Float64(data=float(props.zeta_a)))
-        self.pub_k.publish(Float64(data=float(props.k)))
+    def _publish(self, stamp_s: float, measured_pa: float, filtered_pa: float) -> None:
+        sec, nanosec = stamp_parts(stamp_s)
+        values = (measured_pa, filtered_pa, self.plan.pressure_pa)
+        publishers = (self.pub_pressure, self.pub_filtered, self.pub_setpoint)
+        for msg, publisher, value in zip(self._pressure_msgs, publishers, values, strict=True):
+            stamp = msg.header.stamp
+            stamp.sec, stamp.nanosec = sec, nanosec
+            msg.fluid_pressure = value
+            publisher.publish(msg)
+        pressure = max(filtered_pa, 1.0)
+        self._zeta_msg.data = self._scaling.zeta_a(pressure)
+        self.pub_zeta.publish(self._zeta_msg)
+        self._k_msg.data = self._scaling.k(pressure)
+        self.pub_k.publish(self._k_msg)
 
     def _silent_s(self) -> float:
         """Seconds without a pressure frame: steady clock, or plant time when that runs faster (sim)."""

@@ -14,7 +14,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
-from airdamper_rig.contract import CLOCK, GROUND_TRUTH_NAMES, SIM_GROUND_TRUTH
+from airdamper_rig.contract import CLOCK, GROUND_TRUTH_NAMES, SIM_GROUND_TRUTH, stamp_parts
 from airdamper_rig.devices.emulators import BoardEmulator
 from airdamper_rig.nodes.common import (
     DeclaredParameters,
@@ -23,7 +23,6 @@ from airdamper_rig.nodes.common import (
     qos_profile,
     reject_non_finite,
     spin,
-    stamp_msg,
 )
 from airdamper_rig.nodes.rclpy_adapter import RCLError
 from airdamper_rig.sim.rig import (
@@ -56,6 +55,9 @@ class SimPlant(Node):
         self.truth_pub = self.create_publisher(
             JointState, SIM_GROUND_TRUTH.name, qos_profile(SIM_GROUND_TRUTH.qos)
         )
+        # one message of each kind, refilled per sample (publish copies it)
+        self._truth_msg = JointState(name=list(GROUND_TRUTH_NAMES))
+        self._clock_msg = ClockMsg()
         self.diagnostics = Diagnostics(self, hardware_id="sim_plant")
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.run.config.tick_period_s, self._tick, clock=steady)
@@ -91,19 +93,20 @@ class SimPlant(Node):
         for step in self.stepper.advance(wall_s):
             self._publish_truth(step.truth)
             if step.advanced and publish_clock:
-                self.clock_pub.publish(ClockMsg(clock=stamp_msg(step.t_s)))
+                clock = self._clock_msg.clock
+                clock.sec, clock.nanosec = stamp_parts(step.t_s)
+                self.clock_pub.publish(self._clock_msg)
         status = self.stepper.status(wall_s)
         if status is not None:
             self.diagnostics.set(status.level, status.message, **status.values)
 
     def _publish_truth(self, samples: list[GroundTruth]) -> None:
+        msg = self._truth_msg
+        stamp = msg.header.stamp
         for sample in samples:
-            msg = JointState(
-                name=list(GROUND_TRUTH_NAMES),
-                position=list(sample.positions),
-                velocity=list(sample.velocities),
-            )
-            msg.header.stamp = stamp_msg(sample.t_s)
+            stamp.sec, stamp.nanosec = stamp_parts(sample.t_s)
+            msg.position = sample.positions
+            msg.velocity = sample.velocities
             self.truth_pub.publish(msg)
 
     def close(self) -> None:
