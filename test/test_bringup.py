@@ -323,3 +323,42 @@ def test_echo_lines_do_not_interleave(tmp_path: Path) -> None:
     lines = out.getvalue().splitlines()
     assert len(lines) == 400
     assert all(line.startswith(("[a] xxxx", "[b] xxxx")) for line in lines)
+
+
+def test_a_process_hosting_several_nodes_logs_and_reports_each(tmp_path: Path) -> None:
+    """The one-process graph: per-node logs from rclpy's log lines, every report names each hosted node."""
+    code = "print('[INFO] [1.5] [alpha]: hi', flush=True); print('[WARN] [2.0] [beta]: ho'); print('plain')"
+    out = io.StringIO()
+    p = _child(tmp_path, "graph", code, nodes=("alpha", "beta"), echo=True, echo_stream=out)
+    reports: list[str] = []
+    supervisor = Supervisor([p], RestartPolicy(limit=0), reports.append)
+    p.start()
+    supervisor.start()
+    try:
+        assert wait_until(lambda: "beta" in supervisor.failed and "alpha" in supervisor.failed, 30), reports
+    finally:
+        supervisor.stop()
+    p.join_output()
+    logs = tmp_path / "logs"
+    alpha, beta = (
+        (logs / f"{n}.log").read_text().splitlines()[1:] for n in ("alpha", "beta")
+    )  # after the header
+    assert alpha == ["[INFO] [1.5] [alpha]: hi"] and beta == ["[WARN] [2.0] [beta]: ho"]
+    assert _log_lines(p)[1:] == [*alpha, *beta, "plain"]
+    assert "[alpha] [INFO] [1.5] [alpha]: hi" in out.getvalue() and "[graph] plain" in out.getvalue()
+    for node in ("alpha", "beta"):
+        assert f"{node} exited with code 0; restart limit (0) reached, giving up" in reports
+
+
+def test_one_process_graph_hosts_every_node_in_one_container(tmp_path: Path) -> None:
+    from airdamper_rig.nodes.container import parse_nodes
+
+    graph = Graph(tmp_path / "run", sim=True, one_process=True)
+    [process] = graph.processes
+    assert process.nodes == tuple(n.name for n in graph_nodes(sim=True))
+    assert graph.process("lvdt_sprung") is process
+    hosted, ros_args = parse_nodes(process.argv[3:])
+    assert hosted == [(n.name, n.executable) for n in graph_nodes(sim=True)]
+    assert ros_args == ["--ros-args", *[a for p in graph.params_files for a in ("--params-file", str(p))]]
+    with pytest.raises(ValueError, match="EXECUTABLE one of"):
+        parse_nodes(["x=toaster"])

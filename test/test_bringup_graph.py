@@ -5,8 +5,9 @@ target_zeta_a and watches /damper/pressure settle to the inversion value; a refu
 in force; both LVDT streams flow with the contract names and increasing stamps; kill -9 of a node makes `up`
 restart it; SIGINT (and SIGTERM) to `up` leaves no process and no node behind.
 
-One graph is shared by the tests of this module, in file order; the last one stops it with SIGINT.
-Skipped, naming the module, while any node of the graph is not written yet.
+One graph is shared by the tests of this module, in file order; the last one stops it with SIGINT. Every test
+runs twice: against the graph of one process per node, and against `up --one-process` (every node in one
+process on one executor), which must behave the same.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from airdamper_rig.model.geometry import RigGeometry
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 SIM_NODES = graph_nodes(sim=True)
+MODES = {"processes": (), "one_process": ("--one-process",)}
 UP_TIMEOUT_S = 180.0  # a loaded 2-core machine starts six Python/DDS processes slowly
 
 
@@ -41,6 +43,12 @@ class UpProcess:
     run_dir: Path
     output: Path
     domain: int
+    one_process: bool = False
+
+    @property
+    def node_processes(self) -> int:
+        """How many processes host the graph's nodes."""
+        return 1 if self.one_process else len(SIM_NODES)
 
     def text(self) -> str:
         return self.output.read_text(errors="replace")
@@ -68,7 +76,7 @@ def start_up(tmp: Path, *extra: str) -> UpProcess:
             env=os.environ.copy(),
             start_new_session=True,
         )
-    return UpProcess(proc, run_dir, output, int(os.environ["ROS_DOMAIN_ID"]))
+    return UpProcess(proc, run_dir, output, int(os.environ["ROS_DOMAIN_ID"]), "--one-process" in extra)
 
 
 def wait_graph_up(up: UpProcess) -> None:
@@ -111,13 +119,15 @@ def airdamper(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(argv, capture_output=True, text=True, timeout=180)
 
 
-@pytest.fixture(scope="module")
-def graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[UpProcess, RosProbe]]:
+@pytest.fixture(scope="module", params=list(MODES))
+def graph(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[UpProcess, RosProbe]]:
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("ROS_DOMAIN_ID", str(random_domain_id()))
         mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         mp.setenv("PYTHONUNBUFFERED", "1")
-        up = start_up(tmp_path_factory.mktemp("graph"))
+        up = start_up(tmp_path_factory.mktemp("graph"), *MODES[request.param])
         probe = RosProbe()
         try:
             wait_graph_up(up)
@@ -276,15 +286,16 @@ def _assert_nothing_left(up: UpProcess, probe: RosProbe | None) -> None:
 def test_sigint_leaves_no_process_and_no_node(graph) -> None:
     up, probe = graph
     assert up.proc.poll() is None
-    assert len(our_processes(up)) >= len(SIM_NODES), our_processes(up)  # the check below can see them
+    assert len(our_processes(up)) >= up.node_processes, our_processes(up)  # the check below can see them
     code = stop_up(up, signal.SIGINT)
     assert code == 0, up.text()[-3000:]
     assert "stopping the graph" in up.text() and "stopped; logs in" in up.text()
     _assert_nothing_left(up, probe)
 
 
-def test_sigterm_stops_a_fresh_graph_cleanly(ros_domain, ros_probe, tmp_path: Path) -> None:
-    up = start_up(tmp_path, "--quiet")
+@pytest.mark.parametrize("mode", list(MODES))
+def test_sigterm_stops_a_fresh_graph_cleanly(ros_domain, ros_probe, tmp_path: Path, mode: str) -> None:
+    up = start_up(tmp_path, "--quiet", *MODES[mode])
     try:
         wait_graph_up(up)
         assert stop_up(up, signal.SIGTERM) == 0, up.text()[-3000:]

@@ -3,7 +3,9 @@
 ``graph_nodes()`` is the single source for ``airdamper up`` and ``launch/rig.launch.py``. ``Graph`` starts
 each node as its own process (own process group), keeps per-node logs in ``run_dir/logs/<node>.log``,
 restarts a node that crashes (bounded, with backoff, reported), waits until every node is in the ROS graph
-with its parameter services answering, and stops everything cleanly.
+with its parameter services answering, and stops everything cleanly. With ``one_process`` every node runs in
+one process on one executor (nodes/container.py), supervised the same way: reports and logs still name each
+node, and a crash restarts the process with every node's run-time parameters.
 """
 
 from __future__ import annotations
@@ -98,6 +100,21 @@ def node_command(spec: NodeSpec, params_files: Sequence[Path]) -> tuple[list[str
     return [*resolved.argv, *spec.extra_args, *ros_args], env
 
 
+def container_command(
+    specs: Sequence[NodeSpec], params_files: Sequence[Path]
+) -> tuple[list[str], dict[str, str]]:
+    """argv and environment of the one-process graph: nodes/container.py hosting ``specs`` in order."""
+    ros_args = ["--ros-args"]
+    for path in params_files:
+        ros_args += ["--params-file", str(path)]
+    env = dict(os.environ)
+    ensure_dds_isolation(env)
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    nodes = [f"{spec.name}={spec.executable}" for spec in specs]
+    return [sys.executable, "-m", "airdamper_rig.nodes.container", *nodes, *ros_args], env
+
+
 def _stderr_reporter(message: str) -> None:
     print(f"[graph] {message}", file=sys.stderr, flush=True)
 
@@ -132,6 +149,7 @@ class Graph:
         echo: bool = False,
         report: Reporter | None = None,
         stop_grace_s: float = 10.0,
+        one_process: bool = False,
     ) -> None:
         self.run_dir = Path(run_dir).resolve()
         self.sim = sim
@@ -151,8 +169,17 @@ class Graph:
         if generated:
             self.params_files.append(write_params_file(generated, self.run_dir / "params" / "graph.yaml"))
         self._lock = threading.Lock()
+        self.one_process = one_process
         self.processes: list[ManagedProcess] = []
-        for spec in self.nodes:
+        if one_process:
+            argv, env = container_command(self.nodes, self.params_files)
+            log = self.logs_dir / "graph.log"
+            self.processes.append(
+                ManagedProcess(
+                    "graph", argv, env, log, echo=echo, echo_lock=self._lock, nodes=self.node_names
+                )
+            )
+        for spec in [] if one_process else self.nodes:
             argv, env = node_command(spec, self.params_files)
             self.processes.append(
                 ManagedProcess(
@@ -179,8 +206,9 @@ class Graph:
         return [n.name for n in self.nodes]
 
     def process(self, name: str) -> ManagedProcess:
+        """The process of node ``name`` (in the one-process graph: the one process, also by name 'graph')."""
         for p in self.processes:
-            if p.name == name:
+            if p.name == name or name in p.nodes:
                 return p
         raise KeyError(f"no node {name!r} in the graph (nodes: {', '.join(self.node_names)})")
 
@@ -197,7 +225,8 @@ class Graph:
         try:
             for p in self.processes:
                 p.start()
-                self.report(f"started {p.name} (pid {p.pid}), log {p.log_path}")
+                for node in p.nodes:
+                    self.report(f"started {node} (pid {p.pid}), log {self.logs_dir / f'{node}.log'}")
                 if p.name == "sim_plant":
                     self._wait_for_devices(p, timeout_s=30.0)
         except OSError as exc:
@@ -221,13 +250,14 @@ class Graph:
         )
 
     def _restore(self, process: ManagedProcess) -> None:
-        """Before a restart: start the node with the parameters it was given at run time (last file wins)."""
-        path = self.parameters.write(process.name, self.run_dir / "params" / "runtime")
+        """Before a restart: start the node(s) with the parameters given at run time (last file wins)."""
         process.argv = list(self._base_argv[process.name])
-        if path is not None:
-            process.argv += ["--params-file", str(path)]
-            restored = describe(self.parameters.values(process.name))
-            self.report(f"{process.name}: restoring run-time parameters {restored}")
+        for node in process.nodes:
+            path = self.parameters.write(node, self.run_dir / "params" / "runtime")
+            if path is not None:
+                process.argv += ["--params-file", str(path)]
+                restored = describe(self.parameters.values(node))
+                self.report(f"{node}: restoring run-time parameters {restored}")
 
     def _wait_for_devices(self, plant: ManagedProcess, timeout_s: float) -> None:
         """Wait until sim_plant created every board link, so drivers open them on their first try."""

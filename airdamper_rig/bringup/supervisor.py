@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -22,6 +23,8 @@ from pathlib import Path
 from typing import IO
 
 Reporter = Callable[[str], None]
+ROS_LOG_NODE = re.compile(rb"^\[[A-Z]+\] \[[0-9.]+\] \[([A-Za-z0-9_./]+)\]")
+"""The logger (node) name of an rclpy console log line ``[INFO] [<stamp>] [<node>]: ...``."""
 
 
 def _die_with_parent() -> None:
@@ -47,7 +50,11 @@ class RestartPolicy:
 
 
 class ManagedProcess:
-    """One supervised child: started in its own process group, output prefixed and logged to a file."""
+    """One supervised child: started in its own process group, output prefixed and logged to a file.
+
+    A child that hosts several nodes (``nodes``; the one-process graph) also gets one log per node next to
+    ``log_path`` (``<node>.log``: that node's log lines), and its echoed lines carry the node's name.
+    """
 
     def __init__(
         self,
@@ -59,8 +66,10 @@ class ManagedProcess:
         echo: bool = False,
         echo_stream: IO[str] | None = None,
         echo_lock: threading.Lock | None = None,
+        nodes: Sequence[str] = (),
     ) -> None:
         self.name = name
+        self.nodes = tuple(nodes) or (name,)
         self.argv = list(argv)
         self.env = env
         self.log_path = log_path
@@ -95,18 +104,29 @@ class ManagedProcess:
 
     def _pump(self, proc: subprocess.Popen[bytes]) -> None:
         assert proc.stdout is not None
-        with open(self.log_path, "ab") as log:
-            log.write(
-                f"----- {self.name} start #{self.starts} pid {proc.pid}: {' '.join(self.argv)}\n".encode()
-            )
-            log.flush()
-            for raw in iter(proc.stdout.readline, b""):
-                log.write(raw)
+        header = f"----- {self.name} start #{self.starts} pid {proc.pid}: {' '.join(self.argv)}\n".encode()
+        hosted = len(self.nodes) > 1
+        paths = {self.name: self.log_path}
+        if hosted:
+            paths.update({node: self.log_path.parent / f"{node}.log" for node in self.nodes})
+        with contextlib.ExitStack() as stack:
+            logs = {key: stack.enter_context(open(path, "ab")) for key, path in paths.items()}
+            for log in logs.values():
+                log.write(header)
                 log.flush()
+            for raw in iter(proc.stdout.readline, b""):
+                source = self.name
+                if hosted:
+                    match = ROS_LOG_NODE.match(raw)
+                    if match and match.group(1).decode() in logs:
+                        source = match.group(1).decode()
+                for key in {self.name, source}:
+                    logs[key].write(raw)
+                    logs[key].flush()
                 if self.echo:
                     line = raw.decode(errors="replace").rstrip("\n")
                     with self._echo_lock:
-                        print(f"[{self.name}] {line}", file=self._echo_stream, flush=True)
+                        print(f"[{source}] {line}", file=self._echo_stream, flush=True)
         proc.stdout.close()
 
     def poll(self) -> int | None:
@@ -146,7 +166,7 @@ def stop_all(
             p.proc.wait(max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             if report:
-                report(f"{p.name} did not stop within {grace_s:.0f} s after SIGINT; killing it")
+                report(f"{', '.join(p.nodes)} did not stop within {grace_s:.0f} s after SIGINT; killing it")
             p.signal_group(signal.SIGKILL)
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.proc.wait(5.0)
@@ -194,12 +214,16 @@ class Supervisor:
                 try:
                     self._check(p)
                 except OSError as exc:  # e.g. the executable vanished: give this node up, keep the rest
-                    self.failed[p.name] = f"cannot be restarted: {exc}"
-                    self.report(f"{p.name} cannot be restarted: {exc}; giving up")
+                    self._give_up(p, f"cannot be restarted: {exc}", f"cannot be restarted: {exc}; giving up")
+
+    def _give_up(self, p: ManagedProcess, why: str, report: str) -> None:
+        for node in p.nodes:
+            self.failed[node] = why
+            self.report(f"{node} {report}")
 
     def _check(self, p: ManagedProcess) -> None:
         now = time.monotonic()
-        if p.name in self.failed:
+        if p.nodes[0] in self.failed:
             return
         if p.name in self._pending:
             if now >= self._pending[p.name]:
@@ -207,7 +231,8 @@ class Supervisor:
                 if self.before_restart is not None:
                     self.before_restart(p)
                 p.start()
-                self.report(f"{p.name} restarted (pid {p.pid})")
+                for node in p.nodes:
+                    self.report(f"{node} restarted (pid {p.pid})")
             return
         code = p.poll()
         if code is None:
@@ -219,10 +244,11 @@ class Supervisor:
         how = f"killed by signal {-code}" if code < 0 else f"exited with code {code}"
         attempt = self.restarts[p.name] + 1
         if attempt > self.policy.limit:
-            self.failed[p.name] = f"{how}; restart limit ({self.policy.limit}) reached"
-            self.report(f"{p.name} {how}; restart limit ({self.policy.limit}) reached, giving up")
+            limit = f"{how}; restart limit ({self.policy.limit}) reached"
+            self._give_up(p, limit, f"{limit}, giving up")
             return
         self.restarts[p.name] = attempt
         delay = self.policy.backoff_s(attempt)
         self._pending[p.name] = now + delay
-        self.report(f"{p.name} {how}; restarting in {delay:.1f} s (attempt {attempt}/{self.policy.limit})")
+        for node in p.nodes:
+            self.report(f"{node} {how}; restarting in {delay:.1f} s (attempt {attempt}/{self.policy.limit})")

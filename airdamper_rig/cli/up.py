@@ -1,4 +1,5 @@
-"""`airdamper up [--sim] [--params FILE ...]`: start the whole graph, one process per node (like ros2 launch).
+"""`airdamper up [--sim] [--params FILE ...] [--one-process]`: start the whole graph, one process per node
+(like ros2 launch), or every node in one process (``--one-process``, like a component container).
 
 Loads config/rig.yaml (shared geometry under /**), with --sim config/sim.yaml, then each --params FILE (later
 files win). Waits until every node is visible and answers its parameter services, prefixes each node's output
@@ -41,6 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timeout", type=float, default=60.0, help="seconds to wait for the graph to be up (60)"
     )
     parser.add_argument("--quiet", action="store_true", help="do not echo node output (logs are still kept)")
+    parser.add_argument(
+        "--one-process",
+        action="store_true",
+        help="run every node in one process on one executor (like a component container; less CPU)",
+    )
 
 
 def default_run_dir() -> Path:
@@ -73,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
             params_files=args.params,
             restart_limit=args.restart_limit,
             echo=not args.quiet,
+            one_process=args.one_process,
         )
     except (GraphError, ExecutableNotFoundError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)

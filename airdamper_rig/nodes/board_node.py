@@ -34,9 +34,11 @@ class BoardNode(LifecycleNode):
         link: BoardLinkConfig | None = None,
         *,
         stale_timeout_s: float | None = None,
+        cli_args: list[str] | None = None,
     ) -> None:
-        """``link`` holds the defaults of the link parameters (``stale_timeout_s`` overrides its default)."""
-        super().__init__(default_name)
+        """``link`` holds the defaults of the link parameters (``stale_timeout_s`` overrides its default);
+        ``cli_args`` are node-level ROS arguments (e.g. the rename of a node hosted with others)."""
+        super().__init__(default_name, cli_args=cli_args)
         reject_non_finite(self)
         link = link or BoardLinkConfig()
         if stale_timeout_s is not None:

@@ -22,8 +22,8 @@ from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin
 
 
 class CamMotor(BoardNode):
-    def __init__(self) -> None:
-        super().__init__("cam_motor", hardware_id="cam_motor_board")
+    def __init__(self, cli_args: list[str] | None = None) -> None:
+        super().__init__("cam_motor", hardware_id="cam_motor_board", cli_args=cli_args)
         self.parameters = DeclaredParameters(
             self, CAM_MOTOR_PARAMETERS, CamMotorConfig(), on_change=self._on_change
         )

@@ -13,8 +13,8 @@ from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin
 
 
 class LvdtPublisher(BoardNode):
-    def __init__(self) -> None:
-        super().__init__("lvdt", hardware_id="lvdt")
+    def __init__(self, cli_args: list[str] | None = None) -> None:
+        super().__init__("lvdt", hardware_id="lvdt", cli_args=cli_args)
         name = self.get_name()
         base = LvdtChannelConfig(joint_name=lvdt_joint_name(name), topic=lvdt_topic_name(name))
         self.parameters = DeclaredParameters(self, LVDT_CHANNEL_PARAMETERS, base, on_change=self._on_change)

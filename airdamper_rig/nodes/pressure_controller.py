@@ -27,8 +27,10 @@ from airdamper_rig.nodes.common import DeclaredParameters, declare_rig_geometry,
 
 
 class PressureController(BoardNode):
-    def __init__(self) -> None:
-        super().__init__("pressure_controller", hardware_id="pressure_board", stale_timeout_s=0.5)
+    def __init__(self, cli_args: list[str] | None = None) -> None:
+        super().__init__(
+            "pressure_controller", hardware_id="pressure_board", stale_timeout_s=0.5, cli_args=cli_args
+        )
         self.geometry = declare_rig_geometry(self)
         # the node's own check (the reachable interval) runs before the NaN check: a NaN target names it too
         self.parameters = DeclaredParameters(

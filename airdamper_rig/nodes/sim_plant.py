@@ -40,8 +40,8 @@ from airdamper_rig.sim.stepping import RUN_PARAMETERS, SimRunConfig, SimStepper
 class SimPlant(Node):
     """Node ``sim_plant``."""
 
-    def __init__(self) -> None:
-        super().__init__("sim_plant")
+    def __init__(self, cli_args: list[str] | None = None) -> None:
+        super().__init__("sim_plant", cli_args=cli_args)
         reject_non_finite(self)
         config = declare_parameters(self, SIM_PARAMETERS, SimConfig())
         self.run = DeclaredParameters(self, RUN_PARAMETERS, SimRunConfig(), on_change=self._on_run_change)

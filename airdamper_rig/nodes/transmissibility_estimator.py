@@ -64,8 +64,8 @@ STREAM_PARAMETERS = ParameterTable(
 
 
 class TransmissibilityEstimator(Node):
-    def __init__(self) -> None:
-        super().__init__("transmissibility_estimator")
+    def __init__(self, cli_args: list[str] | None = None) -> None:
+        super().__init__("transmissibility_estimator", cli_args=cli_args)
         reject_non_finite(self)
         self.geometry = declare_rig_geometry(self)
         defaults = EstimatorConfig(natural_frequency_hz=self.geometry.natural_frequency_hz)
