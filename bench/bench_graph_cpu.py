@@ -31,8 +31,9 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-SETTLE_S = 15.0
-WINDOW_S = 30.0
+QUICK = os.environ.get("BENCH_QUICK", "") == "1"  # the graph alone, shorter, no profile (lever by lever)
+SETTLE_S = 10.0 if QUICK else 15.0
+WINDOW_S = 20.0 if QUICK else 30.0
 PROFILE_S = 20.0
 PROFILE_RATE_HZ = 97
 UP_TIMEOUT_S = 180.0
@@ -282,6 +283,13 @@ def run() -> dict[str, Any]:
             time.sleep(SETTLE_S)
             alone, threads = measure(pids, WINDOW_S)
             rows["graph"] = {**alone, "total": sum(alone.values())}
+            if QUICK:
+                return {
+                    "quick": True,
+                    "cpu_percent_of_one_core": rows,
+                    "graph_cpu_by_thread_kind": threads,
+                    "markdown": _markdown(rows, threads),
+                }
             profile_dir = run_dir / "profiles"
             profile_dir.mkdir()
             profiles = profile(pids, PROFILE_S, profile_dir)
