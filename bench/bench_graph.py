@@ -137,7 +137,7 @@ def _measure_step(probe: Any, streams: dict[str, list[Any]], diags: list[Any], r
     }
 
 
-def _markdown(steps: list[dict[str, Any]], best: float | None, rate_hz: float) -> str:
+def _markdown(steps: list[dict[str, Any]], best: float | None, rate_hz: float, one_process: bool) -> str:
     rows = [
         "| RTF asked | achieved | emitted (base/sprung) | received | lost: topic | lost: driver | lag | ok |",
         "|---:|---:|---:|---:|---:|---:|---:|:-:|",
@@ -156,8 +156,10 @@ def _markdown(steps: list[dict[str, Any]], best: float | None, rate_hz: float) -
             f"{ld['lvdt_base']}/{ld['lvdt_sprung']} | {lag} | {'yes' if s['sustained'] else 'no'} |"
         )
     verdict = f"**{best:g}x**" if best else "none of the steps"
+    mode = "up --sim --one-process`, one process" if one_process else "up --sim`, six processes"
     head = (
-        f"Whole simulated graph (`airdamper up --sim`, six processes), LVDT boards at {rate_hz:g} Hz, "
+        f"Whole simulated graph (`airdamper {mode}), "
+        f"LVDT boards at {rate_hz:g} Hz, "
         f"{WINDOW_S:g} s wall window per step. Highest real-time factor sustained with zero lost LVDT "
         f"samples (sim_plant's emitted count vs /lvdt/* arrivals, +/-{EDGE_TOLERANCE} for the window edges; "
         f"driver sequence gaps exact): {verdict}."
@@ -179,10 +181,12 @@ def run() -> dict[str, Any]:
     from airdamper_rig.bringup.graph import Graph
     from airdamper_rig.rosclient import RosClient
 
+    one_process = os.environ.get("BENCH_ONE_PROCESS", "") == "1"  # `up --one-process`
+    options = {"one_process": True} if one_process else {}
     steps: list[dict[str, Any]] = []
     with (
         tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp,
-        Graph(Path(tmp), report=lambda _m: None) as graph,
+        Graph(Path(tmp), report=lambda _m: None, **options) as graph,
     ):
         graph.wait_until_up(UP_TIMEOUT_S)
         with RosClient(f"bench_graph_{os.getpid()}") as probe:
@@ -203,11 +207,12 @@ def run() -> dict[str, Any]:
     sustained = [s["requested_rtf"] for s in steps if s.get("sustained")]
     best = max(sustained) if sustained else None
     load = os.getloadavg()
-    markdown = _markdown(steps, best, rate_hz) + (
+    markdown = _markdown(steps, best, rate_hz, one_process) + (
         f"\nLoad average at the end: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1/5/15 min) on "
         f"{os.cpu_count()} cores; other work on the machine lowers the result.\n"
     )
     return {
+        "one_process": one_process,
         "max_sustained_rtf": best,
         "lvdt_sample_rate_hz": rate_hz,
         "window_s": WINDOW_S,
