@@ -8,6 +8,7 @@ import math
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import BoardPlant, wait_until
 
@@ -156,3 +157,24 @@ def test_pressure_controller_target_refusal_names_the_reachable_interval() -> No
     narrowed = PRESSURE_CONTROLLER_PARAMETERS.build(config, {"pressure_max_pa": 3e5, "kp": 2e-5})
     assert narrowed.limits.pressure_max_pa == 3e5 and narrowed.gains.kp == 2e-5
     assert target_refusal(geometry, {**values, "pressure_max_pa": 3e5, "target_zeta_a": 0.25})
+
+
+def test_estimator_raw_streams_decode_like_the_typed_messages() -> None:
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from airdamper_rig.nodes.transmissibility_estimator import RawStream, base_stamp_s, restart_segments
+
+    stream = RawStream("velocity")
+    for stamp_s, value in ((1.25, 0.5), (1.5, math.nan), (0.0, 0.2), (2.0, -3.0)):
+        msg = JointState(name=["cam"], position=[1.0], velocity=[value])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp_s), round(stamp_s % 1 * 1e9)
+        stream.add(serialize_message(msg))
+    stream.add(serialize_message(JointState(name=["cam"])))  # no velocity: a bad message
+    stream.add(b"\x00\x01\x00\x00junk")  # not a JointState
+    t, v, received = stream.take()
+    assert t[:4].tolist() == [1.25, 1.5, 0.0, 2.0] and v[0] == 0.5 and v[3] == -3.0
+    assert math.isnan(v[1]) and math.isnan(v[4]) and math.isnan(t[5]) and received.size == 6
+    assert stream.take()[0].size == 0  # taken once
+    assert base_stamp_s(serialize_message(JointState())) == 0.0 and base_stamp_s(b"\x00") is None
+    assert restart_segments(np.array([5.0, 6.0, 0.1, 0.2, 7.0])) == [slice(0, 2), slice(2, 5)]

@@ -1,21 +1,27 @@
 """transmissibility_estimator: /lvdt/base + /lvdt/sprung (+ /cam/joint_state, operating point) ->
 /transmissibility/point and the latched /transmissibility/curve (layouts in transmissibility_msgs).
 
-All maths is in airdamper_rig.estimation.pipeline; this node only wires ROS messages to it.
+All maths is in airdamper_rig.estimation.pipeline; this node only wires ROS messages to it. The three
+JointState streams (900 messages/s at real time) are taken serialized and handed to the pipeline in one
+decoded batch per poll (the pipeline's results do not depend on how its samples are chunked).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
+from airdamper_rig.bag.cdr import CdrError, decode_joint_states
 from airdamper_rig.contract import (
     CAM_JOINT_STATE,
     DAMPER_K,
@@ -31,7 +37,12 @@ from airdamper_rig.contract import (
     stamp_s,
 )
 from airdamper_rig.estimation.curve import TransmissibilityPoint
-from airdamper_rig.estimation.pipeline import ESTIMATOR_PARAMETERS, EstimatorConfig, TransmissibilityPipeline
+from airdamper_rig.estimation.pipeline import (
+    CLOCK_RESTART_S,
+    ESTIMATOR_PARAMETERS,
+    EstimatorConfig,
+    TransmissibilityPipeline,
+)
 from airdamper_rig.nodes.common import (
     DeclaredParameters,
     Diagnostics,
@@ -63,6 +74,52 @@ STREAM_PARAMETERS = ParameterTable(
 )
 
 
+@dataclass
+class RawStream:
+    """Serialized JointState messages of one stream since the last poll, with receipt times [s, steady]."""
+
+    column: str  # "position" (LVDT) or "velocity" (cam): its first element is the sample
+    messages: list[bytes] = field(default_factory=list)
+    received_s: list[float] = field(default_factory=list)
+
+    def add(self, raw: bytes) -> None:
+        self.messages.append(raw)
+        self.received_s.append(time.monotonic())
+
+    def take(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(stamps [s], values, receipt times) of every message since the last take; a message without a
+        positive stamp and a finite first value (or not a JointState) has NaN there."""
+        messages, received = self.messages, self.received_s
+        self.messages, self.received_s = [], []
+        try:
+            columns = decode_joint_states(messages)
+            t, v = columns.stamp_s, getattr(columns, self.column)
+        except CdrError:  # one malformed message: decode them one by one
+            t, v = np.full(len(messages), np.nan), np.full(len(messages), np.nan)
+            for i, raw in enumerate(messages):
+                try:
+                    one = decode_joint_states([raw])
+                except CdrError:
+                    continue
+                t[i], v[i] = one.stamp_s[0], getattr(one, self.column)[0]
+        return t, v, np.asarray(received)
+
+
+def base_stamp_s(raw: bytes) -> float | None:
+    """header.stamp [s] of a serialized JointState, None when it is too short to hold one."""
+    if len(raw) < 12:
+        return None
+    sec, nanosec = struct.unpack_from("<iI", raw, 4)
+    return sec + nanosec * 1e-9
+
+
+def restart_segments(t: np.ndarray) -> list[slice]:
+    """The runs of ``t`` between jumps back of more than CLOCK_RESTART_S (each reaches the pipeline alone,
+    so a restart inside a batch resets it just as sample by sample)."""
+    cuts = [0, *(np.flatnonzero(np.diff(t) < -CLOCK_RESTART_S) + 1).tolist(), t.size]
+    return [slice(a, b) for a, b in itertools.pairwise(cuts)]
+
+
 class TransmissibilityEstimator(Node):
     def __init__(self, cli_args: list[str] | None = None) -> None:
         super().__init__("transmissibility_estimator", cli_args=cli_args)
@@ -77,10 +134,18 @@ class TransmissibilityEstimator(Node):
         self.received = {"base": 0, "sprung": 0, "cam": 0}
         self.bad_messages = 0
         self.last_sample_wall = {"base": -math.inf, "sprung": -math.inf, "cam": -math.inf}
+        self.raw = {
+            "base": RawStream("position"),
+            "sprung": RawStream("position"),
+            "cam": RawStream("velocity"),
+        }
+        self._last_base_stamp_s = -math.inf  # of the newest base message received: stamps /damper/zeta_a, k
         stream_qos = qos_profile(LVDT_QOS.with_depth(streams.queue_depth))
-        self.create_subscription(JointState, LVDT_BASE.name, self._on_base, stream_qos)
-        self.create_subscription(JointState, LVDT_SPRUNG.name, self._on_sprung, stream_qos)
-        self.create_subscription(JointState, CAM_JOINT_STATE.name, self._on_cam, qos_profile(Qos(200)))
+        self.create_subscription(JointState, LVDT_BASE.name, self._on_base, stream_qos, raw=True)
+        self.create_subscription(JointState, LVDT_SPRUNG.name, self.raw["sprung"].add, stream_qos, raw=True)
+        self.create_subscription(
+            JointState, CAM_JOINT_STATE.name, self.raw["cam"].add, qos_profile(Qos(200)), raw=True
+        )
         self.create_subscription(FluidPressure, DAMPER_PRESSURE.name, self._on_pressure, qos_profile(Qos(50)))
         self.create_subscription(Float64, DAMPER_ZETA_A.name, self._on_zeta_a, qos_profile(Qos(50)))
         self.create_subscription(Float64, DAMPER_K.name, self._on_k, qos_profile(Qos(50)))
@@ -106,39 +171,42 @@ class TransmissibilityEstimator(Node):
         self.pipeline.config = config
 
     # ----- inputs -----
-    def _sample(self, msg: JointState, value: list[float], key: str) -> tuple[float, float] | None:
-        t = stamp_s(msg.header.stamp)
-        if not value or t <= 0.0 or not math.isfinite(value[0]):
-            self.bad_messages += 1
-            return None
-        self.received[key] += 1
-        self.last_sample_wall[key] = time.monotonic()
-        return t, float(value[0])
+    def _on_base(self, raw: bytes) -> None:
+        self.raw["base"].add(raw)
+        stamp = base_stamp_s(raw)
+        if stamp is not None and stamp > 0.0:  # the pipeline's newest base time: it restarts on a jump back
+            last = self._last_base_stamp_s
+            self._last_base_stamp_s = stamp if stamp < last - CLOCK_RESTART_S else max(last, stamp)
 
-    def _on_base(self, msg: JointState) -> None:
-        s = self._sample(msg, list(msg.position), "base")
-        if s:
-            self.pipeline.add_base(*s)
-
-    def _on_sprung(self, msg: JointState) -> None:
-        s = self._sample(msg, list(msg.position), "sprung")
-        if s:
-            self.pipeline.add_sprung(*s)
-
-    def _on_cam(self, msg: JointState) -> None:
-        s = self._sample(msg, list(msg.velocity), "cam")
-        if s:
-            self.pipeline.add_cam(*s)
+    def _feed(self) -> None:
+        """Hand every JointState since the last poll to the pipeline (one batch per stream)."""
+        adders = {
+            "base": self.pipeline.add_base,
+            "sprung": self.pipeline.add_sprung,
+            "cam": self.pipeline.add_cam,
+        }
+        for key, stream in self.raw.items():
+            t, v, received = stream.take()
+            good = (t > 0.0) & np.isfinite(t) & np.isfinite(v)
+            n_good = int(np.count_nonzero(good))
+            self.bad_messages += t.size - n_good
+            if not n_good:
+                continue
+            self.received[key] += n_good
+            self.last_sample_wall[key] = float(received[good][-1])
+            t, v = t[good], v[good]
+            for part in restart_segments(t):
+                adders[key](t[part], v[part])
 
     def _on_pressure(self, msg: FluidPressure) -> None:
         t = stamp_s(msg.header.stamp)
         self.pipeline.add_operating_point(t if t > 0.0 else None, pressure_pa=msg.fluid_pressure)
 
-    def _on_zeta_a(self, msg: Float64) -> None:
-        self.pipeline.add_operating_point(None, zeta_a=msg.data)
+    def _on_zeta_a(self, msg: Float64) -> None:  # stamped with the newest base sample, as the pipeline would
+        self.pipeline.add_operating_point(self._last_base_stamp_s, zeta_a=msg.data)
 
     def _on_k(self, msg: Float64) -> None:
-        self.pipeline.add_operating_point(None, k=msg.data)
+        self.pipeline.add_operating_point(self._last_base_stamp_s, k=msg.data)
 
     def _clear_curve(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         n = len(self.curve)
@@ -150,6 +218,7 @@ class TransmissibilityEstimator(Node):
     # ----- output -----
     def _poll(self) -> None:
         try:
+            self._feed()
             points = self.pipeline.poll()
         except ValueError as exc:  # bad samples must not kill the node
             self.get_logger().error(f"estimator: {exc}")
