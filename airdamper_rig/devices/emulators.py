@@ -153,6 +153,7 @@ class BoardEmulator:
         self._faults: dict[str, dict[str, float]] = {}
         self._restart_pending = False
         self._closed = False
+        self.buffer_output = False  # True: frames wait for flush()/service() (the sim writes a chunk at once)
 
     # ---- public API --------------------------------------------------------------------------------------
     @property
@@ -288,13 +289,18 @@ class BoardEmulator:
             self._backlog.popleft()
             self.lines_lost += 1
         self.lines_sent += 1
+        if not self.buffer_output:
+            self._flush()
+
+    def flush(self) -> None:
+        """Write the queued frames to the port in one write (as much as it takes); see ``buffer_output``."""
         self._flush()
 
     def _flush(self) -> None:
         while self._backlog and self._pty is not None:
-            line = self._backlog[0]
+            data = self._backlog[0] if len(self._backlog) == 1 else b"".join(self._backlog)
             try:
-                written = os.write(self._pty.master, line)
+                written = os.write(self._pty.master, data)
             except BlockingIOError:
                 if not self.host_connected:  # nobody listening: the frames fall on the floor, as on a UART
                     self._drop_backlog()
@@ -303,10 +309,12 @@ class BoardEmulator:
                 if exc.errno in (errno.EIO, errno.EAGAIN):
                     return
                 raise
-            if written < len(line):
-                self._backlog[0] = line[written:]
+            while self._backlog and written >= len(self._backlog[0]):
+                written -= len(self._backlog.popleft())
+            if written:  # a line written in part: keep its rest first
+                self._backlog[0] = self._backlog[0][written:]
+            if self._backlog:
                 return
-            self._backlog.popleft()
 
     def _drop_backlog(self) -> None:
         self.lines_lost += len(self._backlog)

@@ -218,6 +218,8 @@ class SimRig:
             raise ValueError(f"SimRig needs boards {BOARD_NAMES}; missing {missing}")
         self.config = config
         self.boards = dict(boards)
+        for board in self.boards.values():
+            board.buffer_output = True  # each step writes its frames at once, before its /clock (step)
         self.plant = Plant(config.plant, config.initial_pressure_pa)
         rng = np.random.default_rng([config.seed, 2])
         streams = rng.spawn(3)
@@ -298,6 +300,8 @@ class SimRig:
             times = schedule.take(t_end)
             if times.size:
                 self._emit(name, times, self.horizon.states(times))
+        for board in self.boards.values():
+            board.flush()  # one write per board and step: the host reads the chunk in one go
         truth_times = self._truth_schedule.take(t_end)
         truth_rows = self.horizon.states(truth_times)
         self._quanta = quanta
