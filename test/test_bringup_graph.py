@@ -34,7 +34,8 @@ from airdamper_rig.model.geometry import RigGeometry
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 SIM_NODES = graph_nodes(sim=True)
 MODES = {"processes": (), "one_process": ("--one-process",)}
-UP_TIMEOUT_S = 180.0  # a loaded 2-core machine starts six Python/DDS processes slowly
+UP_TIMEOUT_S = 180.0
+REAL_TIME_FACTOR = 2.0  # a loaded 2-core machine starts six Python/DDS processes slowly
 
 
 @dataclass
@@ -66,11 +67,23 @@ class UpProcess:
 
 
 def start_up(tmp: Path, *extra: str) -> UpProcess:
+    """`airdamper up --sim`, the plant at REAL_TIME_FACTOR (no test here is about timing)."""
     output = tmp / "up.out"
     run_dir = tmp / "run"
+    overlay = tmp / "faster.yaml"
+    overlay.write_text(f"sim_plant:\n  ros__parameters:\n    real_time_factor: {REAL_TIME_FACTOR}\n")
     with open(output, "wb") as out:
         proc = subprocess.Popen(
-            [str(VENV_BIN / "airdamper"), "up", "--sim", "--run-dir", str(run_dir), *extra],
+            [
+                str(VENV_BIN / "airdamper"),
+                "up",
+                "--sim",
+                "--run-dir",
+                str(run_dir),
+                "--params",
+                str(overlay),
+                *extra,
+            ],
             stdout=out,
             stderr=subprocess.STDOUT,
             env=os.environ.copy(),

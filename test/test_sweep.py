@@ -54,6 +54,8 @@ def test_sim_sweep_within_one_percent_of_physical_theory(ros_domain: int, tmp_pa
             "0.8,1.0,1.15,1.4",
             "--zeta-a",
             "0.30",
+            "--real-time-factor",
+            "2",  # not a timing test: the sim at twice real time (the graph keeps up, bench_graph)
             "--out",
             str(out),
         ],
