@@ -40,26 +40,38 @@ UP_TIMEOUT_S = 180.0
 CLOCK_TICKS_S = os.sysconf("SC_CLK_TCK")
 PY_SPY = Path(sys.executable).parent / "py-spy"
 
-# (category, frame substrings: the first category any frame of a sample's stack matches, leaf first, wins).
-CATEGORIES: tuple[tuple[str, tuple[str, ...]], ...] = (
+# (category, (function, file) needles): a sample goes to the category of the first frame of its stack (leaf
+# first) that a needle matches: the frame's function contains the needle's function part and its file the file
+# part (py-spy raw frames are "function (file:line)", file a full path; native ones name a library). The entry
+# frames (ROOT_FRAMES) match nothing.
+ROOT_FRAMES = {"<module>", "main", "spin", "spin_nodes", "_run_module_as_main", "_run_code", "_run", "run"}
+CATEGORIES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
+    ("serial: parse + clock mapping", (("feed", "devices/protocol.py"), ("", "devices/clock_mapping.py"))),
+    ("serial: read syscall + pyserial", (("", "serialposix.py"), ("", "serialutil.py"))),
+    ("/clock: TimeSource + tick clock", (("", "rclpy/time_source.py"), ("", "nodes/rclpy_adapter.py"))),
     (
-        "serial: parse + clock mapping",
-        ("feed (airdamper_rig/devices/protocol", "map (airdamper_rig/devices/clock"),
+        "diagnostics",
+        (("publish", "nodes/common.py"), ("set", "nodes/common.py"), ("health", "nodes/board_node")),
     ),
-    ("serial: read syscall + pyserial", ("serialposix.py",)),
-    ("/clock: TimeSource + tick clock", ("time_source.py", "rclpy_adapter.py")),
-    ("diagnostics", ("(airdamper_rig/nodes/common.py", "_health (airdamper_rig/nodes/board_node")),
-    ("parameter services/events", ("parameter_service.py", "_set_parameters", "parameter_event")),
-    ("publish (rclpy -> DDS)", ("publish (rclpy/publisher.py",)),
-    ("message take/deserialize", ("_take_subscription", "take_message", "handle.take")),
-    ("plant + emulators (sim)", ("airdamper_rig/sim/", "airdamper_rig/model/", "devices/emulators.py")),
-    ("estimator pipeline", ("airdamper_rig/estimation/",)),
-    ("node callbacks (Python)", ("airdamper_rig/nodes/", "airdamper_rig/control/", "airdamper_rig/devices/")),
+    ("parameter services/events", (("", "rclpy/parameter_service.py"), ("_set_parameters", "rclpy/node.py"))),
+    ("publish (rclpy -> DDS)", (("publish", "rclpy/publisher.py"),)),
     (
-        "executor: wait set + dispatch",
-        ("executors.py", "wait_for_ready_callbacks", "EventsExecutor", "spin_once", "_wait_for_ready"),
+        "plant + emulators (sim)",
+        (("", "airdamper_rig/sim/"), ("", "airdamper_rig/model/"), ("", "emulators.py")),
     ),
-    ("serial read thread (other)", ("airdamper_rig/devices/driver.py", "threading.py")),
+    ("estimator pipeline + decode", (("", "airdamper_rig/estimation/"), ("", "airdamper_rig/bag/"))),
+    ("serial read thread (driver, Python)", (("", "devices/driver.py"),)),
+    (
+        "node callbacks (Python)",
+        (("", "airdamper_rig/nodes/"), ("", "airdamper_rig/control/"), ("", "airdamper_rig/devices/")),
+    ),
+    ("rclpy Python executor (wait set, dispatch)", (("", "rclpy/executors.py"), ("", "rclpy/task.py"))),
+    (
+        "DDS / rmw (native, in Python threads)",
+        (("", "fastrtps"), ("", "fastdds"), ("", "librmw"), ("", "librcl")),
+    ),
+    ("rclpy C++ (EventsExecutor, take, convert)", (("", "_rclpy_pybind11"), ("", "EventsExecutor"))),
+    ("thread wait / sleep (native)", (("", "libc.so"), ("", "libpthread"))),
 )
 
 
@@ -115,10 +127,12 @@ def measure(pids: dict[str, int], window_s: float) -> tuple[dict[str, float], di
 
 # ---- py-spy ------------------------------------------------------------------------------------------------
 def categorize(stack: str) -> str:
-    frames = stack.split(";")[::-1]  # leaf first
-    for frame in frames:
+    for frame in reversed(stack.split(";")):  # leaf first
+        function, _, file = frame.partition(" (")
+        if function in ROOT_FRAMES:
+            continue
         for category, needles in CATEGORIES:
-            if any(n in frame for n in needles):
+            if any(f in function and path in file for f, path in needles):
                 return category
     return "other"
 
@@ -141,7 +155,7 @@ def profile(pids: dict[str, int], seconds: float, out_dir: Path) -> dict[str, di
             "--rate",
             str(PROFILE_RATE_HZ),
         ]
-        argv += ["--format", "raw", "--native", "--nonblocking", "--output", str(raw)]
+        argv += ["--format", "raw", "--native", "--output", str(raw)]
         procs[name] = (subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), raw)
     result: dict[str, dict[str, float]] = {}
     errors = []
