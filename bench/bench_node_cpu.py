@@ -1,0 +1,148 @@
+"""CPU of each hardware node against an emulated board on the wall clock (no /clock, no sim_plant).
+
+The three hardware nodes run as real processes (``lvdt_publisher`` at 250 Hz, ``cam_motor`` at 100 Hz
+turning at 2 Hz, ``pressure_controller`` at 100 Hz, its loop running on every frame), each against its
+board emulator on a pty played from this process like a board would (one sample per sample period,
+serviced every 4 ms). Once every node publishes, the CPU (user + system, all threads) each node process
+used over WINDOW_S of wall time is read; % is of one core. The goal (issue 10): <= 3 % of a core per node.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+WINDOW_S = 30.0
+SETTLE_S = 8.0
+UP_TIMEOUT_S = 120.0
+
+
+class Player:
+    """Plays one board emulator in a thread: ``physics(board, t_s)`` at each sample instant (steady clock)."""
+
+    def __init__(self, board: Any, physics: Callable[[Any, float], None]) -> None:
+        self.board, self.physics = board, physics
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        t0, next_t = time.monotonic(), 0.0
+        while not self._stop.is_set():
+            now = time.monotonic() - t0
+            self.board.service()
+            while next_t <= now:
+                self.physics(self.board, next_t)
+                next_t += 1.0 / self.board.sample_rate_hz
+            time.sleep(0.004)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.board.close()
+
+
+def _tank(board: Any, t_s: float) -> None:
+    """A tank that the valve fills or vents slowly around 2 bar (plausible to the safety observer)."""
+    board.tank_pa = getattr(board, "tank_pa", 2.0e5) + 2.0e3 * board.valve_command / board.sample_rate_hz
+    board.emit(t_s, board.tank_pa)
+
+
+def run() -> dict[str, Any]:
+    os.environ["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 101))
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from sensor_msgs.msg import FluidPressure, JointState
+
+    from airdamper_rig.bringup.ament import config_file, resolve_executable
+    from airdamper_rig.devices.emulators import CamMotorBoard, LvdtBoard, PressureBoard
+    from airdamper_rig.rosclient import RosClient
+    from bench.bench_graph_cpu import _stop, measure
+
+    rig_yaml = str(config_file("rig.yaml"))
+    with tempfile.TemporaryDirectory(prefix="bench_node_cpu_") as tmp:
+        d = Path(tmp)
+        players = {
+            "lvdt_base": Player(
+                LvdtBoard("lvdt_base", link_path=d / "lvdt_base"),
+                lambda b, t: b.emit(t, 1.5e-3 * math.sin(2 * math.pi * 2.5 * t)),
+            ),
+            "cam_motor": Player(
+                CamMotorBoard("cam_motor", link_path=d / "cam_motor"),
+                lambda b, t: b.emit(
+                    t,
+                    (2 * math.pi * b.commanded_speed_hz * t) % (2 * math.pi),
+                    2 * math.pi * b.commanded_speed_hz,
+                ),
+            ),
+            "pressure_controller": Player(PressureBoard("pressure", link_path=d / "pressure"), _tank),
+        }
+        commands = {
+            "lvdt_base": ("lvdt_publisher", ["-r", "__node:=lvdt_base", "-p", f"port:={d / 'lvdt_base'}"]),
+            "cam_motor": ("cam_motor", ["-p", f"port:={d / 'cam_motor'}", "-p", "excitation_hz:=2.0"]),
+            "pressure_controller": ("pressure_controller", ["-p", f"port:={d / 'pressure'}"]),
+        }
+        procs: dict[str, subprocess.Popen[bytes]] = {}
+        try:
+            for name, (exe, args) in commands.items():
+                resolved = resolve_executable(exe)
+                argv = [*resolved.argv, "--ros-args", "--params-file", rig_yaml, *args]
+                log = open(d / f"{name}.log", "wb")  # noqa: SIM115 - lives as long as the node
+                procs[name] = subprocess.Popen(
+                    argv, stdout=log, stderr=subprocess.STDOUT, env=resolved.environment()
+                )
+            with RosClient(f"bench_node_cpu_{os.getpid()}") as probe:
+                received = {"/lvdt/base": [], "/cam/joint_state": [], "/damper/pressure": []}
+                for topic, kind in (
+                    ("/lvdt/base", JointState),
+                    ("/cam/joint_state", JointState),
+                    ("/damper/pressure", FluidPressure),
+                ):
+                    probe.subscribe(topic, kind, received[topic].append, 1000)
+                deadline = time.monotonic() + UP_TIMEOUT_S
+                while not all(received.values()) and time.monotonic() < deadline:
+                    time.sleep(0.2)
+                missing = [t for t, msgs in received.items() if not msgs]
+                if missing:
+                    raise RuntimeError(f"no messages on {missing} within {UP_TIMEOUT_S:.0f} s (logs in {d})")
+                time.sleep(SETTLE_S)
+                counts = {t: len(m) for t, m in received.items()}
+                cpu, threads = measure({n: p.pid for n, p in procs.items()}, WINDOW_S)
+                rates = {t: (len(m) - counts[t]) / WINDOW_S for t, m in received.items()}
+        finally:
+            for proc in procs.values():
+                _stop(proc)
+            for player in players.values():
+                player.close()
+    rows = [
+        "| node (wall clock, emulated board) | % of a core | main / other Python / DDS threads |",
+        "|---|---:|---|",
+    ]
+    for name, value in cpu.items():
+        t = threads[name]
+        rows.append(f"| {name} | {value:.1f} | {t['main']:.1f} / {t['python']:.1f} / {t['dds']:.1f} |")
+    rate_text = ", ".join(f"{t} {r:.0f} Hz" for t, r in rates.items())
+    load = os.getloadavg()[0]
+    markdown = "\n".join(rows) + (
+        f"\n\n{WINDOW_S:.0f} s window; received by a probe during it: {rate_text}. Load average "
+        f"{load:.2f} on {os.cpu_count()} cores. Goal: <= 3 % of a core per node.\n"
+    )
+    return {
+        "cpu_percent_of_one_core": cpu,
+        "by_thread_kind": threads,
+        "rates_hz": rates,
+        "markdown": markdown,
+    }
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(run(), indent=2, default=str))
