@@ -10,7 +10,6 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Generic, TypeVar
 
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -32,7 +31,6 @@ from airdamper_rig.contract import (
     Level,
     Qos,
     ensure_dds_isolation,
-    stamp_parts,
 )
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry
 from airdamper_rig.nodes.rclpy_adapter import RCLError
@@ -49,12 +47,6 @@ def qos_profile(qos: Qos) -> QoSProfile:
         reliability=ReliabilityPolicy.RELIABLE if qos.reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if qos.transient_local else DurabilityPolicy.VOLATILE,
     )
-
-
-def stamp_msg(t_s: float) -> Time:
-    """A builtin_interfaces/Time for a time in seconds (sim or system time base)."""
-    sec, nanosec = stamp_parts(t_s)
-    return Time(sec=sec, nanosec=nanosec)
 
 
 # ---- parameters ------------------------------------------------------------------------------------------
