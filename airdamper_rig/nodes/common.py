@@ -1,4 +1,4 @@
-"""What every node shares: parameters declared from the pure tables, QoS and stamps from the contract,
+"""What every node shares: parameters declared from the pure tables, QoS from the contract,
 /diagnostics publishing, and a clean spin/shutdown entry point."""
 
 from __future__ import annotations
