@@ -1,14 +1,15 @@
 """What the three hardware nodes share: a self-activating lifecycle node that owns one BoardDriver, hands its
-frames from the read thread to the executor (one executor task per burst), and reports the link on
-/diagnostics."""
+frames from the read thread to the executor (guard condition, one trigger per burst), and reports the link
+on /diagnostics."""
 
 from __future__ import annotations
 
 import queue
+import time
 from collections.abc import Sequence
 from dataclasses import replace
 
-from rclpy.clock import Clock, ClockType, ROSClock
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from airdamper_rig.contract import Level
@@ -50,15 +51,17 @@ class BoardNode(LifecycleNode):
         self.driver: BoardDriver | None = None
         self.diagnostics = Diagnostics(self, hardware_id=f"{hardware_id}@{self.link.port}")
         self._queue: queue.SimpleQueue[tuple[DeviceFrame, float]] = queue.SimpleQueue()
-        self._wake_pending = False  # a drain task is queued on the executor and has not started yet
+        self._wake_pending = False  # the guard condition is triggered and the drain has not started yet
+        self._wake = self.create_guard_condition(self._drain)
         self._steady = Clock(clock_type=STEADY)
         self._monitor = LinkMonitor()
         self._last_health_ros_ns: int | None = None
         self._health_timer = self.create_timer(1.0, self._health, clock=self._steady)
-        self.sim_clock: TickClock | None = None
-        if self.link.tick_clock and self.get_parameter("use_sim_time").value:
-            self.sim_clock = TickClock()
-            on_clock_ticks(self, self.sim_clock.add)
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        self.sim_clock: TickClock | None = TickClock() if self.sim_time and self.link.tick_clock else None
+        self._last_tick_s: float | None = None  # sim time of the newest /clock [s]
+        if self.sim_time:
+            on_clock_ticks(self, self._on_clock_tick)
 
     @property
     def link(self) -> BoardLinkConfig:
@@ -128,27 +131,28 @@ class BoardNode(LifecycleNode):
 
     # ---- plumbing ----------------------------------------------------------------------------------------
     def ros_time_s(self) -> float | None:
-        """Node time [s] (sim time when use_sim_time, then advanced from the last /clock tick at the observed
-        rate when ``tick_clock``); None before the first /clock message. Driver read thread."""
-        clock = self.get_clock()
-        if self.sim_clock is not None and isinstance(clock, ROSClock) and clock.ros_time_is_active:
+        """Node time [s]: system time, or on sim time the last /clock tick (with ``tick_clock``: advanced
+        from it at the observed rate); None before the first /clock. Called by the driver's read thread for
+        every read, so it reads Python state only (no rclpy Clock call, no lock shared with the executor)."""
+        if not self.sim_time:
+            return time.time()
+        if self.sim_clock is not None:
             return self.sim_clock.now()
-        ns = clock.now().nanoseconds
-        return ns * 1e-9 if ns > 0 else None
+        return self._last_tick_s
+
+    def _on_clock_tick(self, t_s: float, reference_s: float) -> None:  # executor thread, each /clock
+        self._last_tick_s = t_s
+        if self.sim_clock is not None:
+            self.sim_clock.add(t_s, reference_s)
 
     def _push(self, frame: DeviceFrame, stamp_s: float) -> None:  # driver read thread
         self._queue.put((frame, stamp_s))
-        executor = self.executor
-        if not self._wake_pending and executor is not None:  # one wake-up per burst of frames, not per frame
-            # A task, not a guard condition: rclpy's EventsExecutor (7.1.6) refuses nodes with guard
-            # conditions; create_task is thread-safe on both executors and a raising task stops the spin
-            # like a raising callback. Frames pushed before the node is added to an executor wait for the
-            # first push after it.
+        if not self._wake_pending:  # one wake-up per burst of frames, not one per frame
             self._wake_pending = True
-            executor.create_task(self._drain)
+            self._wake.trigger()
 
     def _drain(self) -> None:  # executor thread
-        self._wake_pending = False  # before draining: a frame pushed from now on queues another task
+        self._wake_pending = False  # before draining: a frame pushed from now on triggers again
         while True:
             try:
                 frame, stamp = self._queue.get_nowait()

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import math
-import os
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Generic, TypeVar
@@ -18,8 +17,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.exceptions import ParameterException
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -235,22 +233,6 @@ def _format_value(value: DiagnosticValue) -> str:
 
 
 # ---- entry point -----------------------------------------------------------------------------------------
-EXECUTOR_ENV = "AIRDAMPER_EXECUTOR"
-"""Environment variable choosing the nodes' executor: ``events`` (default) or ``single``."""
-
-
-def make_executor() -> Executor:
-    """The executor the nodes spin on: rclpy's EventsExecutor (C++, reacts to each event instead of rebuilding
-    a wait set of every entity per callback: about half the CPU per message, bench/bench_graph_cpu.py), or
-    the SingleThreadedExecutor with ``AIRDAMPER_EXECUTOR=single`` (for comparison)."""
-    choice = os.environ.get(EXECUTOR_ENV, "events")
-    if choice == "single":
-        return SingleThreadedExecutor()
-    if choice != "events":
-        raise ValueError(f"{EXECUTOR_ENV} must be 'events' or 'single', got {choice!r}")
-    return EventsExecutor()
-
-
 def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Entry point body of every executable: init, build the node, spin until Ctrl-C/SIGTERM, clean up.
 
@@ -271,12 +253,10 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
     nodes: list[Node] = []
-    try:
-        executor = make_executor()
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
+    # rclpy's EventsExecutor (7.1.6) was evaluated and is not used: it refuses nodes that own a guard
+    # condition, its create_task deadlocks from another thread, and SIGINT/SIGTERM do not end its spin()
+    # (docs/performance.md)
+    executor = SingleThreadedExecutor()
     try:
         try:
             for factory in node_factories:
