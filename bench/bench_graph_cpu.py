@@ -70,9 +70,10 @@ CATEGORIES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
         "DDS / rmw (native, in Python threads)",
         (("", "fastrtps"), ("", "fastdds"), ("", "librmw"), ("", "librcl")),
     ),
-    ("rclpy C++ (EventsExecutor, take, convert)", (("", "_rclpy_pybind11"), ("", "EventsExecutor"))),
+    ("rclpy C extension (wait, take, convert, publish)", (("", "_rclpy_pybind11"),)),
     ("thread wait / sleep (native)", (("", "libc.so"), ("", "libpthread"))),
 )
+WAIT_CATEGORY = "thread wait / sleep (native)"
 
 
 # ---- CPU from /proc ----------------------------------------------------------------------------------------
@@ -169,8 +170,9 @@ def profile(pids: dict[str, int], seconds: float, out_dir: Path) -> dict[str, di
             stack, _, n = line.rpartition(" ")
             if stack and n.isdigit():
                 counts[categorize(stack)] += int(n)
-        total = sum(counts.values()) or 1
-        result[name] = {c: 100.0 * n / total for c, n in counts.items()}
+        busy = {c: n for c, n in counts.items() if c != WAIT_CATEGORY}  # a blocked thread is not CPU
+        total = sum(busy.values()) or 1
+        result[name] = {c: 100.0 * n / total for c, n in busy.items()}
     if errors and not result:
         return "py-spy failed: " + "; ".join(errors)
     return result
@@ -268,7 +270,7 @@ def _profile_markdown(profiles: dict[str, dict[str, float]] | str) -> str:
     names = sorted(profiles)
     lines = [
         f"\nWhere the Python threads' time goes (py-spy {PROFILE_RATE_HZ} Hz, --native, {PROFILE_S:.0f} s, "
-        "graph alone; % of each process's samples):\n",
+        "graph alone; % of each process's busy samples, i.e. without those of threads blocked in a wait):\n",
         "| category | " + " | ".join(names) + " |",
         "|---|" + "---:|" * len(names),
     ]
