@@ -16,7 +16,7 @@ def main() -> int:
     role, seconds = sys.argv[1], float(sys.argv[2])
     from sensor_msgs.msg import JointState
 
-    from airdamper_rig.nodes.common import stamp_msg, stamp_s
+    from airdamper_rig.contract import stamp_parts, stamp_s
     from airdamper_rig.rosclient import RosClient
 
     with RosClient(f"bench_net_{role}") as client:
@@ -27,7 +27,7 @@ def main() -> int:
             next_s = time.monotonic()
             while time.monotonic() < deadline:
                 msg = JointState(name=["base"], position=[0.001])
-                msg.header.stamp = stamp_msg(time.time())
+                msg.header.stamp.sec, msg.header.stamp.nanosec = stamp_parts(time.time())
                 publisher.publish(msg)
                 next_s += period_s
                 time.sleep(max(0.0, next_s - time.monotonic()))

@@ -1,21 +1,29 @@
-"""The logic the nodes delegate to, without DDS: link health, the sim stepper, the cam speed ramp, and the
-driver's command-with-keepalive."""
+"""The logic the nodes delegate to, without DDS: link health, the sim stepper, the cam speed ramp, the
+driver's command-with-keepalive, and the pressure controller's target refusal."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import BoardPlant, wait_until
 
 from airdamper_rig.contract import Level
 from airdamper_rig.control.cam import CamSpeed
+from airdamper_rig.control.pressure_loop import (
+    PRESSURE_CONTROLLER_PARAMETERS,
+    PressureControllerConfig,
+    target_refusal,
+)
 from airdamper_rig.devices.driver import BoardDriver, DriverStats
 from airdamper_rig.devices.emulators import BoardEmulator, PressureBoard
 from airdamper_rig.devices.link import LinkMonitor, link_health
 from airdamper_rig.devices.protocol import Identify, SetValve
+from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.sim.rig import PLANT_QUANTUM_S, SimConfig, SimRig, open_boards
 from airdamper_rig.sim.stepping import MAX_CLOCKS_PER_TICK, SimRunConfig, SimStepper
 
@@ -177,3 +185,38 @@ def test_driver_command_sends_and_keeps_alive(tmp_path: Path) -> None:
     finally:
         driver.close()
         plant.close()
+
+
+def test_pressure_controller_target_refusal_names_the_reachable_interval() -> None:
+    geometry = RigGeometry()
+    config = PressureControllerConfig.for_rig(geometry)
+    values = PRESSURE_CONTROLLER_PARAMETERS.values_of(config)
+    assert target_refusal(geometry, values) == "" and config.plan(geometry).reachable
+    window = "reachable zeta_a is [0.19, 0.4624] for pressure [101325, 600000] Pa abs"
+    for bad in (math.nan, 0.1, -0.2):
+        reason = target_refusal(geometry, {**values, "target_zeta_a": bad})
+        assert reason.startswith("target_zeta_a") and reason.endswith(window), reason
+    narrowed = PRESSURE_CONTROLLER_PARAMETERS.build(config, {"pressure_max_pa": 3e5, "kp": 2e-5})
+    assert narrowed.limits.pressure_max_pa == 3e5 and narrowed.gains.kp == 2e-5
+    assert target_refusal(geometry, {**values, "pressure_max_pa": 3e5, "target_zeta_a": 0.25})
+
+
+def test_estimator_raw_streams_decode_like_the_typed_messages() -> None:
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from airdamper_rig.nodes.transmissibility_estimator import RawStream, base_stamp_s, restart_segments
+
+    stream = RawStream("velocity")
+    for stamp_s, value in ((1.25, 0.5), (1.5, math.nan), (0.0, 0.2), (2.0, -3.0)):
+        msg = JointState(name=["cam"], position=[1.0], velocity=[value])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp_s), round(stamp_s % 1 * 1e9)
+        stream.add(serialize_message(msg))
+    stream.add(serialize_message(JointState(name=["cam"])))  # no velocity: a bad message
+    stream.add(b"\x00\x01\x00\x00junk")  # not a JointState
+    t, v, received = stream.take()
+    assert t[:4].tolist() == [1.25, 1.5, 0.0, 2.0] and v[0] == 0.5 and v[3] == -3.0
+    assert math.isnan(v[1]) and math.isnan(v[4]) and math.isnan(t[5]) and received.size == 6
+    assert stream.take()[0].size == 0  # taken once
+    assert base_stamp_s(serialize_message(JointState())) == 0.0 and base_stamp_s(b"\x00") is None
+    assert restart_segments(np.array([5.0, 6.0, 0.1, 0.2, 7.0])) == [slice(0, 2), slice(2, 5)]

@@ -1,4 +1,6 @@
-"""`airdamper up [--sim] [--view] [--params FILE ...]`: the whole graph, one process per node (ros2 launch).
+"""`airdamper up [--sim] [--view] [--only NODE,...] [--params FILE ...] [--one-process]`: the whole graph,
+one process per node (like ros2 launch), or every node in one process (``--one-process``, like a component
+container).
 
 Loads config/rig.yaml (shared geometry under /**), with --sim config/sim.yaml, then each --params FILE (later
 files win). Waits until every node is visible and answers its parameter services, prefixes each node's output
@@ -56,6 +58,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="start only these nodes (e.g. the drivers on the rig host, the estimator on another)",
     )
     add_net_arguments(parser)
+    parser.add_argument(
+        "--one-process",
+        action="store_true",
+        help="run every node in one process on one executor (like a component container; less CPU)",
+    )
 
 
 def default_run_dir() -> Path:
@@ -91,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
             restart_limit=args.restart_limit,
             echo=not args.quiet,
             only=args.only,
+            one_process=args.one_process,
         )
     except (GraphError, ExecutableNotFoundError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)

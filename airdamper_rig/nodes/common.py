@@ -1,15 +1,14 @@
-"""What every node shares: parameters declared from the pure tables, QoS and stamps from the contract,
+"""What every node shares: parameters declared from the pure tables, QoS from the contract,
 /diagnostics publishing, and a clean spin/shutdown entry point."""
 
 from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Generic, TypeVar
 
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -30,7 +29,6 @@ from airdamper_rig.contract import (
     Level,
     Qos,
     ensure_dds_isolation,
-    stamp_parts,
 )
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry
 from airdamper_rig.nodes.rclpy_adapter import RCLError
@@ -61,12 +59,6 @@ def matching_qos(offered: Iterable[QoSProfile], depth: int) -> QoSProfile:
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
-
-
-def stamp_msg(t_s: float) -> Time:
-    """A builtin_interfaces/Time for a time in seconds (sim or system time base)."""
-    sec, nanosec = stamp_parts(t_s)
-    return Time(sec=sec, nanosec=nanosec)
 
 
 # ---- parameters ------------------------------------------------------------------------------------------
@@ -272,21 +264,34 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
 
     A ValueError or ParameterException (bad parameters) is printed as a one-line error, exit code 2.
     """
+    return spin_nodes([node_factory], args)
+
+
+def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
+    """:func:`spin` for several nodes in one process on one executor, built in order (nodes/container.py).
+
+    A node that cannot be built stops the start-up (exit 2); the ones built before it are closed.
+    """
     ensure_dds_isolation()
     try:
         rclpy.init(args=sys.argv if args is None else args)
     except RCLError as exc:  # e.g. an unparsable --ros-args
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
-    node: Node | None = None
+    nodes: list[Node] = []
+    # rclpy's EventsExecutor (7.1.6) was evaluated and is not used: it refuses nodes that own a guard
+    # condition, its create_task deadlocks from another thread, and SIGINT/SIGTERM do not end its spin()
+    # (docs/performance.md)
     executor = SingleThreadedExecutor()
     try:
         try:
-            node = node_factory()
+            for factory in node_factories:
+                nodes.append(factory())
         except (ValueError, ParameterException) as exc:  # bad parameters at startup: one line, exit 2
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -295,7 +300,7 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
             raise  # a real bug in a callback: keep its traceback
         # else a callback caught mid-publish by Ctrl-C/SIGTERM saw the invalid context: a clean stop
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             close = getattr(node, "close", None)
             if callable(close):
                 close()

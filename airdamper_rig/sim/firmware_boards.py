@@ -121,6 +121,9 @@ class FirmwareLvdtBoard:
             self.firmware.send(f"RUN {self._last_t - 1.0 / self.sample_rate_hz!r}")
             self._running = True
 
+    def flush(self) -> None:
+        """Nothing to write: the harness sends the firmware's own UART bytes (the rig calls this per step)."""
+
     def inject_fault(self, fault: str, **options: float) -> None:
         """``garbage`` (random bytes after a line, ``probability`` per line) or ``restart`` (reset)."""
         self.finish()

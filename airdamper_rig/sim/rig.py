@@ -235,6 +235,8 @@ class SimRig:
             raise ValueError(f"SimRig needs boards {BOARD_NAMES}; missing {missing}")
         self.config = config
         self.boards = dict(boards)
+        for board in self.boards.values():
+            board.buffer_output = True  # each step writes its frames at once, before its /clock (step)
         self.plant = Plant(config.plant, config.initial_pressure_pa)
         rng = np.random.default_rng([config.seed, 2])
         streams = rng.spawn(3)
@@ -320,6 +322,8 @@ class SimRig:
             if board_times.size:
                 self._emit(name, board_times, rows[start : start + board_times.size])
             start += board_times.size
+        for board in self.boards.values():
+            board.flush()  # one write per board and step: the host reads the chunk in one go
         truth_times, truth_rows = due[-1], rows[start:]
         return [self._ground_truth(t, row) for t, row in zip(truth_times.tolist(), truth_rows, strict=True)]
 
