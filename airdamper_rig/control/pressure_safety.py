@@ -15,12 +15,21 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from airdamper_rig.model.geometry import GAS_CONSTANT_AIR_J_PER_KG_K, RigGeometry, check_positive
-from airdamper_rig.model.plant import PlantConfig
-from airdamper_rig.model.pneumatics import iso6358_mass_flow_kg_s
+from airdamper_rig.model.geometry import (
+    ATMOSPHERIC_PRESSURE_PA,
+    DEFAULT_AIR_TEMPERATURE_K,
+    GAS_CONSTANT_AIR_J_PER_KG_K,
+    RigGeometry,
+    check_positive,
+)
+from airdamper_rig.model.pneumatics import (
+    VALVE_CONDUCTANCE_M3_PER_S_PA,
+    VALVE_CRITICAL_PRESSURE_RATIO,
+    VALVE_SUPPLY_PRESSURE_PA,
+    iso6358_mass_flow_kg_s,
+)
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
-_PLANT_DEFAULTS = PlantConfig()
 
 
 @dataclass(frozen=True)
@@ -34,12 +43,12 @@ class ValveModel:
     tank_volume_m3: float
     total_volume_m3: float
     polytropic_index: float
-    supply_pressure_pa: float = _PLANT_DEFAULTS.supply_pressure_pa
-    atmospheric_pressure_pa: float = _PLANT_DEFAULTS.atmospheric_pressure_pa
-    fill_conductance_m3_per_s_pa: float = _PLANT_DEFAULTS.fill_conductance_m3_per_s_pa
-    vent_conductance_m3_per_s_pa: float = _PLANT_DEFAULTS.vent_conductance_m3_per_s_pa
-    critical_pressure_ratio: float = _PLANT_DEFAULTS.critical_pressure_ratio
-    temperature_k: float = _PLANT_DEFAULTS.air_temperature_k
+    supply_pressure_pa: float = VALVE_SUPPLY_PRESSURE_PA
+    atmospheric_pressure_pa: float = ATMOSPHERIC_PRESSURE_PA
+    fill_conductance_m3_per_s_pa: float = VALVE_CONDUCTANCE_M3_PER_S_PA
+    vent_conductance_m3_per_s_pa: float = VALVE_CONDUCTANCE_M3_PER_S_PA
+    critical_pressure_ratio: float = VALVE_CRITICAL_PRESSURE_RATIO
+    temperature_k: float = DEFAULT_AIR_TEMPERATURE_K
 
     def __post_init__(self) -> None:
         for name in ("tank_volume_m3", "total_volume_m3", "supply_pressure_pa", "atmospheric_pressure_pa"):

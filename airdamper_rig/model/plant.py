@@ -86,7 +86,11 @@ from airdamper_rig.model.plant_kernel import TT2 as TT2
 from airdamper_rig.model.plant_kernel import V1 as V1
 from airdamper_rig.model.plant_kernel import X1 as X1
 from airdamper_rig.model.plant_kernel import Y as Y
-from airdamper_rig.model.pneumatics import DM3_PER_S_BAR_IN_SI
+from airdamper_rig.model.pneumatics import (
+    VALVE_CONDUCTANCE_M3_PER_S_PA,
+    VALVE_CRITICAL_PRESSURE_RATIO,
+    VALVE_SUPPLY_PRESSURE_PA,
+)
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 STATE_NAMES = (
@@ -119,12 +123,12 @@ class PlantConfig:
     model: str = "physical"
     eccentricity_m: float = 1.5e-3
     motor_time_constant_s: float = 0.3
-    supply_pressure_pa: float = 7.0e5
+    supply_pressure_pa: float = VALVE_SUPPLY_PRESSURE_PA
     atmospheric_pressure_pa: float = ATMOSPHERIC_PRESSURE_PA
     air_temperature_k: float = DEFAULT_AIR_TEMPERATURE_K
-    fill_conductance_m3_per_s_pa: float = 0.1 * DM3_PER_S_BAR_IN_SI
-    vent_conductance_m3_per_s_pa: float = 0.1 * DM3_PER_S_BAR_IN_SI
-    critical_pressure_ratio: float = 0.3
+    fill_conductance_m3_per_s_pa: float = VALVE_CONDUCTANCE_M3_PER_S_PA
+    vent_conductance_m3_per_s_pa: float = VALVE_CONDUCTANCE_M3_PER_S_PA
+    critical_pressure_ratio: float = VALVE_CRITICAL_PRESSURE_RATIO
     thermal_time_constant_s: float = 40.0
     rtol: float = 1.0e-8
     integrator: str = "dopri5"  # INTEGRATORS: the fast path, or the LSODA reference
@@ -154,7 +158,8 @@ class PlantConfig:
 PLANT_PARAMETERS = ParameterTable(
     ParameterSpec(name, description, minimum, maximum, read_only=True)
     for name, description, minimum, maximum in (
-        ("eccentricity_m", "cam eccentricity U [m]", 1e-6, 0.02),
+        # above 5 mm the piston can reach the cylinder end near resonance (no end stops in the model)
+        ("eccentricity_m", "cam eccentricity U [m] (<= 5 mm: the model has no end stops)", 1e-6, 5e-3),
         ("motor_time_constant_s", "cam motor speed lag [s]", 0.001, 10.0),
         ("supply_pressure_pa", "fill valve supply [Pa abs]", 1.1e5, 1.0e6),
         ("atmospheric_pressure_pa", "vent side [Pa abs]", 5e4, 1.2e5),

@@ -23,6 +23,10 @@ ANR_DENSITY_KG_PER_M3 = 1.185
 LAMINAR_PRESSURE_RATIO = 0.999
 DM3_PER_S_BAR_IN_SI = 1.0e-8
 """1 dm^3/(s bar) in m^3/(s Pa)."""
+# the rig's proportional fill/vent valve, nominal (the plant's defaults and the controller's valve model)
+VALVE_SUPPLY_PRESSURE_PA = 7.0e5
+VALVE_CONDUCTANCE_M3_PER_S_PA = 0.1 * DM3_PER_S_BAR_IN_SI  # fill and vent path each
+VALVE_CRITICAL_PRESSURE_RATIO = 0.3
 
 
 @compiled("f8(f8, f8)")

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: "mcap"
   duration:
-    nanoseconds: 63574000000
+    nanoseconds: 71029942326
   starting_time:
-    nanoseconds_since_epoch: 6531000000
-  message_count: 54035
+    nanoseconds_since_epoch: 9484698135
+  message_count: 65258
   topics_with_message_count:
     - topic_metadata:
         name: "/cam/joint_state"
@@ -27,8 +27,8 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: ""
-      message_count: 6365
+        type_description_hash: "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
+      message_count: 7269
     - topic_metadata:
         name: "/damper/k"
         type: "std_msgs/msg/Float64"
@@ -49,8 +49,8 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: ""
-      message_count: 6195
+        type_description_hash: "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a"
+      message_count: 7169
     - topic_metadata:
         name: "/damper/pressure"
         type: "sensor_msgs/msg/FluidPressure"
@@ -71,8 +71,8 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: ""
-      message_count: 6193
+        type_description_hash: "RIHS01_22dfb2b145a0bd5a31a1ac3882a1b32148b51d9b2f3bab250290d66f3595bc32"
+      message_count: 7169
     - topic_metadata:
         name: "/damper/zeta_a"
         type: "std_msgs/msg/Float64"
@@ -93,8 +93,8 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: ""
-      message_count: 6188
+        type_description_hash: "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a"
+      message_count: 7166
     - topic_metadata:
         name: "/lvdt/base"
         type: "sensor_msgs/msg/JointState"
@@ -115,8 +115,8 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: ""
-      message_count: 14459
+        type_description_hash: "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
+      message_count: 18272
     - topic_metadata:
         name: "/lvdt/sprung"
         type: "sensor_msgs/msg/JointState"
@@ -137,8 +137,8 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: ""
-      message_count: 14601
+        type_description_hash: "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
+      message_count: 18172
     - topic_metadata:
         name: "/transmissibility/dwell"
         type: "std_msgs/msg/String"
@@ -159,8 +159,8 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: ""
-      message_count: 17
+        type_description_hash: "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+      message_count: 24
     - topic_metadata:
         name: "/transmissibility/point"
         type: "std_msgs/msg/Float64MultiArray"
@@ -181,7 +181,7 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: ""
+        type_description_hash: "RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f"
       message_count: 17
   compression_format: ""
   compression_mode: ""
@@ -190,9 +190,9 @@ rosbag2_bagfile_information:
   files:
     - path: "sim_sweep_0.mcap"
       starting_time:
-        nanoseconds_since_epoch: 6531000000
+        nanoseconds_since_epoch: 9484698135
       duration:
-        nanoseconds: 63574000000
-      message_count: 54035
+        nanoseconds: 71029942326
+      message_count: 65258
   custom_data: null
   ros_distro: "jazzy"
