@@ -31,7 +31,6 @@ from airdamper_rig.model.pneumatics import (
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 
-
 @dataclass(frozen=True)
 class ValveModel:
     """The fill/vent valve and the air it feeds (SI); defaults are the sim plant's (model/plant.py).
