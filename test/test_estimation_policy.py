@@ -21,6 +21,8 @@ from airdamper_rig.estimation.settle import (
 )
 from airdamper_rig.estimation.sinefit import Decay, Modulation, fit_sine, refine_frequency
 from airdamper_rig.estimation.sweep_plan import (
+    NodeStarts,
+    accepts_point,
     matches,
     missing_reasons,
     parse_lambdas,
@@ -266,3 +268,22 @@ def test_sweep_plan_matches_points_and_explains_the_missing() -> None:
     samples = [(t, 2.0e5 + (500.0 if t < 1.0 else 0.0)) for t in np.arange(0.0, 3.5, 0.01)]
     assert pressure_settled(samples, 2.0e5, 2.0, 1e-3)
     assert not pressure_settled(samples, 2.0e5, 3.0, 1e-3) and not pressure_settled([], 2.0e5, 2.0, 1e-3)
+
+
+def test_node_starts_are_the_measuring_nodes_that_declare_parameters() -> None:
+    starts = NodeStarts()
+    starts.on_event("/cam_motor", new_parameters=1)  # a (re)started node declares its parameters
+    starts.on_event("/cam_motor", new_parameters=1)
+    starts.on_event("/lvdt_base", new_parameters=0)  # a parameter set: changed, not new
+    starts.on_event("/foxglove_bridge", new_parameters=3)  # not measuring
+    starts.on_event("/rig/lvdt_sprung", new_parameters=2)  # namespaced
+    assert starts.take() == ["cam_motor", "lvdt_sprung"]
+    assert starts.take() == []
+
+
+def test_after_a_restart_only_a_window_that_starts_later_answers_the_step() -> None:
+    point = {"frequency_hz": 2.48, "t_start_s": 100.0}
+    assert accepts_point(point, 2.478, -math.inf)
+    assert accepts_point(point, 2.478, 100.0)
+    assert not accepts_point(point, 2.478, 100.5)  # measured (partly) before the restart
+    assert not accepts_point(point, 2.8, -math.inf)

@@ -8,8 +8,12 @@ dwells.csv accounts for every dwell, and after the pressure change the sweep wai
 from __future__ import annotations
 
 import csv
+import os
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -84,3 +88,43 @@ def check_curve(curve_csv: Path, points: int, zeta_a: float, rel: float) -> None
             np.abs(frf.frf_three_element(lam, k, zeta, geom.system_damping_ratio, geom.tank_volume_ratio))
         )
         assert float(row["mt1"]) == pytest.approx(theory, rel=rel), row
+
+
+def _node_pid(executable: str, run_dir: Path) -> int | None:
+    """PID of the graph process running ``executable`` with params files under ``run_dir``."""
+    for proc in Path("/proc").iterdir():
+        try:
+            argv = (proc / "cmdline").read_bytes().decode().split("\0")
+        except (OSError, ValueError):
+            continue
+        if any(a.endswith(f"/{executable}") for a in argv) and any(str(run_dir) in a for a in argv):
+            return int(proc.name)
+    return None
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_a_node_killed_mid_point_gets_that_point_measured_again(ros_domain: int, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cmd = [str(VENV_BIN / "airdamper"), "sweep", "--sim", "--lambda", "0.9,1.2", "--zeta-a", "0.33"]
+    proc = subprocess.Popen(
+        [*cmd, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 600
+    while not any("lambda 0.900 (" in line for line in lines) and time.monotonic() < deadline:
+        assert proc.poll() is None, "".join(lines)[-3000:]
+        time.sleep(0.05)
+    pid = _node_pid("cam_motor", out)
+    assert pid is not None, "".join(lines)[-3000:]
+    os.kill(pid, signal.SIGKILL)  # mid-point: the cam coasts down while the graph restarts the node
+    stdout, _ = proc.communicate(timeout=600)
+    reader.join(10)
+    stderr = "".join(lines)
+    assert proc.returncode == 0, stdout[-2000:] + stderr[-4000:]
+    assert "cam_motor restarted at 2.231 Hz" in stderr, stderr[-4000:]
+    assert "each of those points was measured again" in stderr
+    check_curve(out / "curve.csv", points=2, zeta_a=0.33, rel=0.01)

@@ -29,6 +29,8 @@ from airdamper_rig.estimation.dwell import DwellRecord
 from airdamper_rig.estimation.sweep_plan import (
     DEFAULT_LAMBDAS,
     TANK_TIME_CONSTANT_S,
+    NodeStarts,
+    accepts_point,
     matches,
     missing_reasons,
     parse_lambdas,
@@ -158,6 +160,7 @@ class SweepObserver:
     dwells: list[DwellRecord] = field(default_factory=list)
     bad_dwell_messages: int = 0
     arrived: threading.Event = field(default_factory=threading.Event)
+    starts: NodeStarts = field(default_factory=NodeStarts)
 
     def expect_setpoint(self, setpoint_pa: float) -> None:
         """From now on, settle only on this setpoint and on pressure samples received after this call."""
@@ -181,6 +184,10 @@ class SweepObserver:
             self.dwells.append(DwellRecord.from_json(msg.data))
         except ValueError:
             self.bad_dwell_messages += 1
+        self.arrived.set()
+
+    def on_parameter_event(self, msg: Any) -> None:
+        self.starts.on_event(msg.node, len(msg.new_parameters))
         self.arrived.set()
 
     def pressure_settled(self, window_s: float, rel_tol: float) -> bool:
@@ -248,6 +255,7 @@ class Sweep:
         self.recorder: subprocess.Popen | None = None
         self.graph: Any = graph
         self._owns_graph = graph is None
+        self.restarts: list[str] = []  # measuring nodes that restarted mid-point (each point re-measured)
 
     def execute(self) -> int:
         from airdamper_rig.rosclient import RosClient
@@ -323,7 +331,8 @@ class Sweep:
 
     # -- measurement ---------------------------------------------------------------------------------------
     def _subscribe(self, client: Any) -> None:
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rcl_interfaces.msg import ParameterEvent
+        from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_parameter_events
         from sensor_msgs.msg import FluidPressure
         from std_msgs.msg import Float64MultiArray, String
 
@@ -334,6 +343,12 @@ class Sweep:
             contract.TRANSMISSIBILITY_POINT.name, Float64MultiArray, self.observer.on_point, reliable
         )
         client.subscribe(contract.TRANSMISSIBILITY_DWELL.name, String, self.observer.on_dwell, reliable)
+        client.subscribe(
+            "/parameter_events",
+            ParameterEvent,
+            self.observer.on_parameter_event,
+            qos_profile_parameter_events,
+        )
 
     def _geometry(self, client: Any) -> Any:
         from airdamper_rig.model.geometry import RigGeometry
@@ -372,6 +387,12 @@ class Sweep:
                 )
         if missing:
             print(f"airdamper sweep: {missing} of {len(self.lambdas)} points missing", file=sys.stderr)
+        if self.restarts:
+            print(
+                f"airdamper sweep: {len(self.restarts)} node restart(s) mid-point "
+                f"({', '.join(self.restarts)}); each of those points was measured again after the restart",
+                file=sys.stderr,
+            )
         return 1 if missing else 0
 
     @staticmethod
@@ -449,21 +470,55 @@ class Sweep:
         return self.observer.pressure[-1][1] if self.observer.pressure else math.nan
 
     def _measure_point(self, client: Any, frequency_hz: float) -> dict[str, float] | None:
-        """Command the frequency and return its point the moment it arrives (None after point_timeout)."""
-        seen = len(self.observer.points)
+        """Command the frequency and return its point the moment it arrives (None after point_timeout).
+
+        A measuring node that (re)starts meanwhile spoils the point: its settings are set again and the
+        point is measured anew, from a window that starts after the restart was seen.
+        """
+        self.observer.starts.take()  # a start before this step is not this step's business
+        seen, not_before_s = len(self.observer.points), -math.inf
         self.observer.arrived.clear()
-        reasons = client.set_parameters("/cam_motor", {"excitation_hz": frequency_hz})
-        if reasons[0]:
-            raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused by cam_motor: {reasons[0]}")
+        self._command_frequency(client, frequency_hz)
         deadline = time.monotonic() + self.args.point_timeout
         while time.monotonic() < deadline:
             self._check_graph()
+            restarted = self.observer.starts.take()
+            if restarted:
+                not_before_s = self.observer.last_stamp_s()
+                seen = len(self.observer.points)
+                self._after_restart(client, restarted, frequency_hz)
+                deadline = time.monotonic() + self.args.point_timeout
+                continue
             for point in self.observer.points[seen:]:
-                if matches(point["frequency_hz"], frequency_hz):
+                if accepts_point(point, frequency_hz, not_before_s):
                     return point
             self.observer.arrived.wait(0.2)
             self.observer.arrived.clear()
         return None
+
+    def _command_frequency(self, client: Any, frequency_hz: float) -> None:
+        reasons = client.set_parameters("/cam_motor", {"excitation_hz": frequency_hz}, timeout_s=30.0)
+        if reasons[0]:
+            raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused by cam_motor: {reasons[0]}")
+
+    def _after_restart(self, client: Any, restarted: list[str], frequency_hz: float) -> None:
+        """Set the sweep's settings again on a graph where ``restarted`` nodes just came back, wait for the
+        pressure when the damper side restarted, and say so."""
+        self.restarts.extend(restarted)
+        print(
+            f"\nairdamper sweep: {', '.join(restarted)} restarted at {frequency_hz:.4g} Hz; "
+            "setting target_zeta_a and excitation_hz again and measuring this point anew",
+            file=sys.stderr,
+        )
+        reasons = client.set_parameters(
+            "/pressure_controller", {"target_zeta_a": float(self.args.zeta_a)}, timeout_s=30.0
+        )
+        if reasons[0]:
+            raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused after a restart: {reasons[0]}")
+        if {"sim_plant", "pressure_controller"} & set(restarted):
+            self.observer.expect_setpoint(self.observer.expected_setpoint_pa)
+            self._wait_pressure(Progress(1))
+        self._command_frequency(client, frequency_hz)
 
     def _wait_last_dwell(self, geometry: Any, timeout_s: float = 5.0) -> None:
         """After the cam stopped: give the estimator a moment to close and publish the last dwell."""

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,6 +50,49 @@ def parse_lambdas(text: str) -> list[float]:
     if not values or not all(math.isfinite(v) and v > 0 for v in values):
         raise ValueError(f"--lambda values must be finite and > 0, got {text!r}")
     return values
+
+
+# nodes whose restart spoils the point being measured (the Foxglove bridge and recorders do not)
+MEASURING_NODES = frozenset(
+    {
+        "sim_plant",
+        "cam_motor",
+        "lvdt_base",
+        "lvdt_sprung",
+        "pressure_controller",
+        "transmissibility_estimator",
+    }
+)
+
+
+@dataclass
+class NodeStarts:
+    """Node (re)starts seen on /parameter_events: rclpy publishes every parameter declaration as a new
+    parameter, so an event with new parameters is a node that has just started. Fed from the client's spin
+    thread, read by the sweep."""
+
+    watched: frozenset[str] = MEASURING_NODES
+    _pending: list[str] = field(default_factory=list)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_event(self, node: str, new_parameters: int) -> None:
+        """One ParameterEvent: ``node`` its fully qualified name, ``new_parameters`` how many it declares."""
+        name = node.rsplit("/", 1)[-1]
+        if new_parameters > 0 and name in self.watched:
+            with self._lock:
+                self._pending.append(name)
+
+    def take(self) -> list[str]:
+        """The nodes started since the last call (sorted, each once)."""
+        with self._lock:
+            started, self._pending = sorted(set(self._pending)), []
+        return started
+
+
+def accepts_point(point: Mapping[str, float], commanded_hz: float, not_before_s: float) -> bool:
+    """A point answers the step at ``commanded_hz`` when its frequency matches and its window starts at or
+    after ``not_before_s`` (the moment a restart was seen, stamp time; -inf when none was)."""
+    return matches(point["frequency_hz"], commanded_hz) and point["t_start_s"] >= not_before_s
 
 
 def matches(frequency_hz: float, commanded_hz: float) -> bool:
