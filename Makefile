@@ -61,7 +61,7 @@ demo-identify: venv
 # Peers that must stay out of the runtime deps (e.g. sdynpy pulls PyQt5/vtk) go in with --no-deps here.
 bench: venv
 	test ! -s bench/requirements-nodeps.txt || $(PY) -m pip install --quiet --no-deps -r bench/requirements-nodeps.txt
-	$(PY) -m bench.run
+	$(PY) -m bench.run $(ARGS)
 
 colcon: venv
 	rm -rf build/colcon install/colcon log/colcon

@@ -49,14 +49,29 @@ def topics(selected: list[str]) -> list[str]:
     return [t for t in found if not selected or t in selected]
 
 
+def machine_line(machine: dict[str, str]) -> str:
+    return (
+        f"{machine['cpu']}, {machine['cores']} cores, {machine['memory']}, Python {machine['python']}, "
+        f"{machine['os']} ({machine['date']})"
+    )
+
+
+def write_results_md() -> None:
+    """RESULTS.md from every results/<topic>.json, each section with the machine and date it ran on (a
+    topic re-run alone, ``make bench ARGS=topic``, replaces only its own section)."""
+    sections = ["# Benchmark results\n"]
+    for path in sorted(RESULTS_DIR.glob("*.json")):
+        result = json.loads(path.read_text())
+        machine = result.get("machine")
+        ran_on = f"Machine: {machine_line(machine)}.\n\n" if isinstance(machine, dict) else ""
+        sections.append(f"## {path.stem}\n\n{ran_on}{result.get('markdown', '')}\n")
+    (RESULTS_DIR / "RESULTS.md").write_text("\n".join(sections))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     RESULTS_DIR.mkdir(exist_ok=True)
     machine = machine_description()
-    sections = [
-        f"# Benchmark results\n\nMachine: {machine['cpu']}, {machine['cores']} cores, "
-        f"{machine['memory']}, Python {machine['python']}, {machine['os']} ({machine['date']}).\n"
-    ]
     for topic in topics(argv):
         print(f"== bench {topic}", flush=True)
         start = time.perf_counter()
@@ -64,10 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         result["wall_time_s"] = round(time.perf_counter() - start, 2)
         result["machine"] = machine
         (RESULTS_DIR / f"{topic}.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
-        sections.append(f"## {topic}\n\n{result.get('markdown', '')}\n")
         print(result.get("markdown", json.dumps(result, default=str)), flush=True)
-    if not argv:
-        (RESULTS_DIR / "RESULTS.md").write_text("\n".join(sections))
+        write_results_md()  # after each topic: a long run stopped halfway keeps what it measured
     return 0
 
 
