@@ -287,9 +287,8 @@ class BoardDriver:
             frames = self._parser.feed(data)
         for frame in frames:
             self._frames += 1
-            if isinstance(frame, Identify):  # (re)booted, or answering our IDN: set it up (again)
-                self._identity = frame
-                self._send_setup()
+            if isinstance(frame, Identify):  # before the clock check: a board that boots is set up at once
+                self._on_identity(frame)
             restarted = isinstance(frame, SAMPLE_TYPES) and self.sequence.update(frame.seq)
             if host_time_s is None:
                 self._unclocked += 1
@@ -303,8 +302,6 @@ class BoardDriver:
                 stamp = self.mapper.map(frame.device_time_us, host_time_s)
                 self._last_sample = time.monotonic()
                 self._last_sample_stamp_s = stamp
-            elif isinstance(frame, Identify):
-                self._on_identity(frame)
             elif isinstance(frame, Nak):
                 self._last_nak = f"{frame.command}: {frame.reason}"
             elif isinstance(frame, Fault):
