@@ -140,7 +140,9 @@ def graph(
         mp.setenv("ROS_DOMAIN_ID", str(random_domain_id()))
         mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         mp.setenv("PYTHONUNBUFFERED", "1")
-        up = start_up(tmp_path_factory.mktemp("graph"), *MODES[request.param])
+        # one graph for the module: its kill tests (4 kills; one process takes them all) need more than
+        # the default 3 restarts
+        up = start_up(tmp_path_factory.mktemp("graph"), "--restart-limit", "8", *MODES[request.param])
         probe = RosProbe()
         try:
             wait_graph_up(up)
