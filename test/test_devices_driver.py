@@ -11,7 +11,14 @@ from conftest import BoardPlant, wait_until
 
 from airdamper_rig.devices.driver import BoardDriver, SequenceTracker
 from airdamper_rig.devices.emulators import BoardEmulator, DeviceClock, LvdtBoard, PressureBoard
-from airdamper_rig.devices.protocol import LvdtSample, PressureSample, SetRate, SetValve, Stop
+from airdamper_rig.devices.protocol import (
+    IdentifyQuery,
+    LvdtSample,
+    PressureSample,
+    SetRate,
+    SetValve,
+    Stop,
+)
 
 
 def ramp(board: BoardEmulator, t_s: float, dt_s: float) -> None:
@@ -162,6 +169,23 @@ def test_a_rebooted_board_gets_its_rate_again_and_the_reboot_is_counted(link: Pa
     finally:
         driver.close()
         lvdt_plant.close()
+
+
+def test_the_setup_is_sent_once_per_idn_not_in_a_loop(lvdt_plant: BoardPlant) -> None:
+    """The IDN answer gets the setup again, but no new IDN query: a driver that asked again on every answer
+    ping-ponged IDN with the board, re-sending STOP between the cam's speed commands (the sim sweep's cam
+    speed dipped by 3 % whenever a STOP and its SETSPEED fell into different plant steps)."""
+    driver, frames = collect_driver(lvdt_plant.board.port, setup=[SetRate(250.0), Stop()])
+    try:
+        assert wait_until(lambda: len(samples(frames)) > 250, 20.0)
+        time.sleep(1.0)
+        with lvdt_plant.lock:
+            commands = list(lvdt_plant.board.commands)
+        assert sum(isinstance(c, IdentifyQuery) for c in commands) == 1
+        assert sum(isinstance(c, Stop) for c in commands) <= 2  # at connect and after the IDN answer
+        assert driver.stats().boots == 0
+    finally:
+        driver.close()
 
 
 def test_keepalive_answers_are_not_samples(lvdt_plant: BoardPlant) -> None:
