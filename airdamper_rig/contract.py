@@ -13,6 +13,17 @@ from collections.abc import MutableMapping
 from dataclasses import dataclass, replace
 from typing import Protocol
 
+# ---- node names of the graph (`airdamper up --sim`, in start order) ---------------------------------------
+SIM_NODE_NAME = "sim_plant"
+RIG_NODE_NAMES = (
+    "cam_motor",
+    "lvdt_base",
+    "lvdt_sprung",
+    "pressure_controller",
+    "transmissibility_estimator",
+)
+GRAPH_NODE_NAMES = (SIM_NODE_NAME, *RIG_NODE_NAMES)
+
 # ---- message types (ROS 2 ``pkg/msg/Name``) ----------------------------------------------------------------
 JOINT_STATE = "sensor_msgs/msg/JointState"
 FLUID_PRESSURE = "sensor_msgs/msg/FluidPressure"

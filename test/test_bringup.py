@@ -372,3 +372,10 @@ def test_one_process_graph_keeps_the_foxglove_bridge_in_its_own_process(tmp_path
     graph = Graph(tmp_path / "run", sim=True, view=True, one_process=True)
     assert [(p.name, p.nodes) for p in graph.processes][1:] == [("foxglove_bridge", ("foxglove_bridge",))]
     assert graph.process("foxglove_bridge").argv != graph.process("cam_motor").argv
+
+
+def test_the_graph_runs_the_contract_node_names_in_order() -> None:
+    from airdamper_rig import contract
+
+    assert [n.name for n in graph_nodes(sim=True)] == list(contract.GRAPH_NODE_NAMES)
+    assert [n.name for n in graph_nodes(sim=False)] == list(contract.RIG_NODE_NAMES)

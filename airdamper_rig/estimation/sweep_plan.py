@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from airdamper_rig.contract import GRAPH_NODE_NAMES
 from airdamper_rig.estimation.curve import TransmissibilityPoint
 from airdamper_rig.estimation.dwell import DwellRecord
 from airdamper_rig.model import frf
@@ -53,16 +54,7 @@ def parse_lambdas(text: str) -> list[float]:
 
 
 # nodes whose restart spoils the point being measured (the Foxglove bridge and recorders do not)
-MEASURING_NODES = frozenset(
-    {
-        "sim_plant",
-        "cam_motor",
-        "lvdt_base",
-        "lvdt_sprung",
-        "pressure_controller",
-        "transmissibility_estimator",
-    }
-)
+MEASURING_NODES = frozenset(GRAPH_NODE_NAMES)
 
 
 @dataclass

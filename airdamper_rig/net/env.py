@@ -13,6 +13,7 @@ import socket
 from collections.abc import MutableMapping
 from dataclasses import dataclass
 
+from airdamper_rig.contract import GRAPH_NODE_NAMES
 from airdamper_rig.net import NetError
 from airdamper_rig.net.pki import HostIdentity, PkiError, check_identity
 from airdamper_rig.net.profile import openssl_conf, profile_xml, write_generated
@@ -24,12 +25,7 @@ DEFAULT_PORT = 7410
 # The listening host gives each node its own TCP port (DDS participants are processes; one port each):
 # base port + index here. A connecting host tries all of them on every peer.
 NODE_PORT_SLOTS = (
-    "sim_plant",
-    "cam_motor",
-    "lvdt_base",
-    "lvdt_sprung",
-    "pressure_controller",
-    "transmissibility_estimator",
+    *GRAPH_NODE_NAMES,
     "bag_recorder",
 )
 # The variables the generated profile owns; anything the user set there would bypass it.
