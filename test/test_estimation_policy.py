@@ -270,14 +270,15 @@ def test_sweep_plan_matches_points_and_explains_the_missing() -> None:
     assert not pressure_settled(samples, 2.0e5, 3.0, 1e-3) and not pressure_settled([], 2.0e5, 2.0, 1e-3)
 
 
-def test_node_starts_are_the_measuring_nodes_that_declare_parameters() -> None:
+def test_a_node_start_is_a_new_endpoint_of_a_measuring_node_seen_before() -> None:
     starts = NodeStarts()
-    starts.on_event("/cam_motor", new_parameters=1)  # a (re)started node declares its parameters
-    starts.on_event("/cam_motor", new_parameters=1)
-    starts.on_event("/lvdt_base", new_parameters=0)  # a parameter set: changed, not new
-    starts.on_event("/foxglove_bridge", new_parameters=3)  # not measuring
-    starts.on_event("/rig/lvdt_sprung", new_parameters=2)  # namespaced
-    assert starts.take() == ["cam_motor", "lvdt_sprung"]
+    starts.observe([("cam_motor", b"a"), ("lvdt_base", b"b"), ("foxglove_bridge", b"c")])
+    assert starts.take() == []  # the first look is the baseline
+    starts.observe([("lvdt_base", b"b"), ("late_node", b"x"), ("transmissibility_estimator", b"e")])
+    assert starts.take() == []  # gone (cam_motor) or first seen (the estimator): no restart yet
+    starts.observe([("cam_motor", b"a2"), ("cam_motor", b"a"), ("foxglove_bridge", b"c2")])
+    starts.observe([("/rig/cam_motor", b"a2"), ("lvdt_base", b"b")])
+    assert starts.take() == ["cam_motor"]  # a new GID, once, even while the old one is still listed
     assert starts.take() == []
 
 

@@ -186,10 +186,6 @@ class SweepObserver:
             self.bad_dwell_messages += 1
         self.arrived.set()
 
-    def on_parameter_event(self, msg: Any) -> None:
-        self.starts.on_event(msg.node, len(msg.new_parameters))
-        self.arrived.set()
-
     def pressure_settled(self, window_s: float, rel_tol: float) -> bool:
         """True when all pressure samples of the last window_s (stamp time) are within rel_tol of setpoint."""
         if abs(self.setpoint_pa - self.expected_setpoint_pa) > 1e-3 * self.expected_setpoint_pa:
@@ -331,8 +327,7 @@ class Sweep:
 
     # -- measurement ---------------------------------------------------------------------------------------
     def _subscribe(self, client: Any) -> None:
-        from rcl_interfaces.msg import ParameterEvent
-        from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_parameter_events
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import FluidPressure
         from std_msgs.msg import Float64MultiArray, String
 
@@ -343,12 +338,6 @@ class Sweep:
             contract.TRANSMISSIBILITY_POINT.name, Float64MultiArray, self.observer.on_point, reliable
         )
         client.subscribe(contract.TRANSMISSIBILITY_DWELL.name, String, self.observer.on_dwell, reliable)
-        client.subscribe(
-            "/parameter_events",
-            ParameterEvent,
-            self.observer.on_parameter_event,
-            qos_profile_parameter_events,
-        )
 
     def _geometry(self, client: Any) -> Any:
         from airdamper_rig.model.geometry import RigGeometry
@@ -475,6 +464,7 @@ class Sweep:
         A measuring node that (re)starts meanwhile spoils the point: its settings are set again and the
         point is measured anew, from a window that starts after the restart was seen.
         """
+        self._poll_starts(client)
         self.observer.starts.take()  # a start before this step is not this step's business
         seen, not_before_s = len(self.observer.points), -math.inf
         self.observer.arrived.clear()
@@ -482,6 +472,7 @@ class Sweep:
         deadline = time.monotonic() + self.args.point_timeout
         while time.monotonic() < deadline:
             self._check_graph()
+            self._poll_starts(client)
             restarted = self.observer.starts.take()
             if restarted:
                 not_before_s = self.observer.last_stamp_s()
@@ -495,6 +486,11 @@ class Sweep:
             self.observer.arrived.wait(0.2)
             self.observer.arrived.clear()
         return None
+
+    def _poll_starts(self, client: Any) -> None:
+        """Feed the restart watch with the graph's /parameter_events publishers (one per node)."""
+        infos = client.node.get_publishers_info_by_topic("/parameter_events")
+        self.observer.starts.observe((info.node_name, bytes(info.endpoint_gid)) for info in infos)
 
     def _command_frequency(self, client: Any, frequency_hz: float) -> None:
         reasons = client.set_parameters("/cam_motor", {"excitation_hz": frequency_hz}, timeout_s=30.0)

@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import itertools
 import math
-import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,25 +58,28 @@ MEASURING_NODES = frozenset(GRAPH_NODE_NAMES)
 
 @dataclass
 class NodeStarts:
-    """Node (re)starts seen on /parameter_events: rclpy publishes every parameter declaration as a new
-    parameter, so an event with new parameters is a node that has just started. Fed from the client's spin
-    thread, read by the sweep."""
+    """Node (re)starts, seen in the graph: every node has a /parameter_events publisher, and a restarted
+    node's publisher has a new endpoint GID. (Its parameter declarations are no sign: they are published
+    before any subscriber has matched, and lost.) Fed from the sweep's loop, in one thread."""
 
     watched: frozenset[str] = MEASURING_NODES
-    _pending: list[str] = field(default_factory=list)
-    _lock: threading.Lock = field(default_factory=threading.Lock)
+    _known: dict[str, set[bytes]] = field(default_factory=dict)
+    _pending: set[str] = field(default_factory=set)
 
-    def on_event(self, node: str, new_parameters: int) -> None:
-        """One ParameterEvent: ``node`` its fully qualified name, ``new_parameters`` how many it declares."""
-        name = node.rsplit("/", 1)[-1]
-        if new_parameters > 0 and name in self.watched:
-            with self._lock:
-                self._pending.append(name)
+    def observe(self, endpoints: Iterable[tuple[str, bytes]]) -> None:
+        """The (node name, endpoint GID) pairs publishing now; a new GID of a node seen before is a start."""
+        for node, gid in endpoints:
+            name = node.rsplit("/", 1)[-1]
+            if name not in self.watched:
+                continue
+            known = self._known.setdefault(name, set())
+            if known and gid not in known:
+                self._pending.add(name)
+            known.add(gid)
 
     def take(self) -> list[str]:
         """The nodes started since the last call (sorted, each once)."""
-        with self._lock:
-            started, self._pending = sorted(set(self._pending)), []
+        started, self._pending = sorted(self._pending), set()
         return started
 
 
