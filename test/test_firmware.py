@@ -192,6 +192,15 @@ def check_timing(samples: list[LvdtSample], rate_hz: float) -> None:
     assert abs(mean_us - period_us) <= 1.0 / (len(t_us) - 1) + 1e-6 * period_us  # the exact mean rate
 
 
+def first_on_period(samples: list[LvdtSample], rate_hz: float, queued_max: int = 10) -> int:
+    """Index of the first sample on the new period after a RATE: the ones before were sampled (or queued in
+    the firmware's 8-deep ring and the UART) before the ACK; more than ``queued_max`` of them fails."""
+    steps = np.diff([s.device_time_us for s in samples])
+    on_period = np.flatnonzero(np.abs(steps - 1e6 / rate_hz) <= 1.0)
+    assert on_period.size and on_period[0] <= queued_max, (rate_hz, steps[: queued_max + 2])
+    return int(on_period[0])
+
+
 def test_lvdt_samples_on_its_timer_and_converts_a_sine_within_half_a_percent(lvdt) -> None:
     board, link = lvdt
     f_hz, phase = 5.0, 0.3
@@ -226,9 +235,10 @@ def test_lvdt_rates_up_to_2000_hz_are_exact_and_faster_ones_are_refused(lvdt) ->
         assert exchange(link, encode(SetRate(rate))) == [Ack("RATE")]
         time.sleep(0.01)
         samples = lvdt_samples(link, 0.8)
-        check_timing(samples[2:], rate)  # the first two may still be on the old period
+        new_rate = samples[first_on_period(samples, rate) :]
+        check_timing(new_rate, rate)
         # 4 conversions above 500 Hz keep the count scale: 3 V -> round(4096 * 0.6) - 2048 = 410
-        assert abs(np.mean([s.counts for s in samples[2:]]) - 409.6) < 0.5
+        assert abs(np.mean([s.counts for s in new_rate]) - 409.6) < 0.5
     for rate, reason in [(2500.0, "rate outside 1..2000 Hz"), (0.5, "rate outside 1..2000 Hz")]:
         assert exchange(link, encode(SetRate(rate))) == [Nak("RATE", reason)]
     assert exchange(link, frame_line("RATE,6000")) == []  # outside the protocol's 0.1..5000: not a frame

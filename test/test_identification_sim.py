@@ -63,6 +63,7 @@ def test_sweep_then_fit_identifies_a_rig_that_differs_from_nominal(ros_domain: i
     out = tmp_path / "run"
     params = plant_params_file(tmp_path, **TRUE_PLANT)
     sweep = [str(VENV_BIN / "airdamper"), "sweep", "--sim", "--params", str(params), "--lambda", LAMBDAS]
+    sweep += ["--target-rel-std", "3e-4"]  # identification precision (the default sweep stops at 2e-3)
     proc = subprocess.run(
         [*sweep, "--no-record", "--out", str(out)], capture_output=True, text=True, timeout=1100
     )

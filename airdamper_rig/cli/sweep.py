@@ -95,6 +95,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-record", action="store_true", help="do not record a bag of the run")
     parser.add_argument(
+        "--target-rel-std",
+        type=float,
+        default=None,
+        help="the estimator's target_rel_std for this sweep (a point is done at this mt1_std/mt1; it stays "
+        "set, like target_zeta_a). Default: the estimator's own (config/rig.yaml: 2e-3, the fastest sweep); "
+        "identification wants ~3e-4",
+    )
+    parser.add_argument(
         "--point-timeout",
         type=float,
         default=120.0,
@@ -349,6 +357,12 @@ class Sweep:
         from airdamper_rig.model.damper import pressure_for_zeta_a
 
         progress = Progress(len(self.lambdas))
+        if self.args.target_rel_std is not None:
+            reasons = client.set_parameters(
+                "/transmissibility_estimator", {"target_rel_std": float(self.args.target_rel_std)}
+            )
+            if reasons[0]:
+                raise ValueError(f"target_rel_std = {self.args.target_rel_std} refused: {reasons[0]}")
         pressure_before = self._pressure_before(progress)
         setpoint = float(pressure_for_zeta_a(geometry, self.args.zeta_a))
         self.observer.expect_setpoint(setpoint)

@@ -28,6 +28,9 @@ THERMAL_WINDOW_S = 5.0
 """Wall seconds over which the holding valve command is averaged to follow the tanks' thermal transient."""
 
 
+IDENTIFICATION_REL_STD = 3e-4  # mt1_std/mt1 per point: fit goals of issue 12 (0.03 % curves)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sim", action="store_true", help="bring up the whole graph against the simulated plant"
@@ -53,6 +56,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=("physical", "paper"), default="physical", help="damper model")
     parser.add_argument("--free", help="free parameters of the fit (default: see `airdamper fit --help`)")
     parser.add_argument("--verify-points", type=int, default=5, help="points of the verification sweep")
+    parser.add_argument(
+        "--target-rel-std",
+        type=float,
+        default=IDENTIFICATION_REL_STD,
+        help="mt1_std/mt1 of each point of the identification and verification sweeps "
+        f"(default {IDENTIFICATION_REL_STD:g}: the precision docs/identification.md's goals assume)",
+    )
     parser.add_argument(
         "--verify-span",
         type=float,
@@ -228,6 +238,7 @@ class Tune:
             "--zeta-a", repr(target), "--out", str(folder), "--lambda", ",".join(repr(v) for v in lambdas),
             "--point-timeout", str(self.args.point_timeout),
             "--settle-timeout", str(self.args.settle_timeout),
+            "--target-rel-std", repr(self.args.target_rel_std),
         ]  # fmt: skip
         argv += ["--sim"] * self.args.sim + ["--no-record"] * self.args.no_record
         parser = argparse.ArgumentParser()
