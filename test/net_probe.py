@@ -3,7 +3,8 @@
 Run inside a namespace host by test/test_net_netns.py (and bench/bench_net.py) with the environment of the
 participant under test: the lab's own profile (AIRDAMPER_NET), an intruder's XML profile, or plain DDS.
 For SECONDS it collects the node names it sees and /lvdt/base samples, and tries once the parameter
-services of pressure_controller are there to set target_zeta_a = ZETA_A.
+services of pressure_controller are there to set target_zeta_a = ZETA_A. It prints what it has got so far
+every 0.2 s (the last line is the result), so a probe that crashes still says what it received.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ def main() -> int:
         params = client.parameter_client("/pressure_controller")
         seen: set[str] = set()
         deadline = time.monotonic() + duration_s
+        print(json.dumps(result), flush=True)  # so far: a probe that dies (Fast DDS aborts) leaves this
         while time.monotonic() < deadline:
             seen |= {name for name, _ in client.node.get_node_names_and_namespaces()} - {"net_probe"}
             if result["param"] == "unreachable" and params.services_are_ready():
@@ -39,8 +41,8 @@ def main() -> int:
                 except TimeoutError:
                     result["param"] = "no answer"
             time.sleep(0.2)
-        result["nodes"] = sorted(seen)
-        result["samples"] = len(samples)
+            result["nodes"], result["samples"] = sorted(seen), len(samples)
+            print(json.dumps(result), flush=True)
     print(json.dumps(result), flush=True)
     return 0
 

@@ -14,6 +14,7 @@ import datetime as dt
 import json
 import os
 import random
+import signal
 import subprocess
 import sys
 import time
@@ -136,7 +137,7 @@ def probe_result(proc: subprocess.Popen, log: Path, timeout_s: float) -> dict:
     proc.wait(timeout_s)
     lines = [line for line in log.read_text(errors="replace").splitlines() if line.startswith("{")]
     assert lines, f"probe printed no result:\n{log.read_text(errors='replace')[-3000:]}"
-    return json.loads(lines[-1])
+    return {**json.loads(lines[-1]), "exit_code": proc.returncode}
 
 
 def start_up(host: Host, env: dict[str, str], nodes: str, run_dir: Path) -> subprocess.Popen:
@@ -247,6 +248,13 @@ def test_tls_graph_across_hosts_sweeps_and_keeps_intruders_out(
     assert {"sim_plant", "pressure_controller", "lvdt_base"} <= set(seen["nodes"]), seen
     assert seen["samples"] > 0 and seen["param"] == "set", seen
     for variant, got in results.items():
+        # Fast DDS 2.14's plain-TCP client may abort ("local_endpoint: Bad file descriptor") when the TLS
+        # listener drops it: such an intruder got nothing up to its death, which is what is checked
+        exit_code = got.pop("exit_code")
+        assert exit_code == 0 or (variant == "plain_tcp" and exit_code == -signal.SIGABRT), (
+            variant,
+            exit_code,
+        )
         assert got == {"nodes": [], "samples": 0, "param": "unreachable"}, (variant, got)
 
 
