@@ -121,9 +121,9 @@ def test_a_node_killed_mid_point_gets_that_point_measured_again(ros_domain: int,
     pid = _node_pid("cam_motor", out)
     assert pid is not None, "".join(lines)[-3000:]
     os.kill(pid, signal.SIGKILL)  # mid-point: the cam coasts down while the graph restarts the node
-    stdout, _ = proc.communicate(timeout=600)
-    reader.join(10)
-    stderr = "".join(lines)
+    proc.wait(timeout=600)
+    reader.join(10)  # the reader owns stderr (communicate() would race it for the pipe)
+    stdout, stderr = proc.stdout.read(), "".join(lines)
     assert proc.returncode == 0, stdout[-2000:] + stderr[-4000:]
     assert "cam_motor restarted at 2.231 Hz" in stderr, stderr[-4000:]
     assert "each of those points was measured again" in stderr
