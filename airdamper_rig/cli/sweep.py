@@ -520,15 +520,29 @@ class Sweep:
             "setting target_zeta_a and excitation_hz again and measuring this point anew",
             file=sys.stderr,
         )
-        reasons = client.set_parameters(
-            "/pressure_controller", {"target_zeta_a": float(self.args.zeta_a)}, timeout_s=30.0
-        )
+        reasons = self._set_after_restart(client, "/pressure_controller", "target_zeta_a", self.args.zeta_a)
         if reasons[0]:
             raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused after a restart: {reasons[0]}")
         if {"sim_plant", "pressure_controller"} & set(restarted):
             self.observer.expect_setpoint(self.observer.expected_setpoint_pa)
             self._wait_pressure(Progress(1))
-        self._command_frequency(client, frequency_hz)
+        reasons = self._set_after_restart(client, "/cam_motor", "excitation_hz", frequency_hz)
+        if reasons[0]:
+            raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused after a restart: {reasons[0]}")
+
+    def _set_after_restart(
+        self, client: Any, node: str, name: str, value: float, total_s: float = 60.0
+    ) -> list[str]:
+        """Set one parameter on a node that may still be coming up: a request can go to the dead process's
+        service until discovery drops it, so ask again (5 s each) until ``total_s``."""
+        deadline = time.monotonic() + total_s
+        while True:
+            try:
+                return list(client.set_parameters(node, {name: float(value)}, timeout_s=5.0))
+            except TimeoutError:
+                self._check_graph()
+                if time.monotonic() > deadline:
+                    raise
 
     def _wait_last_dwell(self, geometry: Any, timeout_s: float = 5.0) -> None:
         """After the cam stopped: give the estimator a moment to close and publish the last dwell."""
