@@ -53,7 +53,6 @@ class BoardNode(LifecycleNode):
         self._queue: queue.SimpleQueue[tuple[DeviceFrame, float, int]] = queue.SimpleQueue()
         self._connects = 0  # frames queued before the latest (re)connect are from an old time base
         self.stale_frames_dropped = 0
-        self._wake_pending = False  # the guard condition is triggered and the drain has not started yet
         self._wake = self.create_guard_condition(self._drain)
         self._steady = Clock(clock_type=STEADY)
         self._monitor = LinkMonitor()
@@ -157,12 +156,12 @@ class BoardNode(LifecycleNode):
 
     def _push(self, frame: DeviceFrame, stamp_s: float) -> None:  # driver read thread
         self._queue.put((frame, stamp_s, self._connects))
-        if not self._wake_pending:  # one wake-up per burst of frames, not one per frame
-            self._wake_pending = True
-            self._wake.trigger()
+        # every frame triggers: rclpy coalesces triggers while a drain is pending, and it can drop one (a
+        # guard whose handler cannot start in its callback group loses that trigger); a "trigger only when
+        # none is pending" flag then never clears and the node stops receiving frames for good
+        self._wake.trigger()
 
     def _drain(self) -> None:  # executor thread
-        self._wake_pending = False  # before draining: a frame pushed from now on triggers again
         while True:
             try:
                 frame, stamp, connection = self._queue.get_nowait()
