@@ -21,6 +21,7 @@ from airdamper_rig.nodes.common import DeclaredParameters, Diagnostics, guard_pa
 from airdamper_rig.nodes.rclpy_adapter import on_clock_ticks
 
 STEADY = ClockType.STEADY_TIME
+WAKE_RESCUE_S = 0.1  # steady seconds: the longest a dropped guard trigger can hold frames back
 
 
 class BoardNode(LifecycleNode):
@@ -54,10 +55,12 @@ class BoardNode(LifecycleNode):
         self._connects = 0  # frames queued before the latest (re)connect are from an old time base
         self.stale_frames_dropped = 0
         self._wake = self.create_guard_condition(self._drain)
+        self._wake_pending = False  # the guard condition is triggered and the drain has not started yet
         self._steady = Clock(clock_type=STEADY)
         self._monitor = LinkMonitor()
         self._last_health_ros_ns: int | None = None
         self._health_timer = self.create_timer(1.0, self._health, clock=self._steady)
+        self._rescue_timer = self.create_timer(WAKE_RESCUE_S, self._drain_missed, clock=self._steady)
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.sim_clock: TickClock | None = TickClock() if self.sim_time and self.link.tick_clock else None
         self._last_tick_s: float | None = None  # sim time of the newest /clock [s]
@@ -156,12 +159,18 @@ class BoardNode(LifecycleNode):
 
     def _push(self, frame: DeviceFrame, stamp_s: float) -> None:  # driver read thread
         self._queue.put((frame, stamp_s, self._connects))
-        # every frame triggers: rclpy coalesces triggers while a drain is pending, and it can drop one (a
-        # guard whose handler cannot start in its callback group loses that trigger); a "trigger only when
-        # none is pending" flag then never clears and the node stops receiving frames for good
-        self._wake.trigger()
+        if not self._wake_pending:  # one wake-up per burst of frames, not one per frame
+            self._wake_pending = True
+            self._wake.trigger()
+
+    def _drain_missed(self) -> None:  # executor thread, every WAKE_RESCUE_S of steady time
+        """rclpy can drop a guard trigger (a handler that cannot start in its callback group loses it);
+        without this the pending flag would never clear and the node would receive no frame again."""
+        if self._wake_pending and not self._queue.empty():
+            self._drain()
 
     def _drain(self) -> None:  # executor thread
+        self._wake_pending = False  # before draining: a frame pushed from now on triggers again
         while True:
             try:
                 frame, stamp, connection = self._queue.get_nowait()
