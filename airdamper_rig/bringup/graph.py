@@ -205,7 +205,7 @@ class Graph:
         for path in params_files:
             if not Path(path).is_file():
                 raise GraphError(f"params file not found: {path}")
-        unknown = sorted(set(overrides) - {n.name for n in graph_nodes(sim)} - {"/**"})
+        unknown = sorted(set(overrides) - {n.name for n in graph_nodes(sim, view)} - {"/**"})
         if unknown:
             raise GraphError(f"overrides name nodes not in the graph: {', '.join(unknown)}")
         generated = merge_parameters(sim_device_parameters(self.devices_dir) if sim else {}, overrides)
