@@ -259,9 +259,10 @@ class BoardDriver:
         self._send_setup()
         return True
 
-    def _send_setup(self) -> None:
-        """IDN, the setup commands (RATE ...) and the keepalive: after a (re)connect or a board reboot."""
-        for command in [IdentifyQuery(), *self._setup, self._keepalive]:
+    def _send_setup(self, identify: bool = True) -> None:
+        """The setup commands (RATE ...) and the keepalive, after an IDN query unless answering one: after a
+        (re)connect, a sequence restart or any IDN."""
+        for command in [IdentifyQuery()] * identify + [*self._setup, self._keepalive]:
             self.send(command)
 
     def _read_until_error(self) -> None:
@@ -319,8 +320,7 @@ class BoardDriver:
             self._identify_pending -= 1
         else:
             self._boots += 1
-        for command in [*self._setup, self._keepalive]:
-            self.send(command)
+        self._send_setup(identify=False)
 
     def _close_port(self) -> None:
         ser, self._serial = self._serial, None
