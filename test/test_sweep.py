@@ -37,6 +37,42 @@ def test_sweep_refuses_bad_arguments_without_traceback(tmp_path: Path) -> None:
     assert "--lambda" in proc.stderr and "Traceback" not in proc.stderr
 
 
+class _ClientLosingRequests:
+    """A parameter client whose first ``lost`` requests go to a process that died with them in flight."""
+
+    def __init__(self, lost: int) -> None:
+        self.lost, self.calls = lost, []
+
+    def set_parameters(self, node: str, values: dict, timeout_s: float) -> list[str]:
+        self.calls.append((node, dict(values), timeout_s))
+        if len(self.calls) <= self.lost:
+            raise TimeoutError("no answer from the graph in time")
+        return [""]
+
+
+def test_a_frequency_request_lost_with_a_dying_cam_node_is_sent_again(tmp_path: Path) -> None:
+    from argparse import Namespace
+
+    from airdamper_rig.cli.sweep import Sweep
+
+    sweep = Sweep(Namespace(), [1.0], tmp_path)
+    client = _ClientLosingRequests(lost=2)
+    sweep._command_frequency(client, 2.5)
+    assert [c[:2] for c in client.calls] == [("/cam_motor", {"excitation_hz": 2.5})] * 3
+    assert all(c[2] <= 5.0 for c in client.calls)  # each try short: the restart is seen between tries
+
+
+def test_a_frequency_request_unanswered_for_its_whole_budget_gives_up(tmp_path: Path) -> None:
+    from argparse import Namespace
+
+    from airdamper_rig.cli.sweep import Sweep
+
+    sweep = Sweep(Namespace(), [1.0], tmp_path)
+    with pytest.raises(TimeoutError):
+        never_answers = _ClientLosingRequests(lost=10**6)
+        sweep._set_retrying(never_answers, "/cam_motor", "excitation_hz", 2.5, total_s=0.0)
+
+
 @pytest.mark.integration
 @pytest.mark.slow
 @pytest.mark.timeout(900)

@@ -507,7 +507,7 @@ class Sweep:
         self.observer.starts.observe((info.node_name, bytes(info.endpoint_gid)) for info in infos)
 
     def _command_frequency(self, client: Any, frequency_hz: float) -> None:
-        reasons = client.set_parameters("/cam_motor", {"excitation_hz": frequency_hz}, timeout_s=30.0)
+        reasons = self._set_retrying(client, "/cam_motor", "excitation_hz", frequency_hz)
         if reasons[0]:
             raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused by cam_motor: {reasons[0]}")
 
@@ -520,21 +520,22 @@ class Sweep:
             "setting target_zeta_a and excitation_hz again and measuring this point anew",
             file=sys.stderr,
         )
-        reasons = self._set_after_restart(client, "/pressure_controller", "target_zeta_a", self.args.zeta_a)
+        reasons = self._set_retrying(client, "/pressure_controller", "target_zeta_a", self.args.zeta_a)
         if reasons[0]:
             raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused after a restart: {reasons[0]}")
         if {"sim_plant", "pressure_controller"} & set(restarted):
             self.observer.expect_setpoint(self.observer.expected_setpoint_pa)
             self._wait_pressure(Progress(1))
-        reasons = self._set_after_restart(client, "/cam_motor", "excitation_hz", frequency_hz)
+        reasons = self._set_retrying(client, "/cam_motor", "excitation_hz", frequency_hz)
         if reasons[0]:
             raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused after a restart: {reasons[0]}")
 
-    def _set_after_restart(
+    def _set_retrying(
         self, client: Any, node: str, name: str, value: float, total_s: float = 60.0
     ) -> list[str]:
-        """Set one parameter on a node that may still be coming up: a request can go to the dead process's
-        service until discovery drops it, so ask again (5 s each) until ``total_s``."""
+        """Set one parameter on a node that may die or restart meanwhile: a request in flight when the
+        process dies, or sent to a dead process's service before discovery drops it, is never answered, so
+        ask again (5 s each) until ``total_s``."""
         deadline = time.monotonic() + total_s
         while True:
             try:
