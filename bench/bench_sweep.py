@@ -9,6 +9,9 @@ curve.csv and dwells.csv:
   the time the point took from the frequency's arrival (window end - dwell start), and their ratio;
 - wall time of the whole command (graph start-up included; also depends on the graph's CPU use, issue 10);
 - each point's error against the physical three-element theory at the operating point it reports.
+
+The last run asks for the accuracy goal by construction (`--max-error 1e-3`: target_rel_std 3.4e-4 for 17
+points); at the default target the minimum window's noise (mt1_std/mt1 4e-4 to 1.2e-3) decides the error.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ RUNS: tuple[tuple[str, list[str]], ...] = (
     ("default demo (zeta_a 0.33)", []),
     ("default demo at real-time factor 2", ["--real-time-factor", "2"]),
     ("after a pressure change (--zeta-a 0.30)", ["--zeta-a", "0.30"]),
+    ("every point within 0.1 % at 95 % (--max-error 1e-3)", ["--max-error", "1e-3"]),
 )
 
 

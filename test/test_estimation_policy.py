@@ -29,6 +29,7 @@ from airdamper_rig.estimation.sweep_plan import (
     plant_time_per_point,
     pressure_settled,
     select_points,
+    target_rel_std_for,
     thermal_wait,
     timing_text,
 )
@@ -288,3 +289,16 @@ def test_after_a_restart_only_a_window_that_starts_later_answers_the_step() -> N
     assert accepts_point(point, 2.478, 100.0)
     assert not accepts_point(point, 2.478, 100.5)  # measured (partly) before the restart
     assert not accepts_point(point, 2.8, -math.inf)
+
+
+def test_the_precision_for_a_joint_error_bound_follows_sidak_over_the_points() -> None:
+    assert target_rel_std_for(1e-3, 1) == pytest.approx(1e-3 / 1.959964, rel=1e-6)
+    assert target_rel_std_for(1e-3, 17) == pytest.approx(3.37e-4, rel=5e-3)  # z = 2.97
+    rng = np.random.default_rng(7)
+    sigma = target_rel_std_for(1e-3, 17)
+    errors = rng.normal(0.0, sigma, size=(20000, 17))
+    joint = np.mean(np.all(np.abs(errors) <= 1e-3, axis=1))
+    assert joint == pytest.approx(0.95, abs=0.005)  # the bound holds for all 17 at once, 95 % of sweeps
+    for bad in (0.0, -1e-3, math.nan, math.inf):
+        with pytest.raises(ValueError, match="maximum error"):
+            target_rel_std_for(bad, 17)

@@ -37,6 +37,25 @@ def test_sweep_refuses_bad_arguments_without_traceback(tmp_path: Path) -> None:
     assert "--lambda" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["--max-error", "nan"], "--max-error"),
+        (["--max-error", "2"], "--max-error"),
+        (["--max-error", "1e-3", "--target-rel-std", "3e-4"], "not allowed with"),
+    ],
+)
+def test_sweep_refuses_a_bad_error_bound(tmp_path: Path, args: list[str], says: str) -> None:
+    proc = subprocess.run(
+        [str(VENV_BIN / "airdamper"), "sweep", *args, "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert says in proc.stderr and "Traceback" not in proc.stderr
+
+
 class _ClientLosingRequests:
     """A parameter client whose first ``lost`` requests go to a process that died with them in flight."""
 

@@ -37,6 +37,7 @@ from airdamper_rig.estimation.sweep_plan import (
     pressure_settled,
     select_points,
     summary_text,
+    target_rel_std_for,
     thermal_wait,
     timing_text,
 )
@@ -94,13 +95,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="sim only: plant speed relative to wall time (default: config/sim.yaml)",
     )
     parser.add_argument("--no-record", action="store_true", help="do not record a bag of the run")
-    parser.add_argument(
+    precision = parser.add_mutually_exclusive_group()
+    precision.add_argument(
         "--target-rel-std",
         type=float,
         default=None,
         help="the estimator's target_rel_std for this sweep (a point is done at this mt1_std/mt1; it stays "
         "set, like target_zeta_a). Default: the estimator's own (config/rig.yaml: 2e-3, the fastest sweep); "
         "identification wants ~3e-4",
+    )
+    precision.add_argument(
+        "--max-error",
+        type=float,
+        default=None,
+        metavar="REL",
+        help="every point within REL (relative, e.g. 1e-3) of the true Mt1 with 95 %% joint confidence: "
+        "sets target_rel_std from REL and the number of points (17 points, 1e-3: 3.4e-4; about twice the "
+        "plant time of the default sweep)",
     )
     parser.add_argument(
         "--point-timeout",
@@ -139,6 +150,10 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--zeta-a must be finite and > 0, got {args.zeta_a}")
         if not (math.isfinite(args.tank_time_constant) and args.tank_time_constant >= 0):
             raise ValueError(f"--tank-time-constant must be finite and >= 0, got {args.tank_time_constant}")
+        if args.max_error is not None:
+            if not (math.isfinite(args.max_error) and 0 < args.max_error < 1):
+                raise ValueError(f"--max-error must be a relative error in (0, 1), got {args.max_error}")
+            args.target_rel_std = target_rel_std_for(args.max_error, len(lambdas))
     except ValueError as exc:
         print(f"airdamper sweep: {exc}", file=sys.stderr)
         return 2

@@ -15,6 +15,7 @@ import itertools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from statistics import NormalDist
 
 import numpy as np
 
@@ -81,6 +82,21 @@ class NodeStarts:
         """The nodes started since the last call (sorted, each once)."""
         started, self._pending = sorted(self._pending), set()
         return started
+
+
+def target_rel_std_for(max_rel_error: float, n_points: int, confidence: float = 0.95) -> float:
+    """The mt1_std/mt1 at which ``n_points`` independent points all lie within ``max_rel_error`` of the truth
+    with joint probability ``confidence`` (Sidak: each point's two-sided interval at confidence^(1/n)).
+
+    17 points within 0.1 % at 95 %: z = 2.97, so 3.4e-4. The points' own std is honest (95 % interval
+    coverage 94-96 % in the estimator's Monte Carlo, docs/estimator.md), so the bound holds as stated.
+    """
+    if not (math.isfinite(max_rel_error) and max_rel_error > 0):
+        raise ValueError(f"the maximum error must be finite and > 0, got {max_rel_error}")
+    if n_points < 1 or not 0 < confidence < 1:
+        raise ValueError(f"need n_points >= 1 and 0 < confidence < 1, got {n_points}, {confidence}")
+    per_point = confidence ** (1.0 / n_points)
+    return max_rel_error / NormalDist().inv_cdf(0.5 + per_point / 2.0)
 
 
 def accepts_point(point: Mapping[str, float], commanded_hz: float, not_before_s: float) -> bool:
