@@ -119,6 +119,17 @@ def test_every_default_lives_once_rig_yaml_agrees_with_the_dataclasses() -> None
                 )
 
 
+def test_every_estimator_setting_in_rig_yaml_is_a_declared_parameter() -> None:
+    """A setting the node does not declare is dropped by rclpy without a word (a merge once left
+    transient_fit, settle_bias_rel and max_variance_inflation undeclared)."""
+    import dataclasses
+
+    fields = {f.name for f in dataclasses.fields(EstimatorConfig)} - {"natural_frequency_hz"}
+    assert set(ESTIMATOR_PARAMETERS.keys()) == fields  # natural_frequency_hz comes from the geometry
+    doc = yaml.safe_load((REPO / "config" / "rig.yaml").read_text())
+    assert set(doc["transmissibility_estimator"]["ros__parameters"]) <= fields
+
+
 def test_contract_topics_are_the_readme_topics() -> None:
     readme = (REPO / "README.md").read_text()
     documented = set(re.findall(r"^\| `(/[a-z_/]+)`", readme, re.M))

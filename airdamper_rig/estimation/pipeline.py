@@ -162,28 +162,6 @@ ESTIMATOR_PARAMETERS = ParameterTable(
 """The estimator node's dynamic parameters: every EstimatorConfig field but the natural frequency."""
 
 
-ESTIMATOR_PARAMETERS = ParameterTable(
-    ParameterSpec(name, description, minimum, maximum)
-    for name, description, minimum, maximum in (
-        ("target_rel_std", "a point is done when mt1_std / mt1 reaches this [-]", 1e-5, 0.5),
-        ("max_dwell_s", "longest measuring window per point [s]", 0.5, 3600.0),
-        ("min_cycles", "shortest measuring window [cycles]", 2.0, 10000.0),
-        ("harmonics", "highest harmonic in the sine fit (2..H are nuisance columns)", 1, 10),
-        ("steady_cycles", "steady-state test window [cycles]", 4.0, 1000.0),
-        ("steady_tolerance", "per-cycle relative change regarded as steady [-]", 1e-6, 0.1),
-        ("max_settle_s", "measure anyway (steady = 0) after settling this long [s]", 0.5, 3600.0),
-        ("frequency_step_rel", "relative frequency change that starts a new point [-]", 1e-4, 0.5),
-        ("min_frequency_hz", "excitation below this is off [Hz]", 0.01, 100.0),
-        ("max_frequency_hz", "frequency search limit without the cam [Hz]", 0.1, 500.0),
-        ("min_base_amplitude_m", "base amplitude below this is no excitation [m]", 1e-9, 0.1),
-        ("update_period_s", "data time between evaluations [s]", 0.01, 60.0),
-        ("cam_window_s", "cam speed median window [s]", 0.01, 60.0),
-        ("cam_timeout_s", "cam data older than this: frequency from the base signal [s]", 0.1, 600.0),
-    )
-)
-"""The estimator node's dynamic parameters: every EstimatorConfig field but the natural frequency."""
-
-
 class _Stream:
     """Time-ordered samples of one signal in a growable numpy buffer; windows are views, never copies.
 
