@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any, cast
 
 from rclpy.clock import Clock, ClockType, ROSClock
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -30,6 +29,7 @@ from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
 from airdamper_rig.bag.writer import STORAGES, BagWriter
 from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, matching_qos, spin
+from airdamper_rig.nodes.rclpy_adapter import detach_clock_subscription, raw_subscription
 
 
 def default_output() -> str:
@@ -129,7 +129,6 @@ class BagRecorder(Node):
         self.create_timer(drain_s, self.drain, clock=steady)
         self.create_timer(flush_s, self.flush, clock=steady)
         self.clock_take = self._drain_clock_source()
-        self.add_on_set_parameters_callback(self._refuse_use_sim_time)
         self.get_logger().info(f"recording to {self.writer.path} ({storage})")
         self.discover()
 
@@ -140,25 +139,12 @@ class BagRecorder(Node):
         factor 1, more when the sim runs faster). Its subscription is replaced by an rcl subscription the
         drain takes from, handing the newest /clock to the same TimeSource (so the node clock is sim time
         as before, updated every drain)."""
-        source = getattr(self, "_time_source", None)
-        if source is None or getattr(source, "_clock_sub", None) is None:
+        if not detach_clock_subscription(self):
             return None
-        self.destroy_subscription(source._clock_sub)
-        source._clock_sub = None
-        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT).get_c_qos_profile()
-        with self.handle:
-            handle = _rclpy.Subscription(self.handle, ClockMsg, "/clock", qos)
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        handle = raw_subscription(self, ClockMsg, "/clock", qos)
         self.handles.append(handle)
         return lambda: handle.take_message(ClockMsg, False)
-
-    def _refuse_use_sim_time(self, parameters: list[Parameter]) -> Any:
-        from rcl_interfaces.msg import SetParametersResult
-
-        if any(p.name == "use_sim_time" for p in parameters):
-            return SetParametersResult(
-                successful=False, reason="use_sim_time is set at start (read-only here)"
-            )
-        return SetParametersResult(successful=True)
 
     def discover(self) -> None:
         """Subscribe to every wanted topic that has a publisher and is not recorded yet."""
@@ -186,9 +172,8 @@ class BagRecorder(Node):
                 topic, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=[_qos(p) for p in offered]
             )
         )
-        qos = matching_qos(offered, self.queue_depth).get_c_qos_profile()
-        with self.handle:  # an rcl subscription the executor does not wait on (drained by the timer)
-            handle = _rclpy.Subscription(self.handle, cls, topic, qos)
+        # an rcl subscription the executor does not wait on (drained by the timer)
+        handle = raw_subscription(self, cls, topic, matching_qos(offered, self.queue_depth))
         self.handles.append(handle)
         self.takes.append((bag_topic.id, lambda take=handle.take_message, cls=cls: take(cls, True)))
         self.subscriptions_by_topic[topic] = handle

@@ -74,6 +74,18 @@ def detach_clock_subscription(node: Node) -> bool:
     return True
 
 
+def raw_subscription(node: Node, msg_class: Any, topic: str, qos: QoSProfile) -> Any:
+    """An rcl subscription that no executor waits on: ``handle.take_message(msg_class, raw)`` gives
+    (message or CDR bytes, message info) or None. rclpy 7.1.6 has no public subscription without an
+    executor callback; this is the call its own ``wait_for_message`` makes. Destroy with
+    ``handle.destroy_when_not_in_use()``."""
+    from rclpy.type_support import check_is_valid_msg_type
+
+    check_is_valid_msg_type(msg_class)  # also loads the type support
+    with node.handle:
+        return rclpy_implementation.Subscription(node.handle, msg_class, topic, qos.get_c_qos_profile())
+
+
 class RawWaitSet:
     """Raw subscriptions that no executor sees, waited on as one set, their serialized messages taken in bulk.
 
@@ -101,15 +113,8 @@ class RawWaitSet:
 
     def subscribe(self, key: str, topic: str, msg_class: Any, qos: QoSProfile) -> None:
         """A raw subscription of ``topic`` under ``key`` (replacing what had that key)."""
-        from rclpy.type_support import check_is_valid_msg_type
-
         self.unsubscribe(key)
-        check_is_valid_msg_type(msg_class)  # also loads the type support
-        with self._node.handle:
-            handle = rclpy_implementation.Subscription(
-                self._node.handle, msg_class, topic, qos.get_c_qos_profile()
-            )
-        self._subs[key] = (handle, msg_class)
+        self._subs[key] = (raw_subscription(self._node, msg_class, topic, qos), msg_class)
 
     def unsubscribe(self, key: str) -> None:
         old = self._subs.pop(key, None)
