@@ -374,6 +374,13 @@ def test_one_process_graph_keeps_the_foxglove_bridge_in_its_own_process(tmp_path
     assert graph.process("foxglove_bridge").argv != graph.process("cam_motor").argv
 
 
+def test_one_process_graph_refuses_the_tls_network(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Under AIRDAMPER_NET each node listens on its own TLS port; one container process has one profile."""
+    monkeypatch.setenv("AIRDAMPER_NET", str(tmp_path / "certs" / "rig"))
+    with pytest.raises(GraphError, match="--one-process cannot run with AIRDAMPER_NET"):
+        Graph(tmp_path / "run", sim=True, one_process=True)
+
+
 def test_the_graph_runs_the_contract_node_names_in_order() -> None:
     from airdamper_rig import contract
 

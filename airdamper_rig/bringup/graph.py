@@ -212,6 +212,11 @@ class Graph:
         self.params_files = [*default_params_files(sim), *(Path(p).resolve() for p in params_files)]
         if generated:
             self.params_files.append(write_params_file(generated, self.run_dir / "params" / "graph.yaml"))
+        if one_process and os.environ.get("AIRDAMPER_NET"):
+            raise GraphError(
+                "--one-process cannot run with AIRDAMPER_NET: every node needs its own TLS listening port "
+                "(docs/network.md); start the graph as separate processes"
+            )
         self._lock = threading.Lock()
         self.one_process = one_process
         self.processes: list[ManagedProcess] = []
