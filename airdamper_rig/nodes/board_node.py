@@ -154,6 +154,7 @@ class BoardNode(LifecycleNode):
         """A new connection may be a new sim plant whose /clock started again from 0: forget the old ticks
         (frames stay unclocked until a newer tick) and drop frames still queued from the old connection."""
         self._connects += 1
+        self._last_tick_s = None  # tick_clock off: no stamp from the old run's last tick
         if self.sim_clock is not None:
             self.sim_clock.restart(time.time())
 
