@@ -527,8 +527,9 @@ class Sweep:
             raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused by cam_motor: {reasons[0]}")
 
     def _after_restart(self, client: Any, restarted: list[str], frequency_hz: float) -> None:
-        """Set the sweep's settings again on a graph where ``restarted`` nodes just came back, wait for the
-        pressure when the damper side restarted, and say so."""
+        """Set the sweep's settings again on a graph where ``restarted`` nodes just came back (target_zeta_a,
+        the estimator's target_rel_std when the sweep set it, excitation_hz), wait for the pressure when the
+        damper side restarted, and say so."""
         self.restarts.extend(restarted)
         print(
             f"\nairdamper sweep: {', '.join(restarted)} restarted at {frequency_hz:.4g} Hz; "
@@ -538,6 +539,11 @@ class Sweep:
         reasons = self._set_retrying(client, "/pressure_controller", "target_zeta_a", self.args.zeta_a)
         if reasons[0]:
             raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused after a restart: {reasons[0]}")
+        if self.args.target_rel_std is not None and "transmissibility_estimator" in restarted:
+            node, name = "/transmissibility_estimator", "target_rel_std"
+            reasons = self._set_retrying(client, node, name, self.args.target_rel_std)
+            if reasons[0]:
+                raise ValueError(f"{name} = {self.args.target_rel_std} refused after a restart: {reasons[0]}")
         if {"sim_plant", "pressure_controller"} & set(restarted):
             self.observer.expect_setpoint(self.observer.expected_setpoint_pa)
             self._wait_pressure(Progress(1))
