@@ -173,6 +173,26 @@ def test_foreign_process_sees_every_node(graph) -> None:
     assert port.stdout.strip() == str(up.run_dir / "devices" / "lvdt_sprung"), port
 
 
+def test_every_setting_of_the_config_files_is_a_parameter_its_node_declares(graph) -> None:
+    """rclpy drops a params-file entry that its node never declares, silently: none may be in ours."""
+
+    def flat(values: dict, prefix: str = "") -> Iterator[str]:  # ros2 params files nest dotted names
+        for key, value in values.items():
+            yield from flat(value, f"{prefix}{key}.") if isinstance(value, dict) else [prefix + key]
+
+    sections: dict[str, set[str]] = {}
+    for name in ("rig.yaml", "sim.yaml"):
+        for node, body in yaml.safe_load((CONFIG / name).read_text()).items():
+            sections.setdefault(node, set()).update(flat(body["ros__parameters"]))
+    shared = sections.pop("/**")
+    for node in (n.name for n in SIM_NODES):
+        listed = airdamper("param", "list", node)
+        assert listed.returncode == 0, listed
+        declared = {line.strip() for line in listed.stdout.splitlines()}
+        assert sections.get(node, set()) - declared == set(), node
+        assert shared <= declared, node
+
+
 def lvdt_qos():
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
