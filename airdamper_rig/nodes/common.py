@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
 import sys
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any, Generic, TypeVar
 
 import rclpy
@@ -300,11 +302,25 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
             raise  # a real bug in a callback: keep its traceback
         # else a callback caught mid-publish by Ctrl-C/SIGTERM saw the invalid context: a clean stop
     finally:
-        for node in reversed(nodes):
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
+        with _interrupts_ignored():
+            for node in reversed(nodes):
+                close = getattr(node, "close", None)
+                if callable(close):
+                    close()
+                node.destroy_node()
+            executor.shutdown()
+            rclpy.try_shutdown()
     return 0
+
+
+@contextlib.contextmanager
+def _interrupts_ignored() -> Iterator[None]:
+    """SIGINT ignored while the nodes stop: rclpy's own handler ends the spin at once, and Python's handler
+    for the same signal runs later, so its KeyboardInterrupt would land inside close() (a driver's join),
+    leaving the actuator unstopped and the node undestroyed, with a traceback. Ignoring also drops that
+    pending interrupt. The supervisor's SIGKILL after its grace still ends a cleanup that hangs."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)

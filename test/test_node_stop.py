@@ -1,0 +1,62 @@
+"""A node process stops cleanly on SIGINT even when a second SIGINT lands while it closes.
+
+rclpy's handler ends the spin at once and Python's handler for the same signal runs later; before
+nodes.common ignored SIGINT during the cleanup, that late KeyboardInterrupt cut a driver's join short:
+the actuator was not stopped, the node not destroyed, and a traceback was printed (seen in `up`'s stop).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+NODE = """
+import sys, time
+from rclpy.node import Node
+from airdamper_rig.nodes.common import spin
+
+class SlowToClose(Node):
+    def __init__(self):
+        super().__init__("slow_to_close")
+        self.create_timer(0.05, lambda: print("spinning", flush=True))
+
+    def close(self):
+        print("closing", flush=True)
+        time.sleep(2.0)  # like a driver's thread join: interruptible by a signal
+        print("closed", flush=True)
+
+sys.exit(spin(SlowToClose, sys.argv))
+"""
+
+
+def _wait_for(proc: subprocess.Popen[str], marker: str, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    assert proc.stdout is not None
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if marker in line:
+            return
+        assert line or proc.poll() is None, f"exited before {marker!r}"
+    raise AssertionError(f"no {marker!r} in {timeout_s} s")
+
+
+@pytest.mark.integration
+def test_a_second_sigint_during_close_neither_interrupts_it_nor_prints_a_traceback(ros_domain: int) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", NODE], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        _wait_for(proc, "spinning", 60)
+        proc.send_signal(signal.SIGINT)
+        _wait_for(proc, "closing", 30)
+        proc.send_signal(signal.SIGINT)  # Ctrl-C twice, or Python's late handler of the first one
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "closed" in out and "Traceback" not in err, err
