@@ -184,13 +184,14 @@ def test_every_setting_of_the_config_files_is_a_parameter_its_node_declares(grap
     for name in ("rig.yaml", "sim.yaml"):
         for node, body in yaml.safe_load((CONFIG / name).read_text()).items():
             sections.setdefault(node, set()).update(flat(body["ros__parameters"]))
-    shared = sections.pop("/**")
+    shared, declared_somewhere = sections.pop("/**"), set()
     for node in (n.name for n in SIM_NODES):
         listed = airdamper("param", "list", node)
         assert listed.returncode == 0, listed
         declared = {line.strip() for line in listed.stdout.splitlines()}
         assert sections.get(node, set()) - declared == set(), node
-        assert shared <= declared, node
+        declared_somewhere |= declared
+    assert shared - declared_somewhere == set()  # the shared geometry: by the nodes that use it
 
 
 def lvdt_qos():
