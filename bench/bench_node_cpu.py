@@ -62,6 +62,7 @@ def run() -> dict[str, Any]:
     from sensor_msgs.msg import FluidPressure, JointState
 
     from airdamper_rig.bringup.ament import config_file, resolve_executable
+    from airdamper_rig.bringup.graph import write_params_file
     from airdamper_rig.devices.emulators import CamMotorBoard, LvdtBoard, PressureBoard
     from airdamper_rig.rosclient import RosClient
     from bench.bench_graph_cpu import _stop, measure
@@ -85,15 +86,25 @@ def run() -> dict[str, Any]:
             "pressure_controller": Player(PressureBoard("pressure", link_path=d / "pressure"), _tank),
         }
         commands = {
-            "lvdt_base": ("lvdt_publisher", ["-r", "__node:=lvdt_base", "-p", f"port:={d / 'lvdt_base'}"]),
-            "cam_motor": ("cam_motor", ["-p", f"port:={d / 'cam_motor'}", "-p", "excitation_hz:=2.0"]),
-            "pressure_controller": ("pressure_controller", ["-p", f"port:={d / 'pressure'}"]),
+            "lvdt_base": ("lvdt_publisher", ["-r", "__node:=lvdt_base"]),
+            "cam_motor": ("cam_motor", []),
+            "pressure_controller": ("pressure_controller", []),
         }
+        # node sections, after rig.yaml: rig.yaml's own node sections win over a plain `-p` (a /** value)
+        bench_yaml = write_params_file(
+            {
+                "lvdt_base": {"port": str(d / "lvdt_base")},
+                "cam_motor": {"port": str(d / "cam_motor"), "excitation_hz": 2.0},
+                "pressure_controller": {"port": str(d / "pressure")},
+            },
+            d / "bench.yaml",
+        )
         procs: dict[str, subprocess.Popen[bytes]] = {}
         try:
             for name, (exe, args) in commands.items():
                 resolved = resolve_executable(exe)
-                argv = [*resolved.argv, "--ros-args", "--params-file", rig_yaml, *args]
+                files = ["--params-file", rig_yaml, "--params-file", str(bench_yaml)]
+                argv = [*resolved.argv, "--ros-args", *files, *args]
                 log = open(d / f"{name}.log", "wb")  # noqa: SIM115 - lives as long as the node
                 procs[name] = subprocess.Popen(
                     argv, stdout=log, stderr=subprocess.STDOUT, env=resolved.environment()
