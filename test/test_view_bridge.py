@@ -93,6 +93,18 @@ def test_lvdt_base_arrives_as_the_same_cdr_bytes_timed_by_its_stamp(bridge) -> N
     assert abs(client.state.time_ns - later[-1].log_time_ns) < 5_000_000_000
 
 
+def test_an_unstamped_topic_is_timed_by_its_receipt_on_the_sim_clock_not_by_its_batch(bridge) -> None:
+    client, _, _ = bridge
+    sub = client.subscribe("/damper/valve_command")  # std_msgs/Float64 at 100 Hz, forwarded in batches
+    messages = client.messages(sub, 60, timeout_s=30)[-50:]
+    log_times = np.array([m.log_time_ns for m in messages])
+    assert np.all(np.diff(log_times) > 0), "each message its own time, not its batch's"
+    assert 5e6 < np.mean(np.diff(log_times)) < 20e6, "the 10 ms publishing period, on average"
+    assert client.wait_for(lambda s: s.time_ns, "server time")
+    assert abs(client.state.time_ns - log_times[-1]) < 5_000_000_000, "on the sim clock"
+    client.unsubscribe(sub)
+
+
 def test_curve_decodes_and_a_service_call_goes_through(bridge) -> None:
     from rclpy.serialization import deserialize_message, serialize_message
     from std_msgs.msg import Float64MultiArray

@@ -3,7 +3,7 @@
 - Topics: every topic with a publisher is advertised with its ros2msg schema (airdamper_rig.view.schemas);
   while a client subscribes, a raw rclpy subscription (QoS matched to the publishers) forwards the CDR bytes
   unchanged. Log time = the message's leading stamp (header.stamp, Clock.clock), else the node clock (sim
-  time with use_sim_time).
+  time with use_sim_time) at the message's receipt.
 - Parameters: ``/node.param`` for every parameter of every node, get/set over the standard parameter
   services. A refused set returns the unchanged value and an error status carrying the node's reason.
   Subscribed parameters are pushed on /parameter_events.
@@ -13,11 +13,12 @@
   On sim time the forwarding thread also feeds /clock to the node clock (take_over_clock).
 
 Threads: the forwarding runs on its own thread (Forwarder): raw subscriptions kept out of the node's
-executor, a wait set of only them (nodes/rclpy_adapter.RawWaitSet), every ready message taken in one go, in
-batches. rclpy's executor rebuilds its wait set of all the node's entities and schedules a task for every
-single message, which costs several times the forwarding itself at the LVDT rates (docs/view.md has the
-measurements). Foxglove's callbacks run on the SDK's threads; parameter and service clients are created on
-the executor thread (Executor.create_task) and the SDK thread waits for their futures with a timeout.
+executor (nodes/rclpy_adapter.RawWaitSet), polled once per ``batch_period_s``, every message they hold taken
+in one go. rclpy's executor rebuilds its wait set of all the node's entities and schedules a task for every
+single message, and any wait set wakes the thread per batch's first message; on this machine each wake costs
+about 0.1 ms of CPU (docs/view.md has the measurements). Foxglove's callbacks run on the SDK's threads;
+parameter and service clients are created on the executor thread (Executor.create_task) and the SDK thread
+waits for their futures with a timeout.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from rclpy.time import Time
 from airdamper_rig.bag.types import message_class
 from airdamper_rig.contract import CLOCK
 from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, matching_qos, spin
-from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, detach_clock_subscription
+from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, Taken, detach_clock_subscription
 from airdamper_rig.view import params as fgparams
 from airdamper_rig.view.schemas import (
     SchemaError,
@@ -54,6 +55,14 @@ from airdamper_rig.view.schemas import (
 )
 
 T = TypeVar("T")
+TICK_SLACK_S = 0.001  # a tick this close is due now: no extra wake for it
+MAX_AGE_NS = 1_000_000_000  # a receipt time further back (or ahead) is not on this host's clock [ns]
+
+
+def receipt_ns(received_ns: int, wall_ns: int) -> int:
+    """A message's receipt time on this host's system clock [ns]: the rmw's, or ``wall_ns`` (now) when the
+    rmw gave none (0) or one not plausibly on this clock."""
+    return received_ns if 0 <= wall_ns - received_ns < MAX_AGE_NS else wall_ns
 
 
 @dataclass
@@ -77,25 +86,29 @@ class ServiceEntry:
 
 
 class Forwarder:
-    """The forwarding loop on its own thread, over a RawWaitSet (raw subscriptions no executor sees): every
-    message that is ready is taken at once. After a wake it waits out the rest of ``batch_s`` so that one
-    wake forwards a batch (the LVDTs publish one message per sample); the subscriptions' queues hold the
-    messages meanwhile. ``on_tick`` runs every ``tick_s`` (the time broadcast). Subscriptions are added and
-    removed on this thread (requests from other threads are queued)."""
+    """The forwarding loop on its own thread, over a RawWaitSet (raw subscriptions no executor sees).
+
+    Every ``batch_s`` it takes what each subscription holds and hands that batch to the subscription's
+    callback in one call, then sleeps: a poll, because a wait set wakes the thread for the first message of
+    every batch and each blocking wait costs tens of us of CPU (docs/view.md); the subscriptions' queues
+    hold the messages meanwhile. ``batch_s`` 0 forwards every message as it arrives, through the wait set.
+    ``on_tick`` runs every ``tick_s`` (the time broadcast). Subscriptions are added and removed on this
+    thread (requests from other threads are queued)."""
 
     def __init__(self, node: Node, on_tick: Callable[[], None], tick_s: float, batch_s: float) -> None:
         self._node, self._on_tick, self._tick_s, self._batch_s = node, on_tick, tick_s, batch_s
         self._lock = threading.Lock()
         self._changes: list[tuple[str, Any]] = []  # (key, (topic, class, qos, forward) or None to remove)
-        self._forward: dict[str, Callable[[bytes], None]] = {}
+        self._forward: dict[str, Callable[[Taken], None]] = {}
         self._stop = threading.Event()
+        self._wake = threading.Event()  # ends a poll's sleep early
         self.error = ""
         self._waitset = RawWaitSet(node)
         self._thread = threading.Thread(target=self._run, name="foxglove-forwarder", daemon=True)
         self._thread.start()
 
     def add(
-        self, key: str, topic: str, msg_class: Any, qos: QoSProfile, forward: Callable[[bytes], None]
+        self, key: str, topic: str, msg_class: Any, qos: QoSProfile, forward: Callable[[Taken], None]
     ) -> None:
         """Subscribe ``topic`` under ``key`` (replacing what had that key); thread-safe."""
         self._change(key, (topic, msg_class, qos, forward))
@@ -106,12 +119,16 @@ class Forwarder:
     def _change(self, key: str, what: Any) -> None:
         with self._lock:
             self._changes.append((key, what))
-        self._waitset.wake()
+        self._interrupt()
 
     def stop(self) -> None:
         self._stop.set()
-        self._waitset.wake()
+        self._interrupt()
         self._thread.join(5)
+
+    def _interrupt(self) -> None:
+        self._wake.set()
+        self._waitset.wake()
 
     def _apply_changes(self) -> None:
         with self._lock:
@@ -126,25 +143,32 @@ class Forwarder:
                 self._forward[key] = forward
 
     def _run(self) -> None:
-        next_tick, last_batch = time.monotonic(), 0.0
+        next_tick = time.monotonic()
         try:
             while not self._stop.is_set() and self._waitset.ok():
                 self._apply_changes()
-                if self._waitset.wait(next_tick - time.monotonic()):
-                    self._stop.wait(last_batch + self._batch_s - time.monotonic())
-                    last_batch = time.monotonic()
-                    for key, forward in self._forward.items():
-                        for data in self._waitset.take(key):
-                            forward(data)
-                if time.monotonic() >= next_tick:
+                for key, forward in self._forward.items():
+                    if taken := self._waitset.take(key):
+                        forward(taken)
+                now = time.monotonic()
+                if now >= next_tick - TICK_SLACK_S:
                     self._on_tick()
-                    next_tick = time.monotonic() + self._tick_s
+                    next_tick = now + self._tick_s
+                self._sleep(next_tick - now)
         except Exception as exc:  # shown on /diagnostics; an RCLError after shutdown is the normal way out
             if self._waitset.ok():
                 self.error = f"{type(exc).__name__}: {exc}"
                 self._node.get_logger().error(f"forwarding stopped: {self.error}")
         finally:
             self._waitset.destroy()
+
+    def _sleep(self, until_tick_s: float) -> None:
+        """Until the next batch (or tick); with ``batch_s`` 0 until a message arrives."""
+        if self._batch_s > 0:
+            self._wake.wait(min(self._batch_s, until_tick_s))
+            self._wake.clear()  # a change that set it is in self._changes, applied next
+        else:
+            self._waitset.wait(until_tick_s)
 
 
 @dataclass
@@ -203,7 +227,7 @@ class FoxgloveBridge(Node):
             minimum=0.01, maximum=10.0, read_only=True,
         )  # fmt: skip
         batch_s = declare(
-            self, "batch_period_s", 0.02, "forward in batches, at most one per period [s] (0 = at once)",
+            self, "batch_period_s", 0.05, "forward in batches, one per period [s] (0 = each message at once)",
             minimum=0.0, maximum=1.0, read_only=True,
         )  # fmt: skip
         self.call_timeout_s = declare(
@@ -243,7 +267,10 @@ class FoxgloveBridge(Node):
         self.get_logger().info(f"Foxglove WebSocket server on {self.url}")
         self.diagnostics = Diagnostics(self, hardware_id=self.url)
         self._subscribers_lock = threading.Lock()
-        self.forwarder = Forwarder(self, self._broadcast_time, time_s, batch_s)
+        self._sim_stamp_ns: int | None = None  # the newest /clock tick (take-over), and the one last set
+        self._set_stamp_ns: int | None = None
+        self._sim_offset_ns: int | None = None  # sim time minus system time at that tick's receipt
+        self.forwarder = Forwarder(self, self._tick, time_s, batch_s)
         self.take_over_clock()
         self.create_subscription(ParameterEvent, "/parameter_events", self._on_parameter_event, 100)
         self.create_timer(discovery_s, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -272,7 +299,7 @@ class FoxgloveBridge(Node):
 
     # -- topics ----------------------------------------------------------------------------------------------
     def discover(self) -> None:
-        """Advertise new topics and services, withdraw those that left the graph."""
+        """Advertise new topics and services, withdraw those that left the graph (about 0.7 ms a pass)."""
         live = set()
         for topic, types in self.get_topic_names_and_types():
             if self.topics and topic not in self.topics:
@@ -345,34 +372,58 @@ class FoxgloveBridge(Node):
             if entry.subscribers == 0:
                 self.forwarder.remove(topic)
 
-    def _forwarder(self, entry: TopicChannel) -> Callable[[bytes], None]:
-        """The raw callback: CDR bytes out unchanged, timed by their leading stamp or else the node clock."""
-        log, clock = entry.channel.log, self.get_clock()
+    def _forwarder(self, entry: TopicChannel) -> Callable[[Taken], None]:
+        """The raw callback of one batch: CDR bytes out unchanged, timed by their leading stamp, else by the
+        node clock at their receipt."""
+        # BaseChannel.log: Channel.log is that call after a check of the channel's encoding per message
+        log, stamped = entry.channel.base.log, entry.stamped
 
-        def forward(data: bytes) -> None:
-            stamp = cdr_stamp_ns(data) if entry.stamped else None
-            log(data, log_time=clock.now().nanoseconds if stamp is None else stamp)
-            entry.forwarded += 1
+        def forward(taken: Taken) -> None:
+            wall_ns = time.time_ns()
+            offset_ns = self._clock_offset_ns(wall_ns)
+            for data, received_ns in taken:
+                stamp = cdr_stamp_ns(data) if stamped else None
+                if stamp is None:
+                    stamp = max(receipt_ns(received_ns, wall_ns) + offset_ns, 0)
+                log(data, stamp)
+            entry.forwarded += len(taken)
 
         return forward
 
+    def _clock_offset_ns(self, wall_ns: int) -> int:
+        """Node clock minus this host's system clock [ns]: a receipt time plus this is the node time then.
+        On the /clock take-over it comes from the newest tick's stamp and receipt; otherwise from now()."""
+        if self._sim_offset_ns is not None:
+            return self._sim_offset_ns
+        return self.get_clock().now().nanoseconds - wall_ns
+
     def take_over_clock(self) -> None:
         """On sim time, read /clock on the forwarding thread instead of through rclpy's TimeSource (whose
-        executor subscription was most of the bridge's idle CPU) and set the node clock from it."""
-        clock = self.get_clock()
-        if not isinstance(clock, ROSClock) or not detach_clock_subscription(self):
+        executor subscription was most of the bridge's idle CPU). Each batch's newest tick (the subscription
+        keeps only that one) gives the sim time and its offset from the tick's receipt; the node clock is set
+        to it once per ``time_period_s``, before the time broadcast (a set costs about 60 us here)."""
+        if not isinstance(self.get_clock(), ROSClock) or not detach_clock_subscription(self):
             return
 
-        def on_clock(data: bytes) -> None:
+        def on_clock(taken: Taken) -> None:
+            data, received_ns = taken[-1]
             stamp = cdr_stamp_ns(data)
             if stamp is not None:
-                clock.set_ros_time_override(Time(nanoseconds=stamp, clock_type=ClockType.ROS_TIME))
+                self._sim_stamp_ns = stamp
+                self._sim_offset_ns = stamp - receipt_ns(received_ns, time.time_ns())
 
         qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.forwarder.add("node clock", CLOCK.name, message_class(CLOCK.type), qos, on_clock)
 
-    def _broadcast_time(self) -> None:
-        now = self.get_clock().now().nanoseconds
+    def _tick(self) -> None:
+        """Every ``time_period_s`` on the forwarding thread: the node clock set from /clock (on the
+        take-over), then broadcast to the clients."""
+        clock = self.get_clock()
+        stamp = self._sim_stamp_ns
+        if isinstance(clock, ROSClock) and stamp is not None and stamp != self._set_stamp_ns:
+            clock.set_ros_time_override(Time(nanoseconds=stamp, clock_type=ClockType.ROS_TIME))
+            self._set_stamp_ns = stamp
+        now = clock.now().nanoseconds
         if now > 0:
             self.server.broadcast_time(now)
 

@@ -86,14 +86,20 @@ def raw_subscription(node: Node, msg_class: Any, topic: str, qos: QoSProfile) ->
         return rclpy_implementation.Subscription(node.handle, msg_class, topic, qos.get_c_qos_profile())
 
 
-class RawWaitSet:
-    """Raw subscriptions that no executor sees, waited on as one set, their serialized messages taken in bulk.
+Taken = list[tuple[bytes, int]]
+"""Messages taken from one raw subscription, oldest first: (serialized CDR, receipt time on this host's system
+clock [ns], 0 when the rmw gives none)."""
 
-    rclpy 7.1.6 has no public way to wait on subscriptions outside an executor; this uses the calls its own
-    ``wait_for_message`` makes (``_rclpy.WaitSet``, ``_rclpy.Subscription``). The executor's per-message
-    task scheduling and wait-set rebuild over all of a node's entities cost several times what forwarding a
-    message does. One thread owns the set (subscribe, unsubscribe, wait, take); ``wake`` may be called from
-    any thread.
+
+class RawWaitSet:
+    """Raw subscriptions that no executor sees, their serialized messages taken in bulk (polled, or waited on
+    as one set).
+
+    rclpy 7.1.6 has no public way to wait on or take from subscriptions outside an executor; this uses the
+    calls its own ``wait_for_message`` makes (``_rclpy.WaitSet``, ``_rclpy.Subscription``). The executor's
+    per-message task scheduling and wait-set rebuild over all of a node's entities cost several times what
+    forwarding a message does. One thread owns the set (subscribe, unsubscribe, wait, take); ``wake`` may be
+    called from any thread.
     """
 
     def __init__(self, node: Node) -> None:
@@ -139,12 +145,13 @@ class RawWaitSet:
             wait_set.wait(max(int(timeout_s * 1e9), 0))
             return bool(wait_set.get_ready_entities("subscription"))
 
-    def take(self, key: str) -> list[bytes]:
-        """Every message the subscription holds now, serialized (CDR), oldest first."""
+    def take(self, key: str) -> Taken:
+        """Every message the subscription holds now (an empty subscription costs about 1 us)."""
         handle, msg_class = self._subs[key]
-        taken: list[bytes] = []
-        while (message := handle.take_message(msg_class, True)) is not None:
-            taken.append(message[0])
+        take_message = handle.take_message
+        taken: Taken = []
+        while (message := take_message(msg_class, True)) is not None:
+            taken.append((message[0], message[1].get("received_timestamp", 0)))
         return taken
 
     def destroy(self) -> None:
