@@ -18,7 +18,7 @@ from airdamper_rig.devices.driver import BoardDriver, DriverStats
 from airdamper_rig.devices.link import BOARD_LINK_PARAMETERS, BoardLinkConfig, LinkMonitor
 from airdamper_rig.devices.protocol import Command, DeviceFrame, Stop
 from airdamper_rig.nodes.common import DeclaredParameters, Diagnostics, guard_parameter_sets
-from airdamper_rig.nodes.rclpy_adapter import on_clock_ticks
+from airdamper_rig.nodes.rclpy_adapter import ClockReader
 
 STEADY = ClockType.STEADY_TIME
 WAKE_RESCUE_S = 0.1  # steady seconds: the longest a dropped guard trigger can hold frames back
@@ -64,8 +64,7 @@ class BoardNode(LifecycleNode):
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.sim_clock: TickClock | None = TickClock() if self.sim_time and self.link.tick_clock else None
         self._last_tick_s: float | None = None  # sim time of the newest /clock [s]
-        if self.sim_time:
-            on_clock_ticks(self, self._on_clock_tick)
+        self._clock_reader = ClockReader.take_over(self, self._on_clock_tick)  # None on the wall clock
 
     @property
     def link(self) -> BoardLinkConfig:
@@ -145,7 +144,7 @@ class BoardNode(LifecycleNode):
             return self.sim_clock.now()
         return self._last_tick_s
 
-    def _on_clock_tick(self, t_s: float, reference_s: float) -> None:  # executor thread, each /clock
+    def _on_clock_tick(self, t_s: float, reference_s: float) -> None:  # clock thread, each /clock
         self._last_tick_s = t_s
         if self.sim_clock is not None:
             self.sim_clock.add(t_s, reference_s)

@@ -6,55 +6,25 @@ Keep this module small: when rclpy grows a public API for one of these, use it a
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
+from rclpy.clock import ROSClock
+from rclpy.clock_type import ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
+
+from airdamper_rig.contract import CLOCK
+from airdamper_rig.view.schemas import cdr_time_ns
 
 # rclpy 7.1.6 raises its C extension's RCLError (e.g. publishing on a context that Ctrl-C just shut down, an
 # unparsable --ros-args at init) but exports it from no public module; rclpy itself uses this same import.
 RCLError: type[Exception] = rclpy_implementation.RCLError
-
-ClockTick = Callable[[float, float], None]
-"""Called per /clock tick with (sim time [s], the tick's source time on this host's system clock [s])."""
-
-
-def on_clock_ticks(node: Node, on_tick: ClockTick) -> None:
-    """Call ``on_tick`` for every /clock message the node receives, with the publisher's source timestamp.
-
-    rclpy's TimeSource (7.1.6, time_source.py) keeps its /clock subscription in the private ``_clock_sub``
-    and offers no hook on it, and its callback drops the MessageInfo. Rather than a second /clock
-    subscription (one more callback per tick in every node), the TimeSource's own subscription is shared: its
-    callback is wrapped so the clock is set as before and ``on_tick`` sees the tick with its message info. If
-    that private attribute is missing (another rclpy), a separate subscription is made.
-    """
-
-    def tick(msg: ClockMsg, info: dict[str, Any]) -> None:
-        # The source timestamp is when the tick was published, the same for every subscriber (receipt times
-        # differ per process by ms); the receipt time is the fallback when the rmw gives no source time or it
-        # is not on this host's system clock (a publisher on another machine).
-        received_ns = info.get("received_timestamp") or time.time_ns()
-        source_ns = info.get("source_timestamp") or 0
-        reference_ns = source_ns if 0 <= received_ns - source_ns < 1_000_000_000 else received_ns
-        on_tick(msg.clock.sec + 1e-9 * msg.clock.nanosec, reference_ns * 1e-9)
-
-    sub = getattr(getattr(node, "_time_source", None), "_clock_sub", None)
-    if sub is None:
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-        # rclpy hands a two-argument callback the MessageInfo too (subscription.py); its annotation says one
-        node.create_subscription(ClockMsg, "/clock", tick, qos)  # type: ignore[arg-type]
-        return
-    set_time = sub.callback
-
-    def shared(msg: ClockMsg, info: dict[str, Any]) -> None:
-        set_time(msg)
-        tick(msg, info)
-
-    sub.callback = shared  # a two-argument callback also gets the message info
 
 
 def detach_clock_subscription(node: Node) -> bool:
@@ -109,6 +79,8 @@ class RawWaitSet:
         self._context = node.context
         self._guard = GuardCondition(None, None, context=self._context)
         self._subs: dict[str, tuple[Any, Any]] = {}  # key -> (_rclpy.Subscription, message class)
+        self._wait_set: Any = None  # _rclpy.WaitSet, reused while the number of subscriptions stays
+        self._wait_set_size = 0
 
     def ok(self) -> bool:
         return bool(self._context.ok())
@@ -131,13 +103,18 @@ class RawWaitSet:
         return list(self._subs)
 
     def wait(self, timeout_s: float) -> bool:
-        """Wait for a message on any subscription, a ``wake`` or the timeout; True when data is there."""
+        """Wait for a message on any subscription, a ``wake`` or the timeout; True when data is there.
 
+        The rcl wait set is made once per set of subscriptions and refilled per wait (making it each time
+        was more than half of the cost of a wait)."""
         subs = [handle for handle, _ in self._subs.values()]
         with contextlib.ExitStack() as stack:
             for entity in [self._context.handle, self._guard.handle, *subs]:
                 stack.enter_context(entity)
-            wait_set = rclpy_implementation.WaitSet(len(subs), 1, 0, 0, 0, 0, self._context.handle)
+            if self._wait_set is None or self._wait_set_size != len(subs):
+                self._wait_set = rclpy_implementation.WaitSet(len(subs), 1, 0, 0, 0, 0, self._context.handle)
+                self._wait_set_size = len(subs)
+            wait_set = self._wait_set
             wait_set.clear_entities()
             for handle in subs:
                 wait_set.add_subscription(handle)
@@ -154,6 +131,95 @@ class RawWaitSet:
             taken.append((message[0], message[1].get("received_timestamp", 0)))
         return taken
 
+    def take_with_info(self, key: str) -> list[tuple[bytes, dict[str, Any]]]:
+        """Every message the subscription holds now with its whole MessageInfo (source and receipt
+        timestamps [ns]), oldest first."""
+        handle, msg_class = self._subs[key]
+        taken: list[tuple[bytes, dict[str, Any]]] = []
+        while (message := handle.take_message(msg_class, True)) is not None:
+            taken.append((message[0], message[1]))
+        return taken
+
     def destroy(self) -> None:
         for key in self.keys():
             self.unsubscribe(key)
+        if self._wait_set is not None:
+            self._wait_set.destroy_when_not_in_use()
+            self._wait_set = None
+
+
+ClockTick = Callable[[float, float], None]
+"""Called per /clock tick with (sim time [s], the tick's source time on this host's system clock [s])."""
+
+
+def tick_reference_s(info: dict[str, Any]) -> float:
+    """When a /clock tick was published, on this host's system clock [s].
+
+    The source timestamp is the same for every subscriber (receipt times differ per process by ms); the
+    receipt time is the fallback when the rmw gives no source time or it is not on this host's system clock
+    (a publisher on another machine)."""
+    received_ns = info.get("received_timestamp") or time.time_ns()
+    source_ns = info.get("source_timestamp") or 0
+    return 1e-9 * (source_ns if 0 <= received_ns - source_ns < 1_000_000_000 else received_ns)
+
+
+class ClockReader:
+    """A sim-time node's /clock read on a thread of its own instead of on its executor.
+
+    rclpy's TimeSource subscribes /clock on the node's executor: at the sim's 100 Hz that is one executor
+    wake-up (a wait-set rebuild over every entity of the node) per tick, most of what a sim-time node spends
+    beyond its own messages. This thread waits on /clock alone (a :class:`RawWaitSet`), sets the node's
+    ROSClock from each tick (``set_ros_time_override``, public API; rcl's time-jump callback wakes the
+    executor for the ROS-time timers that came due, as it does under the TimeSource), then calls ``on_tick``
+    with the tick's sim time and source time (:func:`tick_reference_s`). Ends with the context (its
+    ``on_shutdown``) or :meth:`stop`.
+    """
+
+    def __init__(self, node: Node, clock: ROSClock, on_tick: ClockTick | None = None) -> None:
+        self._node, self._clock, self._on_tick = node, clock, on_tick
+        self._stop = threading.Event()
+        self._waitset = RawWaitSet(node)
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)  # every tick of a burst
+        self._waitset.subscribe("clock", CLOCK.name, ClockMsg, qos)
+        node.context.on_shutdown(self.stop)
+        self._thread = threading.Thread(target=self._run, name=f"{node.get_name()}-clock", daemon=True)
+        self._thread.start()
+
+    @classmethod
+    def take_over(cls, node: Node, on_tick: ClockTick | None = None) -> ClockReader | None:
+        """Move the node's /clock off its executor; None (nothing changed) when it is not on sim time."""
+        clock = node.get_clock()
+        if not (isinstance(clock, ROSClock) and clock.ros_time_is_active):
+            return None
+        detach_clock_subscription(node)  # False on another rclpy: its TimeSource sets the clock as well
+        return cls(node, clock, on_tick)
+
+    def stop(self) -> None:
+        """End the thread and wait for it (thread-safe; also run at the context's shutdown, so that no
+        thread is inside rcl when the process exits)."""
+        self._stop.set()
+        self._waitset.wake()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(2.0)
+
+    def _run(self) -> None:
+        # Never Context.ok() here: the context's shutdown holds its lock while it runs stop(), which joins
+        # this thread; the stop flag alone ends the loop.
+        try:
+            while not self._stop.is_set():
+                if self._waitset.wait(1.0):
+                    self._handle(self._waitset.take_with_info("clock"))
+        except Exception as exc:  # an RCLError during the context's shutdown is the normal way out
+            if not self._stop.wait(0.5):
+                self._node.get_logger().error(f"/clock reader stopped: {type(exc).__name__}: {exc}")
+        finally:
+            self._waitset.destroy()
+
+    def _handle(self, ticks: list[tuple[bytes, dict[str, Any]]]) -> None:
+        for data, info in ticks:
+            t_ns = cdr_time_ns(data)
+            if t_ns is None:
+                continue
+            self._clock.set_ros_time_override(Time(nanoseconds=t_ns, clock_type=ClockType.ROS_TIME))
+            if self._on_tick is not None:
+                self._on_tick(t_ns * 1e-9, tick_reference_s(info))

@@ -149,14 +149,19 @@ def starts_with_stamp(type_name: str) -> bool:
     return False
 
 
-def cdr_stamp_ns(data: bytes | memoryview) -> int | None:
-    """The leading builtin_interfaces/Time of a CDR message [ns], without decoding the rest; None when the
-    encapsulation is not plain CDR or the stamp is zero (not set)."""
+def cdr_time_ns(data: bytes | memoryview) -> int | None:
+    """The leading builtin_interfaces/Time of a CDR message [ns] (zero included), without decoding the
+    rest; None when the message is too short or its encapsulation is not plain CDR."""
     if len(data) < 12:
         return None
     order = _PLAIN_ENCAPSULATIONS.get(bytes(data[:2]))
     if order is None:
         return None
     sec, nanosec = struct.unpack_from(order + "iI", data, 4)
-    stamp = sec * 1_000_000_000 + nanosec
-    return stamp if stamp > 0 else None
+    return int(sec * 1_000_000_000 + nanosec)
+
+
+def cdr_stamp_ns(data: bytes | memoryview) -> int | None:
+    """:func:`cdr_time_ns`, None also when the stamp is zero (not set)."""
+    stamp = cdr_time_ns(data)
+    return stamp if stamp is not None and stamp > 0 else None
