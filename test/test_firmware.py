@@ -74,7 +74,11 @@ def _board(kind: str) -> Iterator[tuple[FirmwareBoard, ProtocolClient]]:
     built()
     board = FirmwareBoard(kind, seed=7)
     link = ProtocolClient(board.port)
-    link.wait_for(lambda f: isinstance(f, Identify), 10.0)  # the boot announcement
+    try:
+        link.wait_for(lambda f: isinstance(f, Identify), 3.0)  # the boot announcement
+    except TimeoutError:  # sent before the port was open, which flushes it (a loaded machine): boot again
+        board.reset()
+        link.wait_for(lambda f: isinstance(f, Identify), 10.0)
     yield board, link
     link.close()
     board.close()
