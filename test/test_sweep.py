@@ -89,7 +89,7 @@ def test_a_frequency_request_unanswered_for_its_whole_budget_gives_up(tmp_path: 
     sweep = Sweep(Namespace(), [1.0], tmp_path)
     with pytest.raises(TimeoutError):
         never_answers = _ClientLosingRequests(lost=10**6)
-        sweep._set_retrying(never_answers, "/cam_motor", "excitation_hz", 2.5, total_s=0.0)
+        sweep._set_retrying(never_answers, "/cam_motor", "excitation_hz", 2.5, "", total_s=0.0)
 
 
 @pytest.mark.integration

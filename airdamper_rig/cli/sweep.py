@@ -522,9 +522,7 @@ class Sweep:
         self.observer.starts.observe((info.node_name, bytes(info.endpoint_gid)) for info in infos)
 
     def _command_frequency(self, client: Any, frequency_hz: float) -> None:
-        reasons = self._set_retrying(client, "/cam_motor", "excitation_hz", frequency_hz)
-        if reasons[0]:
-            raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused by cam_motor: {reasons[0]}")
+        self._set_retrying(client, "/cam_motor", "excitation_hz", frequency_hz, "by cam_motor")
 
     def _after_restart(self, client: Any, restarted: list[str], frequency_hz: float) -> None:
         """Set the sweep's settings again on a graph where ``restarted`` nodes just came back (target_zeta_a,
@@ -536,35 +534,33 @@ class Sweep:
             "setting target_zeta_a and excitation_hz again and measuring this point anew",
             file=sys.stderr,
         )
-        reasons = self._set_retrying(client, "/pressure_controller", "target_zeta_a", self.args.zeta_a)
-        if reasons[0]:
-            raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused after a restart: {reasons[0]}")
+        after = "after a restart"
+        self._set_retrying(client, "/pressure_controller", "target_zeta_a", self.args.zeta_a, after)
         if self.args.target_rel_std is not None and "transmissibility_estimator" in restarted:
-            node, name = "/transmissibility_estimator", "target_rel_std"
-            reasons = self._set_retrying(client, node, name, self.args.target_rel_std)
-            if reasons[0]:
-                raise ValueError(f"{name} = {self.args.target_rel_std} refused after a restart: {reasons[0]}")
+            estimator = "/transmissibility_estimator"
+            self._set_retrying(client, estimator, "target_rel_std", self.args.target_rel_std, after)
         if {"sim_plant", "pressure_controller"} & set(restarted):
             self.observer.expect_setpoint(self.observer.expected_setpoint_pa)
             self._wait_pressure(Progress(1))
-        reasons = self._set_retrying(client, "/cam_motor", "excitation_hz", frequency_hz)
-        if reasons[0]:
-            raise ValueError(f"excitation_hz = {frequency_hz:.4g} refused after a restart: {reasons[0]}")
+        self._set_retrying(client, "/cam_motor", "excitation_hz", frequency_hz, after)
 
     def _set_retrying(
-        self, client: Any, node: str, name: str, value: float, total_s: float = 60.0
-    ) -> list[str]:
+        self, client: Any, node: str, name: str, value: float, when: str, total_s: float = 60.0
+    ) -> None:
         """Set one parameter on a node that may die or restart meanwhile: a request in flight when the
         process dies, or sent to a dead process's service before discovery drops it, is never answered, so
-        ask again (5 s each) until ``total_s``."""
+        ask again (5 s each) until ``total_s``. A refusal is a ValueError naming ``when``."""
         deadline = time.monotonic() + total_s
         while True:
             try:
-                return list(client.set_parameters(node, {name: float(value)}, timeout_s=5.0))
+                reasons = client.set_parameters(node, {name: float(value)}, timeout_s=5.0)
+                break
             except TimeoutError:
                 self._check_graph()
                 if time.monotonic() > deadline:
                     raise
+        if reasons[0]:
+            raise ValueError(f"{name} = {value:.4g} refused {when}: {reasons[0]}")
 
     def _wait_last_dwell(self, geometry: Any, timeout_s: float = 5.0) -> None:
         """After the cam stopped: give the estimator a moment to close and publish the last dwell."""
