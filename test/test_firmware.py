@@ -76,8 +76,8 @@ def _board(kind: str) -> Iterator[tuple[FirmwareBoard, ProtocolClient]]:
     link = ProtocolClient(board.port)
     try:
         link.wait_for(lambda f: isinstance(f, Identify), 3.0)  # the boot announcement
-    except TimeoutError:  # sent before the port was open, which flushes it (a loaded machine): boot again
-        board.reset()
+    except TimeoutError:  # sent before the port was open, which flushes it (a loaded machine): ask for it
+        link.send(IdentifyQuery())  # not a reset: the tests count the board's resets (watchdog)
         link.wait_for(lambda f: isinstance(f, Identify), 10.0)
     yield board, link
     link.close()
