@@ -204,6 +204,13 @@ def stamps_s(msgs) -> np.ndarray:
     return np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs])
 
 
+def new_run_length(msgs) -> int:
+    """Messages after the first stamp that steps back (a restarted clock), 0 before there is one."""
+    t = stamps_s(list(msgs))
+    back = np.flatnonzero(np.diff(t) < 0)
+    return len(t) - back[0] - 1 if back.size else 0
+
+
 def test_both_lvdt_streams_flow_with_contract_names(graph) -> None:
     from sensor_msgs.msg import JointState
 
@@ -322,11 +329,12 @@ def test_sim_plant_restart_leaves_no_stamp_from_the_old_run(graph) -> None:
         t: len(m) for t, m in streams.items()
     }
     victim = up.latest_pid("sim_plant")
-    before = {t: len(m) for t, m in streams.items()}
     os.kill(victim, signal.SIGKILL)
     assert wait_until(lambda: up.latest_pid("sim_plant") != victim, 60), up.text()[-3000:]
-    assert wait_until(lambda: all(len(m) > before[t] + 300 for t, m in streams.items()), 180), (
-        {t: len(m) - before[t] for t, m in streams.items()},
+    # counted from the first step back: a lagging subscriber still gets hundreds of old-run messages
+    # (the LVDT writers keep 2 s of history) after the kill
+    assert wait_until(lambda: all(new_run_length(m) > 300 for m in streams.values()), 180, 1.0), (
+        {t: new_run_length(m) for t, m in streams.items()},
         up.text()[-3000:],
     )
     for topic, messages in streams.items():

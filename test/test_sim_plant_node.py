@@ -175,7 +175,8 @@ def test_lvdt_rate_changes_over_ros_never_crash_sim_plant(processes, ros_probe, 
     sim = processes.start("sim_plant", "--ros-args", *params)
     assert wait_until(lambda: (devices / "lvdt_sprung").exists(), 60.0), processes.log("sim_plant")
     processes.start("lvdt_publisher", "--ros-args", *params, "-r", "__node:=lvdt_sprung", name="lvdt")
-    assert wait_until(lambda: len(sprung) > 200, 60.0), processes.dump_logs()
+    # both, each its own discovery: a loaded run once had 200 samples and no /clock yet
+    assert wait_until(lambda: len(sprung) > 200 and len(clock) > 0, 60.0), processes.dump_logs()
 
     def rate_hz_over(plant_seconds: float) -> float:
         """Samples per plant second of the newest ``plant_seconds`` (sim-time stamps)."""
