@@ -204,6 +204,11 @@ def stamps_s(msgs) -> np.ndarray:
     return np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs])
 
 
+def newest_stamp_s(msgs) -> float:
+    """Stamp of the newest message [s]; 0 before there is one."""
+    return float(stamps_s(msgs[-1:])[0]) if msgs else 0.0
+
+
 def new_run_length(msgs) -> int:
     """Messages after the first stamp that steps back (a restarted clock), 0 before there is one."""
     t = stamps_s(list(msgs))
@@ -325,8 +330,10 @@ def test_sim_plant_restart_leaves_no_stamp_from_the_old_run(graph) -> None:
         "/cam/joint_state": probe.collect("/cam/joint_state", JointState, 500),
         "/damper/pressure": probe.collect("/damper/pressure", FluidPressure, 500),
     }
-    assert wait_until(lambda: all(len(m) > 100 for m in streams.values()), 120), {
-        t: len(m) for t, m in streams.items()
+    # an old run longer than the new run collected below (a few s of plant time), so that a new-run stamp
+    # above the old run's last is a leak; a kill earlier in the module restarted the plant's clock
+    assert wait_until(lambda: all(newest_stamp_s(m) > 30.0 for m in streams.values()), 120, 1.0), {
+        t: newest_stamp_s(m) for t, m in streams.items()
     }
     victim = up.latest_pid("sim_plant")
     os.kill(victim, signal.SIGKILL)
@@ -344,7 +351,10 @@ def test_sim_plant_restart_leaves_no_stamp_from_the_old_run(graph) -> None:
         assert len(back) == 1, f"{topic}: {len(back)} steps back in time"
         assert np.all(steps[steps >= 0] > 0), f"{topic}: duplicated stamps"
         new_run = t[back[0] + 1 :]
-        assert new_run.max() < t[back[0]], f"{topic}: a stamp after the restart is from the old run"
+        assert new_run.max() < t[back[0]], (
+            f"{topic}: a stamp after the restart is from the old run (old run ended at {t[back[0]]:.3f} s, "
+            f"the new one runs {new_run[0]:.3f}-{new_run.max():.3f} s)"
+        )
 
 
 def _assert_nothing_left(up: UpProcess, probe: RosProbe | None) -> None:
