@@ -284,8 +284,21 @@ class BoardDriver:
                 self.send(self._keepalive)
 
     def _handle(self, data: bytes, host_time_s: float | None) -> None:
+        """Stamp every frame of one read, then hand them on: the consumer's work on one frame (it may
+        publish) must not delay the clock mapper's receipt time of the next."""
         with self._stats_lock:
             frames = self._parser.feed(data)
+        for frame, stamp in self._stamped(frames, host_time_s):
+            try:
+                self._on_frame(frame, stamp)
+            except Exception as exc:  # a consumer bug must not kill the read thread
+                self._last_error = f"on_frame: {exc!r}"[:160]
+
+    def _stamped(
+        self, frames: list[DeviceFrame], host_time_s: float | None
+    ) -> list[tuple[DeviceFrame, float]]:
+        """The frames of one read with their host time [s]; none while there is no host time yet."""
+        stamped = []
         for frame in frames:
             self._frames += 1
             if isinstance(frame, Identify):  # before the clock check: a board that boots is set up at once
@@ -307,10 +320,8 @@ class BoardDriver:
                 self._last_nak = f"{frame.command}: {frame.reason}"
             elif isinstance(frame, Fault):
                 self._last_fault = f"{frame.code}: {frame.text}"
-            try:
-                self._on_frame(frame, stamp)
-            except Exception as exc:  # a consumer bug must not kill the read thread
-                self._last_error = f"on_frame: {exc!r}"[:160]
+            stamped.append((frame, stamp))
+        return stamped
 
     def _on_identity(self, frame: Identify) -> None:
         """Every IDN gets the setup again: a real board may boot (DTR reset, bootloader) after the port

@@ -7,6 +7,7 @@ import contextlib
 import math
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any, Generic, TypeVar
 
@@ -213,7 +214,8 @@ def declare_rig_geometry(node: Node) -> RigGeometry:
 
 # ---- diagnostics -----------------------------------------------------------------------------------------
 class Diagnostics:
-    """Publishes one DiagnosticStatus for this node on /diagnostics every ``period_s`` (node clock)."""
+    """Publishes one DiagnosticStatus for this node on /diagnostics every ``period_s`` (node clock).
+    Thread-safe: a board node sets it from its read thread too."""
 
     def __init__(self, node: Node, hardware_id: str = "", period_s: float = DIAGNOSTICS_PERIOD_S) -> None:
         self._node = node
@@ -221,6 +223,7 @@ class Diagnostics:
         self._level = Level.OK
         self._message = "starting"
         self._values: dict[str, DiagnosticValue] = {}
+        self._lock = threading.Lock()
         self._publisher = node.create_publisher(
             DiagnosticArray, DIAGNOSTICS.name, qos_profile(DIAGNOSTICS.qos)
         )
@@ -229,25 +232,28 @@ class Diagnostics:
     def set(self, level: Level | str, message: str, **values: DiagnosticValue) -> None:
         """Set the current level, message and key/values (kept until changed)."""
         try:
-            self._level = Level(level)
+            checked = Level(level)
         except ValueError:
             raise ValueError(
                 f"diagnostic level must be one of {[v.value for v in Level]}, got {level!r}"
             ) from None
-        self._message = message
-        self._values.update(values)
+        with self._lock:
+            self._level, self._message = checked, message
+            self._values.update(values)
 
     @property
     def level(self) -> Level:
         return self._level
 
     def publish(self) -> None:
+        with self._lock:
+            level, message, values = self._level, self._message, sorted(self._values.items())
         status = DiagnosticStatus(
-            level=bytes([self._level.code]),  # a ROS byte field
+            level=bytes([level.code]),  # a ROS byte field
             name=self._node.get_fully_qualified_name(),
-            message=self._message,
+            message=message,
             hardware_id=self._hardware_id,
-            values=[KeyValue(key=str(k), value=_format_value(v)) for k, v in sorted(self._values.items())],
+            values=[KeyValue(key=str(k), value=_format_value(v)) for k, v in values],
         )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._node.get_clock().now().to_msg()
