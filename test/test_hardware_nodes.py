@@ -231,6 +231,49 @@ def test_pressure_safety_vent_and_hold_on_silence(processes, ros_probe, pressure
     assert pressure_plant.board.valve_command == 0.0
 
 
+def test_a_frame_handler_that_raises_closes_the_valve_itself_and_ends_the_node(
+    ros_domain: int, device_dir: Path
+) -> None:
+    """Frames are handled on the read thread: a bug in the control path there closes the valve from that
+    thread (the executor is not spun, the board's watchdog is 10 min), and the node's next health check
+    ends its spin with the cause, as an exception in an executor callback does."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from airdamper_rig.nodes.pressure_controller import PressureController
+
+    plant = BoardPlant(
+        PressureBoard("pressure", link_path=device_dir / "pressure", watchdog_s=600.0), Tank(1.5e5)
+    )
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        args = ["--ros-args", "-p", f"port:={plant.board.port}", "-p", "target_zeta_a:=0.33"]
+        node = PressureController(cli_args=[*args, "-r", f"__node:=pressure_{uuid.uuid4().hex[:8]}"])
+        assert wait_until(lambda: plant.board.valve_command > 0.0, STARTUP_S)  # filling, no spin needed
+
+        def broken_law(*_args: object, **_kwargs: object) -> None:
+            raise ZeroDivisionError("injected control-law bug")
+
+        node.loop.on_reading = broken_law  # type: ignore[method-assign]
+        assert wait_until(lambda: plant.board.valve_command == 0.0, 10.0)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        with pytest.raises(RuntimeError, match="frame handler failed") as failure:
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.1)
+        assert isinstance(failure.value.__cause__, ZeroDivisionError)
+        executor.shutdown()
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+        plant.close()
+
+
 def test_cam_motor_ramps_limits_and_stops(processes, ros_probe, cam_plant) -> None:
     iso = Isolated("cam_motor", "/cam/joint_state", "/cam/commanded_hz")
     states = ros_probe.collect(iso.topic("/cam/joint_state"), JointState)

@@ -1,10 +1,10 @@
-"""What the three hardware nodes share: a self-activating lifecycle node that owns one BoardDriver, hands its
-frames from the read thread to the executor (guard condition, one trigger per burst), and reports the link
-on /diagnostics."""
+"""What the three hardware nodes share: a self-activating lifecycle node that owns one BoardDriver, handles
+its frames on the driver's read thread, and reports the link on /diagnostics."""
 
 from __future__ import annotations
 
-import queue
+import contextlib
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -21,13 +21,19 @@ from airdamper_rig.nodes.common import DeclaredParameters, Diagnostics, guard_pa
 from airdamper_rig.nodes.rclpy_adapter import ClockReader
 
 STEADY = ClockType.STEADY_TIME
-WAKE_RESCUE_S = 0.1  # steady seconds: the longest a dropped guard trigger can hold frames back
 
 
 class BoardNode(LifecycleNode):
     """Lifecycle: configure opens the serial port, activate enables publishing and actuators, deactivate sends
     STOP, cleanup/shutdown close the port. With ``autostart`` (default) the node configures and activates
-    itself; a supervisor can still drive it through the standard ``~/change_state`` service."""
+    itself; a supervisor can still drive it through the standard ``~/change_state`` service.
+
+    Frames are handled on the driver's read thread (``on_frame``), never on the executor: handing each burst
+    to the executor cost rclpy a wake-up (wait-set rebuild and dispatch), most of a 250 Hz node's CPU.
+    ``frame_lock`` is held while a frame is handled; every executor callback of a subclass that touches what
+    ``on_frame`` touches takes it too (re-entrant: a service may set a parameter whose callback takes it). A
+    handler that raises makes the actuator safe at once and ends the process from the executor, as an
+    exception in an executor callback does (the supervisor restarts it)."""
 
     def __init__(
         self,
@@ -51,16 +57,12 @@ class BoardNode(LifecycleNode):
         self.active = False
         self.driver: BoardDriver | None = None
         self.diagnostics = Diagnostics(self, hardware_id=f"{hardware_id}@{self.link.port}")
-        self._queue: queue.SimpleQueue[tuple[DeviceFrame, float, int]] = queue.SimpleQueue()
-        self._connects = 0  # frames queued before the latest (re)connect are from an old time base
-        self.stale_frames_dropped = 0
-        self._wake = self.create_guard_condition(self._drain)
-        self._wake_pending = False  # the guard condition is triggered and the drain has not started yet
+        self.frame_lock = threading.RLock()
+        self._handler_failure: Exception | None = None  # raised on the executor by the next health check
         self._steady = Clock(clock_type=STEADY)
         self._monitor = LinkMonitor()
         self._last_health_ros_ns: int | None = None
         self._health_timer = self.create_timer(1.0, self._health, clock=self._steady)
-        self._rescue_timer = self.create_timer(WAKE_RESCUE_S, self._drain_missed, clock=self._steady)
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.sim_clock: TickClock | None = TickClock() if self.sim_time and self.link.tick_clock else None
         self._last_tick_s: float | None = None  # sim time of the newest /clock [s]
@@ -76,7 +78,8 @@ class BoardNode(LifecycleNode):
         return ()
 
     def on_frame(self, frame: DeviceFrame, stamp_s: float) -> None:
-        """Handle one valid frame in the executor thread; ``stamp_s`` is ROS time [s] of the sample."""
+        """Handle one valid frame (driver read thread, ``frame_lock`` held); ``stamp_s`` is the ROS time [s]
+        of the sample."""
 
     def on_health(self, stats: DriverStats, level: Level, message: str) -> tuple[Level | str, str]:
         """Refine the diagnostic level/message (e.g. the controller's own state)."""
@@ -100,7 +103,7 @@ class BoardNode(LifecycleNode):
             mapper = DeferredClockMapper(self.sim_clock)
         self.driver = BoardDriver(
             self.link.port,
-            self._push,
+            self._handle_frame,
             host_time_s=self.ros_time_s,
             setup=self.setup_commands(),
             mapper=mapper,
@@ -114,7 +117,8 @@ class BoardNode(LifecycleNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = False
-        self.make_safe()
+        with self.frame_lock:
+            self.make_safe()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -129,7 +133,8 @@ class BoardNode(LifecycleNode):
         """Stop the actuator and release the port (also called by ``spin`` at exit)."""
         self.active = False
         if self.driver is not None:
-            self.make_safe()
+            with self.frame_lock:  # not around close(): it joins the read thread, which may wait for the lock
+                self.make_safe()
             self.driver.close()
             self.driver = None
 
@@ -151,38 +156,27 @@ class BoardNode(LifecycleNode):
 
     def _on_connect(self) -> None:  # driver read thread, after each (re)connect
         """A new connection may be a new sim plant whose /clock started again from 0: forget the old ticks
-        (frames stay unclocked until a newer tick) and drop frames still queued from the old connection."""
-        self._connects += 1
+        (frames stay unclocked until a newer tick)."""
         self._last_tick_s = None  # tick_clock off: no stamp from the old run's last tick
         if self.sim_clock is not None:
             self.sim_clock.restart(time.time())
 
-    def _push(self, frame: DeviceFrame, stamp_s: float) -> None:  # driver read thread
-        self._queue.put((frame, stamp_s, self._connects))
-        if not self._wake_pending:  # one wake-up per burst of frames, not one per frame
-            self._wake_pending = True
-            self._wake.trigger()
-
-    def _drain_missed(self) -> None:  # executor thread, every WAKE_RESCUE_S of steady time
-        """rclpy can drop a guard trigger (a handler that cannot start in its callback group loses it);
-        without this the pending flag would never clear and the node would receive no frame again."""
-        if self._wake_pending and not self._queue.empty():
-            self._drain()
-
-    def _drain(self) -> None:  # executor thread
-        self._wake_pending = False  # before draining: a frame pushed from now on triggers again
-        while True:
-            try:
-                frame, stamp, connection = self._queue.get_nowait()
-            except queue.Empty:
-                return
-            if connection != self._connects:
-                self.stale_frames_dropped += 1
-                continue
-            self.on_frame(frame, stamp)
+    def _handle_frame(self, frame: DeviceFrame, stamp_s: float) -> None:  # driver read thread
+        if self._handler_failure is not None:
+            return  # the process is ending: no frame is handled after a failure
+        try:
+            with self.frame_lock:
+                self.on_frame(frame, stamp_s)
+        except Exception as exc:
+            self._handler_failure = exc
+            with contextlib.suppress(Exception), self.frame_lock:
+                self.make_safe()
 
     def _health(self) -> None:
-        self._update_health()
+        if self._handler_failure is not None:
+            raise RuntimeError(f"{self.get_name()}: frame handler failed") from self._handler_failure
+        with self.frame_lock:
+            self._update_health()
         # Diagnostics publishes on the node clock; if sim time stopped (no /clock), publish from here so a
         # dead plant or a stale board is still reported.
         ros_ns = self.get_clock().now().nanoseconds

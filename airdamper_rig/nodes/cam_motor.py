@@ -60,6 +60,11 @@ class CamMotor(BoardNode):
             self.diagnostics.publish()
 
     def _tick(self) -> None:
+        with self.frame_lock:
+            self._step_speed()
+
+    def _step_speed(self) -> None:
+        """One control period: ramp the commanded speed on node time and send it when it changed."""
         now = self.ros_time_s()
         if now is None or not self.active or self.driver is None or self.stall.stalled:
             self.speed.idle(now)
@@ -84,16 +89,18 @@ class CamMotor(BoardNode):
 
     def _stop_service(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.set_parameters([Parameter("excitation_hz", value=0.0)])
-        self.make_safe()
-        self.pub_commanded.publish(Float64(data=0.0))
+        with self.frame_lock:
+            self.make_safe()
+            self.pub_commanded.publish(Float64(data=0.0))
         response.success = True
         response.message = "cam motor stopped; excitation_hz set to 0"
         return response
 
     def _on_change(self, config: CamMotorConfig, names: set[str]) -> None:
-        self.speed.ramp.rate_per_s = config.ramp_hz_per_s
-        if "excitation_hz" in names:
-            self.stall.reset()
+        with self.frame_lock:
+            self.speed.ramp.rate_per_s = config.ramp_hz_per_s
+            if "excitation_hz" in names:
+                self.stall.reset()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -37,10 +37,11 @@ class LvdtPublisher(BoardNode):
         self.publisher.publish(msg)
 
     def _on_change(self, channel: LvdtChannelConfig, names: set[str]) -> None:
-        self.channel = channel
-        if "sample_rate_hz" in names and self.driver is not None:
-            self.driver.set_setup(self.setup_commands())
-            self.driver.send(SetRate(channel.sample_rate_hz))
+        with self.frame_lock:
+            self.channel = channel
+            if "sample_rate_hz" in names and self.driver is not None:
+                self.driver.set_setup(self.setup_commands())
+                self.driver.send(SetRate(channel.sample_rate_hz))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -110,9 +110,10 @@ class PressureController(BoardNode):
     def _watchdog(self) -> None:
         if not self.active:
             return
-        if self.loop.on_silence(self._silent_s(), self.config.pressure_timeout_s) is not None:
-            self._command(0.0)
-        self._log_transition()
+        with self.frame_lock:
+            if self.loop.on_silence(self._silent_s(), self.config.pressure_timeout_s) is not None:
+                self._command(0.0)
+            self._log_transition()
 
     def _log_transition(self) -> None:
         state = self.loop.state
@@ -181,6 +182,10 @@ class PressureController(BoardNode):
         return None
 
     def _reset_fault_service(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self.frame_lock:
+            return self._reset_fault(response)
+
+    def _reset_fault(self, response: Trigger.Response) -> Trigger.Response:
         reason = self.loop.reset_fault()
         response.success = not reason
         response.message = reason or "pressure fault cleared; control resumes on the next plausible reading"
@@ -193,6 +198,11 @@ class PressureController(BoardNode):
 
     # ---- parameters --------------------------------------------------------------------------------------
     def _on_change(self, config: PressureControllerConfig, names: set[str]) -> None:
+        with self.frame_lock:
+            self._apply(config, names)
+
+    def _apply(self, config: PressureControllerConfig, names: set[str]) -> None:
+        """A run-time parameter change: a new target re-plans the setpoint; gains and filter are retuned."""
         if "target_zeta_a" in names:
             self.plan = config.plan(self.geometry)
             self.loop.set_setpoint(self.plan.pressure_pa)
