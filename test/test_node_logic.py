@@ -220,3 +220,17 @@ def test_estimator_raw_streams_decode_like_the_typed_messages() -> None:
     assert stream.take()[0].size == 0  # taken once
     assert base_stamp_s(serialize_message(JointState())) == 0.0 and base_stamp_s(b"\x00") is None
     assert restart_segments(np.array([5.0, 6.0, 0.1, 0.2, 7.0])) == [slice(0, 2), slice(2, 5)]
+
+
+def test_rmw_timestamps_count_only_when_plausibly_on_this_hosts_clock() -> None:
+    from airdamper_rig.contract import NS_PER_S
+    from airdamper_rig.nodes.rclpy_adapter import on_this_clock_ns, tick_reference_s
+
+    now = 10 * NS_PER_S
+    assert on_this_clock_ns(now - 5_000, now) == now - 5_000
+    assert on_this_clock_ns(0, now) == now  # the rmw gave none
+    assert on_this_clock_ns(now + 1, now) == now  # ahead of this clock: another host's
+    assert on_this_clock_ns(now - NS_PER_S, now) == now  # a second or more behind: not this clock either
+    tick = {"received_timestamp": now, "source_timestamp": now - 2_000}
+    assert tick_reference_s(tick) == pytest.approx((now - 2_000) * 1e-9, abs=1e-12)
+    assert tick_reference_s({"received_timestamp": now, "source_timestamp": 0}) == pytest.approx(10.0)

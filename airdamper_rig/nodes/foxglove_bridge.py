@@ -44,7 +44,7 @@ from rclpy.time import Time
 from airdamper_rig.bag.types import message_class
 from airdamper_rig.contract import CLOCK
 from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, matching_qos, spin
-from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, Taken, detach_clock_subscription
+from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, Taken, detach_clock_subscription, on_this_clock_ns
 from airdamper_rig.view import params as fgparams
 from airdamper_rig.view.schemas import (
     SchemaError,
@@ -56,13 +56,6 @@ from airdamper_rig.view.schemas import (
 
 T = TypeVar("T")
 TICK_SLACK_S = 0.001  # a tick this close is due now: no extra wake for it
-MAX_AGE_NS = 1_000_000_000  # a receipt time further back (or ahead) is not on this host's clock [ns]
-
-
-def receipt_ns(received_ns: int, wall_ns: int) -> int:
-    """A message's receipt time on this host's system clock [ns]: the rmw's, or ``wall_ns`` (now) when the
-    rmw gave none (0) or one not plausibly on this clock."""
-    return received_ns if 0 <= wall_ns - received_ns < MAX_AGE_NS else wall_ns
 
 
 @dataclass
@@ -384,7 +377,7 @@ class FoxgloveBridge(Node):
             for data, received_ns in taken:
                 stamp = cdr_stamp_ns(data) if stamped else None
                 if stamp is None:
-                    stamp = max(receipt_ns(received_ns, wall_ns) + offset_ns, 0)
+                    stamp = max(on_this_clock_ns(received_ns, wall_ns) + offset_ns, 0)
                 log(data, stamp)
             entry.forwarded += len(taken)
 
@@ -410,7 +403,7 @@ class FoxgloveBridge(Node):
             stamp = cdr_stamp_ns(data)
             if stamp is not None:
                 self._sim_stamp_ns = stamp
-                self._sim_offset_ns = stamp - receipt_ns(received_ns, time.time_ns())
+                self._sim_offset_ns = stamp - on_this_clock_ns(received_ns, time.time_ns())
 
         qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.forwarder.add("node clock", CLOCK.name, message_class(CLOCK.type), qos, on_clock)

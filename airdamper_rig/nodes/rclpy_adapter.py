@@ -19,7 +19,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from airdamper_rig.contract import CLOCK
+from airdamper_rig.contract import CLOCK, NS_PER_S
 from airdamper_rig.view.schemas import cdr_time_ns
 
 # rclpy 7.1.6 raises its C extension's RCLError (e.g. publishing on a context that Ctrl-C just shut down, an
@@ -152,6 +152,12 @@ ClockTick = Callable[[float, float], None]
 """Called per /clock tick with (sim time [s], the tick's source time on this host's system clock [s])."""
 
 
+def on_this_clock_ns(stamp_ns: int, reference_ns: int) -> int:
+    """``stamp_ns`` when it is plausibly on this host's system clock (at most 1 s before ``reference_ns``, a
+    time on that clock), else ``reference_ns``: an rmw timestamp may be missing (0) or from another host."""
+    return stamp_ns if 0 <= reference_ns - stamp_ns < NS_PER_S else reference_ns
+
+
 def tick_reference_s(info: dict[str, Any]) -> float:
     """When a /clock tick was published, on this host's system clock [s].
 
@@ -159,8 +165,7 @@ def tick_reference_s(info: dict[str, Any]) -> float:
     receipt time is the fallback when the rmw gives no source time or it is not on this host's system clock
     (a publisher on another machine)."""
     received_ns = info.get("received_timestamp") or time.time_ns()
-    source_ns = info.get("source_timestamp") or 0
-    return 1e-9 * (source_ns if 0 <= received_ns - source_ns < 1_000_000_000 else received_ns)
+    return 1e-9 * on_this_clock_ns(info.get("source_timestamp") or 0, received_ns)
 
 
 class ClockReader:
