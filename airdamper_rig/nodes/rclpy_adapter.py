@@ -123,20 +123,17 @@ class RawWaitSet:
             return bool(wait_set.get_ready_entities("subscription"))
 
     def take(self, key: str) -> Taken:
-        """Every message the subscription holds now (an empty subscription costs about 1 us)."""
-        handle, msg_class = self._subs[key]
-        take_message = handle.take_message
-        taken: Taken = []
-        while (message := take_message(msg_class, True)) is not None:
-            taken.append((message[0], message[1].get("received_timestamp", 0)))
-        return taken
+        """Every message the subscription holds now with its receipt time [ns] (an empty subscription costs
+        about 1 us)."""
+        return [(data, info.get("received_timestamp", 0)) for data, info in self.take_with_info(key)]
 
     def take_with_info(self, key: str) -> list[tuple[bytes, dict[str, Any]]]:
         """Every message the subscription holds now with its whole MessageInfo (source and receipt
         timestamps [ns]), oldest first."""
         handle, msg_class = self._subs[key]
+        take_message = handle.take_message
         taken: list[tuple[bytes, dict[str, Any]]] = []
-        while (message := handle.take_message(msg_class, True)) is not None:
+        while (message := take_message(msg_class, True)) is not None:
             taken.append((message[0], message[1]))
         return taken
 
