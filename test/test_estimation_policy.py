@@ -299,6 +299,6 @@ def test_the_precision_for_a_joint_error_bound_follows_sidak_over_the_points() -
     errors = rng.normal(0.0, sigma, size=(20000, 17))
     joint = np.mean(np.all(np.abs(errors) <= 1e-3, axis=1))
     assert joint == pytest.approx(0.95, abs=0.005)  # the bound holds for all 17 at once, 95 % of sweeps
-    for bad in (0.0, -1e-3, math.nan, math.inf):
+    for bad in (0.0, -1e-3, 1.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="maximum error"):
             target_rel_std_for(bad, 17)

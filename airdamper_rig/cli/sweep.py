@@ -151,9 +151,10 @@ def run(args: argparse.Namespace) -> int:
         if not (math.isfinite(args.tank_time_constant) and args.tank_time_constant >= 0):
             raise ValueError(f"--tank-time-constant must be finite and >= 0, got {args.tank_time_constant}")
         if args.max_error is not None:
-            if not (math.isfinite(args.max_error) and 0 < args.max_error < 1):
-                raise ValueError(f"--max-error must be a relative error in (0, 1), got {args.max_error}")
-            args.target_rel_std = target_rel_std_for(args.max_error, len(lambdas))
+            try:
+                args.target_rel_std = target_rel_std_for(args.max_error, len(lambdas))
+            except ValueError as exc:
+                raise ValueError(f"--max-error: {exc}") from None
     except ValueError as exc:
         print(f"airdamper sweep: {exc}", file=sys.stderr)
         return 2

@@ -91,8 +91,8 @@ def target_rel_std_for(max_rel_error: float, n_points: int, confidence: float = 
     17 points within 0.1 % at 95 %: z = 2.97, so 3.4e-4. The points' own std is honest (95 % interval
     coverage 94-96 % in the estimator's Monte Carlo, docs/estimator.md), so the bound holds as stated.
     """
-    if not (math.isfinite(max_rel_error) and max_rel_error > 0):
-        raise ValueError(f"the maximum error must be finite and > 0, got {max_rel_error}")
+    if not (math.isfinite(max_rel_error) and 0 < max_rel_error < 1):
+        raise ValueError(f"the maximum error must be a relative error in (0, 1), got {max_rel_error}")
     if n_points < 1 or not 0 < confidence < 1:
         raise ValueError(f"need n_points >= 1 and 0 < confidence < 1, got {n_points}, {confidence}")
     per_point = confidence ** (1.0 / n_points)
