@@ -51,8 +51,9 @@ def _publish_record(probe, record, frequency_hz: float, pressure_pa: float) -> N
     }
     pressure = node.create_publisher(FluidPressure, "/damper/pressure", 10)
     zeta = node.create_publisher(Float64, "/damper/zeta_a", 10)
+    k = node.create_publisher(Float64, "/damper/k", 10)
     assert wait_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 30.0)
-    assert wait_until(lambda: pressure.get_subscription_count() > 0 and zeta.get_subscription_count() > 0, 30)
+    assert wait_until(lambda: all(p.get_subscription_count() > 0 for p in (pressure, zeta, k)), 30.0)
     t_cam = np.arange(record.tu[0], record.tu[-1], 0.02)
     events = (
         [(t, "base", _joint("base", t, v)) for t, v in zip(record.tu, record.u, strict=True)]
@@ -68,6 +69,7 @@ def _publish_record(probe, record, frequency_hz: float, pressure_pa: float) -> N
             p.fluid_pressure = pressure_pa
             pressure.publish(p)
             zeta.publish(Float64(data=0.33))
+            k.publish(Float64(data=0.41))
             time.sleep(0.04)
 
 
@@ -105,7 +107,7 @@ def test_point_within_its_uncertainty_of_the_truth(processes, ros_probe) -> None
     assert abs(math.radians(row["phase_deg"]) - phase) < 4.0 * math.radians(row["phase_std_deg"]), row
     assert row["mt1_ci95_low"] < ratio < row["mt1_ci95_high"] or abs(row["mt1"] - ratio) < 3 * row["mt1_std"]
     assert row["pressure_pa"] == pytest.approx(2.0e5)
-    assert row["zeta_a"] == pytest.approx(0.33)
+    assert row["zeta_a"] == pytest.approx(0.33) and row["k"] == pytest.approx(0.41)
     assert row["steady"] == 1.0 and row["converged"] == 1.0
     assert row["thd_base"] == pytest.approx(0.02, rel=0.2)
     assert row["lambda"] == pytest.approx(f_hz / 2.4784, rel=1e-3)

@@ -205,20 +205,18 @@ def test_estimator_raw_streams_decode_like_the_typed_messages() -> None:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from airdamper_rig.nodes.transmissibility_estimator import RawStream, base_stamp_s, restart_segments
+    from airdamper_rig.nodes.transmissibility_estimator import JOINT_INPUTS, decode_taken, restart_segments
 
-    stream = RawStream("velocity")
+    messages = []
     for stamp_s, value in ((1.25, 0.5), (1.5, math.nan), (0.0, 0.2), (2.0, -3.0)):
         msg = JointState(name=["cam"], position=[1.0], velocity=[value])
         msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp_s), round(stamp_s % 1 * 1e9)
-        stream.add(serialize_message(msg))
-    stream.add(serialize_message(JointState(name=["cam"])))  # no velocity: a bad message
-    stream.add(b"\x00\x01\x00\x00junk")  # not a JointState
-    t, v, received = stream.take()
+        messages.append(serialize_message(msg))
+    messages.append(serialize_message(JointState(name=["cam"])))  # no velocity: a bad message
+    messages.append(b"\x00\x01\x00\x00junk")  # not a JointState
+    t, v = decode_taken(JOINT_INPUTS["cam"][2], messages)
     assert t[:4].tolist() == [1.25, 1.5, 0.0, 2.0] and v[0] == 0.5 and v[3] == -3.0
-    assert math.isnan(v[1]) and math.isnan(v[4]) and math.isnan(t[5]) and received.size == 6
-    assert stream.take()[0].size == 0  # taken once
-    assert base_stamp_s(serialize_message(JointState())) == 0.0 and base_stamp_s(b"\x00") is None
+    assert math.isnan(v[1]) and math.isnan(v[4]) and math.isnan(t[5]) and t.size == 6
     assert restart_segments(np.array([5.0, 6.0, 0.1, 0.2, 7.0])) == [slice(0, 2), slice(2, 5)]
 
 
@@ -234,3 +232,115 @@ def test_rmw_timestamps_count_only_when_plausibly_on_this_hosts_clock() -> None:
     tick = {"received_timestamp": now, "source_timestamp": now - 2_000}
     assert tick_reference_s(tick) == pytest.approx((now - 2_000) * 1e-9, abs=1e-12)
     assert tick_reference_s({"received_timestamp": now, "source_timestamp": 0}) == pytest.approx(10.0)
+
+
+class RecordingPipeline:
+    """Stands in for the TransmissibilityPipeline: what the live node's InputFeeder hands it, in order."""
+
+    def __init__(self) -> None:
+        self.samples: dict[str, list[tuple[float, float]]] = {"base": [], "sprung": [], "cam": []}
+        self.operating: list[tuple[str, float, float]] = []  # (key, t_s, value) in call order
+
+    def add_base(self, t: np.ndarray, v: np.ndarray) -> None:
+        self.samples["base"] += zip(t.tolist(), v.tolist(), strict=True)
+
+    def add_sprung(self, t: np.ndarray, v: np.ndarray) -> None:
+        self.samples["sprung"] += zip(t.tolist(), v.tolist(), strict=True)
+
+    def add_cam(self, t: np.ndarray, v: np.ndarray) -> None:
+        self.samples["cam"] += zip(t.tolist(), v.tolist(), strict=True)
+
+    def add_operating_point(self, t_s: float, **value: float) -> None:
+        ((key, v),) = value.items()
+        self.operating.append((key, t_s, v))
+
+
+def test_estimator_polls_feed_every_message_as_bag_replay_does(tmp_path: Path) -> None:
+    """The live node's inputs (InputFeeder, polled in batches) and bag replay of the same messages with the
+    same arrival times give the pipeline the same samples: none lost, none added, each operating point in
+    arrival order with the same stamp (its own, or the latest base sample that had arrived with it)."""
+    from rclpy.serialization import serialize_message
+    from rclpy.time import Time
+    from sensor_msgs.msg import FluidPressure, JointState
+    from std_msgs.msg import Float64
+
+    from airdamper_rig.bag.replay import load_streams
+    from airdamper_rig.bag.types import message_definition
+    from airdamper_rig.bag.writer import BagWriter
+    from airdamper_rig.nodes.transmissibility_estimator import JOINT_INPUTS, OPERATING_INPUTS, InputFeeder
+
+    rng = np.random.default_rng(3)
+    topics = {key: topic for key, (topic, _, _) in {**JOINT_INPUTS, **OPERATING_INPUTS}.items()}
+    rates_hz = {
+        "base": 250.0,
+        "sprung": 250.0,
+        "cam": 100.0,
+        "pressure_pa": 100.0,
+        "zeta_a": 100.0,
+        "k": 100.0,
+    }
+    sent: list[tuple[int, str, bytes]] = []  # (arrival [ns], key, CDR)
+    base_arrival_ns = np.empty(0, dtype=np.int64)
+    for key, rate in rates_hz.items():
+        start_s = 10.0 if key in JOINT_INPUTS else 9.97  # the first operating points come before any base
+        t_s = start_s + np.arange(0.0, 3.0, 1.0 / rate) + rng.uniform(0, 1e-3)
+        arrival_ns = np.round((t_s + rng.uniform(1e-4, 3e-3, t_s.size)) * 1e9).astype(np.int64)
+        if key == "base":
+            base_arrival_ns = arrival_ns = np.maximum.accumulate(arrival_ns)
+        if key == "zeta_a":  # ties: a base sample that arrived at the same ns counts as arrived
+            arrival_ns[5::50] = base_arrival_ns[np.searchsorted(base_arrival_ns, arrival_ns[5::50])]
+        arrival_ns = np.maximum.accumulate(arrival_ns)  # one subscription delivers in order
+        for i, (t, ns) in enumerate(zip(t_s.tolist(), arrival_ns.tolist(), strict=True)):
+            stamp = Time(nanoseconds=round(t * 1e9)).to_msg()
+            if key in JOINT_INPUTS:
+                msg = JointState(name=[key], position=[float(np.sin(t))], velocity=[float(np.cos(t))])
+                msg.header.stamp = stamp
+            elif key == "pressure_pa":
+                msg = FluidPressure(fluid_pressure=2.0e5 + i)
+                if i % 7:  # every seventh unstamped: stamped by arrival, like a Float64
+                    msg.header.stamp = stamp
+            else:
+                msg = Float64(data=(0.3 if key == "zeta_a" else 0.4) + 1e-4 * i)
+            sent.append((ns, key, serialize_message(msg)))
+    sent.sort(key=lambda m: m[0])
+
+    writer = BagWriter(tmp_path / "bag", storage="mcap")
+    channels = {}
+    for key, (topic, msg_class, _) in {**JOINT_INPUTS, **OPERATING_INPUTS}.items():
+        msgtype = f"{msg_class.__module__.split('.')[0]}/msg/{msg_class.__name__}"
+        msgdef, rihs01 = message_definition(msgtype)
+        channels[key] = writer.add_topic(topic, msgtype, msgdef=msgdef, rihs01=rihs01)
+    for ns, key, raw in sent:
+        writer.write(channels[key], ns, raw)
+    writer.close()
+    replayed = load_streams(tmp_path / "bag")
+
+    live = RecordingPipeline()
+    feeder = InputFeeder(live)  # type: ignore[arg-type]
+    queues = {key: [(raw, ns) for ns, k, raw in sent if k == key] for key in topics}
+    taken = dict.fromkeys(topics, 0)
+    ops_cut = sent[0][0]
+    while any(taken[key] < len(queue) for key, queue in queues.items()):
+        joint_cut = ops_cut + int(
+            rng.uniform(0, 2e6)
+        )  # a poll takes the JointStates after the operating points
+        batch = {}
+        for key, queue in queues.items():
+            cut = joint_cut if key in JOINT_INPUTS else ops_cut
+            end = taken[key]
+            while end < len(queue) and queue[end][1] <= cut:
+                end += 1
+            batch[key], taken[key] = queue[taken[key] : end], end
+        feeder.feed(batch)
+        ops_cut += int(rng.uniform(20e6, 80e6))  # 50 ms polls, some late
+
+    for key in JOINT_INPUTS:
+        stream = getattr(replayed, key)
+        assert live.samples[key] == list(zip(stream.t_s.tolist(), stream.value.tolist(), strict=True)), key
+    for key in OPERATING_INPUTS:
+        stream = replayed.operating[key]
+        fed = [(t, v) for k, t, v in live.operating if k == key]
+        assert fed == list(zip(stream.t_s.tolist(), stream.value.tolist(), strict=True)), key
+    unstamped = [t for k, t, _ in live.operating if k != "pressure_pa"]
+    assert len(set(unstamped)) > 100 and unstamped[0] == -math.inf  # by arrival; before any base: -inf
+    assert feeder.received == {"base": 750, "sprung": 750, "cam": 300} and feeder.bad_messages == 0

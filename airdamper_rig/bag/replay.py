@@ -11,7 +11,6 @@ each dwell that gave no point.
 
 from __future__ import annotations
 
-import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,7 +35,7 @@ from airdamper_rig.bag.fastread import NotIndexedError, Payloads, read_mcap_topi
 from airdamper_rig.bag.reader import Bag, open_bag
 from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
 from airdamper_rig.estimation.dwell import DwellRecord, write_dwells_csv
-from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
+from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline, latest_base_time
 from airdamper_rig.model.geometry import RigGeometry
 
 REQUIRED_TOPICS = {t.name: t.type for t in (contract.LVDT_BASE, contract.LVDT_SPRUNG)}
@@ -192,12 +191,6 @@ def _joint_stream(raw: _Raw, column: str) -> Stream:
     return Stream(cols.stamp_s[keep], value[keep], raw.bag_ns[keep])
 
 
-def _latest_base_time(base: Stream, bag_ns: np.ndarray) -> np.ndarray:
-    """Sample time of the latest base sample that had arrived at each ``bag_ns`` (-inf before the first)."""
-    i = np.searchsorted(base.bag_ns, bag_ns, side="right") - 1
-    return np.where(i >= 0, base.t_s[np.maximum(i, 0)], -math.inf)
-
-
 def _decode(raw: dict[str, _Raw]) -> BagStreams:
     streams = BagStreams(
         base=_joint_stream(raw[contract.LVDT_BASE.name], "position"),
@@ -206,16 +199,21 @@ def _decode(raw: dict[str, _Raw]) -> BagStreams:
     present = {t: r for t, r in raw.items() if r.size}
     if contract.CAM_JOINT_STATE.name in present:
         streams.cam = _joint_stream(present[contract.CAM_JOINT_STATE.name], "velocity")
+    base = streams.base  # a sample without a stamp of its own: the latest base sample's time, as live
+
+    def arrived(bag_ns: np.ndarray) -> np.ndarray:
+        return latest_base_time(base.t_s, base.bag_ns, bag_ns)
+
     if contract.DAMPER_PRESSURE.name in present:
         bag_ns = present[contract.DAMPER_PRESSURE.name].bag_ns
         t, p = decode_stamped_float64(present[contract.DAMPER_PRESSURE.name].as_bytes())
-        t = np.where(t > 0.0, t, _latest_base_time(streams.base, bag_ns))  # unstamped: as live
-        streams.operating["pressure_pa"] = Stream(t, p, bag_ns)
+        streams.operating["pressure_pa"] = Stream(np.where(t > 0.0, t, arrived(bag_ns)), p, bag_ns)
     for topic, key in ((contract.DAMPER_ZETA_A.name, "zeta_a"), (contract.DAMPER_K.name, "k")):
-        if topic in present:
-            bag_ns = present[topic].bag_ns  # Float64 has no stamp: the latest base sample time, as live
-            value = decode_float64(present[topic].as_bytes())
-            streams.operating[key] = Stream(_latest_base_time(streams.base, bag_ns), value, bag_ns)
+        if topic in present:  # Float64 has no stamp
+            bag_ns = present[topic].bag_ns
+            streams.operating[key] = Stream(
+                arrived(bag_ns), decode_float64(present[topic].as_bytes()), bag_ns
+            )
     return streams
 
 

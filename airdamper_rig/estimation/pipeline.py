@@ -290,6 +290,21 @@ class _Measurement:
     variance_inflation: float  # var(Mt1) / white-noise bound of the window [-]
 
 
+def latest_base_time(
+    base_t_s: np.ndarray, base_arrival_ns: np.ndarray, arrival_ns: np.ndarray, before_s: float = -math.inf
+) -> np.ndarray:
+    """Sample time [s] of the latest base sample that had arrived at each of ``arrival_ns`` (arrival times on
+    one clock [ns], base arrivals ascending; ``before_s`` where none had: -inf before the first base sample).
+
+    How an operating-point sample without a stamp of its own (std_msgs/Float64) is stamped, by the live node
+    and by bag replay alike (a receipt time equal to a base sample's counts that sample as arrived)."""
+    arrival_ns = np.asarray(arrival_ns)
+    if not len(base_t_s):
+        return np.full(arrival_ns.shape, before_s)
+    i = np.searchsorted(base_arrival_ns, arrival_ns, side="right") - 1
+    return np.where(i >= 0, base_t_s[np.maximum(i, 0)], before_s)
+
+
 class TransmissibilityPipeline:
     """Turns base/sprung displacement streams into transmissibility points and dwell records (contract C2).
 

@@ -219,9 +219,16 @@ class ClockReader:
 
     def _handle(self, ticks: list[tuple[bytes, dict[str, Any]]]) -> None:
         for data, info in ticks:
-            t_ns = cdr_time_ns(data)
-            if t_ns is None:
-                continue
-            self._clock.set_ros_time_override(Time(nanoseconds=t_ns, clock_type=ClockType.ROS_TIME))
-            if self._on_tick is not None:
+            t_ns = set_sim_time(self._clock, data)
+            if t_ns is not None and self._on_tick is not None:
                 self._on_tick(t_ns * 1e-9, tick_reference_s(info))
+
+
+def set_sim_time(clock: ROSClock, tick: bytes) -> int | None:
+    """Set a ROSClock from one serialized /clock tick (public ``set_ros_time_override``; rcl's time-jump
+    callback wakes the executor for the ROS-time timers that came due); its time [ns], None when it holds
+    none (the clock is not changed)."""
+    t_ns = cdr_time_ns(tick)
+    if t_ns is not None:
+        clock.set_ros_time_override(Time(nanoseconds=t_ns, clock_type=ClockType.ROS_TIME))
+    return t_ns

@@ -2,29 +2,34 @@
 /transmissibility/point, the latched /transmissibility/curve (layouts in transmissibility_msgs) and one
 /transmissibility/dwell record per dwell (its point, or why there is none).
 
-All maths is in airdamper_rig.estimation.pipeline; this node only wires ROS messages to it. The three
-JointState streams (900 messages/s at real time) are taken serialized and handed to the pipeline in one
-decoded batch per poll (the pipeline's results do not depend on how its samples are chunked).
+All maths is in airdamper_rig.estimation.pipeline; this node only wires ROS messages to it. No input message
+wakes the executor: the six input topics (about 1000 messages/s at real time) are raw subscriptions
+(rclpy_adapter.RawWaitSet) that the ``poll_period_s`` steady timer drains, handing the pipeline each poll's
+messages as bag replay hands it a bag's (InputFeeder; the pipeline's results do not depend on how its
+samples are chunked). With sim time the poll takes /clock too (the newest tick sets the node clock).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-import struct
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, ROSClock
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from airdamper_rig.bag.cdr import CdrError, decode_joint_states
+from airdamper_rig.bag.cdr import CdrError, decode_float64, decode_joint_states, decode_stamped_float64
 from airdamper_rig.contract import (
     CAM_JOINT_STATE,
+    CLOCK,
     DAMPER_K,
     DAMPER_PRESSURE,
     DAMPER_ZETA_A,
@@ -36,7 +41,6 @@ from airdamper_rig.contract import (
     TRANSMISSIBILITY_POINT,
     Level,
     Qos,
-    stamp_s,
 )
 from airdamper_rig.estimation.curve import TransmissibilityPoint
 from airdamper_rig.estimation.pipeline import (
@@ -44,6 +48,7 @@ from airdamper_rig.estimation.pipeline import (
     ESTIMATOR_PARAMETERS,
     EstimatorConfig,
     TransmissibilityPipeline,
+    latest_base_time,
 )
 from airdamper_rig.nodes.common import (
     DeclaredParameters,
@@ -54,6 +59,7 @@ from airdamper_rig.nodes.common import (
     qos_profile,
     spin,
 )
+from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, Taken, detach_clock_subscription, set_sim_time
 from airdamper_rig.nodes.transmissibility_msgs import curve_to_msg, point_to_msg
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
@@ -76,44 +82,53 @@ STREAM_PARAMETERS = ParameterTable(
     ]
 )
 
+Decoder = Callable[[Sequence[bytes]], tuple[np.ndarray, np.ndarray]]
+"""(stamp [s], value) per serialized message; raises CdrError when one is not the expected type."""
 
-@dataclass
-class RawStream:
-    """Serialized JointState messages of one stream since the last poll, with receipt times [s, steady]."""
 
-    column: str  # "position" (LVDT) or "velocity" (cam): its first element is the sample
-    messages: list[bytes] = field(default_factory=list)
-    received_s: list[float] = field(default_factory=list)
+def _joint_column(column: str) -> Decoder:
+    def decode(messages: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
+        columns = decode_joint_states(messages)
+        return columns.stamp_s, getattr(columns, column)
 
-    def add(self, raw: bytes) -> None:
-        self.messages.append(raw)
-        self.received_s.append(time.monotonic())
+    return decode
 
-    def take(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(stamps [s], values, receipt times) of every message since the last take; a message without a
-        positive stamp and a finite first value (or not a JointState) has NaN there."""
-        messages, received = self.messages, self.received_s
-        self.messages, self.received_s = [], []
+
+def _unstamped(messages: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    return np.zeros(len(messages)), decode_float64(messages)  # no header: stamped by arrival (0)
+
+
+# key: (topic, message class, decoder); JointState: the first element of position (LVDT) or velocity (cam)
+JOINT_INPUTS: dict[str, tuple[str, type, Decoder]] = {
+    "base": (LVDT_BASE.name, JointState, _joint_column("position")),
+    "sprung": (LVDT_SPRUNG.name, JointState, _joint_column("position")),
+    "cam": (CAM_JOINT_STATE.name, JointState, _joint_column("velocity")),
+}
+# key = the pipeline's operating-point argument
+OPERATING_INPUTS: dict[str, tuple[str, type, Decoder]] = {
+    "pressure_pa": (DAMPER_PRESSURE.name, FluidPressure, decode_stamped_float64),
+    "zeta_a": (DAMPER_ZETA_A.name, Float64, _unstamped),
+    "k": (DAMPER_K.name, Float64, _unstamped),
+}
+SMALL_QUEUE_DEPTH = 1000
+"""Queue of the 100 Hz inputs (cam, operating point) [messages]: 10 s at real time, 5 s at the tests'
+real-time factor 2, where one poll (50 ms) takes 10."""
+
+
+def decode_taken(decode: Decoder, messages: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """``decode`` of every message at once; when one is malformed, each alone (its stamp and value NaN)."""
+    try:
+        return decode(messages)
+    except CdrError:
+        pass
+    t, v = np.full(len(messages), np.nan), np.full(len(messages), np.nan)
+    for i, raw in enumerate(messages):
         try:
-            columns = decode_joint_states(messages)
-            t, v = columns.stamp_s, getattr(columns, self.column)
-        except CdrError:  # one malformed message: decode them one by one
-            t, v = np.full(len(messages), np.nan), np.full(len(messages), np.nan)
-            for i, raw in enumerate(messages):
-                try:
-                    one = decode_joint_states([raw])
-                except CdrError:
-                    continue
-                t[i], v[i] = one.stamp_s[0], getattr(one, self.column)[0]
-        return t, v, np.asarray(received)
-
-
-def base_stamp_s(raw: bytes) -> float | None:
-    """header.stamp [s] of a serialized JointState, None when it is too short to hold one."""
-    if len(raw) < 12:
-        return None
-    sec, nanosec = struct.unpack_from("<iI", raw, 4)
-    return sec + nanosec * 1e-9
+            one = decode([raw])
+        except CdrError:
+            continue
+        t[i], v[i] = one[0][0], one[1][0]
+    return t, v
 
 
 def restart_segments(t: np.ndarray) -> list[slice]:
@@ -121,6 +136,66 @@ def restart_segments(t: np.ndarray) -> list[slice]:
     so a restart inside a batch resets it just as sample by sample)."""
     cuts = [0, *(np.flatnonzero(np.diff(t) < -CLOCK_RESTART_S) + 1).tolist(), t.size]
     return [slice(a, b) for a, b in itertools.pairwise(cuts)]
+
+
+class InputFeeder:
+    """Hands the messages of each poll to the pipeline the way bag replay hands it a bag's (bag/replay.py):
+    the valid JointState samples (a positive stamp and a finite value) per stream, then the operating-point
+    samples of each topic in arrival order, stamped with their own header stamp when positive, else with
+    the latest valid base sample that had arrived with them (``latest_base_time``, on receipt times)."""
+
+    def __init__(self, pipeline: TransmissibilityPipeline) -> None:
+        self.pipeline = pipeline
+        self.received = dict.fromkeys(JOINT_INPUTS, 0)
+        self.bad_messages = 0
+        self.last_sample_wall = dict.fromkeys(JOINT_INPUTS, -math.inf)  # receipt of the newest [s, monotonic]
+        # valid base samples (times [s], receipts [ns]) of the poll before, and the latest one before those:
+        # an operating point taken now arrived after that poll's operating-point take, and so after every
+        # base sample of the polls before it, but maybe before some of that poll's own
+        self._base_before_s = -math.inf
+        self._last_base: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0, dtype=np.int64))
+
+    def feed(self, taken: Mapping[str, Taken]) -> None:
+        """One poll's messages per input key, oldest first, with their receipt times [ns, system clock; 0 =
+        none]. The operating-point topics must have been taken before the JointStates: then every base
+        sample that arrived before one of them has been taken (in this poll or an earlier one)."""
+        adders = {
+            "base": self.pipeline.add_base,
+            "sprung": self.pipeline.add_sprung,
+            "cam": self.pipeline.add_cam,
+        }
+        base_t, base_ns = self._last_base
+        for key, (_, _, decode) in JOINT_INPUTS.items():
+            t, v, arrival_ns = self._decode(decode, taken.get(key, []))
+            good = (t > 0.0) & np.isfinite(t) & np.isfinite(v)
+            n_good = int(np.count_nonzero(good))
+            self.bad_messages += t.size - n_good
+            if not n_good:
+                continue
+            t, v, arrival_ns = t[good], v[good], arrival_ns[good]
+            self.received[key] += n_good
+            self.last_sample_wall[key] = time.monotonic() - (time.time_ns() - int(arrival_ns[-1])) * 1e-9
+            if key == "base":
+                self._base_before_s = float(base_t[-1]) if base_t.size else self._base_before_s
+                self._last_base = (t, arrival_ns)
+                base_t, base_ns = np.concatenate([base_t, t]), np.concatenate([base_ns, arrival_ns])
+            for part in restart_segments(t):
+                adders[key](t[part], v[part])
+        for key, (_, _, decode) in OPERATING_INPUTS.items():
+            t, v, arrival_ns = self._decode(decode, taken.get(key, []))
+            ok = np.isfinite(t)
+            self.bad_messages += t.size - int(np.count_nonzero(ok))
+            t = np.where(t > 0.0, t, latest_base_time(base_t, base_ns, arrival_ns, self._base_before_s))
+            for t_s, value in zip(t[ok].tolist(), v[ok].tolist(), strict=True):
+                self.pipeline.add_operating_point(t_s, **{key: value})
+
+    @staticmethod
+    def _decode(decode: Decoder, taken: Taken) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(stamps [s], values, receipt times [ns]; a missing receipt time is now)."""
+        t, v = decode_taken(decode, [raw for raw, _ in taken])
+        arrival_ns = np.array([ns for _, ns in taken], dtype=np.int64)
+        arrival_ns[arrival_ns == 0] = time.time_ns()
+        return t, v, arrival_ns
 
 
 class TransmissibilityEstimator(Node):
@@ -134,24 +209,15 @@ class TransmissibilityEstimator(Node):
         streams = declare_parameters(self, STREAM_PARAMETERS, StreamSettings())
         self.pipeline = TransmissibilityPipeline(self.config, self.geometry)
         self.curve: list[TransmissibilityPoint] = []
-        self.received = {"base": 0, "sprung": 0, "cam": 0}
-        self.bad_messages = 0
-        self.last_sample_wall = {"base": -math.inf, "sprung": -math.inf, "cam": -math.inf}
-        self.raw = {
-            "base": RawStream("position"),
-            "sprung": RawStream("position"),
-            "cam": RawStream("velocity"),
-        }
-        self._last_base_stamp_s = -math.inf  # of the newest base message received: stamps /damper/zeta_a, k
+        self.inputs = InputFeeder(self.pipeline)
+        self.waitset = RawWaitSet(self)  # drained by _poll; no executor waits on it
         stream_qos = qos_profile(LVDT_QOS.with_depth(streams.queue_depth))
-        self.create_subscription(JointState, LVDT_BASE.name, self._on_base, stream_qos, raw=True)
-        self.create_subscription(JointState, LVDT_SPRUNG.name, self.raw["sprung"].add, stream_qos, raw=True)
-        self.create_subscription(
-            JointState, CAM_JOINT_STATE.name, self.raw["cam"].add, qos_profile(Qos(200)), raw=True
-        )
-        self.create_subscription(FluidPressure, DAMPER_PRESSURE.name, self._on_pressure, qos_profile(Qos(50)))
-        self.create_subscription(Float64, DAMPER_ZETA_A.name, self._on_zeta_a, qos_profile(Qos(50)))
-        self.create_subscription(Float64, DAMPER_K.name, self._on_k, qos_profile(Qos(50)))
+        for key, (topic, msg_class, _) in {**OPERATING_INPUTS, **JOINT_INPUTS}.items():
+            lvdt = key in ("base", "sprung")
+            self.waitset.subscribe(
+                key, topic, msg_class, stream_qos if lvdt else qos_profile(Qos(SMALL_QUEUE_DEPTH))
+            )
+        self.sim_clock = self._drain_clock()
         self.point_pub = self.create_publisher(
             Float64MultiArray, TRANSMISSIBILITY_POINT.name, qos_profile(TRANSMISSIBILITY_POINT.qos)
         )
@@ -177,42 +243,23 @@ class TransmissibilityEstimator(Node):
         self.pipeline.config = config
 
     # ----- inputs -----
-    def _on_base(self, raw: bytes) -> None:
-        self.raw["base"].add(raw)
-        stamp = base_stamp_s(raw)
-        if stamp is not None and stamp > 0.0:  # the pipeline's newest base time: it restarts on a jump back
-            last = self._last_base_stamp_s
-            self._last_base_stamp_s = stamp if stamp < last - CLOCK_RESTART_S else max(last, stamp)
+    def _drain_clock(self) -> ROSClock | None:
+        """With sim time, /clock is taken by the poll (the newest tick sets the node clock, which only
+        stamps /diagnostics and runs its timer) instead of by rclpy's TimeSource on the executor."""
+        if not detach_clock_subscription(self):
+            return None
+        self.waitset.subscribe("clock", CLOCK.name, ClockMsg, qos_profile(Qos(1, reliable=False)))
+        return cast(ROSClock, self.get_clock())
 
     def _feed(self) -> None:
-        """Hand every JointState since the last poll to the pipeline (one batch per stream)."""
-        adders = {
-            "base": self.pipeline.add_base,
-            "sprung": self.pipeline.add_sprung,
-            "cam": self.pipeline.add_cam,
-        }
-        for key, stream in self.raw.items():
-            t, v, received = stream.take()
-            good = (t > 0.0) & np.isfinite(t) & np.isfinite(v)
-            n_good = int(np.count_nonzero(good))
-            self.bad_messages += t.size - n_good
-            if not n_good:
-                continue
-            self.received[key] += n_good
-            self.last_sample_wall[key] = float(received[good][-1])
-            t, v = t[good], v[good]
-            for part in restart_segments(t):
-                adders[key](t[part], v[part])
+        """Hand every message since the last poll to the pipeline (operating points taken first)."""
+        if self.sim_clock is not None and (ticks := self.waitset.take("clock")):
+            set_sim_time(self.sim_clock, ticks[-1][0])
+        self.inputs.feed({key: self.waitset.take(key) for key in [*OPERATING_INPUTS, *JOINT_INPUTS]})
 
-    def _on_pressure(self, msg: FluidPressure) -> None:
-        t = stamp_s(msg.header.stamp)
-        self.pipeline.add_operating_point(t if t > 0.0 else None, pressure_pa=msg.fluid_pressure)
-
-    def _on_zeta_a(self, msg: Float64) -> None:  # stamped with the newest base sample, as the pipeline would
-        self.pipeline.add_operating_point(self._last_base_stamp_s, zeta_a=msg.data)
-
-    def _on_k(self, msg: Float64) -> None:
-        self.pipeline.add_operating_point(self._last_base_stamp_s, k=msg.data)
+    def close(self) -> None:
+        """Destroy the raw subscriptions (called by common.spin before the node is destroyed)."""
+        self.waitset.destroy()
 
     def _clear_curve(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         n = len(self.curve)
@@ -254,14 +301,15 @@ class TransmissibilityEstimator(Node):
         values.update(
             state=state,
             points=len(self.curve),
-            samples_base=self.received["base"],
-            samples_sprung=self.received["sprung"],
-            samples_cam=self.received["cam"],
-            bad_messages=self.bad_messages,
+            samples_base=self.inputs.received["base"],
+            samples_sprung=self.inputs.received["sprung"],
+            samples_cam=self.inputs.received["cam"],
+            bad_messages=self.inputs.bad_messages,
         )
-        if not self.received["base"] or not self.received["sprung"]:
+        received, last_wall = self.inputs.received, self.inputs.last_sample_wall
+        if not received["base"] or not received["sprung"]:
             level, message = Level.WARN, "waiting for /lvdt/base and /lvdt/sprung"
-        elif time.monotonic() - min(self.last_sample_wall["base"], self.last_sample_wall["sprung"]) > 2.0:
+        elif time.monotonic() - min(last_wall["base"], last_wall["sprung"]) > 2.0:
             level, message = Level.WARN, f"{state}: no LVDT samples for more than 2 s"
         else:
             level, message = Level.OK, f"{state}: {st.get('reason', '')}".rstrip(": ")
