@@ -164,6 +164,9 @@ class InputFeeder:
             "sprung": self.pipeline.add_sprung,
             "cam": self.pipeline.add_cam,
         }
+        operating = {
+            key: self._decode(decode, taken.get(key, [])) for key, (_, _, decode) in OPERATING_INPUTS.items()
+        }
         base_t, base_ns = self._last_base
         for key, (_, _, decode) in JOINT_INPUTS.items():
             t, v, arrival_ns = self._decode(decode, taken.get(key, []))
@@ -181,8 +184,7 @@ class InputFeeder:
                 base_t, base_ns = np.concatenate([base_t, t]), np.concatenate([base_ns, arrival_ns])
             for part in restart_segments(t):
                 adders[key](t[part], v[part])
-        for key, (_, _, decode) in OPERATING_INPUTS.items():
-            t, v, arrival_ns = self._decode(decode, taken.get(key, []))
+        for key, (t, v, arrival_ns) in operating.items():
             ok = np.isfinite(t)
             self.bad_messages += t.size - int(np.count_nonzero(ok))
             t = np.where(t > 0.0, t, latest_base_time(base_t, base_ns, arrival_ns, self._base_before_s))
@@ -191,7 +193,8 @@ class InputFeeder:
 
     @staticmethod
     def _decode(decode: Decoder, taken: Taken) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(stamps [s], values, receipt times [ns]; a missing receipt time is now)."""
+        """(stamps [s], values, receipt times [ns]; a missing receipt time is now: the operating points are
+        decoded before the JointStates, as they were taken)."""
         t, v = decode_taken(decode, [raw for raw, _ in taken])
         arrival_ns = np.array([ns for _, ns in taken], dtype=np.int64)
         arrival_ns[arrival_ns == 0] = time.time_ns()
