@@ -36,6 +36,7 @@ from airdamper_rig.contract import (
     LVDT_BASE,
     LVDT_QOS,
     LVDT_SPRUNG,
+    NS_PER_S,
     TRANSMISSIBILITY_CURVE,
     TRANSMISSIBILITY_DWELL,
     TRANSMISSIBILITY_POINT,
@@ -148,7 +149,7 @@ class InputFeeder:
         self.pipeline = pipeline
         self.received = dict.fromkeys(JOINT_INPUTS, 0)
         self.bad_messages = 0
-        self.last_sample_wall = dict.fromkeys(JOINT_INPUTS, -math.inf)  # receipt of the newest [s, monotonic]
+        self.last_arrival_ns = dict.fromkeys(JOINT_INPUTS, 0)  # receipt of the newest [ns, system clock]
         # valid base samples (times [s], receipts [ns]) of the poll before, and the latest one before those:
         # an operating point taken now arrived after that poll's operating-point take, and so after every
         # base sample of the polls before it, but maybe before some of that poll's own
@@ -177,7 +178,7 @@ class InputFeeder:
                 continue
             t, v, arrival_ns = t[good], v[good], arrival_ns[good]
             self.received[key] += n_good
-            self.last_sample_wall[key] = time.monotonic() - (time.time_ns() - int(arrival_ns[-1])) * 1e-9
+            self.last_arrival_ns[key] = int(arrival_ns[-1])
             if key == "base":
                 self._base_before_s = float(base_t[-1]) if base_t.size else self._base_before_s
                 self._last_base = (t, arrival_ns)
@@ -309,10 +310,10 @@ class TransmissibilityEstimator(Node):
             samples_cam=self.inputs.received["cam"],
             bad_messages=self.inputs.bad_messages,
         )
-        received, last_wall = self.inputs.received, self.inputs.last_sample_wall
+        received, last_ns = self.inputs.received, self.inputs.last_arrival_ns
         if not received["base"] or not received["sprung"]:
             level, message = Level.WARN, "waiting for /lvdt/base and /lvdt/sprung"
-        elif time.monotonic() - min(last_wall["base"], last_wall["sprung"]) > 2.0:
+        elif time.time_ns() - min(last_ns["base"], last_ns["sprung"]) > 2 * NS_PER_S:
             level, message = Level.WARN, f"{state}: no LVDT samples for more than 2 s"
         else:
             level, message = Level.OK, f"{state}: {st.get('reason', '')}".rstrip(": ")
