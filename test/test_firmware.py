@@ -115,6 +115,27 @@ def avr_time_when(board: FirmwareBoard, key: str, predicate, timeout_s: float = 
     raise TimeoutError(f"{key} never changed: {board.outputs()}")
 
 
+def bracketed_avr_time(
+    board: FirmwareBoard, link: ProtocolClient, data: bytes, replies: list
+) -> tuple[float, float]:
+    """AVR times [s] read just before and just after an ``exchange`` of ``data`` that must answer ``replies``.
+
+    The board took its last command (the exchange's PING) somewhere between the two: the host reads
+    the AVR clock with a latency that grows under load, so one read after the exchange is not that instant."""
+    before = board.outputs()["t_s"]
+    assert exchange(link, data) == replies
+    return before, board.outputs()["t_s"]
+
+
+def check_watchdog_delay(
+    last_command: tuple[float, float], tripped_s: float, watchdog_s: float = 1.0
+) -> None:
+    """The watchdog tripped ``watchdog_s`` (within one 0.1-s margin) after the bracketed last command."""
+    before, after = last_command
+    assert tripped_s - before >= watchdog_s, (before, after, tripped_s)
+    assert tripped_s - after < watchdog_s + 0.1, (before, after, tripped_s)
+
+
 # ---- images ------------------------------------------------------------------------------------------------
 def section_sizes(elf: Path) -> dict[str, int]:
     out = subprocess.run(["avr-size", "-A", str(elf)], capture_output=True, text=True, check=True).stdout
@@ -341,11 +362,11 @@ def test_cam_speed_loop_holds_speed_and_the_watchdog_and_stop_cut_the_motor(cam)
     assert np.polyfit(t, angles, 1)[0] == pytest.approx(4 * math.pi, rel=0.005)
     check_timing_frames(samples, 100.0)
     assert exchange(link, frame_line("SPEED,25")) == []  # outside the protocol range: ignored
-    assert exchange(link, encode(SetValve(0.5))) == [Nak("VALVE", "unsupported by cam_motor")]
     # host silence: the firmware's watchdog cuts the motor 1 s (AVR time) after the last command
-    silent_from = board.outputs()["t_s"]
-    cut = avr_time_when(board, "pwm", lambda pwm: pwm == 0.0)
-    assert 1.0 <= cut - silent_from < 1.1
+    last_command = bracketed_avr_time(
+        board, link, encode(SetValve(0.5)), [Nak("VALVE", "unsupported by cam_motor")]
+    )
+    check_watchdog_delay(last_command, avr_time_when(board, "pwm", lambda pwm: pwm == 0.0))
     # a fresh setpoint restarts it; STOP cuts it at once
     assert exchange(link, encode(target)) == [Ack("SPEED")]
     link.collect(0.3, keepalive=target)
@@ -380,11 +401,11 @@ def test_pressure_board_measures_drives_the_valves_and_fails_safe(pressure) -> N
     out = board.outputs()
     assert out["fill"] == 0.0 and out["vent"] == pytest.approx(64 / 255, abs=1e-4)
     assert exchange(link, frame_line("VALVE,1.5")) == []  # outside the protocol range: ignored
-    assert exchange(link, encode(SetSpeed(1.0))) == [Nak("SPEED", "unsupported by pressure")]
     # watchdog: 1 s (AVR time) without a command closes the valve
-    silent_from = board.outputs()["t_s"]
-    closed = avr_time_when(board, "vent", lambda vent: vent == 0.0)
-    assert 1.0 <= closed - silent_from < 1.1
+    last_command = bracketed_avr_time(
+        board, link, encode(SetSpeed(1.0)), [Nak("SPEED", "unsupported by pressure")]
+    )
+    check_watchdog_delay(last_command, avr_time_when(board, "vent", lambda vent: vent == 0.0))
     time.sleep(0.05)
     readings = [f for f in link.read() if isinstance(f, PressureSample)]
     assert readings[-1].valve_command == 0.0
