@@ -30,6 +30,7 @@ FLUID_PRESSURE = "sensor_msgs/msg/FluidPressure"
 FLOAT64 = "std_msgs/msg/Float64"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
 STRING = "std_msgs/msg/String"
+TIME_REFERENCE = "sensor_msgs/msg/TimeReference"
 CLOCK_MSG = "rosgraph_msgs/msg/Clock"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
@@ -74,6 +75,8 @@ TRANSMISSIBILITY_POINT = Topic("/transmissibility/point", FLOAT64_MULTI_ARRAY, Q
 TRANSMISSIBILITY_CURVE = Topic("/transmissibility/curve", FLOAT64_MULTI_ARRAY, LATCHED_QOS)
 TRANSMISSIBILITY_DWELL = Topic("/transmissibility/dwell", STRING, Qos(50))  # one JSON DwellRecord per dwell
 SIM_GROUND_TRUTH = Topic("/sim/ground_truth", JOINT_STATE, Qos(100))
+# sim only: each emulated board's exact counter at a plant instant (source = the board's port)
+SIM_BOARD_CLOCK = Topic("/sim/board_clock", TIME_REFERENCE, Qos(50))
 CLOCK = Topic("/clock", CLOCK_MSG, Qos(10))
 DIAGNOSTICS = Topic("/diagnostics", DIAGNOSTIC_ARRAY, Qos(10))
 
@@ -92,6 +95,7 @@ TOPICS: tuple[Topic, ...] = (
     TRANSMISSIBILITY_CURVE,
     TRANSMISSIBILITY_DWELL,
     SIM_GROUND_TRUTH,
+    SIM_BOARD_CLOCK,
     CLOCK,
     DIAGNOSTICS,
 )

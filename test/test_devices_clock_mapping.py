@@ -189,3 +189,40 @@ def test_tick_clock_restart_forgets_the_old_source_until_a_newer_tick() -> None:
     assert clock.now() is None
     clock.add(0.01, 1000.3)  # the new plant
     assert clock.now() == pytest.approx(0.01, abs=0.25) and clock.now() < 1.0
+
+
+def _late_reader_stamps(references: bool) -> tuple[np.ndarray, np.ndarray, DeferredClockMapper]:
+    """40 s of 250 Hz samples (10-ms chunks, each /clock published 0.2 ms after its frames): the reader
+    beats the tick for the first 3 s, then always reads 1 ms after it, so no receipt is exact again. With
+    ``references`` the clock source also gives the counter every 0.5 s, plus one pair from an older
+    counter epoch (20 s off), which must be dropped."""
+    now = [0.0]
+    ticks = TickClock(reference_now=lambda: now[0])
+    mapper = DeferredClockMapper(ticks)
+    clock = DeviceClock(offset_s=4.0, drift_ppm=30.0)
+    samples = np.arange(1, 40 * round(RATE_HZ)) / RATE_HZ
+    stamps = np.empty(samples.size)
+    ref = 1000.0  # the reference (system) clock: plant time + 1000 s
+    for i, t in enumerate(samples.tolist()):
+        chunk_end = np.ceil(t / TICK_S - 1e-9) * TICK_S
+        tick_published = ref + chunk_end + 2e-4
+        now[0] = tick_published - 1e-4 if t < 3.0 else tick_published + 1e-3
+        for k in range(round((chunk_end - TICK_S) / TICK_S) - 1, round(chunk_end / TICK_S) + 1):
+            if k >= 1 and ref + k * TICK_S + 2e-4 < now[0] + 1e-9:
+                ticks.add(k * TICK_S, ref + k * TICK_S + 2e-4)
+        if references and i % 125 == 124:  # t = 0.5 s, 1 s, ...: every 0.5 s
+            mapper.add_reference(clock.counter_us(t) % (1 << 32), t)
+            if i == 125 * 40 - 1:  # at 20 s
+                mapper.add_reference(clock.counter_us(t + 20.0), t)  # another epoch of the counter
+        host = ticks.now()  # the node drops frames until its first /clock
+        stamps[i] = mapper.map(clock.device_time_us(t), host) if host is not None else np.nan
+    return samples, stamps, mapper
+
+
+def test_exact_board_clock_pairs_keep_the_stamps_of_a_reader_that_loses_every_race() -> None:
+    samples, stamps, mapper = _late_reader_stamps(references=False)
+    late = samples > 20.0
+    assert np.nanmax(np.abs(stamps - samples)[late]) > 1e-3  # the envelope tilts: ms off
+    samples, stamps, mapper = _late_reader_stamps(references=True)
+    assert np.max(np.abs(stamps - samples)[samples > 2.0]) < 2e-6  # after the start-up, where both agree
+    assert mapper.references_rejected == 1 and mapper.references_accepted == 79

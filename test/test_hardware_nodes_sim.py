@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CONFIG, wait_until
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, JointState
@@ -62,6 +63,7 @@ def test_hardware_nodes_on_sim_time(processes, ros_probe, tmp_path: Path) -> Non
     cam = ros_probe.collect(f"/{tag}/cam/joint_state", JointState)
     pressure = ros_probe.collect(f"/{tag}/damper/pressure_filtered", FluidPressure)
     clock = ros_probe.collect(f"/{tag}/clock", Clock)
+    diagnostics = ros_probe.collect("/diagnostics", DiagnosticArray)
     processes.start("sim_plant", "--ros-args", *params, name="sim_plant")
     assert wait_until(lambda: (tmp_path / "devices" / "pressure").exists(), 60.0), processes.log("sim_plant")
     for node in BOARDS:
@@ -88,11 +90,17 @@ def test_hardware_nodes_on_sim_time(processes, ros_probe, tmp_path: Path) -> Non
     for name, e in (*error_us.items(), ("skew", skew_us)):
         p95 = np.percentile(np.abs(e), 95)
         print(f"LVDT {name} after mapping: median {np.median(e):.1f} us, p95 |.| {p95:.1f} us")
-    # measured: medians within 1 us and p95 within 1 us in most runs (46 us = 0.1 deg at 6 Hz); one fresh
-    # clone run kept ~1 ms excursions for part of the tail (p95 1024 us, median 0.4 us), so the median is held
-    # tight (it is what biases the phase) and the tail only to the old node-clock method's 2 ms
+    # Without the plant's exact board-clock pairs a reader that lost the race against /clock for a while
+    # kept ~1 ms excursions (one fresh clone: p95 1024 us); with them every stamp sits on its instant
+    # (the device counter is whole microseconds; 46 us would be 0.1 deg at 6 Hz)
     for e in (*error_us.values(), skew_us):
-        assert abs(np.median(e)) < 20.0 and np.percentile(np.abs(e), 95) < 2000.0
+        assert abs(np.median(e)) < 2.0 and np.percentile(np.abs(e), 95) < 5.0
+    references = {
+        s.name: {v.key: v.value for v in s.values} for m in list(diagnostics) for s in m.status
+    }  # fmt: skip
+    for node in ("lvdt_base", "lvdt_sprung"):
+        values = references[f"/{node}"]  # its newest status
+        assert int(values["clock_references"]) > 50 and values["clock_references_rejected"] == "0", values
 
     # the pressure loop holds the plant at the setpoint of zeta_a = 0.33, the cam turns at 2 Hz
     target = float(pressure_for_zeta_a(RigGeometry(), 0.33))

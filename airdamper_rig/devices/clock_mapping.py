@@ -232,17 +232,58 @@ class DeferredClockMapper(ClockMapper):
     line below every bucket, as in convex-hull clock synchronisation), not a least-squares fit. The
     ``host_time_s`` passed to ``map`` (the estimate at receipt) serves only the jump test and the stamps
     before any receipt is bounded. Receipts not bounded within ``max_pending_s`` are dropped (``unplaced``).
+
+    The bound is exact only for a receipt that beat its chunk's tick, a race a busy reader loses for tens
+    of seconds at a time; the envelope then tilts through the few exact points and the stamps drift by up
+    to a millisecond. A clock source that knows the board's counter (the sim plant, on /sim/board_clock)
+    therefore also gives exact (counter, host time) pairs, ``add_reference``: they enter the envelope as
+    points without latency (``references_accepted``). A pair that does not fit the board as it is now
+    (another counter epoch, a restarted board) is dropped (``references_rejected``).
     """
 
     def __init__(self, clock: TickClock, max_pending_s: float = 2.0, **kwargs: float) -> None:
         self.clock = clock
         self.max_pending_s = max_pending_s
         self.unplaced = 0
+        self._references: deque[tuple[int, float]] = deque()  # from add_reference, any thread
+        self.references_accepted = 0
+        self.references_rejected = 0
         super().__init__(**{"quantile": 0.0, **kwargs})
 
     def reset(self, count: bool = True) -> None:
         super().reset(count)
         self._pending: deque[tuple[float, float]] = deque()  # (device time [s], reference time [s])
+        self._exact: deque[tuple[float, float]] = deque()  # accepted references: (device time, offset) [s]
+
+    def add_reference(self, device_time_us: int, host_time_s: float) -> None:
+        """An exact pair: the board's counter read ``device_time_us`` (as its frames carry it, wrapped at
+        2^32) at host time ``host_time_s``. Thread-safe; it enters the fit with the next receipt."""
+        self._references.append((int(device_time_us), float(host_time_s)))
+
+    def _take_references(self, d_now: float) -> None:
+        """Accept the pairs that arrived: each unwrapped next to the newest receipt, and only when it is
+        within ``window_s`` of it and within ``jump_s`` of the current offset (else another epoch)."""
+        while self._references:
+            raw, host = self._references.popleft()
+            d = self._unwrapped_near(raw)
+            offset = host - d if d is not None else math.nan
+            known = self.predicted_offset(d) if d is not None else math.nan
+            if d is None or abs(d - d_now) > self.window_s or not abs(offset - known) <= self.jump_s:
+                self.references_rejected += 1
+                continue
+            self._floor = min(self._floor, offset)
+            self._exact.append((d, offset))
+            self.references_accepted += 1
+        while self._exact and self._exact[0][0] < d_now - self.window_s:
+            self._exact.popleft()
+
+    def _unwrapped_near(self, raw_us: int) -> float | None:
+        """Device time [s] of the counter value ``raw_us`` nearest the newest receipt (no state change)."""
+        if self._last_raw_us is None:
+            return None
+        half = DEVICE_TIME_MODULUS_US // 2
+        delta = (raw_us - self._last_raw_us + half) % DEVICE_TIME_MODULUS_US - half
+        return (self._last_raw_us + self._wraps * DEVICE_TIME_MODULUS_US + delta) * 1e-6
 
     def _observe(self, d: float, host_time_s: float) -> None:
         now = self.clock.reference_now()
@@ -259,13 +300,14 @@ class DeferredClockMapper(ClockMapper):
                 self._add(d_pending, host - d_pending)
         if not math.isfinite(self._floor):
             self._floor = host_time_s - d  # nothing bounded yet: the first stamps follow the estimate
+        self._take_references(d)
 
     def _bucket_value(self, points: list[tuple[float, float]]) -> tuple[float, float]:
         """The bucket's lowest point (device time and offset of the same receipt)."""
         return min(points, key=lambda p: p[1])
 
     def _refit(self) -> None:
-        points = list(self._buckets)
+        points = sorted([*self._buckets, *self._exact])
         if len(points) < 3:
             super()._refit()
             return

@@ -73,10 +73,17 @@ class DeviceClock:
         self._epoch_s = 0.0  # plant time at which the counter read offset_s
 
     def device_time_us(self, t_s: float) -> int:
-        """Counter value [us] at plant time ``t_s`` (unbounded; the protocol wraps it at 2^32)."""
-        elapsed = (t_s - self._epoch_s) * (1.0 + self.drift_ppm * 1e-6) + self.offset_s
+        """The stamp [us] of a sample latched at plant time ``t_s``: the counter plus the latch jitter
+        (unbounded; the protocol wraps it at 2^32)."""
         jitter = self._rng.gauss(0.0, self.jitter_us) if self.jitter_us > 0 else 0.0
-        return max(0, round(elapsed * 1e6 + jitter))
+        return max(0, round(self._counter_s(t_s) * 1e6 + jitter))
+
+    def counter_us(self, t_s: float) -> int:
+        """The counter [us] at plant time ``t_s``, without jitter (what /sim/board_clock tells the host)."""
+        return max(0, round(self._counter_s(t_s) * 1e6))
+
+    def _counter_s(self, t_s: float) -> float:
+        return (t_s - self._epoch_s) * (1.0 + self.drift_ppm * 1e-6) + self.offset_s
 
     def restart(self, t_s: float) -> None:
         """Board reset: the counter restarts at 0 at plant time ``t_s``."""

@@ -66,7 +66,11 @@ class BoardNode(LifecycleNode):
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.sim_clock: TickClock | None = TickClock() if self.sim_time and self.link.tick_clock else None
         self._last_tick_s: float | None = None  # sim time of the newest /clock [s]
-        self._clock_reader = ClockReader.take_over(self, self._on_clock_tick)  # None on the wall clock
+        self._tick_mapper: DeferredClockMapper | None = None  # the driver's, on sim time with tick_clock
+        on_board_clock = self._on_board_clock if self.sim_clock is not None else None
+        self._clock_reader = ClockReader.take_over(
+            self, self._on_clock_tick, on_board_clock
+        )  # None: wall clock
 
     @property
     def link(self) -> BoardLinkConfig:
@@ -100,7 +104,7 @@ class BoardNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         mapper = ClockMapper(quantile=self.link.clock_quantile)
         if self.sim_clock is not None:
-            mapper = DeferredClockMapper(self.sim_clock)
+            mapper = self._tick_mapper = DeferredClockMapper(self.sim_clock)
         self.driver = BoardDriver(
             self.link.port,
             self._handle_frame,
@@ -154,6 +158,13 @@ class BoardNode(LifecycleNode):
         if self.sim_clock is not None:
             self.sim_clock.add(t_s, reference_s)
 
+    def _on_board_clock(self, port: str, counter_us: int, sim_s: float) -> None:  # clock thread
+        """The sim plant's exact counter of the board on ``port`` at sim time ``sim_s``: ours enters the
+        clock mapping (DeferredClockMapper.add_reference)."""
+        mapper = self._tick_mapper
+        if mapper is not None and port == self.link.port:
+            mapper.add_reference(counter_us, sim_s)
+
     def _on_connect(self) -> None:  # driver read thread, after each (re)connect
         """A new connection may be a new sim plant whose /clock started again from 0: forget the old ticks
         (frames stay unclocked until a newer tick)."""
@@ -190,5 +201,8 @@ class BoardNode(LifecycleNode):
             return
         stats = self.driver.stats()
         link_level, link_message, values = self._monitor.update(stats, self.link.stale_timeout_s)
+        if self._tick_mapper is not None:  # sim time: the exact board-clock pairs taken and dropped
+            values["clock_references"] = self._tick_mapper.references_accepted
+            values["clock_references_rejected"] = self._tick_mapper.references_rejected
         level, message = self.on_health(stats, link_level, link_message)
         self.diagnostics.set(level, message, active=self.active, **values)

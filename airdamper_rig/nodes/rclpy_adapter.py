@@ -16,10 +16,12 @@ from rclpy.clock_type import ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import TimeReference
 
-from airdamper_rig.contract import CLOCK, NS_PER_S
+from airdamper_rig.contract import CLOCK, NS_PER_S, SIM_BOARD_CLOCK
 from airdamper_rig.view.schemas import cdr_time_ns
 
 # rclpy 7.1.6 raises its C extension's RCLError (e.g. publishing on a context that Ctrl-C just shut down, an
@@ -147,6 +149,8 @@ class RawWaitSet:
 
 ClockTick = Callable[[float, float], None]
 """Called per /clock tick with (sim time [s], the tick's source time on this host's system clock [s])."""
+BoardClock = Callable[[str, int, float], None]
+"""Called per /sim/board_clock pair with (board port, its counter [us, wrapped at 2^32], sim time [s])."""
 
 
 def on_this_clock_ns(stamp_ns: int, reference_ns: int) -> int:
@@ -173,28 +177,41 @@ class ClockReader:
     beyond its own messages. This thread waits on /clock alone (a :class:`RawWaitSet`), sets the node's
     ROSClock from each tick (``set_ros_time_override``, public API; rcl's time-jump callback wakes the
     executor for the ROS-time timers that came due, as it does under the TimeSource), then calls ``on_tick``
-    with the tick's sim time and source time (:func:`tick_reference_s`). Ends with the context (its
-    ``on_shutdown``) or :meth:`stop`.
+    with the tick's sim time and source time (:func:`tick_reference_s`). With ``on_board_clock`` it also
+    reads the sim plant's exact board-counter pairs (/sim/board_clock, a few per plant second). Ends with
+    the context (its ``on_shutdown``) or :meth:`stop`.
     """
 
-    def __init__(self, node: Node, clock: ROSClock, on_tick: ClockTick | None = None) -> None:
+    def __init__(
+        self,
+        node: Node,
+        clock: ROSClock,
+        on_tick: ClockTick | None = None,
+        on_board_clock: BoardClock | None = None,
+    ) -> None:
         self._node, self._clock, self._on_tick = node, clock, on_tick
+        self._on_board_clock = on_board_clock
         self._stop = threading.Event()
         self._waitset = RawWaitSet(node)
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)  # every tick of a burst
         self._waitset.subscribe("clock", CLOCK.name, ClockMsg, qos)
+        if on_board_clock is not None:
+            qos = QoSProfile(depth=SIM_BOARD_CLOCK.qos.depth, reliability=ReliabilityPolicy.BEST_EFFORT)
+            self._waitset.subscribe("board_clock", SIM_BOARD_CLOCK.name, TimeReference, qos)
         node.context.on_shutdown(self.stop)
         self._thread = threading.Thread(target=self._run, name=f"{node.get_name()}-clock", daemon=True)
         self._thread.start()
 
     @classmethod
-    def take_over(cls, node: Node, on_tick: ClockTick | None = None) -> ClockReader | None:
+    def take_over(
+        cls, node: Node, on_tick: ClockTick | None = None, on_board_clock: BoardClock | None = None
+    ) -> ClockReader | None:
         """Move the node's /clock off its executor; None (nothing changed) when it is not on sim time."""
         clock = node.get_clock()
         if not (isinstance(clock, ROSClock) and clock.ros_time_is_active):
             return None
         detach_clock_subscription(node)  # False on another rclpy: its TimeSource sets the clock as well
-        return cls(node, clock, on_tick)
+        return cls(node, clock, on_tick, on_board_clock)
 
     def stop(self) -> None:
         """End the thread and wait for it (thread-safe; also run at the context's shutdown, so that no
@@ -211,6 +228,8 @@ class ClockReader:
             while not self._stop.is_set():
                 if self._waitset.wait(1.0):
                     self._handle(self._waitset.take_with_info("clock"))
+                    if self._on_board_clock is not None:
+                        self._handle_board_clocks(self._waitset.take("board_clock"), self._on_board_clock)
         except Exception as exc:  # an RCLError during the context's shutdown is the normal way out
             if not self._stop.wait(0.5):
                 self._node.get_logger().error(f"/clock reader stopped: {type(exc).__name__}: {exc}")
@@ -222,6 +241,14 @@ class ClockReader:
             t_ns = set_sim_time(self._clock, data)
             if t_ns is not None and self._on_tick is not None:
                 self._on_tick(t_ns * 1e-9, tick_reference_s(info))
+
+    @staticmethod
+    def _handle_board_clocks(pairs: Taken, on_board_clock: BoardClock) -> None:
+        for data, _ in pairs:
+            msg = deserialize_message(data, TimeReference)
+            counter_us = msg.time_ref.sec * 1_000_000 + msg.time_ref.nanosec // 1000
+            sim_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            on_board_clock(msg.source, counter_us, sim_s)
 
 
 def set_sim_time(clock: ROSClock, tick: bytes) -> int | None:

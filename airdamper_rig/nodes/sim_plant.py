@@ -6,15 +6,16 @@ on the steady clock and publishes what it yields.
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
 
-from airdamper_rig.contract import CLOCK, GROUND_TRUTH_NAMES, SIM_GROUND_TRUTH, stamp_parts
+from airdamper_rig.contract import CLOCK, GROUND_TRUTH_NAMES, SIM_BOARD_CLOCK, SIM_GROUND_TRUTH, stamp_parts
 from airdamper_rig.devices.emulators import BoardEmulator
 from airdamper_rig.devices.firmware import FirmwareUnavailableError
 from airdamper_rig.nodes.common import (
@@ -38,6 +39,8 @@ from airdamper_rig.sim.rig import (
     sim_config_for,
 )
 from airdamper_rig.sim.stepping import RUN_PARAMETERS, SimRunConfig, SimStepper
+
+BOARD_CLOCK_PERIOD_S = 0.25  # plant time between two /sim/board_clock pairs of each board [s]
 
 
 class SimPlant(Node):
@@ -63,6 +66,10 @@ class SimPlant(Node):
         # one message of each kind, refilled per sample (publish copies it)
         self._truth_msg = JointState(name=list(GROUND_TRUTH_NAMES))
         self._clock_msg = ClockMsg()
+        self.board_clock_pub = self.create_publisher(
+            TimeReference, SIM_BOARD_CLOCK.name, qos_profile(SIM_BOARD_CLOCK.qos)
+        )
+        self._next_board_clock_s = 0.0  # plant time of the next /sim/board_clock pairs [s]
         self.diagnostics = Diagnostics(self, hardware_id="sim_plant")
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.run.config.tick_period_s, self._tick, clock=steady)
@@ -103,9 +110,23 @@ class SimPlant(Node):
                 clock = self._clock_msg.clock
                 clock.sec, clock.nanosec = stamp_parts(step.t_s)
                 self.clock_pub.publish(self._clock_msg)
+            if step.advanced and step.t_s >= self._next_board_clock_s:
+                self._publish_board_clocks(step.t_s)
         status = self.stepper.status(wall_s)
         if status is not None:
             self.diagnostics.set(status.level, status.message, **status.values)
+
+    def _publish_board_clocks(self, t_s: float) -> None:
+        """Each emulated board's counter at plant time ``t_s`` (the step just taken), BOARD_CLOCK_PERIOD_S
+        apart: the board nodes map device time to sim time through these exact pairs."""
+        self._next_board_clock_s = (math.floor(t_s / BOARD_CLOCK_PERIOD_S) + 1) * BOARD_CLOCK_PERIOD_S
+        msg = TimeReference()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp_parts(t_s)
+        for port, counter_us in self.rig.board_counters():
+            msg.time_ref.sec, msg.time_ref.nanosec = divmod(counter_us, 1_000_000)
+            msg.time_ref.nanosec *= 1000
+            msg.source = port
+            self.board_clock_pub.publish(msg)
 
     def _publish_truth(self, samples: list[GroundTruth]) -> None:
         msg = self._truth_msg

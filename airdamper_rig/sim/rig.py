@@ -27,6 +27,7 @@ from airdamper_rig.devices.emulators import (
     LvdtBoard,
     PressureBoard,
 )
+from airdamper_rig.devices.protocol import DEVICE_TIME_MODULUS_US
 from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry, check_non_negative, check_positive
 from airdamper_rig.model.plant import (
@@ -298,6 +299,16 @@ class SimRig:
             valve_command=self.valve_opening,
             motor_stalled=self.faults.motor_stall,
         )
+
+    def board_counters(self) -> list[tuple[str, int]]:
+        """(port, counter [us] wrapped as the protocol carries it) of every emulated board at plant time
+        now: exact pairs of device and plant time, so that stamping does not depend on a node reading each
+        chunk before its /clock (DeferredClockMapper.add_reference). Firmware boards run their own clock."""
+        return [
+            (board.port, board.clock.counter_us(self.t_s) % DEVICE_TIME_MODULUS_US)
+            for board in self.boards.values()
+            if isinstance(board, BoardEmulator) and board.port
+        ]
 
     def step(self, dt_s: float) -> list[GroundTruth]:
         """Read commands, advance ``dt_s`` of plant time (rounded to the quantum), emit every sample due."""
