@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from airdamper_rig.contract import NS_PER_S
+
 CDR_LE = b"\x00\x01"
 ENCAPSULATION = b"\x00\x01\x00\x00"
 
@@ -224,8 +226,8 @@ def encode_joint_states(
     buf += b"\x00" * (_align(len(buf), 4) - len(buf)) + struct.pack("<I", 0)  # effort: empty
     rows = np.tile(np.frombuffer(bytes(buf), dtype=np.uint8), (n, 1))
     ns = np.round(stamp_s * 1e9).astype(np.int64)
-    rows[:, 4:8] = (ns // 1_000_000_000).astype("<i4").view(np.uint8).reshape(n, 4)
-    rows[:, 8:12] = (ns % 1_000_000_000).astype("<u4").view(np.uint8).reshape(n, 4)
+    rows[:, 4:8] = (ns // NS_PER_S).astype("<i4").view(np.uint8).reshape(n, 4)
+    rows[:, 8:12] = (ns % NS_PER_S).astype("<u4").view(np.uint8).reshape(n, 4)
     rows[:, offsets[0] : offsets[0] + 8] = position.astype("<f8").view(np.uint8).reshape(n, 8)
     if velocity is not None:
         v = np.asarray(velocity, dtype=float)

@@ -24,6 +24,7 @@ from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.mcap import zstd
+from airdamper_rig.contract import NS_PER_S
 
 EXPECTED = "a rosbag2 bag directory (metadata.yaml + .mcap or .db3 files, e.g. from `airdamper bag record`)"
 STORAGE_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3"}
@@ -342,7 +343,7 @@ def bag_info(path: Path | str) -> BagInfo:
 def seconds_text(ns: int) -> str:
     """Exact seconds of a nanosecond count (no float rounding)."""
     sign, ns = ("-", -ns) if ns < 0 else ("", ns)
-    return f"{sign}{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
+    return f"{sign}{ns // NS_PER_S}.{ns % NS_PER_S:09d}"
 
 
 def format_info(info: BagInfo) -> str:

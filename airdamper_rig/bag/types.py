@@ -11,6 +11,8 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from airdamper_rig.contract import NS_PER_S
+
 # rmw's "infinite" duration as rosbag2 writes it into offered_qos_profiles
 INFINITE_NS = 2**63 - 1
 
@@ -52,7 +54,7 @@ def message_definition(msgtype: str) -> tuple[str, str]:
 
 def _time(ns: int) -> QosTime:
     ns = min(max(int(ns), 0), INFINITE_NS)
-    return QosTime(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+    return QosTime(sec=ns // NS_PER_S, nsec=ns % NS_PER_S)
 
 
 def qos_record(

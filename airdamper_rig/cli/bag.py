@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from airdamper_rig.contract import NS_PER_S
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="bag_verb", metavar="ACTION", required=True)
@@ -213,7 +215,7 @@ class _Player:
 
     def _publish_clock(self, ns: int) -> None:
         msg = self.clock_type()
-        msg.clock.sec, msg.clock.nanosec = divmod(int(ns), 1_000_000_000)
+        msg.clock.sec, msg.clock.nanosec = divmod(int(ns), NS_PER_S)
         if self.clock_publisher is not None:
             self.clock_publisher.publish(msg)
 

@@ -16,6 +16,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from airdamper_rig.contract import NS_PER_S
+
 SEPARATOR = "=" * 80
 PRIMITIVES = frozenset(
     {"bool", "byte", "char", "float32", "float64", "string", "wstring"}
@@ -158,7 +160,7 @@ def cdr_time_ns(data: bytes | memoryview) -> int | None:
     if order is None:
         return None
     sec, nanosec = struct.unpack_from(order + "iI", data, 4)
-    return int(sec * 1_000_000_000 + nanosec)
+    return int(sec * NS_PER_S + nanosec)
 
 
 def cdr_stamp_ns(data: bytes | memoryview) -> int | None:
