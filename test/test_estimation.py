@@ -324,7 +324,12 @@ SWEEP_DRIVE = Drive(ramp_hz_per_s=5.0, motor_time_constant_s=0.3)
 
 
 def _physical_record(
-    seed: int, freqs: list[float], dwell_s: float, rate_hz: float = 1000.0, zeta1: float | None = None
+    seed: int,
+    freqs: list[float],
+    dwell_s: float,
+    rate_hz: float = 1000.0,
+    zeta1: float | None = None,
+    drive: Drive = SWEEP_DRIVE,
 ) -> SteppedRecord:
     """Stepped dwells through the physical model at 2 bar (the estimator's model: zeta1 from the geometry
     unless ``zeta1`` says the rig differs), the cam ramped and lagged as in the sim."""
@@ -335,7 +340,7 @@ def _physical_record(
     )
     return stepped_record(
         np.random.default_rng(seed), frequencies_hz=freqs, dwell_s=[dwell_s] * len(freqs), transfer=transfer,
-        drive=SWEEP_DRIVE, base=StreamSpec(rate_hz=rate_hz), start_hz=0.85 * freqs[0],
+        drive=drive, base=StreamSpec(rate_hz=rate_hz), start_hz=0.85 * freqs[0],
         sprung=StreamSpec(rate_hz=rate_hz, clock_offset_s=0.4e-3, clock_drift_ppm=30.0),
     )  # fmt: skip
 
@@ -359,6 +364,21 @@ def test_five_second_dwells_after_steps_all_give_points_within_a_tenth_of_a_perc
         assert p.steady == 1.0 and p.converged == 1.0
         assert p.t_end_s - t_step < 4.5  # the transient, then a few cycles: inside the 5 s
         assert d.settle_predicted_s < 2.5 and d.window_start_s >= d.t_start_s + d.settle_predicted_s - 1e-9
+
+
+def test_a_dwell_opened_before_the_cam_arrived_fits_its_long_window_at_the_cam_speed() -> None:
+    """A slow motor (2-s lag): the dwell opens while the cam is still within a step of where it settles,
+    off by more than a long window's lock-in range (1/(4 T): 0.004 Hz at 60 s). With a target it cannot
+    reach, the one measurement is at max_dwell_s over the whole window. A fit started at the opening
+    frequency gave mt1_std 6 % and SNR -13 dB (as in a fresh-clone tune run); started at the cam's median
+    speed it finds the frequency."""
+    slow = Drive(ramp_hz_per_s=5.0, motor_time_constant_s=2.0)
+    rec = _physical_record(3, [3.9655, 4.709], 75.0, rate_hz=250.0, drive=slow)
+    points, _ = feed_stepped_record(_pipeline(target_rel_std=3e-5), rec, pressure_pa=2.0e5)
+    p = points[-1]
+    assert p.t_end_s - p.t_start_s > 50.0 and not p.converged  # the long window of the failure
+    assert abs(p.frequency_hz - 4.709) < 1e-4 and p.snr_base_db > 35.0, p  # before: 0.024 Hz off
+    assert abs(p.mt1 / abs(rec.truth[-1]) - 1.0) < 1e-3, (p, abs(rec.truth[-1]))
 
 
 def test_too_short_dwells_are_reported_with_their_reason() -> None:

@@ -750,11 +750,19 @@ class TransmissibilityPipeline:
         tu, u = self._base.window(t0, t1)
         tx, x = self._sprung.window(t0, t1)
         (mu, mx), decays = self._transient_model(d, t0)
-        f, f_std = refine_frequency(tu, u, d.frequency_hz, cfg.harmonics, modulation=mu)
+        f, f_std = refine_frequency(tu, u, self._seed_hz(d, t0, t1), cfg.harmonics, modulation=mu)
         t_ref = 0.5 * (t0 + t1)
         fu = fit_sine(tu, u, f, t_ref, cfg.harmonics, modulation=mu)
         fx = fit_sine(tx, x, f, t_ref, cfg.harmonics, decays=decays, modulation=mx)
         return fu, fx, f_std, decays
+
+    def _seed_hz(self, d: _Dwell, t0: float, t1: float) -> float:
+        """Where the frequency fit on [t0, t1] starts: the median cam speed there (the base moves at the
+        cam's speed), else the frequency the dwell opened at. A dwell may open before the cam has arrived
+        (within a step of where it settles), and a T-long fit only finds a frequency within about 1/(4 T)
+        of its start: 0.004 Hz for a 60-s window."""
+        _, f = self._cam_hz(t0, t1)
+        return _median(f) if f.size else d.frequency_hz
 
     def _steady_test(self, d: _Dwell, t0: float, t1: float) -> SteadyState:
         """The data check: per-cycle ratio and phase on [t0, t1] show no trend and no excess scatter
