@@ -63,7 +63,10 @@ def test_sweep_then_fit_identifies_a_rig_that_differs_from_nominal(ros_domain: i
     out = tmp_path / "run"
     params = plant_params_file(tmp_path, **TRUE_PLANT)
     sweep = [str(VENV_BIN / "airdamper"), "sweep", "--sim", "--params", str(params), "--lambda", LAMBDAS]
-    sweep += ["--target-rel-std", "3e-4"]  # identification precision (the default sweep stops at 2e-3)
+    # Identification precision (the default sweep stops at 2e-3). At 3e-4 zeta1's std is 1.9 % against its
+    # 5 % goal (2.6 sigma); at 1.5e-4 it is 1.0 %, and at twice real time the sweep takes 80 s
+    # (measured 2026-12-15: 10 sweeps at 3e-4, zeta1 within 2.7 %; 4 at 1.5e-4, within 1.3 %)
+    sweep += ["--target-rel-std", "1.5e-4", "--real-time-factor", "2"]
     proc = subprocess.run(
         [*sweep, "--no-record", "--out", str(out)], capture_output=True, text=True, timeout=1100
     )
