@@ -68,9 +68,8 @@ class BoardNode(LifecycleNode):
         self._last_tick_s: float | None = None  # sim time of the newest /clock [s]
         self._tick_mapper: DeferredClockMapper | None = None  # the driver's, on sim time with tick_clock
         on_board_clock = self._on_board_clock if self.sim_clock is not None else None
-        self._clock_reader = ClockReader.take_over(
-            self, self._on_clock_tick, on_board_clock
-        )  # None: wall clock
+        # None on the wall clock
+        self._clock_reader = ClockReader.take_over(self, self._on_clock_tick, on_board_clock)
 
     @property
     def link(self) -> BoardLinkConfig:
