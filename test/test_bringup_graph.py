@@ -367,7 +367,30 @@ def _assert_nothing_left(up: UpProcess, probe: RosProbe | None) -> None:
         names = {n.name for n in SIM_NODES}
         # every process is gone (checked above); a node whose last discovery message was lost stays visible
         # until its DDS participant lease (20 s in Fast DDS) runs out, so allow two leases on a loaded machine
-        assert wait_until(lambda: not names & visible(probe), 60), names & visible(probe)
+        if not wait_until(lambda: not names & visible(probe), 60):
+            # the module's long-lived probe kept one such node for over 60 s once (a fresh-clone run, every
+            # process gone): a new participant discovers only live ones
+            left = names & fresh_view(up.domain)
+            assert not left, f"{left} seen by a new participant; the probe saw {names & visible(probe)}"
+
+
+FRESH_VIEW = """
+import sys, time, rclpy
+rclpy.init()
+node = rclpy.create_node("fresh_view_probe")
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+print(" ".join(sorted(name for name, _ in node.get_node_names_and_namespaces())))
+"""
+
+
+def fresh_view(domain: int, seconds: float = 5.0) -> set[str]:
+    """Node names a new DDS participant on ``domain`` discovers within ``seconds`` (a process of its own)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    argv = [str(VENV_BIN / "python"), "-c", FRESH_VIEW, str(seconds)]
+    proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=60, check=True)
+    return set(proc.stdout.split())
 
 
 def test_sigint_leaves_no_process_and_no_node(graph) -> None:
