@@ -181,7 +181,7 @@ def test_every_setting_of_the_config_files_is_a_parameter_its_node_declares(grap
             yield from flat(value, f"{prefix}{key}.") if isinstance(value, dict) else [prefix + key]
 
     sections: dict[str, set[str]] = {}
-    for name in ("rig.yaml", "sim.yaml"):
+    for name in ("rig.yaml", "sim.yaml", "lvdt_1khz.yaml", "sim_stiff_rig.yaml"):
         for node, body in yaml.safe_load((CONFIG / name).read_text()).items():
             sections.setdefault(node, set()).update(flat(body["ros__parameters"]))
     shared, declared_somewhere = sections.pop("/**"), set()
