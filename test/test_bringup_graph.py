@@ -13,6 +13,7 @@ process on one executor), which must behave the same.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import signal
@@ -374,23 +375,16 @@ def _assert_nothing_left(up: UpProcess, probe: RosProbe | None) -> None:
             assert not left, f"{left} seen by a new participant; the probe saw {names & visible(probe)}"
 
 
-FRESH_VIEW = """
-import sys, time, rclpy
-rclpy.init()
-node = rclpy.create_node("fresh_view_probe")
-end = time.monotonic() + float(sys.argv[1])
-while time.monotonic() < end:
-    rclpy.spin_once(node, timeout_sec=0.1)
-print(" ".join(sorted(name for name, _ in node.get_node_names_and_namespaces())))
-"""
+NET_PROBE = Path(__file__).with_name("net_probe.py")
 
 
 def fresh_view(domain: int, seconds: float = 5.0) -> set[str]:
-    """Node names a new DDS participant on ``domain`` discovers within ``seconds`` (a process of its own)."""
+    """Node names a new DDS participant on ``domain`` discovers within ``seconds`` (net_probe.py, a process of
+    its own; its zeta_a argument is rig.yaml's, set only if a pressure_controller were still there)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    argv = [str(VENV_BIN / "python"), "-c", FRESH_VIEW, str(seconds)]
+    argv = [str(VENV_BIN / "python"), str(NET_PROBE), str(seconds), "0.33"]
     proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=60, check=True)
-    return set(proc.stdout.split())
+    return set(json.loads(proc.stdout.strip().splitlines()[-1])["nodes"])
 
 
 def test_sigint_leaves_no_process_and_no_node(graph) -> None:
