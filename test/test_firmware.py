@@ -417,10 +417,11 @@ def test_pressure_board_measures_drives_the_valves_and_fails_safe(pressure) -> N
     # reset: valve closed, IDN announced unsolicited, numbering restarts
     assert exchange(link, encode(SetValve(1.0))) == [Ack("VALVE")]
     link.read()
+    assert link.parser.error_count == 0
     board.reset()
     assert board.outputs()["fill"] == 0.0
     frames = link.wait_for(lambda f: isinstance(f, Identify), 2.0)
     assert frames[-1] == Identify("pressure", "pressure", "avr-1.0", 100.0)
     first = link.wait_for(lambda f: isinstance(f, PressureSample), 2.0)[-1]
     assert first.seq == 0 and board.outputs()["fill"] == 0.0
-    assert link.parser.error_count == 0
+    assert link.parser.error_count <= 1  # the reset may cut the one line the UART was sending (a fresh clone)
