@@ -363,6 +363,17 @@ def test_lvdt_sensor_noise_offset_nonlinearity() -> None:
     assert abs(error[0]) < 1e-12 and abs(error[-1]) < 1e-12
 
 
+@pytest.mark.parametrize("rate_hz", [250.0, 1000.0, 4000.0])
+def test_lvdt_noise_is_band_limited_by_the_conditioner(rate_hz: float) -> None:
+    """The noise comes out of the conditioner's 250 Hz bandwidth: rms 7 um at any rate, and samples h
+    apart share exp(-2 pi 250 h) of it (0.002 at 250 Hz, 0.21 at 1 kHz, 0.68 at 4 kHz)."""
+    sensor = LvdtSensor(LvdtSensorConfig(bandwidth_hz=250.0, nonlinearity_fs=0.0), np.random.default_rng(3))
+    noise = np.array([sensor.measure(i / rate_hz, 0.0) for i in range(40000)])
+    assert noise.std() == pytest.approx(7e-6, rel=0.03)
+    lag1 = float(noise[1:] @ noise[:-1] / (noise @ noise))
+    assert lag1 == pytest.approx(math.exp(-2.0 * math.pi * 250.0 / rate_hz), abs=0.015)
+
+
 def test_pressure_transducer_failures_and_determinism() -> None:
     cfg = PressureSensorConfig(noise_rms_pa=250.0)
     a, b = (

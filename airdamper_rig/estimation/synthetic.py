@@ -1,7 +1,8 @@
 """Synthetic LVDT records with known truth, for the estimator's tests and benchmarks (pure numpy/scipy).
 
 Two boards sample on their own clocks (different rates, offsets, optional dropped-sample gaps); each sample
-gets white noise, a slow drift, harmonics, and 12-bit quantisation (LSB 50 mm / 4096 = 12.2 um).
+gets noise (white, or out of a conditioner's first-order bandwidth as in model.sensors), a slow drift,
+harmonics, and 12-bit quantisation (LSB 50 mm / 4096 = 12.2 um).
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ class StreamSpec:
     rate_hz: float = 500.0
     clock_offset_s: float = 0.0  # first sample instant after the record start [s]
     clock_drift_ppm: float = 0.0  # board clock rate error (sample period scaled by 1 + ppm 1e-6)
-    noise_m: float = 7e-6  # white noise rms [m]
+    noise_m: float = 7e-6  # noise rms [m]
+    bandwidth_hz: float = 0.0  # the conditioner's bandwidth the noise comes through [Hz]; 0 = white
     lsb_m: float = LVDT_LSB_M  # quantisation step [m]; 0 = none
     drift_m_per_s: float = 0.0  # slow linear drift of the reading [m/s]
     offset_m: float = 0.0
@@ -35,8 +37,20 @@ class StreamSpec:
 
     @property
     def noise_var_m2(self) -> float:
-        """Effective white-noise variance: noise^2 + LSB^2 / 12 [m^2]."""
+        """Noise variance of one sample: noise^2 + LSB^2 / 12 [m^2]."""
         return self.noise_m**2 + self.lsb_m**2 / 12.0
+
+    @property
+    def sample_correlation(self) -> float:
+        """Correlation of the conditioner's noise between neighbouring samples, exp(-2 pi bw / rate) [-]."""
+        return math.exp(-2.0 * math.pi * self.bandwidth_hz / self.rate_hz) if self.bandwidth_hz > 0 else 0.0
+
+    @property
+    def long_run_var_m2(self) -> float:
+        """The white-noise variance with the same effect on a slow sine fit (its low-frequency density
+        times the rate): noise^2 (1 + a) / (1 - a) + LSB^2 / 12, a = :attr:`sample_correlation` [m^2]."""
+        a = self.sample_correlation
+        return self.noise_m**2 * (1.0 + a) / (1.0 - a) + self.lsb_m**2 / 12.0
 
 
 @dataclass(frozen=True)
@@ -55,10 +69,11 @@ class Record:
     sprung: StreamSpec
 
     def crb_rel_var(self) -> float:
-        """Cramer-Rao bound of var(R)/R^2 (= var(phase) [rad^2]): 2 s_u^2/(N_u A_u^2) + 2 s_x^2/(N_x A_x^2)"""
+        """Cramer-Rao bound of var(R)/R^2 (= var(phase) [rad^2]): 2 s_u^2/(N_u A_u^2) + 2 s_x^2/(N_x A_x^2),
+        s^2 the long-run noise variance of each stream."""
         a_x = self.ratio * self.base_amplitude_m
-        return 2.0 * self.base.noise_var_m2 / (self.tu.size * self.base_amplitude_m**2) + (
-            2.0 * self.sprung.noise_var_m2 / (self.tx.size * a_x**2)
+        return 2.0 * self.base.long_run_var_m2 / (self.tu.size * self.base_amplitude_m**2) + (
+            2.0 * self.sprung.long_run_var_m2 / (self.tx.size * a_x**2)
         )
 
 
@@ -82,13 +97,29 @@ def measure(
 ) -> np.ndarray:
     """Add a board's harmonics (of the phase ``fundamental``, relative to amplitude ``amp`` [m]), drift,
     offset, noise and quantisation to the clean signal."""
-    y = clean + spec.offset_m + spec.drift_m_per_s * (t - t[0] if t.size else t)
+    y: np.ndarray = clean + spec.offset_m + spec.drift_m_per_s * (t - t[0] if t.size else t)
     for h, rel in spec.harmonics.items():
         y = y + rel * amp * np.cos(h * fundamental + 0.3 * h)
-    y = y + rng.normal(0.0, spec.noise_m, t.size)
+    y = y + _noise(spec, t, rng)
     if spec.lsb_m > 0:
         y = np.round(y / spec.lsb_m) * spec.lsb_m
     return y
+
+
+def _noise(spec: StreamSpec, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The board's noise at sample times ``t`` [m]: white, or a stationary Ornstein-Uhlenbeck process with
+    the correlation time 1 / (2 pi bandwidth) sampled exactly (gaps included)."""
+    white: np.ndarray = rng.normal(0.0, spec.noise_m, t.size)
+    if spec.bandwidth_hz <= 0.0 or t.size == 0:
+        return white
+    a = np.exp(-2.0 * math.pi * spec.bandwidth_hz * np.diff(t))
+    drive = white[1:] * np.sqrt(1.0 - a * a)
+    out = np.empty(t.size)
+    out[0] = value = float(white[0])
+    for i in range(drive.size):
+        value = float(a[i]) * value + float(drive[i])
+        out[i + 1] = value
+    return out
 
 
 def steady_record(

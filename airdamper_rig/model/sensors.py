@@ -1,7 +1,9 @@
 """Sensor physics applied before a sample reaches a board emulator (pure; randomness from a seeded Generator).
 
 LVDT: first-order bandwidth (exact discretisation for a piecewise-linear input), 0.25 % FS cubic
-nonlinearity, offset, white noise; the board then quantises to its 12-bit ADC.
+nonlinearity, offset, and the conditioner's noise, which comes out of the same bandwidth: samples closer
+than its correlation time 1 / (2 pi bandwidth) are correlated (an Ornstein-Uhlenbeck process, sampled
+exactly); the board then quantises to its 12-bit ADC.
 Pressure transducer: offset, white noise, clamp to its 0..full-scale range, and failure modes.
 """
 
@@ -46,7 +48,7 @@ class FirstOrderLowPass:
 class LvdtSensorConfig:
     """LVDT and signal conditioning (SI). Nonlinearity: max deviation from the endpoint line / full scale."""
 
-    noise_rms_m: float = 7.0e-6
+    noise_rms_m: float = 7.0e-6  # at the conditioner's output (band-limited by bandwidth_hz)
     bandwidth_hz: float = 250.0
     nonlinearity_fs: float = 0.0025
     full_scale_m: float = 25.0e-3
@@ -64,7 +66,7 @@ class LvdtSensorConfig:
 LVDT_SENSOR_PARAMETERS = ParameterTable(
     ParameterSpec(name, description, minimum, maximum, read_only=True)
     for name, description, minimum, maximum in (
-        ("noise_rms_m", "LVDT white noise [m rms]", 0.0, 1e-3),
+        ("noise_rms_m", "LVDT noise at the conditioner's output, within its bandwidth [m rms]", 0.0, 1e-3),
         ("bandwidth_hz", "LVDT first-order bandwidth [Hz] (0 = ideal)", 0.0, 1e4),
         ("nonlinearity_fs", "LVDT nonlinearity [fraction of FS]", 0.0, 0.05),
         ("offset_m", "offset [m]", -0.025, 0.025),
@@ -79,13 +81,29 @@ class LvdtSensor:
         self.config = config
         self._rng = rng
         self._filter = FirstOrderLowPass(config.bandwidth_hz)
+        self._noise_t: float | None = None
+        self._noise_m = 0.0
 
     def measure(self, t_s: float, position_m: float) -> float:
         c = self.config
         y = self._filter.step(t_s, position_m)
         xi = max(-1.0, min(1.0, y / c.full_scale_m))
         y += c.nonlinearity_fs * c.full_scale_m * _CUBIC_PEAK * (xi * xi * xi - xi)
-        return y + c.offset_m + c.noise_rms_m * float(self._rng.standard_normal())
+        return y + c.offset_m + self._noise(t_s)
+
+    def _noise(self, t_s: float) -> float:
+        """The conditioner's noise at ``t_s`` [m]: stationary, rms noise_rms_m, correlation
+        exp(-h / tau) between samples h apart (white when the bandwidth is 0 = ideal)."""
+        tau = self._filter.tau_s
+        last = self._noise_t
+        if last is not None and t_s == last:
+            return self._noise_m
+        a = math.exp(-(t_s - last) / tau) if tau > 0.0 and last is not None and t_s > last else 0.0
+        self._noise_t = t_s
+        self._noise_m = a * self._noise_m + math.sqrt(1.0 - a * a) * self.config.noise_rms_m * float(
+            self._rng.standard_normal()
+        )
+        return self._noise_m
 
 
 @dataclass(frozen=True)
