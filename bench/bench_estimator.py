@@ -7,7 +7,8 @@
    --no-deps by `make bench`) is loaded module-by-module so its GUI dependencies are never imported.
 2. The whole pipeline (dwell policy, settle prediction, transient-aware fit) in a Monte Carlo on stepped
    records with real transients: the physical three-element model at the default operating point, the cam
-   ramped at 5 Hz/s behind a 0.3 s motor lag, 250 Hz LVDTs; coverage, bias and var/CRB of the window used.
+   ramped at 5 Hz/s behind a 0.3 s motor lag, LVDTs at 250 Hz and at 1 kHz with their noise out of a 250 Hz
+   conditioner bandwidth; coverage, bias and var/CRB of the window used.
 3. Short dwells: 5-s dwells at 2.0-4.4 Hz after steps (1 kHz LVDTs), and the shortest dwell with a point.
 4. The physical limit per point of the default sweep (settle from the poles + minimum window).
 Trials: AIRDAMPER_BENCH_TRIALS (default 1000; the stepped Monte Carlo runs a quarter of them, 5 dwells each).
@@ -193,12 +194,17 @@ def _plant_transfer() -> tuple[np.ndarray, np.ndarray]:
     )
 
 
+CONDITIONER_BANDWIDTH_HZ = 250.0  # the LVDT noise comes through it (PHYSICS.md: 200-300 Hz)
+
+
 def _stepped_points(
     rng: np.random.Generator, frequencies_hz: list[float], dwell_s: list[float], config: dict, rate_hz: float
 ) -> tuple[list[dict[str, float]], list[Any]]:
-    """One stepped record through the whole pipeline: per point its error, z scores, its window's CRB."""
-    base = StreamSpec(rate_hz=rate_hz, harmonics={2: 0.01})
-    sprung = StreamSpec(rate_hz=rate_hz, clock_offset_s=1.3e-3, clock_drift_ppm=40.0)
+    """One stepped record through the whole pipeline: per point its error, z scores, its window's CRB
+    (of the long-run noise variance: at 1 kHz the conditioner's noise is correlated between samples)."""
+    noise = {"rate_hz": rate_hz, "bandwidth_hz": CONDITIONER_BANDWIDTH_HZ}
+    base = StreamSpec(**noise, harmonics={2: 0.01})
+    sprung = StreamSpec(**noise, clock_offset_s=1.3e-3, clock_drift_ppm=40.0)
     sr = stepped_record(
         rng, frequencies_hz=frequencies_hz, dwell_s=dwell_s, transfer=_plant_transfer(),
         natural_frequency_hz=GEOMETRY.natural_frequency_hz, drive=SWEEP_DRIVE, base=base, sprung=sprung,
@@ -214,7 +220,7 @@ def _stepped_points(
         j = int(np.argmin([abs(p.frequency_hz - f) for f in frequencies_hz]))
         h = sr.truth[j]
         phase_err = math.remainder(math.radians(p.phase_deg) - float(np.angle(h)), 2.0 * math.pi)
-        crb = 2.0 * base.noise_var_m2 / (p.n_base * a_u**2) + 2.0 * sprung.noise_var_m2 / (
+        crb = 2.0 * base.long_run_var_m2 / (p.n_base * a_u**2) + 2.0 * sprung.long_run_var_m2 / (
             p.n_sprung * (abs(h) * a_u) ** 2
         )
         out.append({
@@ -225,17 +231,24 @@ def _stepped_points(
     return out, dwells
 
 
+STEPPED_RUNS = {  # name: (estimator config, LVDT rate [Hz])
+    "transient-aware (default), 250 Hz": (CONFIGS["transient-aware (default)"], 250.0),
+    "plain sine fit, 250 Hz": (CONFIGS["plain sine fit"], 250.0),
+    "transient-aware (default), 1 kHz": (CONFIGS["transient-aware (default)"], 1000.0),
+}
+
+
 def stepped_monte_carlo(trials: int) -> dict[str, Any]:
     """Coverage, bias and var/CRB of the whole pipeline on stepped records with real transients."""
     f1 = GEOMETRY.natural_frequency_hz
     freqs = [lam * f1 for lam in STEPPED_LAMBDAS]
     results: dict[str, Any] = {}
-    for name, config in CONFIGS.items():
+    for name, (config, rate_hz) in STEPPED_RUNS.items():
         rng = np.random.default_rng(77)
         rows, lost = [], 0
         start = time.process_time()
         for _ in range(trials):
-            pts, dwells = _stepped_points(rng, freqs, list(STEPPED_DWELLS_S), config, 250.0)
+            pts, dwells = _stepped_points(rng, freqs, list(STEPPED_DWELLS_S), config, rate_hz)
             rows += pts
             lost += sum(not d.point for d in dwells)
         e = np.array([r["rel_error"] for r in rows])
@@ -396,9 +409,10 @@ def run() -> dict[str, Any]:
         f"Whole pipeline on stepped records with real transients ({trials_stepped} records x "
         f"{len(STEPPED_LAMBDAS)} dwells at lambda {', '.join(str(v) for v in STEPPED_LAMBDAS)}, "
         f"{', '.join(f'{v:g}' for v in STEPPED_DWELLS_S)} s each; physical three-element plant at k 0.40 / "
-        "zeta_a 0.33; cam ramp 5 Hz/s behind a 0.3 s motor lag; 250 Hz LVDTs, 7 um + 12-bit; the model "
-        "knows the operating pressure). Goals: coverage 94-96 %, |bias| < 1e-4, var/CRB <= 1.1 (CRB of "
-        "the window used).",
+        "zeta_a 0.33; cam ramp 5 Hz/s behind a 0.3 s motor lag; LVDTs at 250 Hz or 1 kHz, 7 um out of a "
+        "250 Hz conditioner bandwidth + 12-bit; the model knows the operating pressure). Goals: coverage "
+        "94-96 %, |bias| < 1e-4, var/CRB <= 1.1 (CRB of the window used, with the noise's long-run "
+        "variance: at 1 kHz neighbouring samples share 21 % of the conditioner's noise).",
         "",
         "| fit | points (dwells without) | coverage Mt1 / phase [%] | bias Mt1 (+/- se) | var/CRB "
         "| max error | command to point [s] |",

@@ -36,6 +36,7 @@ from airdamper_rig.estimation.synthetic import (
 from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.poles import frf_polynomials
+from airdamper_rig.model.sensors import LvdtSensor, LvdtSensorConfig
 
 F1_HZ = RigGeometry().natural_frequency_hz
 DIRTY_BASE = StreamSpec(rate_hz=500.0, drift_m_per_s=5e-6, offset_m=2e-4, harmonics={2: 0.02, 3: 0.01})
@@ -89,6 +90,43 @@ def test_covariance_attains_the_cramer_rao_bound_and_intervals_cover() -> None:
     assert 0.75 < np.var(phases) / crb < 1.3
     assert abs(np.mean(est) / rec.ratio - 1.0) < 4.0 * math.sqrt(crb / trials)
     assert 0.91 <= inside / trials <= 0.99
+
+
+def _lvdt_reading(rng: np.random.Generator, t: np.ndarray, clean: np.ndarray) -> np.ndarray:
+    """``clean`` [m] with the sim's LVDT noise (7 um rms within a 250 Hz bandwidth) and 12-bit steps."""
+    sensor = LvdtSensor(LvdtSensorConfig(bandwidth_hz=250.0, nonlinearity_fs=0.0), rng)
+    noise = np.array([sensor.measure(ti, 0.0) for ti in t])
+    lsb = 50e-3 / 4096
+    return np.round((clean + noise) / lsb) * lsb
+
+
+@pytest.mark.parametrize(("rate_hz", "kappa"), [(250.0, 1.0), (1000.0, 1.40)])
+def test_intervals_stay_honest_when_the_lvdt_is_read_faster_than_its_bandwidth(
+    rate_hz: float, kappa: float
+) -> None:
+    """At 1 kHz behind a 250 Hz bandwidth neighbouring samples share noise (lag-1 correlation about 0.17
+    with the quantisation): a white-noise variance would be 20 % low in std. The fit's kappa corrects it,
+    in the single fit and in the per-cycle fits of the steady-state test."""
+    rng = np.random.default_rng(7)
+    t = np.arange(0.0, 3.0, 1.0 / rate_hz)
+    w = 2.0 * math.pi * 4.0
+    amp, std, kappas, inside, cycle_scatter = [], [], [], 0, []
+    trials = 300
+    for _ in range(trials):
+        u = _lvdt_reading(rng, t, 1e-3 * np.cos(w * t))
+        x = _lvdt_reading(rng, t, 2e-3 * np.cos(w * t - 0.5))
+        fit = fit_sine(t, u, 4.0)
+        amp.append(fit.amplitude_m)
+        std.append(math.sqrt(fit.amplitude_var_m2))
+        kappas.append(fit.noise_correlation)
+        inside += abs(fit.amplitude_m - 1e-3) <= 1.959964 * std[-1]
+        cycles = cycle_estimates(t, u, t, x, 4.0, 0.0, 3.0)
+        cycle_scatter.append((cycles.log_ratio - math.log(2.0)) / cycles.log_ratio_std)
+    assert np.mean(kappas) == pytest.approx(kappa, abs=0.04)
+    # 300 trials: the std ratio has about 4 % spread; uncorrected, 1 kHz gives 1.20
+    assert np.std(amp) / np.mean(std) == pytest.approx(1.0, abs=0.1)
+    assert 0.91 <= inside / trials <= 0.99
+    assert np.std(np.concatenate(cycle_scatter)) == pytest.approx(1.0, abs=0.08)
 
 
 def test_drift_column_removes_the_drift_bias() -> None:
@@ -178,13 +216,14 @@ def test_pipeline_waits_out_transients_and_meets_each_step(with_cam: bool) -> No
         assert abs(math.radians(p.phase_deg) - np.angle(h)) < 4.5 * math.radians(p.phase_std_deg)
         assert p.t_start_s > t_step + 3.0  # waited for the ringing (tau = 1.3 s) to die out
         assert p.lambda_ == pytest.approx(p.frequency_hz / 2.478)
-    # measuring right after the step instead would be far off: the test above can fail
+    # measuring right after the step instead would be far off, against the point's precision: the test
+    # above can fail (the early fit's own std is wide too: its misfit makes the residuals correlated)
     t_step = edges[1]
     su, sx = (rec.tu > t_step) & (rec.tu < t_step + 3.0), (rec.tx > t_step) & (rec.tx < t_step + 3.0)
     early = transfer(
         fit_sine(rec.tu[su], rec.u[su], 2.6, t_step), fit_sine(rec.tx[sx], rec.x[sx], 2.6, t_step)
     )
-    assert abs(early.ratio - abs(truth[1])) > 10 * early.ratio_std
+    assert abs(early.ratio - abs(truth[1])) > 10 * points[1].mt1_std
 
 
 def test_live_chunking_and_offline_batch_give_identical_points() -> None:

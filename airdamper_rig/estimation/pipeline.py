@@ -827,10 +827,7 @@ class TransmissibilityPipeline:
         tr = transfer(fu, fx)
         low, high = tr.ratio_ci95
         pressure, zeta_a, k = self._operating_point(t0, t1)
-        crb = 2.0 * (
-            fu.residual_rms_m**2 / (fu.n_samples * fu.amplitude_m**2)
-            + fx.residual_rms_m**2 / (fx.n_samples * fx.amplitude_m**2)
-        )
+        crb = fu.bound_var_m2 / fu.amplitude_m**2 + fx.bound_var_m2 / fx.amplitude_m**2
         inflation = (tr.ratio_std / tr.ratio) ** 2 / crb
         self.status.update(snr_base_db=fu.snr_db, snr_sprung_db=fx.snr_db, thd_base=fu.thd, thd_sprung=fx.thd)
         converged = (

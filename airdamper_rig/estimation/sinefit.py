@@ -4,7 +4,10 @@ Model of one stream, with tau = t - t_ref and w = 2 pi f:
   y(t) = a1 cos(w tau) + b1 sin(w tau) + c + d tau + sum_{h=2..H} (a_h cos(h w tau) + b_h sin(h w tau)),
 i.e. the fundamental is A cos(w tau + phi) with a1 = A cos phi, b1 = -A sin phi. With white noise the fit
 attains the Cramer-Rao bound var(A)/A^2 = 2 sigma^2 / (N A^2) (PHYSICS.md); the covariance below is
-sigma_hat^2 (X^T X)^-1 with sigma_hat^2 = RSS / (N - p).
+kappa sigma_hat^2 (X^T X)^-1 with sigma_hat^2 = RSS / (N - p) and kappa the noise's long-run over white
+variance (:func:`noise_correlation_factor`): 1 for white noise, above 1 when the samples are closer than the
+noise's correlation time, e.g. an LVDT conditioner of 250 Hz bandwidth read at 1 kHz. The sine is slow
+against that time, so least squares stays efficient and only its variance needs kappa.
 
 Transient-aware fits add decaying terms (:class:`Decay`): exp(-r (t - t0)) (cos w_d (t - t0), sin ...)
 columns beside the sine, e.g. the free response at a pole of the plant. Their correlation with the
@@ -43,11 +46,17 @@ class SineFit:
     n_samples: int
     decay_coefficients_m: np.ndarray = field(default_factory=lambda: np.zeros(0))  # decay columns' betas
     decay_covariance_m2: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # and their covariance
+    noise_correlation: float = 1.0  # kappa: the residuals' long-run over white variance [-]
+
+    @property
+    def bound_var_m2(self) -> float:
+        """The bound 2 kappa sigma^2 / N on var(A) of an ideal fit in this noise [m^2]."""
+        return 2.0 * self.noise_correlation * self.residual_rms_m**2 / self.n_samples
 
     @property
     def variance_inflation(self) -> float:
-        """var(A) over the white-noise bound 2 sigma^2 / N of an ideal fit (>= 1 up to the noise) [-]."""
-        return float(self.amplitude_var_m2 * self.n_samples / (2.0 * self.residual_rms_m**2))
+        """var(A) over :attr:`bound_var_m2` (>= 1 up to the noise) [-]."""
+        return float(self.amplitude_var_m2 / self.bound_var_m2)
 
     @property
     def thd(self) -> float:
@@ -163,15 +172,44 @@ def n_parameters(harmonics: int, drift: bool = True) -> int:
     return 2 * harmonics + 1 + int(drift)
 
 
-def _solve(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """beta, (X^T X)^-1 and RSS by the normal equations, the Gram matrix scaled to unit diagonal to invert.
+def _solve(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """beta, (X^T X)^-1 and the residuals by the normal equations, the Gram matrix scaled to unit diagonal
+    to invert.
 
     The columns (cos/sin at distinct harmonics, 1, tau) are close to orthogonal over whole cycles, so the
     scaled Gram matrix is well conditioned and this is much cheaper than a QR of the N x p matrix.
     """
     beta, gram_inv = _normal_solve(x.T @ x, x.T @ y)
-    resid = y - x @ beta
-    return beta, gram_inv, float(resid @ resid)
+    return beta, gram_inv, y - x @ beta
+
+
+RHO_LIMITS = (-0.5, 0.9)
+"""Range the lag-1 noise correlation is clipped to: kappa stays within [1/3, 19]."""
+
+
+def noise_correlation_factor(lag1_sq: float, lag2_sq: float) -> float:
+    """kappa = (1 + rho) / (1 - rho), the long-run over white variance of AR(1) noise [-].
+
+    ``lag1_sq`` and ``lag2_sq`` are the means of (r_(i+1) - r_i)^2 and (r_(i+2) - r_i)^2 over the
+    residuals: 2 var (1 - rho) and 2 var (1 - rho^2) for AR(1) noise, so rho = lag2_sq / lag1_sq - 1.
+    Differences see the noise, not a slow misfit (an unmodelled transient or drift barely changes in a
+    sample), and the fit's own smooth columns cancel in them, so white noise gives kappa = 1 within about
+    3 / sqrt(N). For noise of a first-order bandwidth plus white quantisation the AR(1) rule is low by about
+    3 % in variance at 1 kHz behind 250 Hz, more at higher rates.
+    """
+    if not lag1_sq > 0.0:
+        return 1.0
+    rho = min(max(lag2_sq / lag1_sq - 1.0, RHO_LIMITS[0]), RHO_LIMITS[1])
+    return (1.0 + rho) / (1.0 - rho)
+
+
+def residual_noise_correlation(resid: np.ndarray) -> float:
+    """:func:`noise_correlation_factor` of one stream's residuals, in sample order."""
+    if resid.size < 3:
+        return 1.0
+    return noise_correlation_factor(
+        float(np.mean(np.square(resid[1:] - resid[:-1]))), float(np.mean(np.square(resid[2:] - resid[:-2])))
+    )
 
 
 def _normal_solve(gram: np.ndarray, xty: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -211,14 +249,15 @@ def fit_sine(
     x = design_matrix(tau, f, harmonics, drift, modulation.at(t) if modulation is not None else None)
     if decays:
         x = np.hstack([x, decay_columns(t, decays)])
-    beta, xtx_inv, rss = _solve(x, v)
-    sigma2 = rss / (t.size - p)
+    beta, xtx_inv, resid = _solve(x, v)
+    sigma2 = float(resid @ resid) / (t.size - p)
+    kappa = residual_noise_correlation(resid)
     a, b = beta[0], beta[harmonics]
     amp = math.hypot(a, b)
     if amp == 0.0:
         raise ValueError(f"no component at {f} Hz in the samples (amplitude is exactly zero)")
     idx = [0, harmonics]
-    cov = sigma2 * xtx_inv[np.ix_(idx, idx)]
+    cov = kappa * sigma2 * xtx_inv[np.ix_(idx, idx)]
     j_amp = np.array([a, b]) / amp
     j_phase = np.array([b, -a]) / amp**2
     harm = np.hypot(beta[1:harmonics], beta[harmonics + 1 : 2 * harmonics])
@@ -235,7 +274,8 @@ def fit_sine(
         residual_rms_m=math.sqrt(sigma2),
         n_samples=int(t.size),
         decay_coefficients_m=np.array(beta[q:]),
-        decay_covariance_m2=sigma2 * xtx_inv[q:, q:],
+        decay_covariance_m2=kappa * sigma2 * xtx_inv[q:, q:],
+        noise_correlation=kappa,
     )
 
 
@@ -286,7 +326,9 @@ def fit_blocks(
     gram_inv = np.linalg.inv(gram / scale) / scale
     beta = np.einsum("bij,bj->bi", gram_inv, np.einsum("bni,bn->bi", xs, ys))
     resid = ys - np.einsum("bni,bi->bn", xs, beta)  # padding rows are 0 - 0
-    sigma2 = np.einsum("bn,bn->b", resid, resid) / (counts - p)
+    rss = np.einsum("bn,bn->b", resid, resid)
+    kappa = _pooled_noise_correlation(resid, counts)  # a block alone is too short to estimate it
+    sigma2 = kappa * rss / (counts - p)
     k = harmonics
     a, b = beta[:, 0], beta[:, k]
     c_aa, c_ab, c_bb = gram_inv[:, 0, 0], gram_inv[:, 0, k], gram_inv[:, k, k]
@@ -299,6 +341,17 @@ def fit_blocks(
         amplitude_var_m2=sigma2 * (a * a * c_aa + 2.0 * a * b * c_ab + b * b * c_bb) / amp2,
         phase_var_rad2=sigma2 * (b * b * c_aa - 2.0 * a * b * c_ab + a * a * c_bb) / amp2**2,
     )
+
+
+def _pooled_noise_correlation(resid: np.ndarray, counts: np.ndarray) -> float:
+    """:func:`noise_correlation_factor` over zero-padded blocks of residuals (``counts`` real ones each)."""
+    pos = np.arange(resid.shape[1])
+    sums = []
+    for lag in (1, 2):
+        inside = pos[None, : resid.shape[1] - lag] < (counts - lag)[:, None]
+        diff = resid[:, lag:] - resid[:, :-lag]
+        sums.append(float(np.sum(np.square(diff), where=inside)) / max(int(inside.sum()), 1))
+    return noise_correlation_factor(*sums)
 
 
 def wrap_phase_rad(phase_rad: float) -> float:
@@ -365,8 +418,8 @@ class _Model:
         self.x = np.hstack([design_matrix(tau, frequency_hz, harmonics, True, modulation), extra])
         self.gram, self.xty = self.x.T @ self.x, self.x.T @ v
         self.beta, _ = _normal_solve(self.gram, self.xty)
-        resid = v - self.x @ self.beta
-        self.rss = float(resid @ resid)
+        self.resid = v - self.x @ self.beta
+        self.rss = float(self.resid @ self.resid)
 
 
 def refine_frequency(
@@ -379,7 +432,7 @@ def refine_frequency(
     modulation: Modulation | None = None,
 ) -> tuple[float, float]:
     """Gauss-Newton frequency fit of the sine model (plus ``decays``) around ``frequency_hz``:
-    (f [Hz], its std [Hz]).
+    (f [Hz], its std [Hz], with the noise correlation of the final model's residuals).
 
     Steps are limited to a quarter of the resolution 1/T, and a step that raises the residual is halved, so
     a start within about 1/(4 T) of the truth converges.
@@ -418,4 +471,4 @@ def refine_frequency(
         f, model = f + step, trial
         if abs(step) < 1e-3 * f_std or abs(step) < 1e-12 * f:
             break
-    return f, f_std
+    return f, f_std * math.sqrt(residual_noise_correlation(model.resid))
