@@ -58,7 +58,7 @@ transmissibility_estimator:   # docs/estimator.md
     target_rel_std: 0.002       # a point is done when mt1_std / mt1 reaches this
     max_dwell_s: 60.0           # ... or when its measuring window is this long [s]
     min_cycles: 2.0             # shortest measuring window [cycles] (about 2.6 with the inflation limit)
-    max_variance_inflation: 1.1 # a point needs var(Mt1) <= this x the white-noise bound of its window
+    max_variance_inflation: 1.1 # a point needs var(Mt1) <= this x the noise bound of its window
     harmonics: 5                # harmonics 2..5 fitted as nuisance columns
     settle_bias_rel: 5.0e-05    # leftover-transient bias allowed at the window start (poles of the model)
     transient_fit: true         # model the cam approach (and, when faster, the ringing modes) in the fit

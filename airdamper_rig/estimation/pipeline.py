@@ -130,7 +130,7 @@ ESTIMATOR_PARAMETERS = ParameterTable(
         ("min_cycles", "shortest measuring window [cycles]", 1.0, 10000.0),
         (
             "max_variance_inflation",
-            "a point needs var(Mt1) at most this times the white-noise bound of its window [-]",
+            "a point needs var(Mt1) at most this times the noise bound of its window [-]",
             1.001,
             100.0,
         ),
