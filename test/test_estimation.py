@@ -420,6 +420,28 @@ def test_a_dwell_opened_before_the_cam_arrived_fits_its_long_window_at_the_cam_s
     assert abs(p.mt1 / abs(rec.truth[-1]) - 1.0) < 1e-3, (p, abs(rec.truth[-1]))
 
 
+@pytest.mark.parametrize("motor_lag_s", [0.6, 1.0])
+def test_a_slower_motor_gives_one_dwell_per_step_not_a_dwell_per_approach(motor_lag_s: float) -> None:
+    """While the motor approaches, the speeds of one cam window can all lie within half a step of their
+    median with more than a step still to go: each such opening became a 'too short (frequency stepped)'
+    dwell and the next one opened a step further on (6 and 10 dwells for these 3 steps before). A dwell now
+    also waits for the speed's trend across the window to flatten."""
+    drive = Drive(ramp_hz_per_s=5.0, motor_time_constant_s=motor_lag_s)
+    rec = _physical_record(4, [2.0, 2.6, 3.3], 8.0, rate_hz=250.0, drive=drive)
+    points, dwells = feed_stepped_record(_pipeline(), rec, pressure_pa=2.0e5)
+    assert [round(d.frequency_hz, 2) for d in dwells] == [2.0, 2.6, 3.3], [d.reason for d in dwells]
+    assert all(d.point for d in dwells) and len(points) == 3
+
+
+def test_a_dwell_that_the_data_check_keeps_rejecting_says_so() -> None:
+    """A dwell whose steady-state tests fail until its data runs out names that cause, not the settle:
+    a rig without structural damping rings longer than the model, and 3.5-s dwells end before it stops."""
+    rec = _physical_record(9, [2.2, 2.6, 3.0], 3.5, zeta1=0.0)
+    _, dwells = feed_stepped_record(_pipeline(), rec, pressure_pa=2.0e5)
+    reasons = [d.reason for d in dwells if not d.point]
+    assert reasons and all("failed steady-state test(s) moved on (last: ringing at" in r for r in reasons)
+
+
 def test_too_short_dwells_are_reported_with_their_reason() -> None:
     freqs = [2.0, 2.8, 3.6]
     points, dwells = feed_stepped_record(_pipeline(), _physical_record(7, freqs, 1.8), pressure_pa=2.0e5)

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike
 
 from airdamper_rig.estimation.curve import TransmissibilityPoint
 from airdamper_rig.estimation.dwell import DwellRecord
-from airdamper_rig.estimation.settle import DwellTransient, PlantModel, fit_drive_tail
+from airdamper_rig.estimation.settle import DriveFit, DwellTransient, PlantModel, fit_drive_tail
 from airdamper_rig.estimation.sinefit import (
     Decay,
     Modulation,
@@ -282,6 +282,8 @@ class _Dwell:
     measure_at: float = -math.inf  # measurements are skipped before this grid time [s]
     point: TransmissibilityPoint | None = None
     reason: str = ""
+    rejected_checks: int = 0  # steady-state tests that moved the window start on
+    last_rejection: str = ""  # why the last of them failed
 
 
 @dataclass(frozen=True)
@@ -507,7 +509,28 @@ class TransmissibilityPipeline:
         _, speed = self._cam.window(now - self.config.cam_window_s, now)
         if not speed.size:
             return True
-        return float(np.max(np.abs(np.abs(speed) / (2.0 * math.pi) - f_now))) <= tolerance
+        if float(np.max(np.abs(np.abs(speed) / (2.0 * math.pi) - f_now))) > tolerance:
+            return False
+        return abs(self._approach(now, f_now).final_hz - f_now) <= tolerance
+
+    def _approach(self, now: float, f_now: float) -> DriveFit:
+        """The cam's approach since the step's midpoint crossing, fitted as one exponential (its final
+        speed is ``f_now`` when it does not look like one): while the motor approaches, the speeds of one
+        cam window can all lie within half a step of their median with more than a step still to go."""
+        t, f = self._cam_hz(now - STEP_SEARCH_S, now)
+        noise = 0.02 * self.config.frequency_step_rel * f_now
+        return fit_drive_tail(t, f, self._arrival_s(now, f_now), noise, f_now)
+
+    def _arrival_s(self, now: float, f_now: float) -> float:
+        """Where the cam crossed the midpoint of its step to ``f_now`` (``now`` without a cam)."""
+        if not self._cam_fresh(now):
+            return now
+        t, f = self._cam_hz(now - STEP_SEARCH_S, now)
+        half = 0.5 * abs(f_now - self._from_hz) if self._from_hz > 0 else 0.5 * f_now
+        away = np.flatnonzero(np.abs(f - f_now) > half)
+        if away.size and away[-1] + 1 < t.size:
+            return float(t[away[-1] + 1])
+        return float(t[0]) if t.size else now
 
     def _cam_fresh(self, now: float) -> bool:
         last = self._cam.last_before(now)
@@ -520,15 +543,7 @@ class TransmissibilityPipeline:
     def _open_dwell(self, now: float, f_now: float) -> _Dwell:
         """A new dwell at ``f_now``: it started where the cam crossed the step's midpoint (without a cam, at
         ``now``); the settle time follows from the model at the operating point, when there is one."""
-        t_start = now
-        if self._cam_fresh(now):
-            t, f = self._cam_hz(now - STEP_SEARCH_S, now)
-            half = 0.5 * abs(f_now - self._from_hz) if self._from_hz > 0 else 0.5 * f_now
-            away = np.flatnonzero(np.abs(f - f_now) > half)
-            if away.size and away[-1] + 1 < t.size:
-                t_start = float(t[away[-1] + 1])
-            elif t.size:
-                t_start = float(t[0])
+        t_start = self._arrival_s(now, f_now)
         d = _Dwell(frequency_hz=f_now, from_hz=self._from_hz, t_start=t_start, t_window=t_start)
         self._dwell = d
         self._predict_settle(d, now)
@@ -588,10 +603,12 @@ class TransmissibilityPipeline:
 
     def _settled_hz(self, d: _Dwell, now: float) -> float:
         """The frequency the cam settled on in the dwell: the median cam speed from the window start to
-        the last confirming check (the dwell's first median while the motor still approached it, no cam)."""
-        if not self._cam_fresh(now):
+        the start of the last confirming check's data, at least one cam window of it (the next step's ramp
+        can already be in that check's window); the dwell's first median without a cam."""
+        if not self._cam_fresh(now) or not math.isfinite(d.t_confirmed):
             return d.frequency_hz
-        _, f = self._cam_hz(d.t_window, d.t_confirmed + self.config.cam_window_s)
+        start = max(d.t_start, min(d.t_window, d.t_confirmed - self.config.cam_window_s))
+        _, f = self._cam_hz(start, d.t_confirmed)
         return _median(f) if f.size else d.frequency_hz
 
     def _usable_end(self, d: _Dwell, now: float) -> float:
@@ -628,6 +645,11 @@ class TransmissibilityPipeline:
         have = t1 - d.t_window
         if have < window - TIME_TOLERANCE_S:
             after = "after the predicted settle" if math.isfinite(d.settle_predicted_s) else "after the step"
+            if d.rejected_checks:
+                after = (
+                    f"after the window start, which {d.rejected_checks} failed steady-state test(s) moved on "
+                    f"(last: {d.last_rejection})"
+                )
             d.reason = (
                 f"too short ({why}): {max(have, 0.0):.3g} s of data {after} "
                 f"({d.t_window - d.t_start:.3g} s in), {window:.3g} s needed"
@@ -704,6 +726,7 @@ class TransmissibilityPipeline:
             self._set_state("measuring", "measuring" if result.steady else f"settle timeout: {result.reason}")
         else:
             d.t_window = max(d.t_window + 1.0 / d.frequency_hz, now - span)
+            d.rejected_checks, d.last_rejection = d.rejected_checks + 1, result.reason
             self._set_state("settling", f"settling: {result.reason}")
 
     def _check_measurement(self, d: _Dwell, now: float) -> None:
