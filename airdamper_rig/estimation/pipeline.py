@@ -519,13 +519,18 @@ class TransmissibilityPipeline:
         cam window can all lie within half a step of their median with more than a step still to go."""
         t, f = self._cam_hz(now - STEP_SEARCH_S, now)
         noise = 0.02 * self.config.frequency_step_rel * f_now
-        return fit_drive_tail(t, f, self._arrival_s(now, f_now), noise, f_now)
+        return fit_drive_tail(t, f, self._midpoint_crossing_s(t, f, f_now, now), noise, f_now)
 
     def _arrival_s(self, now: float, f_now: float) -> float:
         """Where the cam crossed the midpoint of its step to ``f_now`` (``now`` without a cam)."""
         if not self._cam_fresh(now):
             return now
         t, f = self._cam_hz(now - STEP_SEARCH_S, now)
+        return self._midpoint_crossing_s(t, f, f_now, now)
+
+    def _midpoint_crossing_s(self, t: np.ndarray, f: np.ndarray, f_now: float, now: float) -> float:
+        """The first cam sample (t [s], f [Hz]) after the last one farther from ``f_now`` than half the step
+        from the previous frequency; the first sample when none is, ``now`` when there are none."""
         half = 0.5 * abs(f_now - self._from_hz) if self._from_hz > 0 else 0.5 * f_now
         away = np.flatnonzero(np.abs(f - f_now) > half)
         if away.size and away[-1] + 1 < t.size:

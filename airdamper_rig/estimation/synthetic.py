@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from airdamper_rig.model.sensors import band_limited_noise_next
+
 LVDT_LSB_M = 50e-3 / 4096
 """12-bit ADC over +/-25 mm [m]."""
 GRID_S = 2.5e-4
@@ -109,16 +111,16 @@ def measure(
 def _noise(spec: StreamSpec, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The board's noise at sample times ``t`` [m]: white, or a stationary Ornstein-Uhlenbeck process with
     the correlation time 1 / (2 pi bandwidth) sampled exactly (gaps included)."""
-    white: np.ndarray = rng.normal(0.0, spec.noise_m, t.size)
+    z: np.ndarray = rng.standard_normal(t.size)
     if spec.bandwidth_hz <= 0.0 or t.size == 0:
-        return white
-    a = np.exp(-2.0 * math.pi * spec.bandwidth_hz * np.diff(t))
-    drive = white[1:] * np.sqrt(1.0 - a * a)
+        return spec.noise_m * z
+    correlation = np.exp(-2.0 * math.pi * spec.bandwidth_hz * np.diff(t)).tolist()
+    draws = z.tolist()
     out = np.empty(t.size)
-    out[0] = value = float(white[0])
-    for i in range(drive.size):
-        value = float(a[i]) * value + float(drive[i])
-        out[i + 1] = value
+    out[0] = value = spec.noise_m * draws[0]
+    for i, a in enumerate(correlation, start=1):
+        value = band_limited_noise_next(value, a, spec.noise_m, draws[i])
+        out[i] = value
     return out
 
 

@@ -21,6 +21,13 @@ PRESSURE_FAILURES = ("", "zero", "stuck", "silent")
 _CUBIC_PEAK = 1.5 * math.sqrt(3.0)  # max |xi^3 - xi| on [-1, 1] is 2 / (3 sqrt 3)
 
 
+def band_limited_noise_next(previous_m: float, correlation: float, rms_m: float, z: float) -> float:
+    """The next sample of stationary noise of rms ``rms_m`` out of a first-order bandwidth (an
+    Ornstein-Uhlenbeck process sampled exactly): ``correlation`` = exp(-h / tau) for samples h apart
+    (0 = independent), ``z`` a standard normal draw [m]."""
+    return correlation * previous_m + math.sqrt(1.0 - correlation * correlation) * rms_m * z
+
+
 class FirstOrderLowPass:
     """y' = (x - y) / tau sampled exactly, assuming x linear between samples (first-order hold)."""
 
@@ -100,9 +107,8 @@ class LvdtSensor:
             return self._noise_m
         a = math.exp(-(t_s - last) / tau) if tau > 0.0 and last is not None and t_s > last else 0.0
         self._noise_t = t_s
-        self._noise_m = a * self._noise_m + math.sqrt(1.0 - a * a) * self.config.noise_rms_m * float(
-            self._rng.standard_normal()
-        )
+        z = float(self._rng.standard_normal())
+        self._noise_m = band_limited_noise_next(self._noise_m, a, self.config.noise_rms_m, z)
         return self._noise_m
 
 
