@@ -232,8 +232,10 @@ def test_lvdt_samples_on_its_timer_and_converts_a_sine_within_half_a_percent(lvd
     board.set_signal(0, "SINE", 2.5, 1.0, f_hz, phase)
     assert exchange(link, encode(SetRate(250.0))) == [Ack("RATE")]
     time.sleep(0.05)
-    samples = lvdt_samples(link, 2.0)
-    assert len(samples) > 450
+    # the first ones may have been converted before the SIG and held in the 8-deep ring and the UART while
+    # the host was slow to read (seen once with a second test process on the machine): as first_on_period
+    samples = lvdt_samples(link, 2.0)[10:]
+    assert len(samples) > 440
     check_timing(samples, 250.0)
     # 1 V at the ADC is 4096 / 5 = 819.2 counts; fit on device time, whose origin is the Timer1 start
     t = np.array([s.device_time_us for s in samples]) * 1e-6

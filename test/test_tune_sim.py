@@ -39,6 +39,7 @@ def test_tune_sim_chooses_a_pressure_within_half_a_percent_of_the_best(
             str(VENV_BIN / "airdamper"), "tune", "--sim", "--criterion", "hinf", "--params", str(params),
             "--identify-pa", "200000", "--lambda", "0.6,0.8,0.95,1.05,1.15,1.25,1.4,1.6,1.9",
             "--verify-points", "3", "--no-record", "--out", str(out),
+            "--real-time-factor", "2",  # not a timing test: the sim at twice real time (as test_sweep)
         ],
         capture_output=True, text=True, timeout=1400,
     )  # fmt: skip

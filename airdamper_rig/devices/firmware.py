@@ -10,6 +10,7 @@ either paced to wall time (``real_time_factor``) or in lockstep (``lockstep=True
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import functools
 import os
 import select
@@ -83,7 +84,9 @@ def build(quiet: bool = True) -> None:
             f"the AVR toolchain / simavr is missing ({', '.join(missing)}); install it with:\n"
             f"  {INSTALL_COMMAND}"
         )
-    proc = subprocess.run(["make", "-C", str(source_dir())], capture_output=quiet, text=True, check=False)
+    with open(source_dir() / ".build.lock", "w") as lock:  # two builds at once (test workers) take turns
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        proc = subprocess.run(["make", "-C", str(source_dir())], capture_output=quiet, text=True, check=False)
     if proc.returncode != 0:
         output = (proc.stdout or "") + (proc.stderr or "")
         raise FirmwareUnavailableError(f"make -C firmware failed:\n{output[-3000:]}")
