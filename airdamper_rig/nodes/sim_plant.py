@@ -129,6 +129,9 @@ class SimPlant(Node):
             self.board_clock_pub.publish(msg)
 
     def _publish_truth(self, samples: list[GroundTruth]) -> None:
+        """The step's ground-truth samples; none while no one subscribes (volatile: nothing to keep)."""
+        if self.truth_pub.get_subscription_count() == 0:
+            return
         msg = self._truth_msg
         stamp = msg.header.stamp
         for sample in samples:
