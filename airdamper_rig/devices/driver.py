@@ -37,6 +37,7 @@ from airdamper_rig.devices.protocol import (
     SetRate,
     encode,
 )
+from airdamper_rig.devices.serial_read import burst_reader
 
 SAMPLE_TYPES = (LvdtSample, CamSample, PressureSample)
 BAUDRATE = 1_000_000  # the protocol's line rate (README); ptys and sockets ignore it
@@ -267,12 +268,12 @@ class BoardDriver:
 
     def _read_until_error(self) -> None:
         ser = self._serial
-        while ser is not None and not self._stop.is_set():
+        if ser is None:
+            return
+        read_burst = burst_reader(ser, self._read_timeout_s)  # one pass (stamp, parse, hand-off) per burst
+        while not self._stop.is_set():
             try:
-                data = ser.read(max(1, ser.in_waiting))  # blocks for the first byte (or the read timeout)
-                waiting = ser.in_waiting if data else 0
-                if waiting:  # drain the rest of the burst now: one pass (stamp, parse, hand-off) per burst
-                    data += ser.read(waiting)
+                data = read_burst()
             except (serial.SerialException, OSError, TypeError) as exc:
                 self._last_error = f"read: {exc}"[:160]
                 return
