@@ -22,6 +22,8 @@ SPEED_MRAD_S_MAX = 200_000
 PRESSURE_PA_MAX = 2_000_000
 SAMPLE_RATE_RANGE_HZ = (0.1, 5000.0)
 CAM_SPEED_RANGE_HZ = (0.0, 20.0)
+PRINTABLE = bytes(range(32, 127))  # what a body may hold
+HEX_DIGITS = b"0123456789ABCDEFabcdef"
 
 
 # ---- device -> host frames -------------------------------------------------------------------------------
@@ -334,7 +336,7 @@ class LineParser(Generic[F]):
             self._error("malformed", "missing '*HH' checksum")
             return None
         body, given = line[1:star], line[star + 1 :]
-        if any(b < 32 or b > 126 for b in body) or any(chr(b) not in "0123456789ABCDEFabcdef" for b in given):
+        if body.translate(None, PRINTABLE) or given.translate(None, HEX_DIGITS):  # anything else left
             self._error("malformed", "non-printable body or bad checksum digits")
             return None
         if int(given, 16) != checksum(body):
