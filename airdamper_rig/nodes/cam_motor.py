@@ -12,13 +12,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from airdamper_rig.contract import CAM_COMMANDED_HZ, CAM_JOINT_NAME, CAM_JOINT_STATE, Level, stamp_parts
+from airdamper_rig.contract import CAM_COMMANDED_HZ, CAM_JOINT_NAME, CAM_JOINT_STATE, Level
 from airdamper_rig.control.cam import CAM_MOTOR_PARAMETERS, CamMotorConfig, CamSpeed
 from airdamper_rig.control.cam_supervision import StallMonitor
 from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.devices.protocol import CamSample, Command, DeviceFrame, SetRate, SetSpeed, Stop
 from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin
+from airdamper_rig.nodes.serialized import PatchedMessage
 
 
 class CamMotor(BoardNode):
@@ -36,7 +37,9 @@ class CamMotor(BoardNode):
         self.pub_commanded = self.create_publisher(
             Float64, CAM_COMMANDED_HZ.name, qos_profile(CAM_COMMANDED_HZ.qos)
         )
-        self._state_msg = JointState(name=[CAM_JOINT_NAME], position=[0.0], velocity=[0.0])  # refilled
+        self._state_msg = PatchedMessage(  # kept serialized: stamp, angle and speed patched per sample
+            JointState(name=[CAM_JOINT_NAME], position=[0.0], velocity=[0.0]), ["position[0]", "velocity[0]"]
+        )
         self.create_service(Trigger, "~/stop", self._stop_service)
         self.create_timer(1.0 / config.control_rate_hz, self._tick)
         self.start()
@@ -47,11 +50,7 @@ class CamMotor(BoardNode):
     def on_frame(self, frame: DeviceFrame, stamp_s: float) -> None:
         if not (self.active and isinstance(frame, CamSample)):
             return
-        msg = self._state_msg
-        stamp = msg.header.stamp
-        stamp.sec, stamp.nanosec = stamp_parts(stamp_s)
-        msg.position[0], msg.velocity[0] = frame.angle_rad, frame.speed_rad_s
-        self.pub_state.publish(msg)
+        self._state_msg.publish(self.pub_state, stamp_s, frame.angle_rad, frame.speed_rad_s)
         if self.stall.update(stamp_s, self.speed.sent_hz or 0.0, frame.speed_rad_s / (2.0 * math.pi)):
             self.get_logger().error(f"{self.stall.reason}; motor stopped until excitation_hz is set again")
             self.make_safe()

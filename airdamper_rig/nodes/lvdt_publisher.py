@@ -5,11 +5,12 @@ from __future__ import annotations
 
 from sensor_msgs.msg import JointState
 
-from airdamper_rig.contract import LVDT_QOS, lvdt_joint_name, lvdt_topic_name, stamp_parts
+from airdamper_rig.contract import LVDT_QOS, lvdt_joint_name, lvdt_topic_name
 from airdamper_rig.devices.calibration import LVDT_CHANNEL_PARAMETERS, LvdtChannelConfig
 from airdamper_rig.devices.protocol import Command, DeviceFrame, LvdtSample, SetRate
 from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin
+from airdamper_rig.nodes.serialized import PatchedMessage
 
 
 class LvdtPublisher(BoardNode):
@@ -20,8 +21,9 @@ class LvdtPublisher(BoardNode):
         self.parameters = DeclaredParameters(self, LVDT_CHANNEL_PARAMETERS, base, on_change=self._on_change)
         self.channel = self.parameters.config
         self.publisher = self.create_publisher(JointState, self.channel.topic, qos_profile(LVDT_QOS))
-        # one message refilled per sample (publish copies it): no allocation on the 250 Hz path
-        self._msg = JointState(name=[self.channel.joint_name], position=[0.0])
+        # kept serialized, stamp and position patched per sample: no message conversion on the 250 Hz path
+        prototype = JointState(name=[self.channel.joint_name], position=[0.0])
+        self._msg = PatchedMessage(prototype, ["position[0]"])
         self.start()
 
     def setup_commands(self) -> list[Command]:
@@ -30,11 +32,7 @@ class LvdtPublisher(BoardNode):
     def on_frame(self, frame: DeviceFrame, stamp_s: float) -> None:
         if not (self.active and isinstance(frame, LvdtSample)):
             return
-        msg = self._msg
-        stamp = msg.header.stamp
-        stamp.sec, stamp.nanosec = stamp_parts(stamp_s)
-        msg.position[0] = self.channel.calibration.to_meters(frame.counts)
-        self.publisher.publish(msg)
+        self._msg.publish(self.publisher, stamp_s, self.channel.calibration.to_meters(frame.counts))
 
     def _on_change(self, channel: LvdtChannelConfig, names: set[str]) -> None:
         with self.frame_lock:

@@ -11,7 +11,6 @@ from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from airdamper_rig.contract import stamp_parts
 from airdamper_rig.control.pressure_loop import (
     PRESSURE_CONTROLLER_PARAMETERS,
     LoopState,
@@ -24,6 +23,7 @@ from airdamper_rig.devices.protocol import Command, DeviceFrame, PressureSample,
 from airdamper_rig.model.damper import PressureScaling
 from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import DeclaredParameters, declare_rig_geometry, spin
+from airdamper_rig.nodes.serialized import PatchedMessage
 
 
 class PressureController(BoardNode):
@@ -51,9 +51,9 @@ class PressureController(BoardNode):
         self.pub_valve = self.create_publisher(Float64, "/damper/valve_command", 10)
         self.pub_zeta = self.create_publisher(Float64, "/damper/zeta_a", 10)
         self.pub_k = self.create_publisher(Float64, "/damper/k", 10)
-        # one message per topic, refilled per frame (publish copies it): no allocation per sample
-        self._pressure_msgs = [FluidPressure() for _ in range(3)]  # measured, filtered, setpoint
-        self._zeta_msg, self._k_msg, self._valve_msg = Float64(), Float64(), Float64()
+        # one message per topic kept serialized, patched per frame: no message conversion per sample
+        self._pressure_msgs = [PatchedMessage(FluidPressure(), ["fluid_pressure"]) for _ in range(3)]
+        self._zeta_msg, self._k_msg, self._valve_msg = (PatchedMessage(Float64(), ["data"]) for _ in range(3))
         self._scaling = PressureScaling.of(self.geometry)
         self.create_service(Trigger, "~/reset_fault", self._reset_fault_service)
         self.create_timer(0.1, self._watchdog, clock=self._steady)
@@ -81,23 +81,16 @@ class PressureController(BoardNode):
     def _command(self, valve: float) -> None:
         if self.driver is not None:
             self.driver.command(SetValve(valve))
-        self._valve_msg.data = valve
-        self.pub_valve.publish(self._valve_msg)
+        self._valve_msg.publish(self.pub_valve, None, valve)
 
     def _publish(self, stamp_s: float, measured_pa: float, filtered_pa: float) -> None:
-        sec, nanosec = stamp_parts(stamp_s)
         values = (measured_pa, filtered_pa, self.plan.pressure_pa)
         publishers = (self.pub_pressure, self.pub_filtered, self.pub_setpoint)
         for msg, publisher, value in zip(self._pressure_msgs, publishers, values, strict=True):
-            stamp = msg.header.stamp
-            stamp.sec, stamp.nanosec = sec, nanosec
-            msg.fluid_pressure = value
-            publisher.publish(msg)
+            msg.publish(publisher, stamp_s, value)
         pressure = max(filtered_pa, 1.0)
-        self._zeta_msg.data = self._scaling.zeta_a(pressure)
-        self.pub_zeta.publish(self._zeta_msg)
-        self._k_msg.data = self._scaling.k(pressure)
-        self.pub_k.publish(self._k_msg)
+        self._zeta_msg.publish(self.pub_zeta, None, self._scaling.zeta_a(pressure))
+        self._k_msg.publish(self.pub_k, None, self._scaling.k(pressure))
 
     def _silent_s(self) -> float:
         """Seconds without a pressure frame: steady clock, or plant time when that runs faster (sim)."""
