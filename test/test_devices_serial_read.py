@@ -70,12 +70,24 @@ def lvdt_line(seq: int) -> bytes:
     return encode(LvdtSample(seq, 1000 * seq, seq % 100))
 
 
-def test_a_tty_is_read_from_its_fd_and_a_socket_through_pyserial(port: serial.Serial) -> None:
-    reader = burst_reader(port, TIMEOUT_S)
-    assert isinstance(getattr(reader, "__self__", None), FdBurstReader)
+def reads_the_fd(port: serial.Serial) -> bool:
+    return isinstance(getattr(burst_reader(port, TIMEOUT_S), "__self__", None), FdBurstReader)
+
+
+def test_a_tty_is_read_from_its_fd_and_other_ports_through_pyserial(
+    pty: Pty, port: serial.Serial, tmp_path: Path
+) -> None:
+    assert reads_the_fd(port)
     server = socket.create_server(("127.0.0.1", 0))
     with server, serial.serial_for_url(f"socket://127.0.0.1:{server.getsockname()[1]}", timeout=0.05) as s:
-        assert not isinstance(getattr(burst_reader(s, TIMEOUT_S), "__self__", None), FdBurstReader)
+        assert not reads_the_fd(s)
+    with serial.serial_for_url(f"spy://{pty.path}?file={tmp_path / 'spy.txt'}", timeout=0.05) as spy:
+        assert not reads_the_fd(spy)  # its read logs what it reads: not bypassed
+        pty.write(lvdt_line(1))
+        got = b""
+        while len(got) < len(lvdt_line(1)):
+            got += burst_reader(spy, TIMEOUT_S)()
+        assert got == lvdt_line(1)
 
 
 def test_one_read_takes_the_whole_burst(pty: Pty, port: serial.Serial) -> None:

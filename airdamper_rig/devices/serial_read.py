@@ -2,8 +2,9 @@
 
 A posix tty (a device or a pty) is read straight from its fd: one ``poll`` and one ``os.read`` of all that is
 there, no ioctl. pyserial's own ``read(max(1, in_waiting))`` then ``in_waiting`` again costs a burst two
-ioctls, two selects and two reads. Any other port (``socket://`` and the other URL handlers) is read through
-pyserial. Both raise ``serial.SerialException`` with pyserial's messages when the device vanishes.
+ioctls, two selects and two reads. Any other port (``socket://``, ``spy://`` and the other URL handlers) is
+read through pyserial. Both raise ``serial.SerialException`` with pyserial's messages when the device
+vanishes.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ BurstReader = Callable[[], bytes]
 
 def burst_reader(port: serial.Serial, timeout_s: float) -> BurstReader:
     """A function that waits up to ``timeout_s`` [s] for data on ``port`` and returns all of it (b"" on a
-    timeout): the fd fast path for a posix tty, pyserial otherwise."""
-    if isinstance(port, PosixSerial):
+    timeout): the fd fast path for a posix tty read by pyserial's plain posix read, pyserial otherwise (also
+    for its subclasses that read in their own way: ``spy://`` logs, the poll and VTIME variants)."""
+    if isinstance(port, PosixSerial) and type(port).read is PosixSerial.read:
         return FdBurstReader(port, timeout_s).read
     return lambda: _pyserial_burst(port)
 
