@@ -49,6 +49,7 @@ class RosClient:
         self._thread = threading.Thread(target=self._spin, name=f"{node_name}-spin", daemon=True)
         self._thread.start()
         self._param_clients: dict[str, AsyncParameterClient] = {}
+        self._polled: list[Any] = []  # raw subscriptions of subscribe_polled, destroyed at close
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException
@@ -66,6 +67,8 @@ class RosClient:
         """Stop the executor and wait for its thread before destroying the node (no use-after-destroy)."""
         self.executor.shutdown()
         self._thread.join(5)
+        for handle in self._polled:
+            handle.destroy_when_not_in_use()
         self.node.destroy_node()
         self.context.try_shutdown()
 
@@ -73,6 +76,33 @@ class RosClient:
         self, topic: str, msg_type: type[T], callback: Callable[[T], None], qos: QoSProfile | int = 100
     ) -> Subscription:
         return self.node.create_subscription(msg_type, topic, callback, qos)
+
+    def subscribe_polled(
+        self,
+        topic: str,
+        msg_type: type[T],
+        callback: Callable[[T], None],
+        period_s: float = 0.1,
+        qos: QoSProfile | int = 100,
+    ) -> None:
+        """Like :meth:`subscribe` for a steady stream that is read, not reacted to: the messages wait in the
+        subscription's queue (``qos`` depth: hold more than ``period_s`` of them) and a steady timer hands
+        them to ``callback``, oldest first, every ``period_s`` [s]. One executor wake-up per period instead
+        of one per message (a 100 Hz topic: 10 instead of 100 a second)."""
+        from rclpy.clock import Clock, ClockType
+        from rclpy.qos import QoSProfile
+
+        from airdamper_rig.nodes.rclpy_adapter import raw_subscription
+
+        profile = qos if isinstance(qos, QoSProfile) else QoSProfile(depth=qos)
+        handle = raw_subscription(self.node, msg_type, topic, profile)
+        self._polled.append(handle)
+
+        def drain() -> None:
+            while (taken := handle.take_message(msg_type, False)) is not None:
+                callback(taken[0])
+
+        self.node.create_timer(period_s, drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def parameter_client(self, node_name: str) -> AsyncParameterClient:
         from rclpy.parameter_client import AsyncParameterClient

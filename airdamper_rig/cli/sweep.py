@@ -355,8 +355,11 @@ class Sweep:
         from sensor_msgs.msg import FluidPressure
         from std_msgs.msg import Float64MultiArray, String
 
-        client.subscribe(contract.DAMPER_PRESSURE.name, FluidPressure, self.observer.on_pressure)
-        client.subscribe(contract.DAMPER_PRESSURE_SETPOINT.name, FluidPressure, self.observer.on_setpoint)
+        # 100 Hz each and only read by the waits (every 0.1-0.5 s): taken in bulk, not one wake-up a message
+        client.subscribe_polled(contract.DAMPER_PRESSURE.name, FluidPressure, self.observer.on_pressure)
+        client.subscribe_polled(
+            contract.DAMPER_PRESSURE_SETPOINT.name, FluidPressure, self.observer.on_setpoint
+        )
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         client.subscribe(
             contract.TRANSMISSIBILITY_POINT.name, Float64MultiArray, self.observer.on_point, reliable

@@ -270,8 +270,8 @@ class Tune:
         observer = sweep.SweepObserver()
         valve: list[tuple[float, float]] = []
         with RosClient("airdamper_tune_settle") as client:
-            client.subscribe("/damper/pressure", FluidPressure, observer.on_pressure)
-            client.subscribe("/damper/pressure_setpoint", FluidPressure, observer.on_setpoint)
+            client.subscribe_polled("/damper/pressure", FluidPressure, observer.on_pressure)
+            client.subscribe_polled("/damper/pressure_setpoint", FluidPressure, observer.on_setpoint)
             client.subscribe(
                 "/damper/valve_command", Float64, lambda m: valve.append((time.monotonic(), m.data))
             )
