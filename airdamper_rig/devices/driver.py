@@ -270,7 +270,11 @@ class BoardDriver:
         ser = self._serial
         if ser is None:
             return
-        read_burst = burst_reader(ser, self._read_timeout_s)  # one pass (stamp, parse, hand-off) per burst
+        try:
+            read_burst = burst_reader(ser, self._read_timeout_s)  # one pass (stamp, parse, hand-off) a burst
+        except (serial.SerialException, OSError, ValueError) as exc:  # fileno or poll of a closing port
+            self._last_error = f"read: {exc}"[:160]
+            return
         while not self._stop.is_set():
             try:
                 data = read_burst()

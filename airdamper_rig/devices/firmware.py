@@ -84,7 +84,14 @@ def build(quiet: bool = True) -> None:
             f"the AVR toolchain / simavr is missing ({', '.join(missing)}); install it with:\n"
             f"  {INSTALL_COMMAND}"
         )
-    with open(source_dir() / ".build.lock", "w") as lock:  # two builds at once (test workers) take turns
+    try:
+        build_dir().mkdir(parents=True, exist_ok=True)
+        lock = open(build_dir() / ".lock", "w")  # noqa: SIM115 - closed below, after make
+    except OSError as exc:
+        raise FirmwareUnavailableError(
+            f"cannot write the firmware build folder {build_dir()}: {exc}"
+        ) from exc
+    with lock:  # two builds at once (two sim_plants with firmware boards) take turns
         fcntl.flock(lock, fcntl.LOCK_EX)
         proc = subprocess.run(["make", "-C", str(source_dir())], capture_output=quiet, text=True, check=False)
     if proc.returncode != 0:

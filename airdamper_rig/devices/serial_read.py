@@ -10,6 +10,7 @@ vanishes.
 from __future__ import annotations
 
 import errno
+import math
 import os
 import select
 from collections.abc import Callable
@@ -17,9 +18,9 @@ from collections.abc import Callable
 import serial
 from serial.serialposix import Serial as PosixSerial
 
-READ_CHUNK_BYTES = 65536  # more than any tty buffer holds: one read takes the whole burst
-# errors pyserial's posix read treats as "nothing to read now", not as a vanished device
-RETRY_ERRNOS = frozenset((errno.EAGAIN, errno.EALREADY, errno.EWOULDBLOCK, errno.EINPROGRESS, errno.EINTR))
+READ_CHUNK_BYTES = 65536  # more than the tty's 4 KiB buffer: one read takes what is there
+# errors that mean "nothing to read now", not a vanished device (os.read retries EINTR itself)
+RETRY_ERRNOS = frozenset((errno.EAGAIN, errno.EWOULDBLOCK))
 NO_DATA_MESSAGE = (  # pyserial's words for a port that polls readable but reads nothing
     "device reports readiness to read but returned no data (device disconnected or multiple access on port?)"
 )
@@ -50,7 +51,7 @@ class FdBurstReader:
     def __init__(self, port: PosixSerial, timeout_s: float) -> None:
         self._port = port
         self._fd: int = port.fileno()
-        self._timeout_ms = max(0, round(timeout_s * 1000))
+        self._timeout_ms = max(0, math.ceil(timeout_s * 1000))  # ceil: a 0.4 ms timeout must not busy-loop
         self._poll = select.poll()
         self._poll.register(self._fd, select.POLLIN)
 
@@ -60,6 +61,8 @@ class FdBurstReader:
             raise serial.PortNotOpenError()
         if not self._poll.poll(self._timeout_ms):
             return b""
+        if self._port.fd != self._fd:  # closed (and its number perhaps reused) while this thread waited
+            raise serial.PortNotOpenError()
         try:
             data = os.read(self._fd, READ_CHUNK_BYTES)
         except OSError as exc:

@@ -94,5 +94,8 @@ class PatchedMessage:
         return bytes(buffer)
 
     def publish(self, publisher: Publisher, stamp_s: float | None, *values: float) -> None:
-        """Fill and publish on ``publisher`` (which must publish this message's type)."""
+        """Fill and publish on ``publisher``, which must publish this message's type (raw bytes pass rclpy's
+        type check unseen, so it is made here)."""
+        if publisher.msg_type is not self._type:
+            raise TypeError(f"{self._type.__name__} bytes for a {publisher.msg_type.__name__} publisher")
         publisher.publish(self.fill(stamp_s, *values))
