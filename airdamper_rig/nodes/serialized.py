@@ -96,6 +96,7 @@ class PatchedMessage:
     def publish(self, publisher: Publisher, stamp_s: float | None, *values: float) -> None:
         """Fill and publish on ``publisher``, which must publish this message's type (raw bytes pass rclpy's
         type check unseen, so it is made here)."""
-        if publisher.msg_type is not self._type:
-            raise TypeError(f"{self._type.__name__} bytes for a {publisher.msg_type.__name__} publisher")
+        expected: Any = publisher.msg_type
+        if expected is not self._type:
+            raise TypeError(f"{self._type.__name__} bytes for a {expected.__name__} publisher")
         publisher.publish(self.fill(stamp_s, *values))

@@ -25,10 +25,10 @@ RATE_WINDOW_S = 1.0  # wall time over which the achieved real-time factor is mea
 class SimRunConfig:
     """How sim_plant runs the rig: tick, speed, /clock rate, backlog hold, where the board links go."""
 
-    tick_period_s: float = 0.02  # 20 ms of frames per board read (docs/performance.md, "The sim tick")
+    tick_period_s: float = 0.01  # commands act within 10 ms; 20 ms cost accuracy (docs/performance.md)
     real_time_factor: float = 1.0
     publish_clock: bool = True
-    clock_rate_hz: float = 50.0  # one /clock per tick at real-time factor 1
+    clock_rate_hz: float = 100.0
     max_backlog_lines: int = 500
     device_dir: str = ""
 
