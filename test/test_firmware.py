@@ -375,7 +375,7 @@ def test_cam_speed_loop_holds_speed_and_the_watchdog_and_stop_cut_the_motor(cam)
     assert board.outputs()["pwm"] > 0
     assert exchange(link, encode(Stop())) == [Ack("STOP")]
     assert board.outputs()["pwm"] == 0.0
-    assert link.parser.error_count == 0
+    assert link.parser.error_count == 0, link.parser.last_error
 
 
 def check_timing_frames(samples: list, rate_hz: float) -> None:
@@ -419,7 +419,7 @@ def test_pressure_board_measures_drives_the_valves_and_fails_safe(pressure) -> N
     # reset: valve closed, IDN announced unsolicited, numbering restarts
     assert exchange(link, encode(SetValve(1.0))) == [Ack("VALVE")]
     link.read()
-    assert link.parser.error_count == 0
+    assert link.parser.error_count == 0, link.parser.last_error
     board.reset()
     assert board.outputs()["fill"] == 0.0
     frames = link.wait_for(lambda f: isinstance(f, Identify), 2.0)
