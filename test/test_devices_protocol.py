@@ -139,3 +139,21 @@ def test_mutated_streams_yield_only_sent_frames_and_count_the_rest(frames, data)
     assert lost <= 2 * n_mut
     if lost > 0:
         assert parser.error_count > 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(device_frames, min_size=2, max_size=6), st.data())
+def test_a_port_opened_at_any_byte_loses_only_the_cut_line_and_counts_nothing(frames, data) -> None:
+    """A port's open flushes its input wherever the board is; resync() drops the cut line's tail uncounted."""
+    lines = [encode(f) for f in frames]
+    stream = b"".join(lines)
+    cut = data.draw(st.integers(0, len(stream) - 1))
+    parser = LineParser("device")
+    parser.feed(b"$LVD,1,2")  # a partial line from before the (re)open
+    parser.resync()
+    out = parser.feed(stream[cut:])
+    starts = [sum(len(line) for line in lines[:i]) for i in range(len(lines))]
+    assert out == [f for f, start in zip(frames, starts, strict=True) if start >= cut]
+    assert parser.error_count == 0
+    parser.feed(b"0*15\r\n")  # after the first line, a line without '$' is an error again
+    assert parser.errors["malformed"] == 1

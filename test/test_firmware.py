@@ -348,12 +348,24 @@ def cam_samples(frames: list) -> list[CamSample]:
     return [f for f in frames if isinstance(f, CamSample)]
 
 
+def collect_avr_seconds(link: ProtocolClient, seconds: float, keepalive) -> list[CamSample]:
+    """Cam samples spanning ``seconds`` of device (AVR) time: a loaded host runs the AVR slower than the
+    wall clock, and a settling time is the firmware's, not the host's."""
+    samples: list[CamSample] = []
+    deadline = time.monotonic() + 10 * seconds + 5
+    while not samples or samples[-1].device_time_us - samples[0].device_time_us < seconds * 1e6:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{len(samples)} cam samples within {10 * seconds + 5} s")
+        samples += cam_samples(link.collect(0.1, keepalive=keepalive))
+    return samples
+
+
 def test_cam_speed_loop_holds_speed_and_the_watchdog_and_stop_cut_the_motor(cam) -> None:
     board, link = cam
     target = SetSpeed(2.0)
     assert exchange(link, encode(target), timeout_s=5.0) == [Ack("SPEED")]
-    link.collect(2.5, keepalive=target)  # spin up (tau 0.15 s) and settle the PI loop
-    samples = cam_samples(link.collect(1.0, keepalive=target))
+    collect_avr_seconds(link, 2.5, target)  # spin up (tau 0.15 s) and settle the PI loop
+    samples = collect_avr_seconds(link, 1.0, target)
     speeds = np.array([s.speed_rad_s for s in samples])
     assert np.mean(speeds) == pytest.approx(2 * math.pi * 2.0, rel=0.005)
     assert np.max(np.abs(speeds - 2 * math.pi * 2.0)) < 0.02 * 2 * math.pi * 2.0

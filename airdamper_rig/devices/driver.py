@@ -251,7 +251,7 @@ class BoardDriver:
         if not first:
             self._reconnects += 1
         self._serial = ser
-        self._parser.feed(b"\n")  # drop any partial line from before
+        self._parser.resync()
         self._identify_pending = 0
         self.sequence.reset()
         self.mapper.reset(count=False)

@@ -280,6 +280,7 @@ class LineParser(Generic[F]):
         self._parsers: Mapping[str, tuple[int, Callable[[list[str]], F]]] = parsers  # type: ignore[assignment]
         self._buffer = bytearray()
         self._discarding = False
+        self._joining = False  # the next line may be the tail of one cut by a port open: see resync()
         self.frames = 0
         self.errors: dict[str, int] = dict.fromkeys(ERROR_KINDS, 0)
         self.last_error = ""
@@ -291,6 +292,14 @@ class LineParser(Generic[F]):
     def _error(self, kind: str, detail: str) -> None:
         self.errors[kind] += 1
         self.last_error = f"{kind}: {detail}"[:120]
+
+    def resync(self) -> None:
+        """The stream restarts at an unknown byte (a port just (re)opened: the open flushes its input
+        anywhere). The buffered partial line is dropped, and so is the first line that follows when it has
+        no '$' (the tail of a line the flush cut). Neither counts as an error."""
+        self._buffer.clear()
+        self._discarding = False
+        self._joining = True
 
     def feed(self, data: bytes) -> list[F]:
         """Consume bytes; return the frames completed by them, in order."""
@@ -305,6 +314,10 @@ class LineParser(Generic[F]):
             if self._discarding:
                 self._discarding = False
                 continue
+            if self._joining:
+                self._joining = False
+                if b"$" not in line:
+                    continue
             frame = self._parse_line(line)
             if frame is not None:
                 out.append(frame)

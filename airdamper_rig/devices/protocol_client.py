@@ -18,6 +18,7 @@ class ProtocolClient:
     def __init__(self, port: str) -> None:
         self.serial = serial.serial_for_url(port, baudrate=BAUDRATE, timeout=0)
         self.parser = LineParser("device")
+        self.parser.resync()  # the open flushed the port's input, maybe in the middle of a line
         self.received: list[tuple[float, DeviceFrame]] = []  # (monotonic receipt time, frame), every frame
 
     def send(self, command: Command) -> None:
