@@ -122,9 +122,22 @@ def test_stepper_sub_chunks_are_clock_ticks_and_follow_wall_time(rig: SimRig) ->
     assert list(stepper.advance(10.0)) == []  # the first tick sets the wall-time reference
     steps = list(stepper.advance(10.05))  # 50 ms of wall time at 2x: 100 ms of plant time in 10 ms ticks
     assert [round(s.t_s, 6) for s in steps] == [round(0.01 * k, 6) for k in range(1, 11)]
-    assert all(s.advanced for s in steps)
+    assert all(s.advanced and s.clock for s in steps)
     assert sum(len(s.truth) for s in steps) == 11  # ground truth at 100 Hz of plant time: t = 0 ... 0.1
     assert rig.t_s == pytest.approx(0.1)
+
+
+def test_a_slower_clock_keeps_10_ms_sub_chunks_and_ticks_on_its_own_grid(rig: SimRig) -> None:
+    """The plant reads the host's commands once per sub-chunk: /clock at 50 Hz must not make that 20 ms."""
+    stepper = SimStepper(rig, SimRunConfig(real_time_factor=1.0, clock_rate_hz=50.0))
+    list(stepper.advance(0.0))
+    steps = [step for k in range(1, 11) for step in stepper.advance(0.01 * k)]
+    assert [round(s.t_s, 6) for s in steps] == [round(0.01 * k, 6) for k in range(1, 11)]
+    clocks = [round(s.t_s, 6) for s in steps if s.clock]
+    assert clocks == [0.01] + [round(0.02 * k, 6) for k in range(1, 6)]  # the first at once, then the grid
+    stepper.configure(SimRunConfig(real_time_factor=1.0, clock_rate_hz=30.0))  # a new grid: 1/30 s
+    steps = [step for k in range(11, 21) for step in stepper.advance(0.01 * k)]
+    assert [round(s.t_s, 6) for s in steps if s.clock] == [0.12, 0.14, 0.17, 0.2]  # 0.12 was due already
 
 
 def test_stepper_caps_clock_messages_per_tick_and_holds_on_backlog(rig: SimRig) -> None:

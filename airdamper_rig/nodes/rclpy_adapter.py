@@ -33,7 +33,7 @@ def detach_clock_subscription(node: Node) -> bool:
     """Remove the /clock subscription of the node's TimeSource; True when there was one to remove.
 
     rclpy 7.1.6's TimeSource keeps it in the private ``_clock_sub`` and runs it on the node's executor, whose
-    per-message cost at the sim's 100 Hz clock is most of what an otherwise idle node spends. A node that
+    per-message cost at the sim's 50 Hz /clock is most of what an otherwise idle node spends. A node that
     reads /clock cheaper elsewhere sets its ROSClock itself (``set_ros_time_override``, public) after this.
     False (nothing changed) when the node is not on sim time or the attribute is missing (another rclpy).
     """

@@ -106,7 +106,7 @@ class SimPlant(Node):
         publish_clock = self.run.config.publish_clock
         for step in self.stepper.advance(wall_s):
             self._publish_truth(step.truth)
-            if step.advanced and publish_clock:
+            if step.clock and publish_clock:
                 clock = self._clock_msg.clock
                 clock.sec, clock.nanosec = stamp_parts(step.t_s)
                 self.clock_pub.publish(self._clock_msg)

@@ -2,12 +2,15 @@
 and the achieved real-time factor that sim_plant reports on /diagnostics.
 
 Every wall-clock tick the rig advances by wall time x ``real_time_factor`` (held while a connected host leaves
-more than ``max_backlog_lines`` frames unread on a board; never skipping samples), in sub-chunks of
-1 / ``clock_rate_hz`` of plant time (at most MAX_CLOCKS_PER_TICK per tick); each sub-chunk is one /clock.
+more than ``max_backlog_lines`` frames unread on a board; never skipping samples), in sub-chunks of at most
+MAX_SUB_CHUNK_S and 1 / ``clock_rate_hz`` of plant time (at most MAX_CLOCKS_PER_TICK per tick). The plant
+reads the host's commands once per sub-chunk, so the sub-chunk, not the /clock rate, sets how fast the valve
+loop acts. A /clock is due after the sub-chunk that reaches the next multiple of 1 / ``clock_rate_hz``.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -18,6 +21,7 @@ from airdamper_rig.sim.pacing import Pacer
 from airdamper_rig.sim.rig import PLANT_QUANTUM_S, GroundTruth, SimRig
 
 MAX_CLOCKS_PER_TICK = 10
+MAX_SUB_CHUNK_S = 0.01  # plant time between two reads of the host's commands (20 ms cost accuracy)
 RATE_WINDOW_S = 1.0  # wall time over which the achieved real-time factor is measured
 
 
@@ -28,7 +32,7 @@ class SimRunConfig:
     tick_period_s: float = 0.01  # commands act within 10 ms; 20 ms cost accuracy (docs/performance.md)
     real_time_factor: float = 1.0
     publish_clock: bool = True
-    clock_rate_hz: float = 100.0
+    clock_rate_hz: float = 50.0  # 100 Hz cost 7-9 % more CPU, no accuracy (docs/performance.md)
     max_backlog_lines: int = 500
     device_dir: str = ""
 
@@ -63,11 +67,13 @@ RUN_PARAMETERS = ParameterTable(
 
 @dataclass(frozen=True)
 class Step:
-    """One sub-chunk: the ground truth it produced and the plant time after it (``advanced``: a /clock)."""
+    """One sub-chunk: the ground truth it produced, the plant time after it, whether the plant moved
+    (``advanced``) and whether a /clock is due (``clock``: it reached the next 1 / clock_rate_hz)."""
 
     t_s: float
     truth: list[GroundTruth]
     advanced: bool
+    clock: bool
 
 
 @dataclass(frozen=True)
@@ -88,6 +94,7 @@ class SimStepper:
         self.pacer = Pacer(config.real_time_factor, max_chunk_s=config.max_chunk_s)
         self.achieved_rtf = 0.0
         self._rate_window: tuple[float, float] | None = None  # (wall s, plant s) at the window's start
+        self._next_clock_s = 0.0  # plant time at which the next /clock is due [s]
 
     def configure(self, config: SimRunConfig) -> None:
         """Apply changed run settings (a new real-time factor restarts the pacing reference)."""
@@ -103,13 +110,18 @@ class SimStepper:
         if hold:
             rig.service()
         dt = self.pacer.chunk(wall_s, rig.t_s, hold)
-        sub = max(1.0 / self.config.clock_rate_hz, dt / MAX_CLOCKS_PER_TICK, PLANT_QUANTUM_S)
+        clock_period_s = 1.0 / self.config.clock_rate_hz
+        sub = max(min(clock_period_s, MAX_SUB_CHUNK_S), dt / MAX_CLOCKS_PER_TICK, PLANT_QUANTUM_S)
         target = rig.t_s + dt
         while target - rig.t_s >= 0.5 * PLANT_QUANTUM_S:
             before = rig.t_s
             truth = rig.step(min(sub, target - before))
             advanced = rig.t_s != before
-            yield Step(rig.t_s, truth, advanced)
+            clock = advanced and rig.t_s >= self._next_clock_s - 0.5 * PLANT_QUANTUM_S
+            if clock:
+                periods = math.floor((rig.t_s + 0.5 * PLANT_QUANTUM_S) / clock_period_s)
+                self._next_clock_s = (periods + 1) * clock_period_s
+            yield Step(rig.t_s, truth, advanced, clock)
             if not advanced:
                 return
 
