@@ -45,7 +45,7 @@ RIG_TRAFFIC_HZ = {
     "/damper/zeta_a": 100.0,
     "/damper/k": 100.0,
     "/sim/ground_truth": 100.0,
-    "/clock": 100.0,
+    "/clock": 100.0,  # the sim's rate before 2026-12-15 (50 Hz now): kept, a little more than the demo
     "/diagnostics": 7.0,
 }
 SWEEP_TOPICS = (*RIG_TRAFFIC_HZ, "/transmissibility/point", "/transmissibility/curve")

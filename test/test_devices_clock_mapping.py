@@ -69,31 +69,33 @@ def test_mapper_rejects_bad_configuration() -> None:
 
 
 # ---- sim time: a stepped clock learned from /clock ticks ---------------------------------------------------
-TICK_S = 0.01  # plant time per /clock tick
+WRITE_S = 0.01  # plant time per sim step: each step writes its frames (a /clock after every n-th step)
 
 
-def _sim_graph(rng: np.random.Generator, duration_s: float):
-    """The sim plant's timing on a loaded host: step k writes the frames up to plant time k TICK_S at wall
-    time write[k] (late by up to 3 ms, sometimes 30 ms), then publishes its /clock (sometimes 20 ms later)."""
-    k = np.arange(1, round(duration_s / TICK_S))
+def _sim_graph(rng: np.random.Generator, duration_s: float, steps_per_tick: int = 1):
+    """The sim plant's timing on a loaded host: step k writes the frames up to plant time k WRITE_S at wall
+    time write[k] (late by up to 3 ms, sometimes 30 ms); every ``steps_per_tick``-th step then publishes its
+    /clock (sometimes 20 ms later). Returns (write times, tick plant times, tick publish times)."""
+    k = np.arange(1, round(duration_s / WRITE_S))
     late = rng.uniform(0.0, 3e-3, k.size) + np.where(rng.random(k.size) < 0.02, 30e-3, 0.0)
     busy = rng.exponential(0.5e-3, k.size) + np.where(rng.random(k.size) < 0.02, 20e-3, 0.0)
+    ticking = k % steps_per_tick == 0
     write, publish = np.empty(k.size), np.empty(k.size)
     previous = 0.0
-    for i in range(k.size):  # one thread: a step starts after the previous one has published
-        write[i] = max(k[i] * TICK_S + late[i], previous + 1e-5)
-        publish[i] = previous = write[i] + busy[i]
-    return k * TICK_S, write, publish
+    for i in range(k.size):  # one thread: a step starts after the previous one has written (and published)
+        write[i] = max(k[i] * WRITE_S + late[i], previous + 1e-5)
+        publish[i] = previous = write[i] + (busy[i] if ticking[i] else 1e-5)
+    return write, k[ticking] * WRITE_S, publish[ticking]
 
 
-def _receiver(rng: np.random.Generator, ticks, samples_s: np.ndarray, write_delay_s: float):
+def _receiver(rng: np.random.Generator, graph, samples_s: np.ndarray, write_delay_s: float):
     """One board process: when each sample is read, and when each tick reaches it (5 % of ticks lost)."""
-    tick_s, write, publish = ticks
-    chunk = np.ceil(samples_s / TICK_S - 1e-9).astype(int) - 1  # tick index closing each sample
+    write, tick_s, publish = graph
+    step = np.ceil(samples_s / WRITE_S - 1e-9).astype(int) - 1  # the step that writes each sample
     latency = (
         50e-6 + rng.exponential(1e-3, samples_s.size) + np.where(rng.random(samples_s.size) < 0.01, 0.02, 0)
     )
-    reads = np.maximum.accumulate(write[chunk] + write_delay_s + latency)
+    reads = np.maximum.accumulate(write[step] + write_delay_s + latency)
     arrivals = (
         publish + rng.exponential(2e-3, publish.size) + np.where(rng.random(publish.size) < 0.05, 0.05, 0)
     )
@@ -124,10 +126,11 @@ def _replay(clock: DeviceClock, samples_s, reads, arrivals, deferred: bool) -> n
     return stamps
 
 
-def test_two_boards_on_sim_time_agree_within_10_us() -> None:
+@pytest.mark.parametrize("steps_per_tick", [1, 2])  # /clock at 100 Hz, at 50 Hz (the default)
+def test_two_boards_on_sim_time_agree_within_10_us(steps_per_tick: int) -> None:
     rng = np.random.default_rng(7)
     samples = np.arange(1, 40 * round(RATE_HZ)) / RATE_HZ
-    ticks = _sim_graph(rng, 41.0)
+    ticks = _sim_graph(rng, 41.0, steps_per_tick)
     clock_a = DeviceClock(offset_s=3.1, drift_ppm=27.0)
     clock_b = DeviceClock(offset_s=8.7, drift_ppm=-12.0)
     rx_a, rx_b = _receiver(rng, ticks, samples, 0.0), _receiver(rng, ticks, samples, 100e-6)
@@ -204,12 +207,12 @@ def _late_reader_stamps(references: bool) -> tuple[np.ndarray, np.ndarray, Defer
     stamps = np.empty(samples.size)
     ref = 1000.0  # the reference (system) clock: plant time + 1000 s
     for i, t in enumerate(samples.tolist()):
-        chunk_end = np.ceil(t / TICK_S - 1e-9) * TICK_S
+        chunk_end = np.ceil(t / WRITE_S - 1e-9) * WRITE_S
         tick_published = ref + chunk_end + 2e-4
         now[0] = tick_published - 1e-4 if t < 3.0 else tick_published + 1e-3
-        for k in range(round((chunk_end - TICK_S) / TICK_S) - 1, round(chunk_end / TICK_S) + 1):
-            if k >= 1 and ref + k * TICK_S + 2e-4 < now[0] + 1e-9:
-                ticks.add(k * TICK_S, ref + k * TICK_S + 2e-4)
+        for k in range(round((chunk_end - WRITE_S) / WRITE_S) - 1, round(chunk_end / WRITE_S) + 1):
+            if k >= 1 and ref + k * WRITE_S + 2e-4 < now[0] + 1e-9:
+                ticks.add(k * WRITE_S, ref + k * WRITE_S + 2e-4)
         if references and i % 125 == 124:  # t = 0.5 s, 1 s, ...: every 0.5 s
             mapper.add_reference(clock.counter_us(t) % (1 << 32), t)
             if i == 125 * 40 - 1:  # at 20 s

@@ -25,7 +25,7 @@ from airdamper_rig.devices.link import LinkMonitor, link_health
 from airdamper_rig.devices.protocol import Identify, SetValve
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.sim.rig import PLANT_QUANTUM_S, SimConfig, SimRig, open_boards
-from airdamper_rig.sim.stepping import MAX_CLOCKS_PER_TICK, SimRunConfig, SimStepper
+from airdamper_rig.sim.stepping import MAX_SUB_CHUNKS_PER_TICK, SimRunConfig, SimStepper
 
 
 def stats(**changes: object) -> DriverStats:
@@ -137,14 +137,20 @@ def test_a_slower_clock_keeps_10_ms_sub_chunks_and_ticks_on_its_own_grid(rig: Si
     assert clocks == [0.01] + [round(0.02 * k, 6) for k in range(1, 6)]  # the first at once, then the grid
     stepper.configure(SimRunConfig(real_time_factor=1.0, clock_rate_hz=30.0))  # a new grid: 1/30 s
     steps = [step for k in range(11, 21) for step in stepper.advance(0.01 * k)]
-    assert [round(s.t_s, 6) for s in steps if s.clock] == [0.12, 0.14, 0.17, 0.2]  # 0.12 was due already
+    assert [round(s.t_s, 6) for s in steps if s.clock] == [0.14, 0.17, 0.2]
+    stepper.configure(SimRunConfig(real_time_factor=1.0, clock_rate_hz=1.0))  # 1 Hz, then 1000 Hz:
+    steps = [step for k in range(21, 61) for step in stepper.advance(0.01 * k)]
+    assert not any(s.clock for s in steps)  # no /clock in 0.2-0.6 s of plant time
+    stepper.configure(SimRunConfig(real_time_factor=1.0, clock_rate_hz=1000.0))
+    assert [s.clock for s in stepper.advance(0.61)] == [True] * 10  # the new rate at once
 
 
-def test_stepper_caps_clock_messages_per_tick_and_holds_on_backlog(rig: SimRig) -> None:
+def test_stepper_caps_sub_chunks_per_tick_and_holds_on_backlog(rig: SimRig) -> None:
     stepper = SimStepper(rig, SimRunConfig(real_time_factor=20.0, clock_rate_hz=1000.0))
     list(stepper.advance(0.0))
     steps = list(stepper.advance(0.01))  # 0.2 s of plant time: 1 kHz would be 200 /clock messages
-    assert len(steps) == MAX_CLOCKS_PER_TICK and rig.t_s == pytest.approx(0.2)
+    assert len(steps) == MAX_SUB_CHUNKS_PER_TICK and rig.t_s == pytest.approx(0.2)
+    assert all(s.clock for s in steps)  # 10 ms sub-chunks, each a /clock
     stepper.configure(SimRunConfig(real_time_factor=20.0, clock_rate_hz=1000.0, max_backlog_lines=10))
     rig.host_backlog_lines = lambda: 11  # type: ignore[method-assign]  # a connected host stopped reading
     assert list(stepper.advance(0.02)) == [] and stepper.pacer.held

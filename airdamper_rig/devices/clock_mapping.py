@@ -154,13 +154,13 @@ class TickClock:
     Each tick is a pair (host time t, reference time r at which it was published; for /clock the
     publisher's source timestamp on the system clock: the same for every subscriber, unlike receipt times).
     ``bound(r)`` is the first tick published after ``r``: data received at ``r`` was produced before that
-    tick, so its host time is at most this (the sim plant writes a chunk's frames, then the chunk's /clock;
-    it never writes data from beyond its next tick). The bound is exact for the last sample of a chunk read
-    before the chunk's tick, identical in every process, robust to lost ticks, and known only once the next
-    tick has arrived. ``now(r)`` is the estimate at once: the newest tick advanced at the rate of the last
-    ``window_s``, at most ``max_ahead_s`` past it (a paused clock stays paused). A tick backwards in one
-    clock only restarts the record (``resets``); one older in both is ignored. Thread-safe: ticks come from
-    one thread, reads from another.
+    tick, so its host time is at most this (the sim plant writes a chunk's frames before the next /clock,
+    which may come after one or more chunks; it never writes data from beyond its next tick). The bound is
+    exact for the last sample read before a tick, identical in every process, robust to lost ticks, and
+    known only once the next tick has arrived. ``now(r)`` is the estimate at once: the newest tick advanced
+    at the rate of the last ``window_s``, at most ``max_ahead_s`` past it (a paused clock stays paused). A
+    tick backwards in one clock only restarts the record (``resets``); one older in both is ignored.
+    Thread-safe: ticks come from one thread, reads from another.
     """
 
     def __init__(

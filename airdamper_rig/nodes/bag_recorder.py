@@ -135,7 +135,7 @@ class BagRecorder(Node):
     def _drain_clock_source(self) -> Any:
         """With sim time, read /clock in the drain instead of rclpy's per-message /clock callback.
 
-        rclpy's TimeSource subscribes /clock with one executor wake-up per message (100/s at real-time
+        rclpy's TimeSource subscribes /clock with one executor wake-up per message (50/s at real-time
         factor 1, more when the sim runs faster). Its subscription is replaced by an rcl subscription the
         drain takes from, handing the newest /clock to the same TimeSource (so the node clock is sim time
         as before, updated every drain)."""

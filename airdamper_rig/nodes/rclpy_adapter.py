@@ -172,7 +172,7 @@ def tick_reference_s(info: dict[str, Any]) -> float:
 class ClockReader:
     """A sim-time node's /clock read on a thread of its own instead of on its executor.
 
-    rclpy's TimeSource subscribes /clock on the node's executor: at the sim's 100 Hz that is one executor
+    rclpy's TimeSource subscribes /clock on the node's executor: at the sim's 50 Hz that is one executor
     wake-up (a wait-set rebuild over every entity of the node) per tick, most of what a sim-time node spends
     beyond its own messages. This thread waits on /clock alone (a :class:`RawWaitSet`), sets the node's
     ROSClock from each tick (``set_ros_time_override``, public API; rcl's time-jump callback wakes the

@@ -3,9 +3,12 @@ and the achieved real-time factor that sim_plant reports on /diagnostics.
 
 Every wall-clock tick the rig advances by wall time x ``real_time_factor`` (held while a connected host leaves
 more than ``max_backlog_lines`` frames unread on a board; never skipping samples), in sub-chunks of at most
-MAX_SUB_CHUNK_S and 1 / ``clock_rate_hz`` of plant time (at most MAX_CLOCKS_PER_TICK per tick). The plant
-reads the host's commands once per sub-chunk, so the sub-chunk, not the /clock rate, sets how fast the valve
-loop acts. A /clock is due after the sub-chunk that reaches the next multiple of 1 / ``clock_rate_hz``.
+MAX_SUB_CHUNK_S and 1 / ``clock_rate_hz`` of plant time. The plant reads the host's commands once per
+sub-chunk, so the sub-chunk, not the /clock rate, sets how fast the valve loop acts. A tick has at most
+MAX_SUB_CHUNKS_PER_TICK sub-chunks, so they grow beyond 10 ms only where a tick covers more than 0.2 s of
+plant time (real-time factors above 20, or a catch-up after a stall above real-time factor 1). A /clock is
+due after a sub-chunk that ends in a later period of 1 / ``clock_rate_hz`` than the last /clock did (the
+first one at once); a new rate applies from the next sub-chunk.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from airdamper_rig.parameters import ParameterSpec, ParameterTable
 from airdamper_rig.sim.pacing import Pacer
 from airdamper_rig.sim.rig import PLANT_QUANTUM_S, GroundTruth, SimRig
 
-MAX_CLOCKS_PER_TICK = 10
+MAX_SUB_CHUNKS_PER_TICK = 20  # 20 x 10 ms covers RTF 20, and a whole catch-up chunk at RTF 1
 MAX_SUB_CHUNK_S = 0.01  # plant time between two reads of the host's commands (20 ms cost accuracy)
 RATE_WINDOW_S = 1.0  # wall time over which the achieved real-time factor is measured
 
@@ -32,7 +35,7 @@ class SimRunConfig:
     tick_period_s: float = 0.01  # commands act within 10 ms; 20 ms cost accuracy (docs/performance.md)
     real_time_factor: float = 1.0
     publish_clock: bool = True
-    clock_rate_hz: float = 50.0  # 100 Hz cost 7-9 % more CPU, no accuracy (docs/performance.md)
+    clock_rate_hz: float = 50.0  # 100 Hz cost 7-10 % more CPU, no accuracy (docs/performance.md)
     max_backlog_lines: int = 500
     device_dir: str = ""
 
@@ -94,7 +97,7 @@ class SimStepper:
         self.pacer = Pacer(config.real_time_factor, max_chunk_s=config.max_chunk_s)
         self.achieved_rtf = 0.0
         self._rate_window: tuple[float, float] | None = None  # (wall s, plant s) at the window's start
-        self._next_clock_s = 0.0  # plant time at which the next /clock is due [s]
+        self._last_clock_s: float | None = None  # plant time of the last /clock [s]
 
     def configure(self, config: SimRunConfig) -> None:
         """Apply changed run settings (a new real-time factor restarts the pacing reference)."""
@@ -111,19 +114,26 @@ class SimStepper:
             rig.service()
         dt = self.pacer.chunk(wall_s, rig.t_s, hold)
         clock_period_s = 1.0 / self.config.clock_rate_hz
-        sub = max(min(clock_period_s, MAX_SUB_CHUNK_S), dt / MAX_CLOCKS_PER_TICK, PLANT_QUANTUM_S)
+        sub = max(min(clock_period_s, MAX_SUB_CHUNK_S), dt / MAX_SUB_CHUNKS_PER_TICK, PLANT_QUANTUM_S)
         target = rig.t_s + dt
         while target - rig.t_s >= 0.5 * PLANT_QUANTUM_S:
             before = rig.t_s
             truth = rig.step(min(sub, target - before))
             advanced = rig.t_s != before
-            clock = advanced and rig.t_s >= self._next_clock_s - 0.5 * PLANT_QUANTUM_S
+            clock = advanced and self._clock_due(rig.t_s, clock_period_s)
             if clock:
-                periods = math.floor((rig.t_s + 0.5 * PLANT_QUANTUM_S) / clock_period_s)
-                self._next_clock_s = (periods + 1) * clock_period_s
+                self._last_clock_s = rig.t_s
             yield Step(rig.t_s, truth, advanced, clock)
             if not advanced:
                 return
+
+    def _clock_due(self, t_s: float, period_s: float) -> bool:
+        """Whether plant time ``t_s`` [s] lies in a later period of ``period_s`` [s] than the last /clock."""
+        if self._last_clock_s is None:
+            return True
+        half_quantum = 0.5 * PLANT_QUANTUM_S  # plant times are multiples of the quantum, in floating point
+        last_period = math.floor((self._last_clock_s + half_quantum) / period_s)
+        return math.floor((t_s + half_quantum) / period_s) > last_period
 
     def status(self, wall_s: float) -> SimStatus | None:
         """The status over the last RATE_WINDOW_S of wall time, or None while that window is still open."""
