@@ -104,6 +104,20 @@ def exchange(link: ProtocolClient, data: bytes, pings: int = 0, service=None, ti
     return frames[:-1]
 
 
+def avr_samples(link: ProtocolClient, kind: type, seconds: float, keepalive=None) -> list:
+    """The ``kind`` samples spanning ``seconds`` of device (AVR) time, sending ``keepalive`` (default PING:
+    the board's watchdog) meanwhile. A loaded host runs the AVR slower than the wall clock, and the durations
+    the tests mean (a settling time, a sampling window) are the firmware's, not the host's."""
+    keepalive = Ping() if keepalive is None else keepalive
+    samples: list = []
+    deadline = time.monotonic() + 10 * seconds + 5
+    while not samples or samples[-1].device_time_us - samples[0].device_time_us < seconds * 1e6:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{len(samples)} {kind.__name__} within {10 * seconds + 5} s")
+        samples += [f for f in link.collect(0.1, keepalive=keepalive) if isinstance(f, kind)]
+    return samples
+
+
 def avr_time_when(board: FirmwareBoard, key: str, predicate, timeout_s: float = 5.0) -> float:
     """AVR time [s] at which the board's output ``key`` first satisfies ``predicate`` (polled)."""
     deadline = time.monotonic() + timeout_s
@@ -202,10 +216,6 @@ def test_a_missing_toolchain_fails_with_the_install_command(monkeypatch: pytest.
 
 
 # ---- LVDT: timing and conversion ---------------------------------------------------------------------------
-def lvdt_samples(link: ProtocolClient, seconds: float) -> list[LvdtSample]:
-    return [f for f in link.collect(seconds, keepalive=Ping()) if isinstance(f, LvdtSample)]
-
-
 def check_timing(samples: list[LvdtSample], rate_hz: float) -> None:
     seqs = np.array([s.seq for s in samples])
     t_us = np.array([s.device_time_us for s in samples], dtype=np.int64)
@@ -234,7 +244,7 @@ def test_lvdt_samples_on_its_timer_and_converts_a_sine_within_half_a_percent(lvd
     time.sleep(0.05)
     # the first ones may have been converted before the SIG and held in the 8-deep ring and the UART while
     # the host was slow to read (seen once with a second test process on the machine): as first_on_period
-    samples = lvdt_samples(link, 2.0)[10:]
+    samples = avr_samples(link, LvdtSample, 2.0)[10:]
     assert len(samples) > 440
     check_timing(samples, 250.0)
     # 1 V at the ADC is 4096 / 5 = 819.2 counts; fit on device time, whose origin is the Timer1 start
@@ -261,7 +271,7 @@ def test_lvdt_rates_up_to_2000_hz_are_exact_and_faster_ones_are_refused(lvdt) ->
     for rate in (1000.0, 2000.0, 333.333):
         assert exchange(link, encode(SetRate(rate))) == [Ack("RATE")]
         time.sleep(0.01)
-        samples = lvdt_samples(link, 0.8)
+        samples = avr_samples(link, LvdtSample, 0.8)
         new_rate = samples[first_on_period(samples, rate) :]
         check_timing(new_rate, rate)
         # 4 conversions above 500 Hz keep the count scale: 3 V -> round(4096 * 0.6) - 2048 = 410
@@ -344,28 +354,12 @@ def test_firmware_accepts_exactly_what_the_host_parser_accepts_and_answers_like_
 
 
 # ---- cam motor -------------------------------------------------------------------------------------------
-def cam_samples(frames: list) -> list[CamSample]:
-    return [f for f in frames if isinstance(f, CamSample)]
-
-
-def collect_avr_seconds(link: ProtocolClient, seconds: float, keepalive) -> list[CamSample]:
-    """Cam samples spanning ``seconds`` of device (AVR) time: a loaded host runs the AVR slower than the
-    wall clock, and a settling time is the firmware's, not the host's."""
-    samples: list[CamSample] = []
-    deadline = time.monotonic() + 10 * seconds + 5
-    while not samples or samples[-1].device_time_us - samples[0].device_time_us < seconds * 1e6:
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{len(samples)} cam samples within {10 * seconds + 5} s")
-        samples += cam_samples(link.collect(0.1, keepalive=keepalive))
-    return samples
-
-
 def test_cam_speed_loop_holds_speed_and_the_watchdog_and_stop_cut_the_motor(cam) -> None:
     board, link = cam
     target = SetSpeed(2.0)
     assert exchange(link, encode(target), timeout_s=5.0) == [Ack("SPEED")]
-    collect_avr_seconds(link, 2.5, target)  # spin up (tau 0.15 s) and settle the PI loop
-    samples = collect_avr_seconds(link, 1.0, target)
+    avr_samples(link, CamSample, 2.5, target)  # spin up (tau 0.15 s) and settle the PI loop
+    samples = avr_samples(link, CamSample, 1.0, target)
     speeds = np.array([s.speed_rad_s for s in samples])
     assert np.mean(speeds) == pytest.approx(2 * math.pi * 2.0, rel=0.005)
     assert np.max(np.abs(speeds - 2 * math.pi * 2.0)) < 0.02 * 2 * math.pi * 2.0
@@ -400,8 +394,7 @@ def check_timing_frames(samples: list, rate_hz: float) -> None:
 def test_pressure_board_measures_drives_the_valves_and_fails_safe(pressure) -> None:
     board, link = pressure
     board.command("TANK 200000")
-    frames = link.collect(1.0, keepalive=Ping())
-    readings = [f for f in frames if isinstance(f, PressureSample)]
+    readings = avr_samples(link, PressureSample, 1.0)
     assert len(readings) > 80
     # 2 bar abs plus the 300 Pa ripple; 12-bit steps of the 0-10 bar transducer are 305 Pa
     assert np.mean([r.pressure_pa for r in readings]) == pytest.approx(2.0e5, abs=400)
