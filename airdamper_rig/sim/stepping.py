@@ -71,7 +71,8 @@ RUN_PARAMETERS = ParameterTable(
 @dataclass(frozen=True)
 class Step:
     """One sub-chunk: the ground truth it produced, the plant time after it, whether the plant moved
-    (``advanced``) and whether a /clock is due (``clock``: it reached the next 1 / clock_rate_hz)."""
+    (``advanced``) and whether a /clock is due (``clock``: it ends in a later period of 1 / clock_rate_hz
+    than the last /clock)."""
 
     t_s: float
     truth: list[GroundTruth]
