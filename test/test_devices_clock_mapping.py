@@ -51,6 +51,40 @@ def test_two_boards_agree_within_100_us(restart_at: float) -> None:
     assert map_a.resets == 0
 
 
+def _batched_receipts(arrivals: np.ndarray, read_batch_s: float, rng: random.Random) -> np.ndarray:
+    """Receipt times under the driver's ``read_batch_s``: after each read it sleeps 0.5-1.5x that, then
+    handles what came with the next fresh burst, all at that burst's receipt (poll wake 30 us)."""
+    receipts = np.empty_like(arrivals)
+    i, n = 0, len(arrivals)
+    while i < n:
+        read_at = arrivals[i] + 30e-6  # the next burst, received as it arrives
+        j = int(np.searchsorted(arrivals, read_at, side="right"))
+        receipts[i:j] = read_at
+        k = int(np.searchsorted(arrivals, read_at + read_batch_s * rng.uniform(0.5, 1.5), side="right"))
+        if k < n:  # the gathered frames go with the first burst after the sleep
+            read_at = arrivals[k] + 30e-6
+            k = int(np.searchsorted(arrivals, read_at, side="right"))
+            receipts[j:k] = read_at
+        i = max(j, k)
+    return receipts
+
+
+def test_two_boards_read_in_batches_agree_within_200_us() -> None:
+    """20 ms batches (the LVDT nodes' default) leave a fresh receipt per batch, 5x fewer than reading each
+    sample: the skew grows from < 100 us but stays within 200 us (0.3 deg at 4 Hz)."""
+    rng = random.Random(1)
+    t = np.arange(0.0, 60.0, 1.0 / RATE_HZ)
+    stamps = []
+    for clock in (DeviceClock(offset_s=7.0, drift_ppm=60.0), DeviceClock(offset_s=1234.5, drift_ppm=-80.0)):
+        arrivals = np.maximum.accumulate(t + [0.3e-3 + rng.expovariate(1.0 / 1.5e-3) for _ in t])
+        stamps.append(_map(clock, t, _batched_receipts(arrivals, 0.02, rng), ClockMapper()))
+    settled = t > 4.0
+    skew = np.abs(stamps[0] - stamps[1])[settled]
+    assert np.max(skew) < 200e-6 and np.percentile(skew, 95) < 100e-6, f"max skew {np.max(skew) * 1e6:.1f} us"
+    assert np.max(np.abs(stamps[0] - t)[settled] - 0.3e-3) < 300e-6
+    assert np.all(np.diff(stamps[0]) > 0)
+
+
 def test_host_clock_jump_resets_the_fit() -> None:
     mapper = ClockMapper()
     clock = DeviceClock()

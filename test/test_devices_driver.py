@@ -101,6 +101,40 @@ def test_disconnect_fault_and_clear_replugs(lvdt_plant: BoardPlant) -> None:
         driver.close()
 
 
+def test_batched_reads_take_several_samples_each_and_lose_none(lvdt_plant: BoardPlant) -> None:
+    """With ``read_batch_s`` each handled read holds about a batch of samples, none is lost or corrupt, and
+    the frames a board sent just before it fell silent are still handled (not held for the next burst)."""
+    handled_reads = []  # host_time_s is asked once per handled read
+
+    def host_time_s() -> float:
+        handled_reads.append(time.monotonic())
+        return handled_reads[-1]
+
+    frames: list = []
+    driver = BoardDriver(
+        lvdt_plant.board.port,
+        lambda f, stamp: frames.append((f, stamp)),
+        host_time_s=host_time_s,
+        read_batch_s=0.02,
+    ).start()
+    try:
+        assert wait_until(lambda: len(samples(frames)) > 50, 20.0)
+        reads_before, samples_before = len(handled_reads), len(samples(frames))
+        time.sleep(2.0)
+        per_read = (len(samples(frames)) - samples_before) / (len(handled_reads) - reads_before)
+        assert per_read > 3.0, f"{per_read:.2f} samples per read at 250 Hz in 20 ms batches"
+        with lvdt_plant.lock:  # the board's last sample, then silence
+            lvdt_plant.physics = lambda board, t_s, dt_s: None
+            lvdt_plant.board.emit(0.0, 77 * LvdtBoard.meters_per_count)
+        assert wait_until(lambda: samples(frames)[-1].counts == 77, 0.5)
+        seqs = [s.seq for s in samples(frames)]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+        stats = driver.stats()
+        assert stats.dropped == 0 and stats.parse_error_count == 0
+    finally:
+        driver.close()
+
+
 def test_sequence_gaps_are_counted_exactly(lvdt_plant: BoardPlant) -> None:
     driver, frames = collect_driver(lvdt_plant.board.port)
     try:

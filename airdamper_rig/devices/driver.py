@@ -8,11 +8,19 @@ clock not yet received) frames cannot be stamped and are discarded (counted as `
 re-sends its keepalive command (the last actuator command, else ``PING``) every ``keepalive_s`` so the
 board's watchdog stays quiet. Every ``IDN`` from the board (its boot announcement, or the answer at connect)
 re-sends the setup commands and the keepalive: a board that reset lost its rate and setpoint.
+
+With ``read_batch_s`` > 0 frames are handled in batches: after each read the thread sleeps that long on
+average (0.5-1.5x at random), takes what came meanwhile, then waits for the next burst and handles both as
+one read, stamped at that burst's receipt. So a batch always ends on a frame just received, and the clock
+mapping still sees least-delayed receipts; the wake-ups fall from one per burst to two per batch, and the
+publishes come in a burst (together most of a 250 Hz node's CPU), at up to 1.5 ``read_batch_s`` plus a
+sample period of latency.
 """
 
 from __future__ import annotations
 
 import contextlib
+import random
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -41,6 +49,7 @@ from airdamper_rig.devices.serial_read import burst_reader
 
 SAMPLE_TYPES = (LvdtSample, CamSample, PressureSample)
 BAUDRATE = 1_000_000  # the protocol's line rate (README); ptys and sockets ignore it
+MAX_READ_BATCH_S = 0.05  # 1.5x of it at 2 kHz is 3 kB of LVDT lines: within a tty's 4 KiB buffer
 
 
 class SequenceTracker:
@@ -118,9 +127,12 @@ class BoardDriver:
         clock_quantile: float = 0.01,
         mapper: ClockMapper | None = None,
         on_connect: Callable[[], None] | None = None,
+        read_batch_s: float = 0.0,
     ) -> None:
         if not port:
             raise ValueError("port must name a serial device or pyserial URL, got ''")
+        if not 0.0 <= read_batch_s <= MAX_READ_BATCH_S:
+            raise ValueError(f"read_batch_s must be in [0, {MAX_READ_BATCH_S}] s, got {read_batch_s!r}")
         self.port = port
         self._on_frame = on_frame
         self._on_connect = on_connect  # called in the read thread after each (re)connect, before any read
@@ -129,6 +141,8 @@ class BoardDriver:
         self._baudrate = baudrate
         self._keepalive_s = keepalive_s
         self._read_timeout_s = read_timeout_s
+        self._read_batch_s = read_batch_s
+        self._batch_random = random.Random()
         self._backoff = (backoff_initial_s, backoff_max_s)
         self._keepalive: Command = Ping()
         self._serial: serial.Serial | None = None
@@ -275,6 +289,8 @@ class BoardDriver:
         except (serial.SerialException, OSError, ValueError) as exc:  # fileno or poll of a closing port
             self._last_error = f"read: {exc}"[:160]
             return
+        take_waiting = burst_reader(ser, 0.0) if self._read_batch_s > 0.0 else None
+        gathered = b""  # bytes of the batch so far, handled with the next fresh burst
         while not self._stop.is_set():
             try:
                 data = read_burst()
@@ -282,11 +298,28 @@ class BoardDriver:
                 self._last_error = f"read: {exc}"[:160]
                 return
             now = time.monotonic()
+            if data or gathered:  # a board that fell silent after a gather still gets its frames handled
+                self._handle(gathered + data, self._host_time_s())
+                gathered = b""
             if data:
-                self._handle(data, self._host_time_s())
                 self._last_data = now
             if now - self._last_write >= self._keepalive_s:
                 self.send(self._keepalive)
+            if data and take_waiting is not None:
+                try:
+                    gathered = self._gather(take_waiting, now)
+                except (serial.SerialException, OSError, TypeError) as exc:
+                    self._last_error = f"read: {exc}"[:160]
+                    return
+
+    def _gather(self, take_waiting: Callable[[], bytes], read_at: float) -> bytes:
+        """The bytes that came in ``read_batch_s`` (0.5-1.5x at random) after the read at ``read_at`` [s,
+        steady clock]; b"" when stopped meanwhile."""
+        span = self._read_batch_s * self._batch_random.uniform(0.5, 1.5)
+        remaining = read_at + span - time.monotonic()
+        if remaining > 0.0 and self._stop.wait(remaining):
+            return b""
+        return take_waiting()
 
     def _handle(self, data: bytes, host_time_s: float | None) -> None:
         """Stamp every frame of one read, then hand them on: the consumer's work on one frame (it may

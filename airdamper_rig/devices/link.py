@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from airdamper_rig.contract import DiagnosticValue, Level
-from airdamper_rig.devices.driver import DriverStats
+from airdamper_rig.devices.driver import MAX_READ_BATCH_S, DriverStats
 from airdamper_rig.model.geometry import check_positive
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
@@ -19,6 +19,7 @@ class BoardLinkConfig:
     stale_timeout_s: float = 1.0
     clock_quantile: float = 0.01
     tick_clock: bool = True
+    read_batch_s: float = 0.0
 
     def __post_init__(self) -> None:
         check_positive("stale_timeout_s", self.stale_timeout_s)
@@ -45,6 +46,15 @@ BOARD_LINK_PARAMETERS = ParameterTable(
             "tick_clock",
             "on sim time, read each receipt's time off the /clock ticks by their source timestamps (the "
             "first tick published after it) instead of the node clock (the last tick received)",
+            read_only=True,
+        ),
+        ParameterSpec(
+            "read_batch_s",
+            "mean span [s] of the frames handled as one batch: after each read the thread sleeps about this "
+            "long (0.5-1.5x), then handles what came with the next fresh burst (less CPU, up to 1.5x that "
+            "plus a sample period of latency); 0 handles each burst as it arrives (the pressure loop)",
+            0.0,
+            MAX_READ_BATCH_S,
             read_only=True,
         ),
     ]

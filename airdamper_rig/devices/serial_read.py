@@ -30,15 +30,18 @@ BurstReader = Callable[[], bytes]
 
 def burst_reader(port: serial.Serial, timeout_s: float) -> BurstReader:
     """A function that waits up to ``timeout_s`` [s] for data on ``port`` and returns all of it (b"" on a
-    timeout): the fd fast path for a posix tty read by pyserial's plain posix read, pyserial otherwise (also
-    for its subclasses that read in their own way: ``spy://`` logs, the poll and VTIME variants)."""
+    timeout; 0: what is there now): the fd fast path for a posix tty read by pyserial's plain posix read,
+    pyserial otherwise (also for its subclasses that read in their own way: ``spy://`` logs, the poll and
+    VTIME variants; there any other timeout is the port's own read timeout)."""
     if isinstance(port, PosixSerial) and type(port).read is PosixSerial.read:
         return FdBurstReader(port, timeout_s).read
+    if timeout_s == 0.0:
+        return lambda: _pyserial_burst(port) if port.in_waiting else b""
     return lambda: _pyserial_burst(port)
 
 
 def _pyserial_burst(port: serial.Serial) -> bytes:
-    data: bytes = port.read(max(1, port.in_waiting))  # blocks for the first byte (or the read timeout)
+    data: bytes = port.read(max(1, port.in_waiting))  # blocks for the first byte (or the port's read timeout)
     waiting = port.in_waiting if data else 0
     if waiting:  # the rest of the burst now: one pass (stamp, parse, hand-off) per burst
         data += port.read(waiting)
