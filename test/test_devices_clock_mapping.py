@@ -52,26 +52,27 @@ def test_two_boards_agree_within_100_us(restart_at: float) -> None:
 
 
 def _batched_receipts(arrivals: np.ndarray, read_batch_s: float, rng: random.Random) -> np.ndarray:
-    """Receipt times under the driver's ``read_batch_s``: after each read it sleeps 0.5-1.5x that, then
-    handles what came with the next fresh burst, all at that burst's receipt (poll wake 30 us)."""
+    """Receipt times under the driver's ``read_batch_s``: after each read it sleeps 0.5-1.5x that, takes
+    what came, then waits for the next burst and handles all of it at that burst's receipt (wake 30 us)."""
     receipts = np.empty_like(arrivals)
-    i, n = 0, len(arrivals)
-    while i < n:
-        read_at = arrivals[i] + 30e-6  # the next burst, received as it arrives
+    read_at = arrivals[0] + 30e-6
+    i = int(np.searchsorted(arrivals, read_at, side="right"))
+    receipts[:i] = read_at
+    while i < len(arrivals):
+        awake = read_at + read_batch_s * rng.uniform(0.5, 1.5)
+        k = int(np.searchsorted(arrivals, awake, side="right"))  # the next burst comes after the sleep
+        read_at = max(awake, arrivals[min(k, len(arrivals) - 1)]) + 30e-6
         j = int(np.searchsorted(arrivals, read_at, side="right"))
         receipts[i:j] = read_at
-        k = int(np.searchsorted(arrivals, read_at + read_batch_s * rng.uniform(0.5, 1.5), side="right"))
-        if k < n:  # the gathered frames go with the first burst after the sleep
-            read_at = arrivals[k] + 30e-6
-            k = int(np.searchsorted(arrivals, read_at, side="right"))
-            receipts[j:k] = read_at
-        i = max(j, k)
+        i = j
     return receipts
 
 
-def test_two_boards_read_in_batches_agree_within_200_us() -> None:
-    """20 ms batches (the LVDT nodes' default) leave a fresh receipt per batch, 5x fewer than reading each
-    sample: the skew grows from < 100 us but stays within 200 us (0.3 deg at 4 Hz)."""
+def test_two_boards_read_in_batches_agree_within_400_us() -> None:
+    """20 ms batches (sim.yaml's; off by default on hardware) leave one fresh receipt per batch, 5x fewer
+    than reading each sample, so the skew of two boards grows from about 30 us to 250-330 us (0.5 deg at
+    4 Hz): the cost that keeps batching off on a rig stamped by receipt. A plain sleep-then-read, whose
+    newest frame is up to a sample period old, gives a p95 above 200 us."""
     rng = random.Random(1)
     t = np.arange(0.0, 60.0, 1.0 / RATE_HZ)
     stamps = []
@@ -80,8 +81,8 @@ def test_two_boards_read_in_batches_agree_within_200_us() -> None:
         stamps.append(_map(clock, t, _batched_receipts(arrivals, 0.02, rng), ClockMapper()))
     settled = t > 4.0
     skew = np.abs(stamps[0] - stamps[1])[settled]
-    assert np.max(skew) < 200e-6 and np.percentile(skew, 95) < 100e-6, f"max skew {np.max(skew) * 1e6:.1f} us"
-    assert np.max(np.abs(stamps[0] - t)[settled] - 0.3e-3) < 300e-6
+    assert np.max(skew) < 400e-6 and np.percentile(skew, 95) < 150e-6, f"max skew {np.max(skew) * 1e6:.1f} us"
+    assert np.max(np.abs(stamps[0] - t)[settled] - 0.3e-3) < 800e-6
     assert np.all(np.diff(stamps[0]) > 0)
 
 

@@ -103,19 +103,29 @@ def test_disconnect_fault_and_clear_replugs(lvdt_plant: BoardPlant) -> None:
 
 def test_batched_reads_take_several_samples_each_and_lose_none(lvdt_plant: BoardPlant) -> None:
     """With ``read_batch_s`` each handled read holds about a batch of samples, none is lost or corrupt, and
-    the frames a board sent just before it fell silent are still handled (not held for the next burst)."""
+    the frames a board sent just before it fell silent are handled at the next read timeout, not held for
+    the next burst (the keepalive is slowed so that no ACK comes to flush them)."""
     handled_reads = []  # host_time_s is asked once per handled read
 
     def host_time_s() -> float:
         handled_reads.append(time.monotonic())
         return handled_reads[-1]
 
+    plant_time = [0.0]
+
+    def recorded_ramp(board: BoardEmulator, t_s: float, dt_s: float) -> None:
+        plant_time[0] = t_s
+        ramp(board, t_s, dt_s)
+
+    with lvdt_plant.lock:
+        lvdt_plant.physics = recorded_ramp
     frames: list = []
     driver = BoardDriver(
         lvdt_plant.board.port,
         lambda f, stamp: frames.append((f, stamp)),
         host_time_s=host_time_s,
         read_batch_s=0.02,
+        keepalive_s=30.0,
     ).start()
     try:
         assert wait_until(lambda: len(samples(frames)) > 50, 20.0)
@@ -125,12 +135,12 @@ def test_batched_reads_take_several_samples_each_and_lose_none(lvdt_plant: Board
         assert per_read > 3.0, f"{per_read:.2f} samples per read at 250 Hz in 20 ms batches"
         with lvdt_plant.lock:  # the board's last sample, then silence
             lvdt_plant.physics = lambda board, t_s, dt_s: None
-            lvdt_plant.board.emit(0.0, 77 * LvdtBoard.meters_per_count)
-        assert wait_until(lambda: samples(frames)[-1].counts == 77, 0.5)
+            lvdt_plant.board.emit(plant_time[0] + 0.004, 77 * LvdtBoard.meters_per_count)
+        assert wait_until(lambda: samples(frames)[-1].counts == 77, 1.0)
         seqs = [s.seq for s in samples(frames)]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
         stats = driver.stats()
-        assert stats.dropped == 0 and stats.parse_error_count == 0
+        assert stats.dropped == 0 and stats.parse_error_count == 0 and stats.clock_resets == 0
     finally:
         driver.close()
 

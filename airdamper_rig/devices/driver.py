@@ -9,12 +9,16 @@ re-sends its keepalive command (the last actuator command, else ``PING``) every 
 board's watchdog stays quiet. Every ``IDN`` from the board (its boot announcement, or the answer at connect)
 re-sends the setup commands and the keepalive: a board that reset lost its rate and setpoint.
 
-With ``read_batch_s`` > 0 frames are handled in batches: after each read the thread sleeps that long on
-average (0.5-1.5x at random), takes what came meanwhile, then waits for the next burst and handles both as
-one read, stamped at that burst's receipt. So a batch always ends on a frame just received, and the clock
+With ``read_batch_s`` > 0 frames are handled in batches (on ports read from their fd: posix ttys): after each
+read the thread sleeps that long on average (0.5-1.5x at random), takes what came meanwhile, then waits for
+the next burst and handles both as one read, stamped at that burst's receipt. So a batch ends on bytes just
+received (a sample as a rule; an ACK or a part of a line, or a read timeout, now and then), and the clock
 mapping still sees least-delayed receipts; the wake-ups fall from one per burst to two per batch, and the
-publishes come in a burst (together most of a 250 Hz node's CPU), at up to 1.5 ``read_batch_s`` plus a
-sample period of latency.
+publishes come in a burst (together most of a 250 Hz node's CPU). A frame waits at most 1.5 ``read_batch_s``
+plus the next burst (a sample period, at most the read timeout). On sim time the oldest frame of a batch is
+late by up to 1.5 ``read_batch_s`` times the real-time factor in plant time, and the mapper's jump rule resets
+the fit when 50 samples in a row are later than its ``jump_s`` (0.5 s): at the 20 ms maximum that is above
+about 20x at 250 Hz (15x at 1 kHz).
 """
 
 from __future__ import annotations
@@ -45,11 +49,11 @@ from airdamper_rig.devices.protocol import (
     SetRate,
     encode,
 )
-from airdamper_rig.devices.serial_read import burst_reader
+from airdamper_rig.devices.serial_read import burst_reader, reads_fd
 
 SAMPLE_TYPES = (LvdtSample, CamSample, PressureSample)
 BAUDRATE = 1_000_000  # the protocol's line rate (README); ptys and sockets ignore it
-MAX_READ_BATCH_S = 0.05  # 1.5x of it at 2 kHz is 3 kB of LVDT lines: within a tty's 4 KiB buffer
+MAX_READ_BATCH_S = 0.02  # 1.5x of it at 2 kHz is 60 LVDT lines, 1.9 kB: within a tty's 4 KiB buffer
 
 
 class SequenceTracker:
@@ -286,15 +290,19 @@ class BoardDriver:
             return
         try:
             read_burst = burst_reader(ser, self._read_timeout_s)  # one pass (stamp, parse, hand-off) a burst
+            # batches only where the fd is read: pyserial's socket:// read takes about 2 bytes a call
+            batching = self._read_batch_s > 0.0 and reads_fd(ser)
+            take_waiting = burst_reader(ser, 0.0) if batching else None
         except (serial.SerialException, OSError, ValueError) as exc:  # fileno or poll of a closing port
             self._last_error = f"read: {exc}"[:160]
             return
-        take_waiting = burst_reader(ser, 0.0) if self._read_batch_s > 0.0 else None
         gathered = b""  # bytes of the batch so far, handled with the next fresh burst
         while not self._stop.is_set():
             try:
                 data = read_burst()
             except (serial.SerialException, OSError, TypeError) as exc:
+                if gathered:  # taken before the device went: still handled
+                    self._handle(gathered, self._host_time_s())
                 self._last_error = f"read: {exc}"[:160]
                 return
             now = time.monotonic()

@@ -50,9 +50,9 @@ BOARD_LINK_PARAMETERS = ParameterTable(
         ),
         ParameterSpec(
             "read_batch_s",
-            "mean span [s] of the frames handled as one batch: after each read the thread sleeps about this "
-            "long (0.5-1.5x), then handles what came with the next fresh burst (less CPU, up to 1.5x that "
-            "plus a sample period of latency); 0 handles each burst as it arrives (the pressure loop)",
+            "mean span [s] of the frames handled as one batch (ports read from their fd): after each read "
+            "the thread sleeps about this long (0.5-1.5x), then handles what came with the next fresh burst "
+            "(less CPU, up to 1.5x that plus a sample period of latency); 0 handles each burst as it arrives",
             0.0,
             MAX_READ_BATCH_S,
             read_only=True,

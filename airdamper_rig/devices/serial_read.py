@@ -28,15 +28,18 @@ NO_DATA_MESSAGE = (  # pyserial's words for a port that polls readable but reads
 BurstReader = Callable[[], bytes]
 
 
+def reads_fd(port: serial.Serial) -> bool:
+    """Whether ``port`` is a posix tty read by pyserial's plain posix read: :func:`burst_reader` then reads
+    its fd (not for subclasses that read in their own way: ``spy://`` logs, the poll and VTIME variants)."""
+    return isinstance(port, PosixSerial) and type(port).read is PosixSerial.read
+
+
 def burst_reader(port: serial.Serial, timeout_s: float) -> BurstReader:
     """A function that waits up to ``timeout_s`` [s] for data on ``port`` and returns all of it (b"" on a
-    timeout; 0: what is there now): the fd fast path for a posix tty read by pyserial's plain posix read,
-    pyserial otherwise (also for its subclasses that read in their own way: ``spy://`` logs, the poll and
-    VTIME variants; there any other timeout is the port's own read timeout)."""
-    if isinstance(port, PosixSerial) and type(port).read is PosixSerial.read:
+    timeout; 0 on the fd path: what is there now): the fd fast path where :func:`reads_fd`, pyserial
+    otherwise (there the wait is the port's own read timeout)."""
+    if reads_fd(port):
         return FdBurstReader(port, timeout_s).read
-    if timeout_s == 0.0:
-        return lambda: _pyserial_burst(port) if port.in_waiting else b""
     return lambda: _pyserial_burst(port)
 
 

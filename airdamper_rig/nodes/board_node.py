@@ -42,19 +42,15 @@ class BoardNode(LifecycleNode):
         link: BoardLinkConfig | None = None,
         *,
         stale_timeout_s: float | None = None,
-        read_batch_s: float | None = None,
         cli_args: list[str] | None = None,
     ) -> None:
-        """``link`` holds the defaults of the link parameters (``stale_timeout_s`` and ``read_batch_s``
-        override theirs); ``cli_args`` are node-level ROS arguments (e.g. the rename of a node hosted with
-        others)."""
+        """``link`` holds the defaults of the link parameters (``stale_timeout_s`` overrides its default);
+        ``cli_args`` are node-level ROS arguments (e.g. the rename of a node hosted with others)."""
         super().__init__(default_name, cli_args=cli_args)
         guard_parameter_sets(self)
         link = link or BoardLinkConfig()
         if stale_timeout_s is not None:
             link = replace(link, stale_timeout_s=stale_timeout_s)
-        if read_batch_s is not None:
-            link = replace(link, read_batch_s=read_batch_s)
         self.link_parameters = DeclaredParameters(self, BOARD_LINK_PARAMETERS, link)
         if not self.link.port:
             raise ValueError(f"{self.get_name()}: parameter 'port' must name the board's serial device")

@@ -21,14 +21,10 @@ from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin
 from airdamper_rig.nodes.serialized import PatchedMessage
 
-READ_BATCH_S = 0.02  # [s] feedback handled in batches (BoardDriver); the speed loop is on the board
-
 
 class CamMotor(BoardNode):
     def __init__(self, cli_args: list[str] | None = None) -> None:
-        super().__init__(
-            "cam_motor", hardware_id="cam_motor_board", read_batch_s=READ_BATCH_S, cli_args=cli_args
-        )
+        super().__init__("cam_motor", hardware_id="cam_motor_board", cli_args=cli_args)
         self.parameters = DeclaredParameters(
             self, CAM_MOTOR_PARAMETERS, CamMotorConfig(), on_change=self._on_change
         )

@@ -12,12 +12,10 @@ from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin
 from airdamper_rig.nodes.serialized import PatchedMessage
 
-READ_BATCH_S = 0.02  # [s] frames handled in batches (BoardDriver): the publishes cost most of the CPU
-
 
 class LvdtPublisher(BoardNode):
     def __init__(self, cli_args: list[str] | None = None) -> None:
-        super().__init__("lvdt", hardware_id="lvdt", read_batch_s=READ_BATCH_S, cli_args=cli_args)
+        super().__init__("lvdt", hardware_id="lvdt", cli_args=cli_args)
         name = self.get_name()
         base = LvdtChannelConfig(joint_name=lvdt_joint_name(name), topic=lvdt_topic_name(name))
         self.parameters = DeclaredParameters(self, LVDT_CHANNEL_PARAMETERS, base, on_change=self._on_change)
