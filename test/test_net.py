@@ -10,6 +10,7 @@ import os
 import socket
 import subprocess
 import sys
+import types
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -19,7 +20,8 @@ from cryptography.hazmat.primitives import serialization
 
 from airdamper_rig.contract import ensure_dds_isolation
 from airdamper_rig.net import NetError
-from airdamper_rig.net.check import _address, process_sockets, verify_process
+from airdamper_rig.net import guard as net_guard
+from airdamper_rig.net.check import ListenerMissingError, _address, process_sockets, verify_process
 from airdamper_rig.net.env import DEFAULT_PORT, NODE_PORT_SLOTS, apply_net_environment, net_config
 from airdamper_rig.net.pki import HostIdentity, PkiError, check_identity, create_ca, issue_host
 from airdamper_rig.net.profile import openssl_conf, profile_xml
@@ -287,3 +289,24 @@ def test_run_gives_a_node_its_port(lab: Path) -> None:
         env=env,
     )
     assert which.returncode == 0, which.stderr
+
+
+def test_the_guard_gives_a_participant_its_grace_for_the_listener_then_refuses(monkeypatch) -> None:
+    """Fast DDS may map its shared memory (the participant exists) before its TCP listener is up: the guard
+    waits LISTENER_GRACE_S for it, then refuses; a restarted process (another pid) gets a grace of its own."""
+    clock = [100.0]
+
+    def no_listener(pid: int, name: str, port: int | None) -> bool:
+        raise ListenerMissingError(f"{name} (pid {pid}) does not listen on TCP {port}")
+
+    monkeypatch.setattr(net_guard, "verify_process", no_listener)
+    monkeypatch.setattr(net_guard, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
+    guard = net_guard.NetGuard(types.SimpleNamespace(listen_port=lambda name: 7412))  # type: ignore[arg-type]
+    guard.check([("lvdt_base", 42)], force=True)
+    clock[0] += net_guard.LISTENER_GRACE_S - 0.5
+    guard.check([("lvdt_base", 42)], force=True)
+    clock[0] += 1.0
+    with pytest.raises(NetError, match="does not listen on TCP 7412"):
+        guard.check([("lvdt_base", 42)], force=True)
+    guard.check([("lvdt_base", 43)], force=True)
+    assert not guard.all_passed(["lvdt_base"])

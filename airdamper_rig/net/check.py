@@ -77,6 +77,10 @@ def process_sockets(pid: int) -> ProcessSockets:
     return result
 
 
+class ListenerMissingError(NetError):
+    """A participant exists but does not listen on its TCP port (yet: its shared memory may come first)."""
+
+
 def verify_process(pid: int, name: str, listen_port: int | None) -> bool:
     """Raise NetError when process ``pid`` (node ``name``) is off the secured profile.
 
@@ -93,7 +97,7 @@ def verify_process(pid: int, name: str, listen_port: int | None) -> bool:
     if not sockets.has_participant:
         return False
     if listen_port is not None and listen_port not in sockets.tcp_listen:
-        raise NetError(
+        raise ListenerMissingError(
             f"{name} (pid {pid}) does not listen on TCP {listen_port}: the TLS profile did not load; "
             "refusing to run"
         )

@@ -1,9 +1,10 @@
 """The fail-closed guard of a graph on the secured network: every node is checked until it passes.
 
 A node passes once its participant exists, it has no UDP socket and, on the listening host, its TCP port
-speaks TLS, presents a lab certificate and refuses a client without one (so the OpenSSL configuration that
-makes the listener verify clients is in force). After that it is watched for UDP sockets only. A process
-that restarts is checked again from the start.
+(within ``LISTENER_GRACE_S`` of the participant: Fast DDS may map its shared memory first) speaks TLS,
+presents a lab certificate and refuses a client without one (so the OpenSSL configuration that makes the
+listener verify clients is in force). After that it is watched for UDP sockets only. A process that
+restarts is checked again from the start.
 """
 
 from __future__ import annotations
@@ -16,12 +17,13 @@ from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any
 
 from airdamper_rig.net import NetError
-from airdamper_rig.net.check import probe_tls, verify_process
+from airdamper_rig.net.check import ListenerMissingError, probe_tls, verify_process
 
 if TYPE_CHECKING:
     from airdamper_rig.net.env import NetConfig
 
 LOOPBACK = "127.0.0.1"
+LISTENER_GRACE_S = 10.0  # a participant without its TCP listener this long is off the profile
 
 
 def verify_listener(config: NetConfig, name: str, port: int) -> None:
@@ -47,6 +49,7 @@ class NetGuard:
         self.config = config
         self.interval_s = interval_s
         self._passed: dict[str, int] = {}  # node -> pid that passed
+        self._unlistened: dict[str, tuple[int, float]] = {}  # node -> (pid, first seen without its listener)
         self._next_s = 0.0
         self._lock = threading.Lock()  # the supervising loop and wait_until_up both check
 
@@ -68,10 +71,23 @@ class NetGuard:
                 ready = verify_process(pid, name, port)
             except FileNotFoundError:
                 continue  # exited meanwhile: the supervisor deals with it
+            except ListenerMissingError:
+                if self._within_listener_grace(name, pid):
+                    continue
+                raise
             if ready and self._passed.get(name) != pid:
                 if port is not None:
                     verify_listener(self.config, name, port)
                 self._passed[name] = pid
+
+    def _within_listener_grace(self, name: str, pid: int) -> bool:
+        """Whether ``pid`` was first seen without its listener less than ``LISTENER_GRACE_S`` ago."""
+        now = time.monotonic()
+        seen_pid, since = self._unlistened.get(name, (None, now))
+        if seen_pid != pid:
+            self._unlistened[name] = (pid, now)
+            since = now
+        return now - since < LISTENER_GRACE_S
 
     def all_passed(self, names: Iterable[str]) -> bool:
         return all(name in self._passed for name in names)
