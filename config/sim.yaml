@@ -19,19 +19,16 @@ cam_motor:
   ros__parameters:
     port: /tmp/airdamper_rig/devices/cam_motor
     clock_quantile: 0.25   # only with tick_clock: false (receipts on the node clock, in /clock steps)
-    read_batch_s: 0.02     # frames in 20 ms batches: less CPU; the sim's stamps come from /sim/board_clock
 
 lvdt_base:
   ros__parameters:
     port: /tmp/airdamper_rig/devices/lvdt_base
     clock_quantile: 0.25   # only with tick_clock: false (receipts on the node clock, in /clock steps)
-    read_batch_s: 0.02     # frames in 20 ms batches: less CPU; the sim's stamps come from /sim/board_clock
 
 lvdt_sprung:
   ros__parameters:
     port: /tmp/airdamper_rig/devices/lvdt_sprung
     clock_quantile: 0.25   # only with tick_clock: false (receipts on the node clock, in /clock steps)
-    read_batch_s: 0.02     # frames in 20 ms batches: less CPU; the sim's stamps come from /sim/board_clock
 
 pressure_controller:
   ros__parameters:

@@ -69,7 +69,7 @@ def _batched_receipts(arrivals: np.ndarray, read_batch_s: float, rng: random.Ran
 
 
 def test_two_boards_read_in_batches_agree_within_400_us() -> None:
-    """20 ms batches (sim.yaml's; off by default on hardware) leave one fresh receipt per batch, 5x fewer
+    """20 ms batches (an option, off by default) leave one fresh receipt per batch, 5x fewer
     than reading each sample, so the skew of two boards grows from about 30 us to 250-330 us (0.5 deg at
     4 Hz): the cost that keeps batching off on a rig stamped by receipt. A plain sleep-then-read, whose
     newest frame is up to a sample period old, gives a p95 above 200 us."""
