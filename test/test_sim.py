@@ -21,6 +21,7 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, ru
 from airdamper_rig.contract import GROUND_TRUTH_NAMES
 from airdamper_rig.devices.emulators import FAULTS
 from airdamper_rig.devices.protocol import (
+    Ack,
     CamSample,
     IdentifyQuery,
     LineParser,
@@ -86,6 +87,7 @@ def run(rig: SimRig, seconds: float, hosts: list[Host], chunk_s: float = 0.01) -
         truths += rig.step(chunk_s)
         for h, f in zip(hosts, frames, strict=True):
             f += h.read()
+    rig.service()  # writes the frames still waiting for their board's write (stream_write_period_s)
     for h, f in zip(hosts, frames, strict=True):
         f += h.parser.feed(drain(h.serial, 0.05))  # the pty delivers the last bytes asynchronously
     return truths, frames
@@ -144,6 +146,40 @@ def test_valve_command_fills_and_pressure_board_reports_it(rig: SimRig, tmp_path
         readings[-1].pressure_pa, abs=3000
     )
     board.close()
+
+
+@pytest.mark.parametrize("period_s", [0.02, 0.0])
+def test_stream_boards_write_once_per_period_the_pressure_board_every_step(
+    tmp_path: Path, period_s: float
+) -> None:
+    config = SimConfig(stream_write_period_s=period_s)
+    sim = SimRig(config, open_boards(config, tmp_path / "devices"))
+    sprung = host(tmp_path, "lvdt_sprung")
+    held = []
+    for _ in range(5):
+        sim.step(0.01)
+        held.append({name: board.backlog_lines > 0 for name, board in sim.boards.items()})
+    waits = [False, True, False, True, False] if period_s else [False] * 5  # the first step writes
+    for name in ("lvdt_base", "lvdt_sprung", "cam_motor"):
+        assert [h[name] for h in held] == waits, name
+    assert not any(h["pressure"] for h in held)  # in the valve loop: every step
+
+    drain(sprung.serial, 0.05)
+    sprung.send(SetRate(250.0))
+    sim.step(0.01)  # a step whose frames wait, yet the board answers the command at once
+    assert (sim.boards["lvdt_sprung"].backlog_lines > 0) == bool(period_s)
+    assert Ack("RATE") in sprung.parser.feed(drain(sprung.serial, 0.05))
+    sprung.close()
+    sim.close()
+
+
+def test_no_ground_truth_while_unwanted_and_its_grid_goes_on(rig: SimRig) -> None:
+    first = rig.step(0.05)
+    rig.ground_truth_wanted = False
+    assert rig.step(0.05) == []
+    rig.ground_truth_wanted = True
+    later = rig.step(0.05)
+    assert [round(t.t_s * 100) for t in first + later] == [0, 1, 2, 3, 4, 5, 11, 12, 13, 14, 15]
 
 
 def drain(port: serial.Serial, quiet_s: float = 0.2) -> bytes:

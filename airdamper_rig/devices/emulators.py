@@ -160,7 +160,9 @@ class BoardEmulator:
         self._faults: dict[str, dict[str, float]] = {}
         self._restart_pending = False
         self._closed = False
-        self.buffer_output = False  # True: frames wait for flush()/service() (the sim writes a chunk at once)
+        # True: sample frames wait for flush() (the sim writes a chunk at once); replies still go at service()
+        self.buffer_output = False
+        self._reply_queued = False
 
     # ---- public API --------------------------------------------------------------------------------------
     @property
@@ -187,7 +189,8 @@ class BoardEmulator:
         if self.host_connected and time.monotonic() - self._last_command_s > self.watchdog_s:
             self.host_connected = False
             self._on_host_silent()
-        self._flush()
+        if not self.buffer_output or self._reply_queued:
+            self._flush()
 
     def inject_fault(self, fault: str, **options: float) -> None:
         """Start a fault: ``garbage`` (random bytes; ``probability`` per frame, ``length``), ``drop``
@@ -296,6 +299,7 @@ class BoardEmulator:
             self._backlog.popleft()
             self.lines_lost += 1
         self.lines_sent += 1
+        self._reply_queued = self._reply_queued or not sample
         if not self.buffer_output:
             self._flush()
 
@@ -322,6 +326,7 @@ class BoardEmulator:
                 self._backlog[0] = self._backlog[0][written:]
             if self._backlog:
                 return
+        self._reply_queued = False
 
     def _drop_backlog(self) -> None:
         self.lines_lost += len(self._backlog)

@@ -104,6 +104,8 @@ class SimPlant(Node):
     def _advance(self) -> None:
         wall_s = time.monotonic()
         publish_clock = self.run.config.publish_clock
+        # volatile: while no one subscribes there is nothing to keep, so none is even computed
+        self.rig.ground_truth_wanted = self.truth_pub.get_subscription_count() > 0
         for step in self.stepper.advance(wall_s):
             self._publish_truth(step.truth)
             if step.clock and publish_clock:
@@ -129,9 +131,7 @@ class SimPlant(Node):
             self.board_clock_pub.publish(msg)
 
     def _publish_truth(self, samples: list[GroundTruth]) -> None:
-        """The step's ground-truth samples; none while no one subscribes (volatile: nothing to keep)."""
-        if self.truth_pub.get_subscription_count() == 0:
-            return
+        """The step's ground-truth samples (none while no one subscribes: ``_advance``)."""
         msg = self._truth_msg
         stamp = msg.header.stamp
         for sample in samples:

@@ -81,6 +81,9 @@ class SimConfig:
     pressure_sample_rate_hz: float = 100.0
     ground_truth_rate_hz: float = 100.0
     garbage_probability: float = 0.05
+    # plant time between two writes of an LVDT or cam board's frames; the pressure board, in the valve loop,
+    # writes every step (docs/sim_plant.md, "Board writes")
+    stream_write_period_s: float = 0.02
 
     def __post_init__(self) -> None:
         check_positive("initial_pressure_pa", self.initial_pressure_pa)
@@ -90,6 +93,7 @@ class SimConfig:
         check_positive("ground_truth_rate_hz", self.ground_truth_rate_hz)
         if not 0.0 < self.garbage_probability <= 1.0:
             raise ValueError(f"garbage_probability must be in (0, 1], got {self.garbage_probability!r}")
+        check_non_negative("stream_write_period_s", self.stream_write_period_s)
 
 
 def _lvdt_offset(board: str) -> ParameterTable:
@@ -119,6 +123,12 @@ SIM_PARAMETERS = (
             ("pressure_sample_rate_hz", "pressure board boot rate [Hz]", 1.0, 2000.0),
             ("ground_truth_rate_hz", "/sim/ground_truth per plant second", 1.0, 2000.0),
             ("garbage_probability", "garbage fault: chance per frame", 0.001, 1.0),
+            (
+                "stream_write_period_s",
+                "plant time between writes of the LVDT and cam boards' frames [s] (0: every step)",
+                0.0,
+                0.1,
+            ),
         )
     )
     + LVDT_SENSOR_PARAMETERS.without("offset_m").mapped(
@@ -237,7 +247,11 @@ class SimRig:
         self.config = config
         self.boards = dict(boards)
         for board in self.boards.values():
-            board.buffer_output = True  # each step writes its frames at once, before its /clock (step)
+            board.buffer_output = True  # frames are written at once, before their /clock (step)
+        self._write_periods = {
+            name: 0.0 if name == "pressure" else config.stream_write_period_s for name in BOARD_NAMES
+        }
+        self._last_write_s = dict.fromkeys(BOARD_NAMES, -math.inf)
         self.plant = Plant(config.plant, config.initial_pressure_pa)
         rng = np.random.default_rng([config.seed, 2])
         streams = rng.spawn(3)
@@ -252,6 +266,7 @@ class SimRig:
         self.faults = Faults()
         self.valve_opening = 0.0
         self.samples_emitted = dict.fromkeys(BOARD_NAMES, 0)
+        self.ground_truth_wanted = True  # False: step() returns no GroundTruth (nobody would read it)
 
     @property
     def t_s(self) -> float:
@@ -285,8 +300,10 @@ class SimRig:
         return max((b.backlog_lines for b in self.boards.values() if b.host_connected), default=0)
 
     def service(self) -> None:
+        """Answer the hosts' commands and write every board's queued frames (while the plant is held)."""
         for board in self.boards.values():
             board.service()
+            board.flush()
 
     def inputs(self) -> PlantInputs:
         """Plant inputs from the host commands the boards hold (and the faults)."""
@@ -311,8 +328,10 @@ class SimRig:
         ]
 
     def step(self, dt_s: float) -> list[GroundTruth]:
-        """Read commands, advance ``dt_s`` of plant time (rounded to the quantum), emit every sample due."""
-        self.service()
+        """Read commands, advance ``dt_s`` of plant time (rounded to the quantum), emit every sample due,
+        and write the frames of each board whose write is due (``stream_write_period_s``)."""
+        for board in self.boards.values():
+            board.service()  # commands and replies; the frames wait for their board's write
         inputs = self.inputs()
         if not 0.0 <= dt_s < math.inf:
             check_non_negative("dt_s", dt_s)  # raises, naming the bad value
@@ -333,10 +352,20 @@ class SimRig:
             if board_times.size:
                 self._emit(name, board_times, rows[start : start + board_times.size])
             start += board_times.size
-        for board in self.boards.values():
-            board.flush()  # one write per board and step: the host reads the chunk in one go
+        self._write_due_frames(t_end)
+        if not self.ground_truth_wanted:
+            return []
         truth_times, truth_rows = due[-1], rows[start:]
         return [self._ground_truth(t, row) for t, row in zip(truth_times.tolist(), truth_rows, strict=True)]
+
+    def _write_due_frames(self, t_s: float) -> None:
+        """One write per board whose last one is ``stream_write_period_s`` (pressure: 0) old at plant time
+        ``t_s``: fewer, larger reads for the hosts, as from a USB-serial adapter's latency timer."""
+        half_quantum = 0.5 * PLANT_QUANTUM_S
+        for name, board in self.boards.items():
+            if t_s - self._last_write_s[name] >= self._write_periods[name] - half_quantum:
+                board.flush()
+                self._last_write_s[name] = t_s
 
     def _emit(self, name: str, times: np.ndarray, states: np.ndarray) -> None:
         board = self.boards[name]
