@@ -4,7 +4,9 @@ The three hardware nodes run as real processes (``lvdt_publisher`` at 250 Hz, ``
 turning at 2 Hz, ``pressure_controller`` at 100 Hz, its loop running on every frame), each against its
 board emulator on a pty played from this process like a board would (one sample per sample period,
 serviced every 4 ms). Once every node publishes, the CPU (user + system, all threads) each node process
-used over WINDOW_S of wall time is read; % is of one core. The goal (issue 10): <= 3 % of a core per node.
+used over WINDOW_S of wall time is read; % is of one core. Then the probe subscribes to the pressure
+controller's five other topics too (published only while someone listens), and that node is measured again.
+The goal (issue 10): <= 3 % of a core per node.
 """
 
 from __future__ import annotations
@@ -54,6 +56,24 @@ def _tank(board: Any, t_s: float) -> None:
     """A tank that the valve fills or vents slowly around 2 bar (plausible to the safety observer)."""
     board.tank_pa = getattr(board, "tank_pa", 2.0e5) + 2.0e3 * board.valve_command / board.sample_rate_hz
     board.emit(t_s, board.tank_pa)
+
+
+LISTENED = "pressure_controller, its six /damper topics subscribed"
+DAMPER_TOPICS = ("pressure_filtered", "pressure_setpoint", "valve_command", "zeta_a", "k")
+
+
+def _subscribe_every_damper_topic(probe: Any) -> dict[str, list[Any]]:
+    """Subscribe the probe to the pressure controller's other five topics, as a recorder would (each is
+    published only while someone listens); returns the messages they will receive."""
+    from sensor_msgs.msg import FluidPressure
+    from std_msgs.msg import Float64
+
+    received: dict[str, list[Any]] = {}
+    for name in DAMPER_TOPICS:
+        topic, kind = f"/damper/{name}", FluidPressure if name.startswith("pressure") else Float64
+        received[topic] = []
+        probe.subscribe(topic, kind, received[topic].append, 1000)
+    return received
 
 
 def run() -> dict[str, Any]:
@@ -127,6 +147,12 @@ def run() -> dict[str, Any]:
                 counts = {t: len(m) for t, m in received.items()}
                 cpu, threads = measure({n: p.pid for n, p in procs.items()}, WINDOW_S)
                 rates = {t: (len(m) - counts[t]) / WINDOW_S for t, m in received.items()}
+                heard = _subscribe_every_damper_topic(probe)
+                time.sleep(SETTLE_S)
+                heard_cpu, heard_threads = measure({LISTENED: procs["pressure_controller"].pid}, WINDOW_S)
+                cpu.update(heard_cpu)
+                threads.update(heard_threads)
+                rates.update({t: len(m) / (WINDOW_S + SETTLE_S) for t, m in heard.items()})
         finally:
             for proc in procs.values():
                 _stop(proc)

@@ -60,3 +60,30 @@ def test_a_field_that_is_not_there_is_refused() -> None:
         PatchedMessage(JointState(name=["x"]), ["position[0]"])
     with pytest.raises(AttributeError):
         PatchedMessage(Float64(), ["value"])
+
+
+def test_publish_if_heard_publishes_only_to_a_matched_subscription() -> None:
+    import time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("publish_if_heard_probe", context=context)
+        publisher = node.create_publisher(Float64, "/test/publish_if_heard", 10)
+        number = PatchedMessage(Float64(), ["data"])
+        assert number.publish_if_heard(publisher, None, 1.0) is False  # no one listens: nothing sent
+        received: list[float] = []
+        node.create_subscription(Float64, "/test/publish_if_heard", lambda m: received.append(m.data), 10)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + 10.0
+        while not received and time.monotonic() < deadline:
+            number.publish_if_heard(publisher, None, 2.5)
+            executor.spin_once(timeout_sec=0.05)
+        assert received and set(received) == {2.5}
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)

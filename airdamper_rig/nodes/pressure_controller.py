@@ -81,16 +81,17 @@ class PressureController(BoardNode):
     def _command(self, valve: float) -> None:
         if self.driver is not None:
             self.driver.command(SetValve(valve))
-        self._valve_msg.publish(self.pub_valve, None, valve)
+        self._valve_msg.publish_if_heard(self.pub_valve, None, valve)
 
     def _publish(self, stamp_s: float, measured_pa: float, filtered_pa: float) -> None:
+        """The frame's six state topics, each only while someone listens (the recorder, a sweep, a view)."""
         values = (measured_pa, filtered_pa, self.plan.pressure_pa)
         publishers = (self.pub_pressure, self.pub_filtered, self.pub_setpoint)
         for msg, publisher, value in zip(self._pressure_msgs, publishers, values, strict=True):
-            msg.publish(publisher, stamp_s, value)
+            msg.publish_if_heard(publisher, stamp_s, value)
         pressure = max(filtered_pa, 1.0)
-        self._zeta_msg.publish(self.pub_zeta, None, self._scaling.zeta_a(pressure))
-        self._k_msg.publish(self.pub_k, None, self._scaling.k(pressure))
+        self._zeta_msg.publish_if_heard(self.pub_zeta, None, self._scaling.zeta_a(pressure))
+        self._k_msg.publish_if_heard(self.pub_k, None, self._scaling.k(pressure))
 
     def _silent_s(self) -> float:
         """Seconds without a pressure frame: steady clock, or plant time when that runs faster (sim)."""

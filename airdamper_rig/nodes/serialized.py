@@ -100,3 +100,11 @@ class PatchedMessage:
         if expected is not self._type:
             raise TypeError(f"{self._type.__name__} bytes for a {expected.__name__} publisher")
         publisher.publish(self.fill(stamp_s, *values))
+
+    def publish_if_heard(self, publisher: Publisher, stamp_s: float | None, *values: float) -> bool:
+        """``publish`` while a subscription is matched; else nothing (about 1 us instead of 20-100 us), which
+        suits a volatile topic with no one listening: a late subscriber gets no history anyway."""
+        if publisher.get_subscription_count() == 0:
+            return False
+        self.publish(publisher, stamp_s, *values)
+        return True
