@@ -53,6 +53,7 @@ from airdamper_rig.devices.serial_read import burst_reader, reads_fd
 
 SAMPLE_TYPES = (LvdtSample, CamSample, PressureSample)
 BAUDRATE = 1_000_000  # the protocol's line rate (README); ptys and sockets ignore it
+READ_ERRORS = (serial.SerialException, OSError, TypeError)  # a read of a port that vanished or was closed
 MAX_READ_BATCH_S = 0.02  # 1.5x of it at 2 kHz is 60 LVDT lines, 1.9 kB: within a tty's 4 KiB buffer
 
 
@@ -300,7 +301,7 @@ class BoardDriver:
         while not self._stop.is_set():
             try:
                 data = read_burst()
-            except (serial.SerialException, OSError, TypeError) as exc:
+            except READ_ERRORS as exc:
                 if gathered:  # taken before the device went: still handled
                     self._handle(gathered, self._host_time_s())
                 self._last_error = f"read: {exc}"[:160]
@@ -316,7 +317,7 @@ class BoardDriver:
             if data and take_waiting is not None:
                 try:
                     gathered = self._gather(take_waiting, now)
-                except (serial.SerialException, OSError, TypeError) as exc:
+                except READ_ERRORS as exc:
                     self._last_error = f"read: {exc}"[:160]
                     return
 
