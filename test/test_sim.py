@@ -158,16 +158,23 @@ def test_stream_boards_write_once_per_period_the_pressure_board_every_step(
     held = []
     for _ in range(5):
         sim.step(0.01)
-        held.append({name: board.backlog_lines > 0 for name, board in sim.boards.items()})
-    waits = [False, True, False, True, False] if period_s else [False] * 5  # the first step writes
+        held.append({name: board.queued_lines > 0 for name, board in sim.boards.items()})
+    # writes in the steps that end at 10 ms (the first), 20 and 40 ms: on the 50 Hz /clock grid
+    waits = [False, False, True, False, True] if period_s else [False] * 5
     for name in ("lvdt_base", "lvdt_sprung", "cam_motor"):
         assert [h[name] for h in held] == waits, name
     assert not any(h["pressure"] for h in held)  # in the valve loop: every step
+    queued = {name: board.queued_lines for name, board in sim.boards.items()}
+    for board in sim.boards.values():
+        board.service()  # no command pending: the held frames keep waiting for their write
+    assert {name: board.queued_lines for name, board in sim.boards.items()} == queued
 
+    sim.step(0.01)  # 60 ms: a write
     drain(sprung.serial, 0.05)
     sprung.send(SetRate(250.0))
     sim.step(0.01)  # a step whose frames wait, yet the board answers the command at once
-    assert (sim.boards["lvdt_sprung"].backlog_lines > 0) == bool(period_s)
+    assert (sim.boards["lvdt_sprung"].queued_lines > 0) == bool(period_s)
+    assert sim.host_backlog_lines() == 0  # frames held for their write are not a host that lags
     assert Ack("RATE") in sprung.parser.feed(drain(sprung.serial, 0.05))
     sprung.close()
     sim.close()

@@ -163,6 +163,7 @@ class BoardEmulator:
         # True: sample frames wait for flush() (the sim writes a chunk at once); replies still go at service()
         self.buffer_output = False
         self._reply_queued = False
+        self._refused_lines = 0  # left in the backlog by the last write
 
     # ---- public API --------------------------------------------------------------------------------------
     @property
@@ -173,6 +174,12 @@ class BoardEmulator:
 
     @property
     def backlog_lines(self) -> int:
+        """Frames the last write could not get out: what a connected host has left unread."""
+        return min(self._refused_lines, len(self._backlog))
+
+    @property
+    def queued_lines(self) -> int:
+        """Every frame not yet written: refused, or held for the sim's next write (``buffer_output``)."""
         return len(self._backlog)
 
     def service(self) -> None:
@@ -181,8 +188,9 @@ class BoardEmulator:
             return
         for command in self._parser.feed(self._read_available()):
             self._last_command_s = time.monotonic()
-            if not self.host_connected:
-                self._drop_backlog()  # a host that just (re)connected gets fresh frames, not stale ones
+            if not self.host_connected:  # a host that just (re)connected gets fresh frames, not stale ones:
+                self._flush()  # the frames held for the next write go; what the port refuses is dropped
+                self._drop_backlog()
             self.host_connected = True
             self.commands.append(command)
             self._handle(command)
@@ -308,6 +316,12 @@ class BoardEmulator:
         self._flush()
 
     def _flush(self) -> None:
+        try:
+            self._write_backlog()
+        finally:
+            self._refused_lines = len(self._backlog)
+
+    def _write_backlog(self) -> None:
         while self._backlog and self._pty is not None:
             data = self._backlog[0] if len(self._backlog) == 1 else b"".join(self._backlog)
             try:

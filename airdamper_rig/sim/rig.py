@@ -96,6 +96,16 @@ class SimConfig:
         check_non_negative("stream_write_period_s", self.stream_write_period_s)
 
 
+def in_later_period(t_s: float, last_s: float | None, period_s: float) -> bool:
+    """Whether plant time ``t_s`` [s] lies in a later period of ``period_s`` [s] than ``last_s`` did (no
+    ``last_s``: yes; a period of 0: always). Plant times are multiples of PLANT_QUANTUM_S, in floating
+    point."""
+    if last_s is None or period_s <= 0.0:
+        return True
+    half_quantum = 0.5 * PLANT_QUANTUM_S
+    return math.floor((t_s + half_quantum) / period_s) > math.floor((last_s + half_quantum) / period_s)
+
+
 def _lvdt_offset(board: str) -> ParameterTable:
     return LVDT_SENSOR_PARAMETERS.select("offset_m").nested(board).mapped(name=lambda n: f"{board}_{n}")
 
@@ -251,7 +261,7 @@ class SimRig:
         self._write_periods = {
             name: 0.0 if name == "pressure" else config.stream_write_period_s for name in BOARD_NAMES
         }
-        self._last_write_s = dict.fromkeys(BOARD_NAMES, -math.inf)
+        self._last_write_s: dict[str, float | None] = dict.fromkeys(BOARD_NAMES)
         self.plant = Plant(config.plant, config.initial_pressure_pa)
         rng = np.random.default_rng([config.seed, 2])
         streams = rng.spawn(3)
@@ -359,11 +369,12 @@ class SimRig:
         return [self._ground_truth(t, row) for t, row in zip(truth_times.tolist(), truth_rows, strict=True)]
 
     def _write_due_frames(self, t_s: float) -> None:
-        """One write per board whose last one is ``stream_write_period_s`` (pressure: 0) old at plant time
-        ``t_s``: fewer, larger reads for the hosts, as from a USB-serial adapter's latency timer."""
-        half_quantum = 0.5 * PLANT_QUANTUM_S
+        """One write per board whose step ``t_s`` [s] ends in a later period of its write period (pressure:
+        every step) than its last write: fewer, larger reads for the hosts, as from a USB-serial adapter's
+        latency timer. On the /clock grid (50 Hz, 20 ms: the same sub-chunks), so each write still comes just
+        before a /clock and the nodes' tick-clock bounds stay tight."""
         for name, board in self.boards.items():
-            if t_s - self._last_write_s[name] >= self._write_periods[name] - half_quantum:
+            if in_later_period(t_s, self._last_write_s[name], self._write_periods[name]):
                 board.flush()
                 self._last_write_s[name] = t_s
 

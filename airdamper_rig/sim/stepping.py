@@ -13,7 +13,6 @@ first one at once); a new rate applies from the next sub-chunk.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -21,7 +20,7 @@ from airdamper_rig.contract import DiagnosticValue, Level
 from airdamper_rig.model.geometry import check_positive
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 from airdamper_rig.sim.pacing import Pacer
-from airdamper_rig.sim.rig import PLANT_QUANTUM_S, GroundTruth, SimRig
+from airdamper_rig.sim.rig import PLANT_QUANTUM_S, GroundTruth, SimRig, in_later_period
 
 MAX_SUB_CHUNKS_PER_TICK = 20  # 20 x 10 ms covers RTF 20, and a whole catch-up chunk at RTF 1
 MAX_SUB_CHUNK_S = 0.01  # plant time between two reads of the host's commands (20 ms cost accuracy)
@@ -121,20 +120,12 @@ class SimStepper:
             before = rig.t_s
             truth = rig.step(min(sub, target - before))
             advanced = rig.t_s != before
-            clock = advanced and self._clock_due(rig.t_s, clock_period_s)
+            clock = advanced and in_later_period(rig.t_s, self._last_clock_s, clock_period_s)
             if clock:
                 self._last_clock_s = rig.t_s
             yield Step(rig.t_s, truth, advanced, clock)
             if not advanced:
                 return
-
-    def _clock_due(self, t_s: float, period_s: float) -> bool:
-        """Whether plant time ``t_s`` [s] lies in a later period of ``period_s`` [s] than the last /clock."""
-        if self._last_clock_s is None:
-            return True
-        half_quantum = 0.5 * PLANT_QUANTUM_S  # plant times are multiples of the quantum, in floating point
-        last_period = math.floor((self._last_clock_s + half_quantum) / period_s)
-        return math.floor((t_s + half_quantum) / period_s) > last_period
 
     def status(self, wall_s: float) -> SimStatus | None:
         """The status over the last RATE_WINDOW_S of wall time, or None while that window is still open."""
