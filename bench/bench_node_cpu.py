@@ -5,7 +5,7 @@ turning at 2 Hz, ``pressure_controller`` at 100 Hz, its loop running on every fr
 board emulator on a pty played from this process like a board would (one sample per sample period,
 serviced every 4 ms). Once every node publishes, the CPU (user + system, all threads) each node process
 used over WINDOW_S of wall time is read; % is of one core. Then the probe subscribes to the pressure
-controller's five other topics too (published only while someone listens), and that node is measured again.
+controller's other three topics too (each published only while someone listens), and it is measured again.
 The goal (issue 10): <= 3 % of a core per node.
 """
 
@@ -59,12 +59,12 @@ def _tank(board: Any, t_s: float) -> None:
 
 
 LISTENED = "pressure_controller, its six /damper topics subscribed"
-DAMPER_TOPICS = ("pressure_filtered", "pressure_setpoint", "valve_command", "zeta_a", "k")
+DAMPER_TOPICS = ("pressure_filtered", "pressure_setpoint", "valve_command")  # beyond the estimator's three
 
 
 def _subscribe_every_damper_topic(probe: Any) -> dict[str, list[Any]]:
-    """Subscribe the probe to the pressure controller's other five topics, as a recorder would (each is
-    published only while someone listens); returns the messages they will receive."""
+    """Subscribe the probe to the pressure controller's three topics the estimator does not read, as a
+    recorder would (each is published only while someone listens); returns what they will receive."""
     from sensor_msgs.msg import FluidPressure
     from std_msgs.msg import Float64
 
@@ -80,6 +80,7 @@ def run() -> dict[str, Any]:
     os.environ["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 101))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from sensor_msgs.msg import FluidPressure, JointState
+    from std_msgs.msg import Float64
 
     from airdamper_rig.bringup.ament import config_file, resolve_executable
     from airdamper_rig.bringup.graph import write_params_file
@@ -130,12 +131,16 @@ def run() -> dict[str, Any]:
                     argv, stdout=log, stderr=subprocess.STDOUT, env=resolved.environment()
                 )
             with RosClient(f"bench_node_cpu_{os.getpid()}") as probe:
-                received = {"/lvdt/base": [], "/cam/joint_state": [], "/damper/pressure": []}
-                for topic, kind in (
+                # what the estimator reads in the graph: the LVDT, the cam, and three of the /damper topics
+                streams = (
                     ("/lvdt/base", JointState),
                     ("/cam/joint_state", JointState),
                     ("/damper/pressure", FluidPressure),
-                ):
+                    ("/damper/zeta_a", Float64),
+                    ("/damper/k", Float64),
+                )
+                received: dict[str, list[Any]] = {topic: [] for topic, _ in streams}
+                for topic, kind in streams:
                     probe.subscribe(topic, kind, received[topic].append, 1000)
                 deadline = time.monotonic() + UP_TIMEOUT_S
                 while not all(received.values()) and time.monotonic() < deadline:

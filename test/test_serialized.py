@@ -1,4 +1,4 @@
-"""PatchedMessage: the bytes it publishes are rclpy's serialization of the same message, value for value."""
+"""PatchedMessage: the bytes it publishes deserialize to the same message, value for value (NaN included)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 
@@ -16,6 +16,12 @@ from airdamper_rig.nodes.serialized import PatchedMessage
 
 stamps = st.floats(min_value=0.0, max_value=2.0e9, allow_nan=False)
 values = st.floats(allow_nan=True, allow_infinity=True)
+
+
+def same_message(data: bytes, expected) -> bool:
+    """``data`` deserializes to ``expected``, every field (repr: exact for floats, and NaN equals NaN). Bytes
+    are not compared: rmw leaves the CDR alignment padding uninitialised."""
+    return repr(deserialize_message(data, type(expected))) == repr(expected)
 
 
 def stamped(msg, t_s: float):
@@ -27,7 +33,7 @@ def stamped(msg, t_s: float):
 def test_an_lvdt_joint_state_is_patched_exactly(t_s: float, position: float) -> None:
     patched = PatchedMessage(JointState(name=["lvdt_base"], position=[0.0]), ["position[0]"])
     expected = stamped(JointState(name=["lvdt_base"], position=[position]), t_s)
-    assert patched.fill(t_s, position) == serialize_message(expected)
+    assert same_message(patched.fill(t_s, position), expected)
 
 
 @given(stamps, values, values)
@@ -35,15 +41,15 @@ def test_a_cam_joint_state_is_patched_exactly(t_s: float, angle: float, speed: f
     prototype = JointState(name=["cam"], position=[0.0], velocity=[0.0])
     patched = PatchedMessage(prototype, ["position[0]", "velocity[0]"])
     expected = stamped(JointState(name=["cam"], position=[angle], velocity=[speed]), t_s)
-    assert patched.fill(t_s, angle, speed) == serialize_message(expected)
+    assert same_message(patched.fill(t_s, angle, speed), expected)
 
 
 @given(stamps, values)
 def test_a_fluid_pressure_and_a_float64_are_patched_exactly(t_s: float, value: float) -> None:
     pressure = PatchedMessage(FluidPressure(), ["fluid_pressure"])
-    assert pressure.fill(t_s, value) == serialize_message(stamped(FluidPressure(fluid_pressure=value), t_s))
+    assert same_message(pressure.fill(t_s, value), stamped(FluidPressure(fluid_pressure=value), t_s))
     number = PatchedMessage(Float64(), ["data"])
-    assert number.fill(None, value) == serialize_message(Float64(data=value))
+    assert same_message(number.fill(None, value), Float64(data=value))
 
 
 def test_each_fill_replaces_the_last_and_the_prototype_is_kept() -> None:
@@ -62,7 +68,7 @@ def test_a_field_that_is_not_there_is_refused() -> None:
         PatchedMessage(Float64(), ["value"])
 
 
-def test_publish_if_heard_publishes_only_to_a_matched_subscription() -> None:
+def test_publish_if_heard_publishes_only_to_a_matched_subscription(ros_domain: int) -> None:
     import time
 
     import rclpy

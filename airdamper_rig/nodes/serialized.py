@@ -4,8 +4,9 @@
 publishes the same message with only its stamp and a few float64 values changed. :class:`PatchedMessage`
 serializes a prototype once (CDR, little endian), finds where the stamp and the named float64 fields sit by
 filling them with marker values, and from then on writes new values into those bytes; ``publish`` hands the
-bytes to rclpy's raw publish. What goes on the wire is byte for byte what ``serialize_message`` gives for
-the same values (checked at construction).
+bytes to rclpy's raw publish. What goes on the wire deserializes to the same message, field for field, as
+``serialize_message`` gives for the same values (checked at construction). Bytes are not compared: rmw leaves
+the CDR alignment padding uninitialised, so two serializations of one message may differ there.
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ class PatchedMessage:
         return deserialize_message(serialize_message(msg), self._type)
 
     def _check(self, prototype: Any) -> None:
-        """The patched bytes equal a real serialization for values unlike the markers."""
+        """The patched bytes deserialize to the message with values unlike the markers."""
         expected = self._copy(prototype)
         values = [1.0 + 0.25 * k for k in range(len(self._fields))]
         for field, value in zip(self._fields, values, strict=True):
@@ -79,7 +80,7 @@ class PatchedMessage:
         stamp_s = 1_700_000_000.123456789
         if self._stamped:
             expected.header.stamp.sec, expected.header.stamp.nanosec = stamp_parts(stamp_s)
-        if self.fill(stamp_s, *values) != serialize_message(expected):
+        if deserialize_message(self.fill(stamp_s, *values), self._type) != expected:
             raise ValueError(f"patching {self._type.__name__} does not reproduce its serialization")
         self._buffer[:] = serialize_message(prototype)
 
