@@ -59,19 +59,12 @@ def _tank(board: Any, t_s: float) -> None:
 
 
 LISTENED = "pressure_controller, its six /damper topics subscribed"
-DAMPER_TOPICS = ("pressure_filtered", "pressure_setpoint", "valve_command")  # beyond the estimator's three
 
 
-def _subscribe_every_damper_topic(probe: Any) -> dict[str, list[Any]]:
-    """Subscribe the probe to the pressure controller's three topics the estimator does not read, as a
-    recorder would (each is published only while someone listens); returns what they will receive."""
-    from sensor_msgs.msg import FluidPressure
-    from std_msgs.msg import Float64
-
-    received: dict[str, list[Any]] = {}
-    for name in DAMPER_TOPICS:
-        topic, kind = f"/damper/{name}", FluidPressure if name.startswith("pressure") else Float64
-        received[topic] = []
+def _subscribe(probe: Any, streams: tuple[tuple[str, type], ...]) -> dict[str, list[Any]]:
+    """Subscribe the probe to each (topic, message type); returns the messages each will receive."""
+    received: dict[str, list[Any]] = {topic: [] for topic, _ in streams}
+    for topic, kind in streams:
         probe.subscribe(topic, kind, received[topic].append, 1000)
     return received
 
@@ -132,16 +125,16 @@ def run() -> dict[str, Any]:
                 )
             with RosClient(f"bench_node_cpu_{os.getpid()}") as probe:
                 # what the estimator reads in the graph: the LVDT, the cam, and three of the /damper topics
-                streams = (
-                    ("/lvdt/base", JointState),
-                    ("/cam/joint_state", JointState),
-                    ("/damper/pressure", FluidPressure),
-                    ("/damper/zeta_a", Float64),
-                    ("/damper/k", Float64),
+                received = _subscribe(
+                    probe,
+                    (
+                        ("/lvdt/base", JointState),
+                        ("/cam/joint_state", JointState),
+                        ("/damper/pressure", FluidPressure),
+                        ("/damper/zeta_a", Float64),
+                        ("/damper/k", Float64),
+                    ),
                 )
-                received: dict[str, list[Any]] = {topic: [] for topic, _ in streams}
-                for topic, kind in streams:
-                    probe.subscribe(topic, kind, received[topic].append, 1000)
                 deadline = time.monotonic() + UP_TIMEOUT_S
                 while not all(received.values()) and time.monotonic() < deadline:
                     time.sleep(0.2)
@@ -152,7 +145,14 @@ def run() -> dict[str, Any]:
                 counts = {t: len(m) for t, m in received.items()}
                 cpu, threads = measure({n: p.pid for n, p in procs.items()}, WINDOW_S)
                 rates = {t: (len(m) - counts[t]) / WINDOW_S for t, m in received.items()}
-                heard = _subscribe_every_damper_topic(probe)
+                heard = _subscribe(  # the other three, as a recorder would (each published only while heard)
+                    probe,
+                    (
+                        ("/damper/pressure_filtered", FluidPressure),
+                        ("/damper/pressure_setpoint", FluidPressure),
+                        ("/damper/valve_command", Float64),
+                    ),
+                )
                 time.sleep(SETTLE_S)
                 heard_cpu, heard_threads = measure({LISTENED: procs["pressure_controller"].pid}, WINDOW_S)
                 cpu.update(heard_cpu)
