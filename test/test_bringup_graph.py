@@ -7,7 +7,7 @@ restart it; SIGINT (and SIGTERM) to `up` leaves no process and no node behind.
 
 One graph is shared by the tests of this module, in file order; the last one stops it with SIGINT. Every test
 runs twice: against the graph of one process per node, and against `up --one-process` (every node in one
-process on one executor), which must behave the same.
+process, each on its own executor thread), which must behave the same.
 """
 
 from __future__ import annotations

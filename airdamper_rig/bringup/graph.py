@@ -4,8 +4,8 @@
 each node as its own process (own process group), keeps per-node logs in ``run_dir/logs/<node>.log``,
 restarts a node that crashes (bounded, with backoff, reported), waits until every node is in the ROS graph
 with its parameter services answering, and stops everything cleanly. With ``one_process`` every node runs in
-one process on one executor (nodes/container.py), supervised the same way: reports and logs still name each
-node, and a crash restarts the process with every node's run-time parameters.
+one process, each on an executor thread of its own (nodes/container.py), supervised the same way: reports
+and logs still name each node, and a crash restarts the process with every node's run-time parameters.
 """
 
 from __future__ import annotations

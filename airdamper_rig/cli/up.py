@@ -61,7 +61,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--one-process",
         action="store_true",
-        help="run every node in one process on one executor (like a component container; less CPU)",
+        help=(
+            "run every node in one process, each on its own executor thread (like rclcpp's "
+            "component_container_isolated; about 20 %% less CPU than one process per node)"
+        ),
     )
 
 

@@ -276,7 +276,8 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
 
 
 def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
-    """:func:`spin` for several nodes in one process on one executor, built in order (nodes/container.py).
+    """:func:`spin` for several nodes in one process, built in order, each on its own executor
+    (:class:`NodeExecutors`, nodes/container.py).
 
     A node that cannot be built stops the start-up (exit 2); the ones built before it are closed.
     """
@@ -287,10 +288,7 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
     nodes: list[Node] = []
-    # rclpy's EventsExecutor (7.1.6) was evaluated and is not used: it refuses nodes that own a guard
-    # condition, its create_task deadlocks from another thread, and SIGINT/SIGTERM do not end its spin()
-    # (docs/performance.md)
-    executor = SingleThreadedExecutor()
+    executors = NodeExecutors()
     try:
         try:
             for factory in node_factories:
@@ -299,8 +297,8 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
             print(f"error: {exc}", file=sys.stderr)
             return 2
         for node in nodes:
-            executor.add_node(node)
-        executor.spin()
+            executors.add_node(node)
+        executors.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
@@ -314,9 +312,80 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
                 if callable(close):
                     close()
                 node.destroy_node()
-            executor.shutdown()
+            executors.shutdown()
             rclpy.try_shutdown()
     return 0
+
+
+class NodeExecutors:
+    """One SingleThreadedExecutor per node: the first node's spins on the calling thread, every other on a
+    thread of its own (rclcpp's component_container_isolated). A wake-up then rebuilds the wait set of one
+    node, not of every node in the process: the one-process sim graph costs about 20 % less CPU than six
+    processes, where one executor for all cost 27 % more (docs/performance.md). Each node's callbacks run
+    one at a time, as in its own process. A callback that raises stops every executor and is raised again
+    by :meth:`spin`, so the process ends with its traceback, as a node's own process would.
+
+    rclpy's EventsExecutor (7.1.6) was evaluated and is not used: it refuses nodes that own a guard
+    condition, its create_task deadlocks from another thread, and SIGINT/SIGTERM do not end its spin()
+    (docs/performance.md).
+    """
+
+    JOIN_TIMEOUT_S = 5.0  # for a callback still running when the spin stops
+
+    def __init__(self) -> None:
+        self._executors: list[tuple[str, SingleThreadedExecutor]] = []
+        self._stopping = False
+        self._failure: BaseException | None = None
+
+    def add_node(self, node: Node) -> None:
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        self._executors.append((node.get_name(), executor))
+
+    def spin(self) -> None:
+        """Spin every node until Ctrl-C/SIGTERM or a callback raises (raised again here)."""
+        if not self._executors:
+            return
+        threads = [
+            threading.Thread(
+                target=self._spin_on_thread, args=(executor,), name=f"executor {name}", daemon=True
+            )
+            for name, executor in self._executors[1:]
+        ]
+        for thread in threads:
+            thread.start()
+        try:
+            self._spin(self._executors[0][1])
+        finally:
+            self._stop()
+            for thread in threads:
+                thread.join(self.JOIN_TIMEOUT_S)
+        if self._failure is not None:
+            raise self._failure
+
+    def shutdown(self) -> None:
+        for _, executor in self._executors:
+            executor.shutdown()
+
+    def _spin(self, executor: SingleThreadedExecutor) -> None:
+        while rclpy.ok() and not self._stopping:
+            executor.spin_once()
+
+    def _spin_on_thread(self, executor: SingleThreadedExecutor) -> None:
+        try:
+            self._spin(executor)
+        except ExternalShutdownException:
+            pass
+        except BaseException as exc:
+            if rclpy.ok() and self._failure is None:  # not a callback caught mid-publish by Ctrl-C/SIGTERM
+                self._failure = exc
+        finally:
+            self._stop()
+
+    def _stop(self) -> None:
+        self._stopping = True
+        for _, executor in self._executors:
+            executor.wake()
 
 
 @contextlib.contextmanager

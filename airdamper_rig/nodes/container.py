@@ -1,11 +1,12 @@
-"""Every node of the graph in one process on one executor: rclpy's equivalent of a component container
-(`airdamper up --one-process`; bringup/graph.py starts it as ``python -m airdamper_rig.nodes.container``).
+"""Every node of the graph in one process, each on its own executor thread: rclpy's equivalent of rclcpp's
+component_container_isolated (`airdamper up --one-process`; bringup/graph.py starts it as
+``python -m airdamper_rig.nodes.container``; nodes.common.NodeExecutors).
 
 Usage: ``container NAME=EXECUTABLE ... --ros-args --params-file FILE ...``. Each ``NAME=EXECUTABLE`` builds
 the node class of that executable renamed to NAME (``__node:=NAME``, the same remap the multi-process graph
 passes), in the order given; the ``--ros-args`` after them (the params files) apply to every node, which picks
 its own section by name. The nodes are the same classes as in their own processes: one topic per message,
-the same parameters, services and diagnostics; only the process (and its executor thread) is shared.
+the same parameters, services and diagnostics; only the process (its GIL and its DDS participant) is shared.
 """
 
 from __future__ import annotations
