@@ -8,7 +8,8 @@ used over WINDOW_S of wall time is read; % is of one core. Per process it is spl
 the DDS threads (Fast DDS receive/event threads, named ``dds.*``; everything not started by Python).
 
 Scenarios: the graph alone; with a bag recorder of every topic; with `airdamper sweep` against it (its own
-client, plus the recorder it starts). The goal (issue 10): graph <= 35 % of a core in total, with recorder and
+client, plus the recorder it starts). Last, unless ``BENCH_ONE_PROCESS=1``, the graph alone again as
+`up --one-process`. The goal (issue 10): graph <= 35 % of a core in total, with recorder and
 sweep <= 50 %.
 
 Then, for the graph alone, each process is sampled by py-spy (``py-spy record --format raw --native``,
@@ -74,6 +75,7 @@ CATEGORIES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
     ("thread wait / sleep (native)", (("", "libc.so"), ("", "libpthread"))),
 )
 WAIT_CATEGORY = "thread wait / sleep (native)"
+ONE_PROCESS_SCENARIO = "graph, `--one-process`"  # the full run measures the one-process graph alone too
 
 
 # ---- CPU from /proc ----------------------------------------------------------------------------------------
@@ -189,6 +191,21 @@ def _excite(probe: Any, geometry_hz: float) -> None:
             raise RuntimeError(f"{node} refused {values}: {reasons}")
 
 
+def _graph_alone(graph: Any) -> tuple[dict[str, int], dict[str, float], dict[str, dict[str, float]]]:
+    """(pids, % of a core per process, per process and thread kind) of a graph that has come up, excited
+    as a sweep point and settled."""
+    from airdamper_rig.model.geometry import RigGeometry
+    from airdamper_rig.rosclient import RosClient
+
+    graph.wait_until_up(UP_TIMEOUT_S)
+    pids = {p.name: p.pid for p in graph.processes if p.pid is not None}
+    with RosClient(f"bench_graph_cpu_{os.getpid()}") as probe:
+        _excite(probe, RigGeometry().natural_frequency_hz)
+    time.sleep(SETTLE_S)
+    cpu, threads = measure(pids, WINDOW_S)
+    return pids, cpu, threads
+
+
 def _recorder(run_dir: Path) -> subprocess.Popen[bytes]:
     from airdamper_rig.bringup.ament import resolve_executable
 
@@ -283,8 +300,6 @@ def run() -> dict[str, Any]:
     os.environ["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 101))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from airdamper_rig.bringup.graph import Graph
-    from airdamper_rig.model.geometry import RigGeometry
-    from airdamper_rig.rosclient import RosClient
 
     one_process = os.environ.get("BENCH_ONE_PROCESS", "") == "1"
     rows: dict[str, dict[str, float]] = {}
@@ -292,12 +307,7 @@ def run() -> dict[str, Any]:
         run_dir = Path(tmp)
         options = {"one_process": True} if one_process else {}
         with Graph(run_dir, report=lambda _m: None, **options) as graph:
-            graph.wait_until_up(UP_TIMEOUT_S)
-            pids = {p.name: p.pid for p in graph.processes if p.pid is not None}
-            with RosClient(f"bench_graph_cpu_{os.getpid()}") as probe:
-                _excite(probe, RigGeometry().natural_frequency_hz)
-            time.sleep(SETTLE_S)
-            alone, threads = measure(pids, WINDOW_S)
+            pids, alone, threads = _graph_alone(graph)
             rows["graph"] = {**alone, "total": sum(alone.values())}
             if QUICK:
                 return {
@@ -324,6 +334,10 @@ def run() -> dict[str, Any]:
             finally:
                 _stop(sweep)
             rows["graph + sweep (+ its recorder)"] = {**with_sweep, "total": sum(with_sweep.values())}
+        if not one_process:
+            with Graph(run_dir / "one_process", report=lambda _m: None, one_process=True) as graph:
+                _, alone, _ = _graph_alone(graph)
+            rows[ONE_PROCESS_SCENARIO] = {**alone, "total": sum(alone.values())}
     markdown = _markdown(rows, threads) + _profile_markdown(profiles)
     return {
         "one_process": one_process,
