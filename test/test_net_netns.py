@@ -36,8 +36,11 @@ VENV_BIN = Path(sys.executable).parent
 PROBE = Path(__file__).with_name("net_probe.py")
 RIG_NODES = "sim_plant,cam_motor,lvdt_base,lvdt_sprung,pressure_controller"
 RIG_ADDRESS = "192.0.2.1"
-INTRUDER_ZETA_A = 0.25  # what an intruder tries to command; the sweep runs at 0.30
-SWEEP_ZETA_A = 0.30
+INTRUDER_ZETA_A = 0.25  # what an intruder tries to command; the sweep runs at SWEEP_ZETA_A
+# the graph's own target (config/rig.yaml, the sim's initial 2 bar): the sweep then has no thermal wait for
+# the tank gas (105 s of plant after a change to 0.30; that wait is test_sweep's). The control probe's set of
+# it still crosses TLS, and an intruder's 0.25 would show in every row's zeta_a.
+SWEEP_ZETA_A = 0.33
 DDS_VARS = (
     "ROS_AUTOMATIC_DISCOVERY_RANGE",
     "ROS_STATIC_PEERS",

@@ -22,6 +22,9 @@ from airdamper_rig.view.browser import HeadlessChromium
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 VENV_BIN = Path(sys.executable).parent
 LAMBDAS = "0.9,1.1"
+# the graph's own target (config/rig.yaml, the sim's initial 2 bar): no pressure change, so no thermal wait
+# for the tank gas (105 s of plant at 0.30); the pressure change and its wait are test_sweep's
+ZETA_A = "0.33"
 
 
 def _stop(proc: subprocess.Popen[bytes], timeout_s: float = 60.0) -> None:
@@ -44,7 +47,7 @@ def test_live_page_follows_a_sim_sweep(ros_domain: int, tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     with open(tmp_path / "sweep.log", "wb") as sweep_log, open(tmp_path / "view.log", "wb") as view_log:
         sweep = subprocess.Popen(
-            [str(VENV_BIN / "airdamper"), "sweep", "--sim", "--lambda", LAMBDAS, "--zeta-a", "0.30", "--out",
+            [str(VENV_BIN / "airdamper"), "sweep", "--sim", "--lambda", LAMBDAS, "--zeta-a", ZETA_A, "--out",
              str(out), "--no-record"],
             stdout=sweep_log, stderr=subprocess.STDOUT, start_new_session=True,
         )  # fmt: skip
@@ -72,8 +75,8 @@ def test_live_page_follows_a_sim_sweep(ros_domain: int, tmp_path: Path) -> None:
 
             refused = set_zeta("0.1")
             assert _dataset(browser)["lastSet"] == "refused" and "reachable zeta_a" in refused, refused
-            accepted = set_zeta("0.30")  # the sweep's own target: accepted, changes nothing
-            assert _dataset(browser)["lastSet"] == "accepted" and "0.3" in accepted, accepted
+            accepted = set_zeta(ZETA_A)  # the sweep's own target: accepted, changes nothing
+            assert _dataset(browser)["lastSet"] == "accepted" and ZETA_A in accepted, accepted
 
             browser.wait_for("Number(document.body.dataset.curvePoints) >= 1", 400)
             assert browser.evaluate("document.getElementById('mt1').dataset.drawn") == "1"
