@@ -273,6 +273,8 @@ def test_recorder_on_a_full_disk_exits_with_one_error_line_and_a_readable_bag(pr
 
 
 def _talker_play(processes, ros_probe, bag: Path, topics: dict[str, Any]) -> dict[str, list[Any]]:
+    """Play ``bag`` at 20x to a probe subscribed to ``topics``: every topic of the bag, so the player's wait
+    for subscribers (up to 30 s on a loaded machine) ends as soon as discovery has matched them all."""
     received = {t: ros_probe.collect(t, cls, 100) for t, cls in topics.items()}
     proc = processes.start(
         "airdamper", "bag", "play", str(bag), "--rate", "20", "--wait-s", "30", name="play"
@@ -282,12 +284,13 @@ def _talker_play(processes, ros_probe, bag: Path, topics: dict[str, Any]) -> dic
 
 
 def test_play_publishes_every_counted_message_of_a_foreign_v4_bag(processes, ros_probe, tmp_path) -> None:
-    from rcl_interfaces.msg import Log
+    from rcl_interfaces.msg import Log, ParameterEvent
     from std_msgs.msg import String
     from test_bag import _v4_talker_bag
 
     strings = _v4_talker_bag(tmp_path / "talker")
-    received = _talker_play(processes, ros_probe, tmp_path / "talker", {"/topic": String, "/rosout": Log})
+    topics = {"/topic": String, "/rosout": Log, "/parameter_events": ParameterEvent}
+    received = _talker_play(processes, ros_probe, tmp_path / "talker", topics)
     assert wait_until(lambda: len(received["/topic"]) == 10, 10), len(received["/topic"])
     assert [m.data for m in received["/topic"]] == [f"Hello World: {i}" for i in range(len(strings))]
     assert "played 20 of 20 messages" in processes.log("play")
@@ -296,6 +299,7 @@ def test_play_publishes_every_counted_message_of_a_foreign_v4_bag(processes, ros
 def test_play_does_not_trust_the_metadata_start_time(processes, ros_probe, tmp_path) -> None:
     """metadata.yaml says the bag starts 1 s after its first message: every message still plays."""
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
 
     raw = _play_bag(tmp_path / "bag", [100.0 + 0.05 * i for i in range(20)])
     meta = tmp_path / "bag" / "metadata.yaml"
@@ -304,7 +308,8 @@ def test_play_does_not_trust_the_metadata_start_time(processes, ros_probe, tmp_p
             "nanoseconds_since_epoch: 100000000000", "nanoseconds_since_epoch: 101000000000"
         )
     )
-    received = _talker_play(processes, ros_probe, tmp_path / "bag", {"/lvdt/base": JointState})
+    topics = {"/lvdt/base": JointState, "/other": Float64}
+    received = _talker_play(processes, ros_probe, tmp_path / "bag", topics)
     assert wait_until(lambda: len(received["/lvdt/base"]) == len(raw), 10), len(received["/lvdt/base"])
     assert [m.position[0] for m in received["/lvdt/base"]] == list(range(len(raw)))
     assert "played 21 of 21 messages" in processes.log("play")
