@@ -6,6 +6,8 @@ board emulator on a pty played from this process like a board would (one sample 
 serviced every 4 ms). Once every node publishes, the CPU (user + system, all threads) each node process
 used over WINDOW_S of wall time is read; % is of one core. Then the probe subscribes to the pressure
 controller's other three topics too (each published only while someone listens), and it is measured again.
+Last, the three nodes run again in one process (nodes/container.py, as `up --one-process` hosts them: each
+on its own executor thread), all six /damper topics heard, against the same boards.
 The goal (issue 10): <= 3 % of a core per node.
 """
 
@@ -59,6 +61,7 @@ def _tank(board: Any, t_s: float) -> None:
 
 
 LISTENED = "pressure_controller, its six /damper topics subscribed"
+ONE_PROCESS = "all three in one process (--one-process), six /damper topics subscribed"
 
 
 def _subscribe(probe: Any, streams: tuple[tuple[str, type], ...]) -> dict[str, list[Any]]:
@@ -67,6 +70,19 @@ def _subscribe(probe: Any, streams: tuple[tuple[str, type], ...]) -> dict[str, l
     for topic, kind in streams:
         probe.subscribe(topic, kind, received[topic].append, 1000)
     return received
+
+
+def _container(
+    commands: dict[str, tuple[str, list[str]]], params_files: list[str], log_dir: Path
+) -> subprocess.Popen[bytes]:
+    """The nodes of ``commands`` (name -> (executable, args)) in one process, as `up --one-process` runs
+    them (bringup.graph.container_command)."""
+    from airdamper_rig.bringup.graph import NodeSpec, container_command
+
+    specs = [NodeSpec(name, executable) for name, (executable, _) in commands.items()]
+    argv, env = container_command(specs, [Path(f) for f in params_files])
+    log = open(log_dir / "one_process.log", "wb")  # noqa: SIM115 - lives as long as the process
+    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
 
 
 def run() -> dict[str, Any]:
@@ -158,6 +174,21 @@ def run() -> dict[str, Any]:
                 cpu.update(heard_cpu)
                 threads.update(heard_threads)
                 rates.update({t: len(m) / (WINDOW_S + SETTLE_S) for t, m in heard.items()})
+                for proc in procs.values():
+                    _stop(proc)
+                procs = {ONE_PROCESS: _container(commands, [rig_yaml, str(bench_yaml)], d)}
+                streams = {**received, **heard}
+                for messages in streams.values():
+                    messages.clear()
+                deadline = time.monotonic() + UP_TIMEOUT_S
+                while not all(streams.values()) and time.monotonic() < deadline:
+                    time.sleep(0.2)
+                if not all(streams.values()):
+                    raise RuntimeError(f"the one-process nodes published nothing within {UP_TIMEOUT_S:.0f} s")
+                time.sleep(SETTLE_S)
+                one_cpu, one_threads = measure({ONE_PROCESS: procs[ONE_PROCESS].pid}, WINDOW_S)
+                cpu.update(one_cpu)
+                threads.update(one_threads)
         finally:
             for proc in procs.values():
                 _stop(proc)
