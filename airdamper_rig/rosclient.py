@@ -32,6 +32,8 @@ class RosClient:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
 
+        from airdamper_rig.nodes.rclpy_adapter import StoppableSpin
+
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         try:
@@ -46,16 +48,17 @@ class RosClient:
         refuse_off_profile(self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name=f"{node_name}-spin", daemon=True)
+        self._spin = StoppableSpin(self.executor)
+        self._thread = threading.Thread(target=self._spin_thread, name=f"{node_name}-spin", daemon=True)
         self._thread.start()
         self._param_clients: dict[str, AsyncParameterClient] = {}
         self._polled: list[Any] = []  # raw subscriptions of subscribe_polled, destroyed at close
 
-    def _spin(self) -> None:
+    def _spin_thread(self) -> None:
         from rclpy.executors import ExternalShutdownException
 
         with contextlib.suppress(ExternalShutdownException):
-            self.executor.spin()
+            self._spin.spin()
 
     def __enter__(self) -> RosClient:
         return self
@@ -64,9 +67,10 @@ class RosClient:
         self.close()
 
     def close(self) -> None:
-        """Stop the executor and wait for its thread before destroying the node (no use-after-destroy)."""
-        self.executor.shutdown()
+        """Stop the spin thread, then the executor, then the node (no use-after-destroy: StoppableSpin)."""
+        self._spin.stop()
         self._thread.join(5)
+        self.executor.shutdown()
         for handle in self._polled:
             handle.destroy_when_not_in_use()
         self.node.destroy_node()

@@ -34,7 +34,7 @@ from airdamper_rig.contract import (
     ensure_dds_isolation,
 )
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry
-from airdamper_rig.nodes.rclpy_adapter import RCLError
+from airdamper_rig.nodes.rclpy_adapter import RCLError, StoppableSpin
 from airdamper_rig.parameters import ParameterTable, ParameterValue
 
 C = TypeVar("C")
@@ -333,29 +333,26 @@ class NodeExecutors:
     JOIN_TIMEOUT_S = 5.0  # for a callback still running when the spin stops
 
     def __init__(self) -> None:
-        self._executors: list[tuple[str, SingleThreadedExecutor]] = []
-        self._stopping = False
+        self._spins: list[tuple[str, StoppableSpin]] = []
         self._failure: BaseException | None = None
 
     def add_node(self, node: Node) -> None:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        self._executors.append((node.get_name(), executor))
+        self._spins.append((node.get_name(), StoppableSpin(executor)))
 
     def spin(self) -> None:
         """Spin every node until Ctrl-C/SIGTERM or a callback raises (raised again here)."""
-        if not self._executors:
+        if not self._spins:
             return
         threads = [
-            threading.Thread(
-                target=self._spin_on_thread, args=(executor,), name=f"executor {name}", daemon=True
-            )
-            for name, executor in self._executors[1:]
+            threading.Thread(target=self._spin_on_thread, args=(spin,), name=f"executor {name}", daemon=True)
+            for name, spin in self._spins[1:]
         ]
         for thread in threads:
             thread.start()
         try:
-            self._spin(self._executors[0][1])
+            self._spins[0][1].spin()
         finally:
             self._stop()
             for thread in threads:
@@ -364,16 +361,12 @@ class NodeExecutors:
             raise self._failure
 
     def shutdown(self) -> None:
-        for _, executor in self._executors:
-            executor.shutdown()
+        for _, spin in self._spins:
+            spin.executor.shutdown()
 
-    def _spin(self, executor: SingleThreadedExecutor) -> None:
-        while rclpy.ok() and not self._stopping:
-            executor.spin_once()
-
-    def _spin_on_thread(self, executor: SingleThreadedExecutor) -> None:
+    def _spin_on_thread(self, spin: StoppableSpin) -> None:
         try:
-            self._spin(executor)
+            spin.spin()
         except ExternalShutdownException:
             pass
         except BaseException as exc:
@@ -383,9 +376,8 @@ class NodeExecutors:
             self._stop()
 
     def _stop(self) -> None:
-        self._stopping = True
-        for _, executor in self._executors:
-            executor.wake()
+        for _, spin in self._spins:
+            spin.stop()
 
 
 @contextlib.contextmanager

@@ -13,6 +13,7 @@ from typing import Any
 
 from rclpy.clock import ROSClock
 from rclpy.clock_type import ClockType
+from rclpy.executors import Executor
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -27,6 +28,31 @@ from airdamper_rig.view.schemas import cdr_time_ns
 # rclpy 7.1.6 raises its C extension's RCLError (e.g. publishing on a context that Ctrl-C just shut down, an
 # unparsable --ros-args at init) but exports it from no public module; rclpy itself uses this same import.
 RCLError: type[Exception] = rclpy_implementation.RCLError
+
+
+class StoppableSpin:
+    """Spins an executor until its context shuts down or :meth:`stop` is called, from any thread. Stop the
+    spin and join its thread before ``executor.shutdown()``: rclpy 7.1.6's ``Executor.shutdown()`` destroys
+    the executor's guard condition at once, even while another thread spins it, so a callback then fails
+    with InvalidHandle ("destruction was requested"). ``Executor.wake()`` does not end a wait for work; a
+    task does, so :meth:`stop` queues an empty one."""
+
+    def __init__(self, executor: Executor) -> None:
+        self.executor = executor
+        self._stopped = False
+
+    def spin(self) -> None:
+        while self.executor.context.ok() and not self._stopped:
+            self.executor.spin_once()
+
+    def stop(self) -> None:
+        if not self._stopped:
+            self._stopped = True
+            self.executor.create_task(_nothing)
+
+
+def _nothing() -> None:
+    """The task that ends a StoppableSpin's wait."""
 
 
 def detach_clock_subscription(node: Node) -> bool:
