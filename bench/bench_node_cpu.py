@@ -72,6 +72,16 @@ def _subscribe(probe: Any, streams: tuple[tuple[str, type], ...]) -> dict[str, l
     return received
 
 
+def _await_messages(streams: dict[str, list[Any]], log_dir: Path) -> None:
+    """Wait until every stream has a message; RuntimeError naming the silent ones after UP_TIMEOUT_S."""
+    deadline = time.monotonic() + UP_TIMEOUT_S
+    while not all(streams.values()) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    missing = [topic for topic, messages in streams.items() if not messages]
+    if missing:
+        raise RuntimeError(f"no messages on {missing} within {UP_TIMEOUT_S:.0f} s (logs in {log_dir})")
+
+
 def _container(
     commands: dict[str, tuple[str, list[str]]], params_files: list[str], log_dir: Path
 ) -> subprocess.Popen[bytes]:
@@ -151,12 +161,7 @@ def run() -> dict[str, Any]:
                         ("/damper/k", Float64),
                     ),
                 )
-                deadline = time.monotonic() + UP_TIMEOUT_S
-                while not all(received.values()) and time.monotonic() < deadline:
-                    time.sleep(0.2)
-                missing = [t for t, msgs in received.items() if not msgs]
-                if missing:
-                    raise RuntimeError(f"no messages on {missing} within {UP_TIMEOUT_S:.0f} s (logs in {d})")
+                _await_messages(received, d)
                 time.sleep(SETTLE_S)
                 counts = {t: len(m) for t, m in received.items()}
                 cpu, threads = measure({n: p.pid for n, p in procs.items()}, WINDOW_S)
@@ -180,11 +185,7 @@ def run() -> dict[str, Any]:
                 streams = {**received, **heard}
                 for messages in streams.values():
                     messages.clear()
-                deadline = time.monotonic() + UP_TIMEOUT_S
-                while not all(streams.values()) and time.monotonic() < deadline:
-                    time.sleep(0.2)
-                if not all(streams.values()):
-                    raise RuntimeError(f"the one-process nodes published nothing within {UP_TIMEOUT_S:.0f} s")
+                _await_messages(streams, d)
                 time.sleep(SETTLE_S)
                 one_cpu, one_threads = measure({ONE_PROCESS: procs[ONE_PROCESS].pid}, WINDOW_S)
                 cpu.update(one_cpu)
