@@ -6,6 +6,7 @@ ROS level is mocked. Every test that touches ROS gets its own random ROS_DOMAIN_
 
 from __future__ import annotations
 
+import fcntl
 import os
 import random
 import signal
@@ -27,19 +28,53 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
 
 
+DOMAIN_IDS = (*range(1, 102), *range(215, 233))
+"""ROS_DOMAIN_IDs whose DDS ports stay clear of Linux's ephemeral range."""
+DOMAIN_LOCKS = Path(os.environ.get("AIRDAMPER_DOMAIN_LOCKS", "/tmp/airdamper-ros-domains"))
+"""One lock file per ROS_DOMAIN_ID: a test run (or xdist worker) holds its domains' locks, so two runs
+on this machine never share a domain, whatever they picked."""
+_held_domains: dict[int, int] = {}  # domain -> fd of its lock file, held by this process
+
+
 def random_domain_id() -> int:
-    """A ROS_DOMAIN_ID whose DDS ports stay clear of Linux's ephemeral range (1..101 and 215..232)."""
-    return random.SystemRandom().choice([*range(1, 102), *range(215, 233)])
+    """A random ROS_DOMAIN_ID that no other process on this machine holds; held until
+    :func:`release_domain_id` (or this process ends)."""
+    DOMAIN_LOCKS.mkdir(mode=0o1777, parents=True, exist_ok=True)
+    rng = random.SystemRandom()
+    deadline = time.monotonic() + 600.0
+    while True:
+        for domain in rng.sample(DOMAIN_IDS, len(DOMAIN_IDS)):
+            if domain in _held_domains:
+                continue
+            fd = os.open(DOMAIN_LOCKS / f"{domain}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                continue
+            _held_domains[domain] = fd
+            return domain
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"every ROS_DOMAIN_ID is held by another process ({DOMAIN_LOCKS})")
+        time.sleep(1.0)
+
+
+def release_domain_id(domain: int) -> None:
+    """Let other processes use ``domain`` again."""
+    fd = _held_domains.pop(domain, None)
+    if fd is not None:
+        os.close(fd)
 
 
 @pytest.fixture
-def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
+def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     """A random ROS_DOMAIN_ID and localhost-only discovery for this test and its children."""
     domain = random_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("PYTHONUNBUFFERED", "1")
-    return domain
+    yield domain
+    release_domain_id(domain)
 
 
 class NodeProcesses:

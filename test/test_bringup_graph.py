@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import CONFIG, VENV_BIN, RosProbe, random_domain_id, stop_process, wait_until
+from conftest import CONFIG, VENV_BIN, RosProbe, random_domain_id, release_domain_id, stop_process, wait_until
 
 from airdamper_rig.bringup.graph import graph_nodes
 from airdamper_rig.model.damper import plan_pressure_target
@@ -138,7 +138,8 @@ def graph(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[tuple[UpProcess, RosProbe]]:
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ROS_DOMAIN_ID", str(random_domain_id()))
+        domain = random_domain_id()
+        mp.setenv("ROS_DOMAIN_ID", str(domain))
         mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         mp.setenv("PYTHONUNBUFFERED", "1")
         # one graph for the module: its kill tests (4 kills; one process takes them all) need more than
@@ -152,6 +153,7 @@ def graph(
             probe.close()
             stop_up(up)
             kill_leftovers(up)
+            release_domain_id(domain)
 
 
 def visible(probe: RosProbe) -> set[str]:

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from conftest import VENV_BIN, RosProbe, random_domain_id, wait_until
+from conftest import VENV_BIN, RosProbe, random_domain_id, release_domain_id, wait_until
 from test_bringup_graph import kill_leftovers, start_up, stop_up, wait_graph_up
 
 from airdamper_rig.contract import CURVE_COLUMNS, TOPICS
@@ -32,7 +32,8 @@ def bridge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[FoxgloveC
     params = tmp / "bridge.yaml"
     params.write_text(f"foxglove_bridge:\n  ros__parameters:\n    port: {port}\n")
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ROS_DOMAIN_ID", str(random_domain_id()))
+        domain = random_domain_id()
+        mp.setenv("ROS_DOMAIN_ID", str(domain))
         mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         mp.setenv("PYTHONUNBUFFERED", "1")
         up = start_up(tmp, "--view", "--params", str(params))
@@ -48,6 +49,7 @@ def bridge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[FoxgloveC
             probe.close()
             stop_up(up)
             kill_leftovers(up)
+            release_domain_id(domain)
 
 
 def test_every_graph_topic_is_advertised_with_its_ros2msg_schema(bridge) -> None:
