@@ -49,6 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rep.add_argument("--out", type=Path, required=True, help="output directory")
     rep.add_argument("--params", type=Path, default=None, help="rig geometry from this parameter file (/**)")
     rep.add_argument("--natural-frequency-hz", type=float, default=None, help="default: from the geometry")
+    rep.add_argument(
+        "--require-points",
+        action="store_true",
+        help="exit 1 when no dwell gave a point (scripts notice an estimator that measured nothing)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -257,4 +262,11 @@ def _replay(args: argparse.Namespace) -> int:
     lost = missing_points_text(dwells)
     if lost:
         print(lost)
-    return 0
+    if points:
+        return 0
+    print(
+        f"NO POINT: none of the {len(dwells)} dwell(s) gave a transmissibility point "
+        f"({'see the reasons above' if dwells else 'no excitation found in the LVDT streams'})",
+        file=sys.stderr,
+    )
+    return 1 if args.require_points else 0

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from airdamper_rig.estimation.cam_track import band, centred_means, mean_between, steady_until_s
 from airdamper_rig.estimation.curve import TransmissibilityPoint
 from airdamper_rig.estimation.dwell import DwellRecord
 from airdamper_rig.estimation.settle import DriveFit, DwellTransient, PlantModel, fit_drive_tail
@@ -45,7 +46,7 @@ from airdamper_rig.estimation.sinefit import (
 )
 from airdamper_rig.estimation.steady_state import SteadyState, cycle_estimates, steady_state_test
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.poles import window_bias_factor
+from airdamper_rig.model.poles import FreeResponse, window_bias_factor
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 CLOCK_RESTART_S = 1.0
@@ -57,6 +58,7 @@ STEP_SEARCH_S = 10.0  # how far back the step's midpoint crossing is looked for 
 TIME_TOLERANCE_S = 1e-9  # a window this much short of its length is long enough (float rounding) [s]
 OPERATING_POINT_LAG_S = 1.0  # the model uses operating-point samples at least this old: all have arrived [s]
 OPERATING_POINT_SPAN_S = 1.0  # ... and the median of those over this span (noise, ripple) [s]
+APPROACH_HISTORY_S = 2.0  # the cam's approach is followed from this long before the step's midpoint [s]
 
 
 @dataclass
@@ -272,6 +274,7 @@ class _Dwell:
     from_hz: float  # frequency before the step (0: from rest)
     t_start: float  # the frequency arrived (midpoint crossing of the step) [s]
     t_window: float  # candidate start of the measured window [s]
+    t_checked: float = -math.inf  # no window starts before this: failed data checks moved it on [s]
     settle_predicted_s: float = math.nan  # model-predicted settle time after t_start [s]
     min_window_s: float = math.nan  # shortest window the plan allows [s]
     fit_modes: bool = False  # the transient-aware fit carries the plant's ringing modes
@@ -494,8 +497,9 @@ class TransmissibilityPipeline:
         self.status.update(state=state, reason=reason)
 
     def _frequency_stable(self, now: float, f_now: float) -> bool:
-        """The frequency stays within half a step of ``f_now``: every cam speed of the last cam window,
-        or (no cam) the frequency of the last half of the base span."""
+        """The frequency stays within half a step of ``f_now``: where the cam's approach ends (one
+        exponential's final speed, or the mean since its period means arrived; not yet arrived: not
+        stable), or (no cam) the frequency of the last half of the base span."""
         tolerance = 0.5 * self.config.frequency_step_rel * f_now
         if not self._cam_fresh(now):  # the same frequency at the last evaluation and on the last half span
             previous, self._candidate_hz = self._candidate_hz, f_now
@@ -506,20 +510,21 @@ class TransmissibilityPipeline:
                 return abs(refine_frequency(t, u, f_now, self.config.harmonics)[0] - f_now) <= tolerance
             except (ValueError, np.linalg.LinAlgError):
                 return False
-        _, speed = self._cam.window(now - self.config.cam_window_s, now)
-        if not speed.size:
-            return True
-        if float(np.max(np.abs(np.abs(speed) / (2.0 * math.pi) - f_now))) > tolerance:
-            return False
-        return abs(self._approach(now, f_now).final_hz - f_now) <= tolerance
+        if self._cam.first_t > now - 2.0 / f_now:
+            return False  # the cam stream began less than two periods ago: wait for it
+        drive = self._approach(now, f_now)
+        if drive.tail is None and not math.isfinite(drive.arrived_s):
+            return False  # not one exponential, and not arrived yet
+        return abs(drive.final_hz - f_now) <= tolerance
 
     def _approach(self, now: float, f_now: float) -> DriveFit:
         """The cam's approach since the step's midpoint crossing, fitted as one exponential (its final
-        speed is ``f_now`` when it does not look like one): while the motor approaches, the speeds of one
-        cam window can all lie within half a step of their median with more than a step still to go."""
+        speed is the period mean since the arrival when it does not look like one): while the motor
+        approaches, the speeds of one cam window can all lie within half a step of their median with more
+        than a step still to go."""
         t, f = self._cam_hz(now - STEP_SEARCH_S, now)
-        noise = 0.02 * self.config.frequency_step_rel * f_now
-        return fit_drive_tail(t, f, self._midpoint_crossing_s(t, f, f_now, now), noise, f_now)
+        floor = self.config.steady_tolerance * f_now
+        return fit_drive_tail(t, f, self._midpoint_crossing_s(t, f, f_now, now), floor, f_now)
 
     def _arrival_s(self, now: float, f_now: float) -> float:
         """Where the cam crossed the midpoint of its step to ``f_now`` (``now`` without a cam)."""
@@ -529,10 +534,12 @@ class TransmissibilityPipeline:
         return self._midpoint_crossing_s(t, f, f_now, now)
 
     def _midpoint_crossing_s(self, t: np.ndarray, f: np.ndarray, f_now: float, now: float) -> float:
-        """The first cam sample (t [s], f [Hz]) after the last one farther from ``f_now`` than half the step
-        from the previous frequency; the first sample when none is, ``now`` when there are none."""
+        """The first cam sample (t [s], f [Hz]) after the last one that, and whose period mean (centred on it:
+        noise and ripple cancel), is farther from ``f_now`` than half the step from the previous frequency;
+        the first sample when none is, ``now`` when there are none."""
         half = 0.5 * abs(f_now - self._from_hz) if self._from_hz > 0 else 0.5 * f_now
-        away = np.flatnonzero(np.abs(f - f_now) > half)
+        smooth = centred_means(t, f, 1.0 / f_now)
+        away = np.flatnonzero((np.abs(f - f_now) > half) & (np.abs(smooth - f_now) > half))
         if away.size and away[-1] + 1 < t.size:
             return float(t[away[-1] + 1])
         return float(t[0]) if t.size else now
@@ -582,52 +589,93 @@ class TransmissibilityPipeline:
         return None
 
     def _predict_settle(self, d: _Dwell, now: float) -> None:
-        """(Re)compute the dwell's transient and the window start it allows; the tail is re-fitted on the
-        newest cam samples while settling."""
+        """(Re)compute the dwell's transient and the window start it allows, on the newest cam samples while
+        settling. A drive tail that one exponential describes is modelled, with the plant's step at the
+        midpoint crossing; any other approach (a ramp, an overshooting speed loop, one that is over) is
+        waited out: the plant's step is where the period means arrived at the final frequency (not yet:
+        now), and its transient must decay from there."""
         cfg = self.config
         plant = self._plant_model(now)
-        tail = None
-        arrived = d.t_start
-        if self._cam_fresh(now):
-            t, f = self._cam_hz(d.t_start, now)
-            _, recent = self._cam_hz(now - cfg.cam_window_s, now)
-            last = _median(recent) if recent.size else d.frequency_hz
-            drive = fit_drive_tail(t, f, d.t_start, 0.02 * cfg.frequency_step_rel * d.frequency_hz, last)
-            tail = drive.tail
-            if tail is None:  # nothing left to model, or an approach unlike one exponential: wait it out
-                arrived = drive.arrived_s
-        free = plant.step(d.from_hz, d.frequency_hz) if plant is not None else None
-        d.transient = DwellTransient(d.frequency_hz, d.t_start, plant, free, tail)
+        drive = self._drive(d, now)
+        tail = drive.tail if drive is not None else None
+        t_step = d.t_start
+        if drive is not None and tail is None:
+            t_step = drive.arrived_s if math.isfinite(drive.arrived_s) else now
+        free = None
+        if plant is not None:
+            waited = drive is not None and tail is None
+            free = (
+                self._approach_response(plant, d, t_step) if waited else plant.step(d.from_hz, d.frequency_hz)
+            )
+        d.transient = DwellTransient(d.frequency_hz, t_step, plant, free, tail)
         window = self._min_window_s(d.frequency_hz)
         if plant is None:
             d.settle_predicted_s, d.min_window_s = math.nan, window
+            d.t_window = max(d.t_window, d.t_checked, t_step)
             return
         plan = d.transient.plan(cfg.transient_fit, cfg.settle_bias_rel, window, cfg.max_variance_inflation)
-        d.settle_predicted_s, d.min_window_s, d.fit_modes = plan.settle_s, plan.window_s, plan.fit_modes
-        d.t_window = max(d.t_window, d.t_start + d.settle_predicted_s, arrived)
+        d.settle_predicted_s = max(t_step - d.t_start, 0.0) + plan.settle_s
+        d.min_window_s, d.fit_modes = plan.window_s, plan.fit_modes
+        # a better prediction may move the start earlier, never before what a failed data check allows
+        d.t_window = max(d.t_checked, d.t_start + d.settle_predicted_s)
+
+    def _approach_response(self, plant: PlantModel, d: _Dwell, t_end: float) -> FreeResponse:
+        """The plant's free response left at ``t_end`` by the cam's measured approach (period means: the
+        noise averaged, the ripple cancelled) from APPROACH_HISTORY_S before the step's midpoint on."""
+        t, f = self._cam_hz(d.t_start - APPROACH_HISTORY_S, t_end)
+        smooth = np.maximum(centred_means(t, f, 1.0 / d.frequency_hz), self.config.min_frequency_hz)
+        if t.size < 2:
+            return plant.step(d.from_hz, d.frequency_hz)
+        return plant.approach(t, smooth)
+
+    def _drive(self, d: _Dwell, now: float) -> DriveFit | None:
+        """The cam's approach since the dwell's step (None without a fresh cam stream)."""
+        if not self._cam_fresh(now):
+            return None
+        t, f = self._cam_hz(d.t_start, now)
+        recent = self._cam_period_mean(now, d.frequency_hz)
+        return fit_drive_tail(t, f, d.t_start, self.config.steady_tolerance * d.frequency_hz, recent)
+
+    def _cam_period_mean(self, now: float, frequency_hz: float) -> float:
+        """The cam frequency [Hz] as a time-weighted mean over the last whole period (at least
+        ``cam_window_s``): ripple at the cam frequency and its harmonics cancel; ``frequency_hz`` without
+        two samples."""
+        span = max(self.config.cam_window_s, 1.0 / frequency_hz)
+        t, f = self._cam_hz(now - span, now)
+        if t.size < 2:
+            return frequency_hz
+        return mean_between(t, f, float(t[0]), float(t[-1]))
 
     def _settled_hz(self, d: _Dwell, now: float) -> float:
-        """The frequency the cam settled on in the dwell: the median cam speed from the window start to
+        """The frequency the cam settled on in the dwell: the mean cam speed from the window start to
         the start of the last confirming check's data, at least one cam window of it (the next step's ramp
         can already be in that check's window); the dwell's first median without a cam."""
         if not self._cam_fresh(now) or not math.isfinite(d.t_confirmed):
             return d.frequency_hz
         start = max(d.t_start, min(d.t_window, d.t_confirmed - self.config.cam_window_s))
-        _, f = self._cam_hz(start, d.t_confirmed)
-        return _median(f) if f.size else d.frequency_hz
+        t, f = self._cam_hz(start, d.t_confirmed)
+        if t.size < 2:
+            return _median(f) if f.size else d.frequency_hz
+        return mean_between(t, f, float(t[0]), float(t[-1]))
 
     def _usable_end(self, d: _Dwell, now: float) -> float:
-        """Where the data at the dwell's frequency ends: the last cam sample within a twentieth of a step
-        of the frequency it settled on (``now`` if the cam is still there; no cam: the start of the data
-        that last confirmed it)."""
+        """Where the data at the dwell's frequency ends: the end of the last period window (from the window
+        start on) whose mean cam frequency is within a twentieth of a step (or its own noise) of the frequency
+        it settled on (``now`` if the cam is still there; no cam: the start of the data that last confirmed
+        it)."""
         if self._cam_fresh(now):
             t, f = self._cam_hz(d.t_start, now)
-            inside = np.flatnonzero(
-                np.abs(f - self._settled_hz(d, now)) <= 0.05 * self.config.frequency_step_rel * d.frequency_hz
-            )
-            if not inside.size:
+            if t.size < 2:
                 return d.t_start
-            return now if inside[-1] == t.size - 1 else float(t[inside[-1]])
+            settled = self._settled_hz(d, now)
+            floor = 0.05 * self.config.frequency_step_rel * d.frequency_hz
+            start = max(d.t_start, min(d.t_window, now))
+            confirmed = t <= max(d.t_confirmed, start + 2.0 / settled)  # the noise of the steady part only
+            _, tolerance = (
+                band(t[confirmed], f[confirmed], settled, floor) if confirmed.sum() > 1 else (0, floor)
+            )
+            end = steady_until_s(t, f, start, settled, tolerance)
+            return now if end >= t[-1] else end
         return d.t_confirmed if math.isfinite(d.t_confirmed) else d.t_start
 
     def _close_dwell(self, now: float, why: str, usable: bool = True, changed: bool = True) -> None:
@@ -711,7 +759,9 @@ class TransmissibilityPipeline:
     def _settle(self, d: _Dwell, now: float) -> None:
         cfg = self.config
         self._predict_settle(d, now)
-        self._trim(min(d.t_start, d.t_window, now - self._base_span_s(d.frequency_hz)) - 1.0)
+        self._trim(
+            min(d.t_start - APPROACH_HISTORY_S, d.t_window, now - self._base_span_s(d.frequency_hz)) - 1.0
+        )
         model = math.isfinite(d.settle_predicted_s)
         span = self._dwell_window_s(d) if model else cfg.steady_cycles / d.frequency_hz
         if now - d.t_window < span - TIME_TOLERANCE_S:
@@ -730,7 +780,7 @@ class TransmissibilityPipeline:
                 d.t_window = 0.5 * (d.t_window + now)
             self._set_state("measuring", "measuring" if result.steady else f"settle timeout: {result.reason}")
         else:
-            d.t_window = max(d.t_window + 1.0 / d.frequency_hz, now - span)
+            d.t_window = d.t_checked = max(d.t_window + 1.0 / d.frequency_hz, now - span)
             d.rejected_checks, d.last_rejection = d.rejected_checks + 1, result.reason
             self._set_state("settling", f"settling: {result.reason}")
 
@@ -898,8 +948,11 @@ class TransmissibilityPipeline:
         if last_cam is not None and last_cam[0] >= now - cfg.cam_timeout_s:
             t_seen = now - cfg.cam_window_s
             _, speed = self._cam.window(t_seen, now)
-            if speed.size:
+            if speed.size:  # the median of the cam window, then the mean over the last whole period
                 f = abs(_median(speed)) / (2.0 * math.pi)
+                if f >= cfg.min_frequency_hz:
+                    t_seen = min(t_seen, now - 1.0 / f)
+                    f = self._cam_period_mean(now, f)
             else:  # a slow cam stream: its last sample before now
                 t_seen, f = last_cam[0], abs(last_cam[1]) / (2.0 * math.pi)
             self.status.update(frequency_source="cam")

@@ -30,10 +30,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from airdamper_rig.estimation.cam_track import cam_arrival, centred_means, quantum_hz
 from airdamper_rig.estimation.sinefit import Decay, Modulation
 from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.poles import FreeResponse, frf_polynomials, settle_time_s, step_free_response
+from airdamper_rig.model.poles import (
+    FreeResponse,
+    frf_polynomials,
+    settle_time_s,
+    step_free_response,
+    trajectory_free_response,
+)
 
 INFLATION_GRID = 2000  # samples of the continuous Gram matrix in :func:`mode_inflation`
 
@@ -70,6 +77,14 @@ class PlantModel:
         s = s_rad_s / self.natural_frequency_rad_s
         return complex(np.polyval(self.num, s) / np.polyval(self.den, s))
 
+    def approach(self, t_s: np.ndarray, frequency_hz: np.ndarray) -> FreeResponse:
+        """Free response left at ``t_s[-1]`` by the excitation frequency having followed ``frequency_hz``
+        (steady before ``t_s[0]``, held between samples; all > 0)."""
+        w1_hz = self.natural_frequency_rad_s / (2.0 * math.pi)
+        return trajectory_free_response(
+            self.num, self.den, self.natural_frequency_rad_s, t_s, np.asarray(frequency_hz) / w1_hz
+        )
+
     def step(self, from_hz: float, to_hz: float) -> FreeResponse:
         """Free response of a phase-continuous step from ``from_hz`` (<= 0: from rest) to ``to_hz``."""
         w1_hz = self.natural_frequency_rad_s / (2.0 * math.pi)
@@ -100,59 +115,86 @@ class DriveTail:
 @dataclass(frozen=True)
 class DriveFit:
     """What the cam samples since the step say about the approach: the fitted tail (None when it is over,
-    or does not look like one exponential), the final frequency, and from when on every sample is within
-    the noise of it (the approach is over there, whatever its shape)."""
+    or does not look like one exponential), the final frequency, from when on the period means stay at it
+    (the approach is over there, whatever its shape; NaN: not yet), and the speed's noise per sample."""
 
     tail: DriveTail | None
     final_hz: float
     arrived_s: float
+    noise_hz: float = 0.0
 
 
 TAIL_RATES_PER_S = np.geomspace(0.2, MAX_TAIL_RATE_PER_S, 80)  # the exponential fit's rate grid [1/s]
+WHITENESS_SIGMA = 4.0  # residual variance over difference variance beyond 1 + this * sqrt(5 / n): not one
 
 
 def fit_drive_tail(
-    t_s: np.ndarray, frequency_hz: np.ndarray, t_from_s: float, noise_hz: float, recent_hz: float
+    t_s: np.ndarray, frequency_hz: np.ndarray, t_from_s: float, floor_hz: float, recent_hz: float
 ) -> DriveFit:
-    """Fit f(t) = f_final + d exp(-r (t - t0)) to the cam samples from ``t_from_s`` on, starting where the
-    observed approach is half done (a ramp before that is not exponential): least squares in f_final and d
-    for each r of a grid, then the best r refined on its neighbours. ``recent_hz`` is the latest median
-    speed (where the approach seems to end). The tail is None when the approach is within ``noise_hz`` of
-    its end (nothing left to model) or the fit leaves more than half the noise (not one exponential: an
-    overshooting or stepping speed loop); ``arrived_s`` then says from when on it is over."""
+    """Fit f(t) = f_final + d exp(-r (t - t0)) + ripple (the cam frequency and twice it) to the cam samples
+    from ``t_from_s`` on, starting where the observed approach is half done (a ramp before that is not
+    exponential): least squares in the linear terms for each r of a grid, then the best r refined on its
+    neighbours. ``recent_hz`` is the latest speed (where the approach seems to end); ``floor_hz`` the
+    smallest frequency tolerance of the arrival (:func:`cam_track.cam_arrival`).
+
+    The tail is kept when the fit leaves white residuals (their variance over that of their differences
+    within the noise of 1: an exponential describes the approach as well as the noise lets one tell) and
+    its amplitude is above ``floor_hz``; otherwise ``arrived_s`` says from when on the approach is over."""
     keep = t_s >= t_from_s
     t, f = t_s[keep], frequency_hz[keep]
     if t.size < MIN_TAIL_SAMPLES:
-        return DriveFit(None, recent_hz, float(t[0]) if t.size else t_from_s)
-    gap = np.abs(f - recent_hz)
-    half = int(np.flatnonzero(gap <= 0.5 * gap.max())[0]) if gap.max() > noise_hz else 0
-    fit_t, fit_f = t[half:], f[half:]
-    tau = fit_t - fit_t[0]
+        return DriveFit(None, recent_hz, math.nan)
+    arrival = cam_arrival(t, f, recent_hz, floor_hz)
+    smooth = centred_means(t, f, 1.0 / recent_hz)
+    gap = np.abs(smooth - recent_hz)
+    half = int(np.flatnonzero(gap <= 0.5 * gap.max())[0]) if gap.max() > floor_hz else 0
+    fit = _best_exponential(t[half:], f[half:], recent_hz)
+    if fit is None:
+        return DriveFit(None, arrival.final_hz, arrival.arrived_s, arrival.noise_hz)
+    tail, final, noise = fit
+    if abs(tail.delta_hz) <= floor_hz:  # nothing left to model
+        return DriveFit(None, arrival.final_hz, arrival.arrived_s, noise)
+    return DriveFit(tail, final, arrival.arrived_s, noise)
 
-    def solve(rate: float) -> tuple[float, float, float]:
-        basis = np.column_stack([np.ones_like(tau), np.exp(-rate * tau)])
-        coef, *_ = np.linalg.lstsq(basis, fit_f, rcond=None)
-        resid = fit_f - basis @ coef
-        return float(resid @ resid), float(coef[0]), float(coef[1])
 
-    tail: DriveTail | None = None
-    final = recent_hz
-    if fit_t.size >= MIN_TAIL_SAMPLES:
-        fits = [solve(r) for r in TAIL_RATES_PER_S]
-        i = int(np.argmin([x[0] for x in fits]))
-        lo, hi = TAIL_RATES_PER_S[max(i - 1, 0)], TAIL_RATES_PER_S[min(i + 1, TAIL_RATES_PER_S.size - 1)]
-        (rss, f_end, delta), rate = min(
-            ((solve(r), r) for r in np.geomspace(lo, hi, 21)), key=lambda x: x[0][0]
-        )
-        good = math.sqrt(rss / fit_t.size) <= 0.5 * noise_hz and rate < MAX_TAIL_RATE_PER_S
-        if good:
-            final = f_end
-            if abs(delta) > noise_hz:
-                tail = DriveTail(float(fit_t[0]), delta, float(rate))
-    off = np.flatnonzero(np.abs(f - final) > noise_hz)
-    # the first sample after the last one off the final frequency (still off at the end: not arrived yet)
-    arrived = float(t[min(int(off[-1]) + 1, t.size - 1)]) if off.size else float(t[0])
-    return DriveFit(tail, final, arrived)
+def _best_exponential(
+    t: np.ndarray, f: np.ndarray, recent_hz: float
+) -> tuple[DriveTail, float, float] | None:
+    """(tail, f_final, noise per sample) of the best fit, or None when its residuals are not white (not one
+    exponential), its rate is at the grid's limit (a step), or the samples are too few."""
+    if t.size < MIN_TAIL_SAMPLES + 6:  # 1, exp and ripple at f and 2 f
+        return None
+    tau = t - t[0]
+    ones = np.ones((tau.size, 1))
+    # ripple columns only over a whole period at least (shorter, they would mimic the exponential)
+    fixed = np.column_stack([ones, _ripple_basis(tau, recent_hz)]) if tau[-1] * recent_hz >= 1.0 else ones
+    q, _ = np.linalg.qr(fixed)
+    f_left = f - q @ (q.T @ f)
+
+    def rss(rates: np.ndarray) -> np.ndarray:
+        """Residual sum of squares with exp(-r tau) beside the fixed columns, for each r (projections)."""
+        e = np.exp(-np.outer(tau, rates))
+        e_left = e - q @ (q.T @ e)
+        norm = np.einsum("ij,ij->j", e_left, e_left)
+        return np.asarray(float(f_left @ f_left) - (f_left @ e_left) ** 2 / np.maximum(norm, 1e-300))
+
+    i = int(np.argmin(rss(TAIL_RATES_PER_S)))
+    lo, hi = TAIL_RATES_PER_S[max(i - 1, 0)], TAIL_RATES_PER_S[min(i + 1, TAIL_RATES_PER_S.size - 1)]
+    refined = np.geomspace(lo, hi, 21)
+    rate = float(refined[int(np.argmin(rss(refined)))])
+    basis = np.column_stack([fixed[:, :1], np.exp(-rate * tau), fixed[:, 1:]])
+    coef, *_ = np.linalg.lstsq(basis, f, rcond=None)
+    resid = f - basis @ coef
+    noise_var = max(float(np.mean(np.diff(resid) ** 2) / 2.0), quantum_hz(f) ** 2 / 12.0)
+    white = float(np.mean(resid**2)) <= noise_var * (1.0 + WHITENESS_SIGMA * math.sqrt(5.0 / t.size))
+    if not white or rate >= MAX_TAIL_RATE_PER_S:
+        return None
+    return DriveTail(float(t[0]), float(coef[1]), rate), float(coef[0]), math.sqrt(noise_var)
+
+
+def _ripple_basis(tau: np.ndarray, frequency_hz: float) -> np.ndarray:
+    w = 2.0 * math.pi * frequency_hz * tau
+    return np.column_stack([np.cos(w), np.sin(w), np.cos(2 * w), np.sin(2 * w)])
 
 
 def mode_inflation(pole_rad_s: complex, frequency_hz: float, window_s: float) -> float:

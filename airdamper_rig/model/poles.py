@@ -134,6 +134,51 @@ def step_free_response(
     return FreeResponse(eigenvalues[keep][order] * w1, amplitude[keep][order])
 
 
+def trajectory_free_response(
+    num: np.ndarray,
+    den: np.ndarray,
+    natural_frequency_rad_s: float,
+    t_s: np.ndarray,
+    ratio: np.ndarray,
+) -> FreeResponse:
+    """Free response left at ``t_s[-1]`` by a phase-continuous excitation whose lambda follows ``ratio``
+    (held from each sample time to the next; steady at ``ratio[0]`` before ``t_s[0]``).
+
+    Exact for that piecewise-constant lambda: in the frame that turns with the excitation, u = Re e^(j theta),
+    state = Re(Z e^(j theta)), each mode q_i = (V^-1 Z)_i obeys q' = (mu_i - j lambda) q + beta_i, so its
+    offset from the steady state beta_i / (j lambda - mu_i) decays by exp((mu_i - j lambda) dt) and jumps by
+    the change of that steady state at each change of lambda. Amplitudes relative to |H(j ratio[-1])|, the
+    worst over the excitation phase (a conjugate pair's two terms added)."""
+    w1 = float(check_positive("natural_frequency_rad_s", natural_frequency_rad_s))
+    r = np.asarray(ratio, dtype=float)
+    if r.size < 1 or np.any(r <= 0):
+        raise ValueError("ratio must hold at least one positive value")
+    tau = (np.asarray(t_s, dtype=float) - float(t_s[-1])) * w1  # dimensionless time, 0 at the end
+    a, b, c = _state_space(num, den)
+    mu, vectors = np.linalg.eig(a)
+    beta = np.linalg.solve(vectors, b.astype(complex))
+    steady = beta[None, :] / (1j * r[:, None] - mu[None, :])  # per sample, per mode
+    jumps = steady[:-1] - steady[1:]  # offset added at each change of lambda (at tau[1:])
+    theta = np.concatenate([[0.0], np.cumsum(r[1:] * np.diff(tau))])  # rotation since tau[0]
+    rotation = theta[-1] - theta[1:]  # still to turn after each change
+    decay = np.exp(mu[None, :] * (-tau[1:, None]) - 1j * rotation[:, None])
+    offset = np.sum(jumps * decay, axis=0)  # per mode, at the end
+    terms = np.abs((c @ vectors) * offset)
+    forced = abs(complex(c @ (vectors @ steady[-1])))
+    keep = mu.imag >= -1e-12 * np.abs(mu)
+    amplitude = (
+        np.array(
+            [
+                terms[i] + terms[np.argmin(np.abs(mu - np.conj(mu[i])))] * (abs(mu[i].imag) > 0)
+                for i in range(mu.size)
+            ]
+        )
+        / forced
+    )
+    order = np.argsort(-mu[keep].real)
+    return FreeResponse(mu[keep][order] * w1, amplitude[keep][order])
+
+
 def window_bias_factor(decay_rate_per_s: float, window_s: float) -> float:
     """Mean of exp(-r t) over a window of length ``window_s`` [s] (1 for an empty window)."""
     x = decay_rate_per_s * window_s
