@@ -344,10 +344,12 @@ def true_settle_s(
     t, uu, xx = grid[mask][::step], u[mask][::step], x[mask][::step]
     f = dwell.frequency_hz
     window = WINDOW_CYCLES / f
-    truth = complex(rig.response(f))
     starts = np.arange(t[0], t[-1] - window, SETTLE_GRID_S)
-    ok = np.array([_plain_fit_error(t, uu, xx, f, t0, window, truth) <= settle_rel for t0 in starts])
-    if not ok.size or not ok[-1]:
+    if not starts.size:
+        return math.inf
+    ratio = _sliding_fit_ratios(t, uu, xx, f, starts, window)
+    ok = np.abs(ratio / complex(rig.response(f)) - 1.0) <= settle_rel
+    if not ok[-1]:
         return math.inf
     bad = np.flatnonzero(~ok)
     first_good = starts[bad[-1] + 1] if bad.size else starts[0]
@@ -359,21 +361,36 @@ SETTLE_FIT_RATE_HZ = 500.0  # the noise-free signals are fitted at this rate [Hz
 SETTLE_GRID_S = 0.05  # window starts tried [s]
 
 
-def _plain_fit_error(
-    t: np.ndarray, u: np.ndarray, x: np.ndarray, f: float, t0: float, window: float, truth: complex
-) -> float:
-    """|fitted X1/U / truth - 1| for the window [t0, t0 + window]."""
-    sel = (t >= t0) & (t <= t0 + window)
-    tt = t[sel] - (t0 + 0.5 * window)
+def _sliding_fit_ratios(
+    t: np.ndarray, u: np.ndarray, x: np.ndarray, f: float, starts: np.ndarray, window: float
+) -> np.ndarray:
+    """Fitted X1/U of every window [a, a + window] for a in ``starts``: the normal equations of each
+    window from running sums of the columns' outer products (the fit does not depend on where the time
+    origin is: offset and trend span the same space from any origin)."""
     w = 2.0 * math.pi * f
-    cols = [np.cos(w * tt), np.sin(w * tt), np.ones_like(tt), tt]
+    tau = t - t[0]
+    cols = [np.cos(w * tau), np.sin(w * tau), np.ones_like(tau), tau / window]
     for h in range(2, 6):
-        cols += [np.cos(h * w * tt), np.sin(h * w * tt)]
+        cols += [np.cos(h * w * tau), np.sin(h * w * tau)]
     basis = np.column_stack(cols)
-    cu, *_ = np.linalg.lstsq(basis, u[sel], rcond=None)
-    cx, *_ = np.linalg.lstsq(basis, x[sel], rcond=None)
-    ratio = complex(cx[0], -cx[1]) / complex(cu[0], -cu[1])
-    return abs(ratio / truth - 1.0)
+    gram = np.concatenate(
+        [
+            np.zeros((1, basis.shape[1], basis.shape[1])),
+            np.cumsum(basis[:, :, None] * basis[:, None, :], axis=0),
+        ]
+    )
+    rhs = np.concatenate(
+        [
+            np.zeros((1, basis.shape[1], 2)),
+            np.cumsum(basis[:, :, None] * np.column_stack([u, x])[:, None, :], axis=0),
+        ]
+    )
+    lo = np.searchsorted(t, starts)
+    hi = np.searchsorted(t, starts + window, side="right")
+    coef = np.linalg.solve(gram[hi] - gram[lo], rhs[hi] - rhs[lo])  # (windows, columns, [u, x])
+    amp_u = coef[:, 0, 0] - 1j * coef[:, 1, 0]
+    amp_x = coef[:, 0, 1] - 1j * coef[:, 1, 1]
+    return np.asarray(amp_x / amp_u)
 
 
 # ----- random records over the behaviours a real cam shows -----

@@ -31,12 +31,13 @@ class CamArrival:
 
     ``final_hz``: mean frequency since the arrival; ``noise_hz``: white noise per sample; ``tolerance_hz``:
     the band the period means kept; ``arrived_s``: where the steady stretch that reaches the newest sample
-    starts (NaN: no whole period of data yet, or the newest period is still off)."""
+    starts (NaN: no whole period of data yet, or the speed still moves: ``unsettled`` says how much)."""
 
     final_hz: float
     noise_hz: float
     tolerance_hz: float
     arrived_s: float
+    unsettled: str = ""
 
     @property
     def arrived(self) -> bool:
@@ -116,7 +117,7 @@ def cam_arrival(t: np.ndarray, f: np.ndarray, frequency_hz: float, floor_hz: flo
     ``floor_hz``: the smallest tolerance (the period means' noise can widen it)."""
     period = 1.0 / frequency_hz
     if t.size < MIN_SAMPLES or t[-1] - t[0] < period:
-        return CamArrival(frequency_hz, math.nan, math.nan, math.nan)
+        return CamArrival(frequency_hz, math.nan, math.nan, math.nan, "less than a cam period of data")
     starts = t[t <= t[-1] - period]
     means = window_means(t, f, starts, period)
     noise, tolerance = band(t, f, frequency_hz, floor_hz)
@@ -125,15 +126,24 @@ def cam_arrival(t: np.ndarray, f: np.ndarray, frequency_hz: float, floor_hz: flo
     for _ in range(2):  # the final frequency from the newest period, then from the whole steady stretch
         off = np.flatnonzero(np.abs(means - final) > tolerance)
         if off.size and off[-1] == means.size - 1:
-            return CamArrival(final, noise, tolerance, math.nan)
+            moved = float(means[-1] - final)
+            return CamArrival(
+                final, noise, tolerance, math.nan, _unsettled("its last period", moved, tolerance)
+            )
         arrived = float(starts[off[-1] + 1]) if off.size else float(t[0])
         final = mean_between(t, f, arrived, float(t[-1]))
-    while _trend_hz(t, f, arrived, frequency_hz, noise) > tolerance:  # still creeping: later, until flat
+    while (trend := _trend_hz(t, f, arrived, frequency_hz, noise)) > tolerance:  # creeping: later, until flat
         arrived = 0.5 * (arrived + float(t[-1]))
         if t[-1] - arrived < period:
-            return CamArrival(final, noise, tolerance, math.nan)
+            return CamArrival(final, noise, tolerance, math.nan, _unsettled("a trend", trend, tolerance))
         final = mean_between(t, f, arrived, float(t[-1]))
     return CamArrival(final, noise, tolerance, arrived)
+
+
+def _unsettled(what: str, moved_hz: float, tolerance_hz: float) -> str:
+    return (
+        f"cam speed not steady: {what} moved it by {abs(moved_hz):.2g} Hz (tolerance {tolerance_hz:.2g} Hz)"
+    )
 
 
 def _trend_hz(t: np.ndarray, f: np.ndarray, from_s: float, frequency_hz: float, noise_hz: float) -> float:

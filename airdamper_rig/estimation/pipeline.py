@@ -286,6 +286,7 @@ class _Dwell:
     point: TransmissibilityPoint | None = None
     reason: str = ""
     rejected_checks: int = 0  # steady-state tests that moved the window start on
+    unsettled: str = ""  # the cam's approach is not over: how far it still moves (settling only)
     last_rejection: str = ""  # why the last of them failed
 
 
@@ -599,8 +600,10 @@ class TransmissibilityPipeline:
         drive = self._drive(d, now)
         tail = drive.tail if drive is not None else None
         t_step = d.t_start
+        d.unsettled = ""
         if drive is not None and tail is None:
             t_step = drive.arrived_s if math.isfinite(drive.arrived_s) else now
+            d.unsettled = drive.unsettled
         free = None
         if plant is not None:
             waited = drive is not None and tail is None
@@ -707,6 +710,10 @@ class TransmissibilityPipeline:
                 f"too short ({why}): {max(have, 0.0):.3g} s of data {after} "
                 f"({d.t_window - d.t_start:.3g} s in), {window:.3g} s needed"
             )
+            if d.unsettled:
+                d.reason = (
+                    f"too short ({why}): {d.unsettled}, so no window could start ({window:.3g} s needed)"
+                )
             return
         if d.state == "settling":
             try:
@@ -766,7 +773,8 @@ class TransmissibilityPipeline:
         span = self._dwell_window_s(d) if model else cfg.steady_cycles / d.frequency_hz
         if now - d.t_window < span - TIME_TOLERANCE_S:
             left = d.t_window + span - now
-            self._set_state("settling", f"settling: {left:.2g} s to the first steady-state test")
+            waiting = d.unsettled or f"{left:.2g} s to the first steady-state test"
+            self._set_state("settling", f"settling: {waiting}")
             return
         try:
             result = self._steady_test(d, d.t_window, now)

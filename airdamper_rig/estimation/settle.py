@@ -48,6 +48,7 @@ DRIVE_ORDERS = 4  # orders of dtheta in the drive model and the bias bound (dthe
 MODEL_TRUST = 0.1  # the modelled drive response is taken to be right to this fraction of its effect
 MIN_TAIL_SAMPLES = 5
 MAX_TAIL_RATE_PER_S = 200.0  # a faster cam approach than this is a step (nothing left to fit)
+MAX_REFERENCE_PHASE_RAD = 1e50  # a drive tail's phase traced back to the step is capped here (no overflow)
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,7 @@ class DriveFit:
     final_hz: float
     arrived_s: float
     noise_hz: float = 0.0
+    unsettled: str = ""  # why the approach is not over yet (cam_track.CamArrival.unsettled)
 
 
 TAIL_RATES_PER_S = np.geomspace(0.2, MAX_TAIL_RATE_PER_S, 80)  # the exponential fit's rate grid [1/s]
@@ -138,8 +140,10 @@ def fit_drive_tail(
     smallest frequency tolerance of the arrival (:func:`cam_track.cam_arrival`).
 
     The tail is kept when the fit leaves white residuals (their variance over that of their differences
-    within the noise of 1: an exponential describes the approach as well as the noise lets one tell) and
-    its amplitude is above ``floor_hz``; otherwise ``arrived_s`` says from when on the approach is over."""
+    within the noise of 1: an exponential describes the approach as well as the noise lets one tell) or
+    residuals within half of ``floor_hz`` rms (a smooth speed that one exponential follows that closely),
+    and its amplitude is above ``floor_hz``; otherwise ``arrived_s`` says from when on the approach is
+    over."""
     keep = t_s >= t_from_s
     t, f = t_s[keep], frequency_hz[keep]
     if t.size < MIN_TAIL_SAMPLES:
@@ -147,21 +151,24 @@ def fit_drive_tail(
     arrival = cam_arrival(t, f, recent_hz, floor_hz)
     smooth = centred_means(t, f, 1.0 / recent_hz)
     gap = np.abs(smooth - recent_hz)
-    half = int(np.flatnonzero(gap <= 0.5 * gap.max())[0]) if gap.max() > floor_hz else 0
-    fit = _best_exponential(t[half:], f[half:], recent_hz)
+    spread = float(gap.max() - gap.min())
+    half = int(np.flatnonzero(gap <= gap.min() + 0.5 * spread)[0]) if spread > floor_hz else 0
+    waited = DriveFit(None, arrival.final_hz, arrival.arrived_s, arrival.noise_hz, arrival.unsettled)
+    fit = _best_exponential(t[half:], f[half:], recent_hz, 0.5 * floor_hz)
     if fit is None:
-        return DriveFit(None, arrival.final_hz, arrival.arrived_s, arrival.noise_hz)
+        return waited
     tail, final, noise = fit
     if abs(tail.delta_hz) <= floor_hz:  # nothing left to model
-        return DriveFit(None, arrival.final_hz, arrival.arrived_s, noise)
+        return waited
     return DriveFit(tail, final, arrival.arrived_s, noise)
 
 
 def _best_exponential(
-    t: np.ndarray, f: np.ndarray, recent_hz: float
+    t: np.ndarray, f: np.ndarray, recent_hz: float, close_hz: float
 ) -> tuple[DriveTail, float, float] | None:
-    """(tail, f_final, noise per sample) of the best fit, or None when its residuals are not white (not one
-    exponential), its rate is at the grid's limit (a step), or the samples are too few."""
+    """(tail, f_final, noise per sample) of the best fit, or None when its residuals are neither white nor
+    within ``close_hz`` rms (not one exponential), its rate is at the grid's limit (a step), or the samples
+    are too few."""
     if t.size < MIN_TAIL_SAMPLES + 6:  # 1, exp and ripple at f and 2 f
         return None
     tau = t - t[0]
@@ -186,8 +193,9 @@ def _best_exponential(
     coef, *_ = np.linalg.lstsq(basis, f, rcond=None)
     resid = f - basis @ coef
     noise_var = max(float(np.mean(np.diff(resid) ** 2) / 2.0), quantum_hz(f) ** 2 / 12.0)
-    white = float(np.mean(resid**2)) <= noise_var * (1.0 + WHITENESS_SIGMA * math.sqrt(5.0 / t.size))
-    if not white or rate >= MAX_TAIL_RATE_PER_S:
+    misfit = float(np.mean(resid**2))
+    white = misfit <= noise_var * (1.0 + WHITENESS_SIGMA * math.sqrt(5.0 / t.size))
+    if not (white or misfit <= close_hz**2) or rate >= MAX_TAIL_RATE_PER_S:
         return None
     return DriveTail(float(t[0]), float(coef[1]), rate), float(coef[0]), math.sqrt(noise_var)
 
@@ -252,7 +260,11 @@ class DwellTransient:
     def _drive_modes(self, scale: float) -> tuple[list[complex], list[float]]:
         if self.tail is None:
             return [], []
-        theta = float(abs(self.tail.phase_rad(self.t_step_s)))
+        # the tail's phase traced back to the step (a fast tail that starts late is huge there: capped, as
+        # only its decay to the window start matters)
+        back = self.tail.rate_per_s * (self.tail.t0_s - self.t_step_s)
+        theta = 2.0 * math.pi * abs(self.tail.delta_hz) / self.tail.rate_per_s * math.exp(min(back, 115.0))
+        theta = min(theta, MAX_REFERENCE_PHASE_RAD)
         rho = self._ratios()
         poles, amps = [], []
         for n in range(1, DRIVE_ORDERS + 2):
