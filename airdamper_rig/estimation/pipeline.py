@@ -23,7 +23,7 @@ start during the transient (the covariance carries the cost).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -37,6 +37,7 @@ from airdamper_rig.estimation.sinefit import (
     Decay,
     Modulation,
     SineFit,
+    Transfer,
     coarse_frequency_hz,
     decay_columns,
     fit_sine,
@@ -699,6 +700,8 @@ class TransmissibilityPipeline:
         """Emit the dwell's point on [t_window, t1] if that is enough steady data; else say why not."""
         window = self._min_window_s(d.frequency_hz)
         have = t1 - d.t_window
+        if have < window - TIME_TOLERANCE_S and self._start_with_modes(d, t1, window):
+            have = t1 - d.t_window
         if have < window - TIME_TOLERANCE_S:
             after = "after the predicted settle" if math.isfinite(d.settle_predicted_s) else "after the step"
             if d.rejected_checks:
@@ -730,6 +733,21 @@ class TransmissibilityPipeline:
             d.reason = f"no fit ({why}): {exc}"
             return
         self._emit(d, m.point)
+
+    def _start_with_modes(self, d: _Dwell, t1: float, window: float) -> bool:
+        """A dwell that ends too soon for its planned window: start earlier with the plant's ringing modes
+        fitted beside the sine (their leftover then decays with the fast pole only), if that leaves the
+        minimum window before ``t1``. The point's covariance carries what the mode columns cost; the data
+        check still judges the window. True when the window start moved."""
+        tr = d.transient
+        if not self.config.transient_fit or tr is None or not tr.ringing_modes() or d.fit_modes:
+            return False
+        start = max(d.t_checked, tr.t_step_s)
+        start = max(start, tr.t_step_s + tr.settle_s(True, self.config.settle_bias_rel, t1 - start, True))
+        if t1 - start < window - TIME_TOLERANCE_S or start >= d.t_window:
+            return False
+        d.t_window, d.fit_modes = start, True
+        return True
 
     def _record(self, d: _Dwell, now: float, settled_hz: float) -> None:
         p = d.point
@@ -910,14 +928,15 @@ class TransmissibilityPipeline:
     def _measure(self, d: _Dwell, t0: float, t1: float) -> _Measurement:
         cfg = self.config
         fu, fx, f_std, _ = self._fits(d, t0, t1)
-        tr = transfer(fu, fx)
+        fitted = transfer(fu, fx)
+        tr = self._with_frequency_error(fitted, f_std, t1)
         low, high = tr.ratio_ci95
         pressure, zeta_a, k = self._operating_point(t0, t1)
         crb = fu.bound_var_m2 / fu.amplitude_m**2 + fx.bound_var_m2 / fx.amplitude_m**2
-        inflation = (tr.ratio_std / tr.ratio) ** 2 / crb
+        inflation = (fitted.ratio_std / fitted.ratio) ** 2 / crb
         self.status.update(snr_base_db=fu.snr_db, snr_sprung_db=fx.snr_db, thd_base=fu.thd, thd_sprung=fx.thd)
         converged = (
-            tr.ratio_std / tr.ratio <= cfg.target_rel_std
+            fitted.ratio_std / fitted.ratio <= cfg.target_rel_std
             and inflation <= cfg.max_variance_inflation
             and t1 - t0 >= self._min_window_s(d.frequency_hz) - TIME_TOLERANCE_S
         )
@@ -947,6 +966,20 @@ class TransmissibilityPipeline:
             converged=float(converged),
         )
         return _Measurement(point, inflation)
+
+    def _with_frequency_error(self, fitted: Transfer, f_std_hz: float, t: float) -> Transfer:
+        """The point's uncertainty with its frequency's: the ratio and phase measured belong to the true
+        frequency, reported at the fitted one, so the model's slopes there times ``f_std_hz`` add (in
+        quadrature; near resonance they are a large share of a short window's). Unchanged without a model."""
+        plant = self._plant_model(t)
+        if plant is None or not math.isfinite(f_std_hz):
+            return fitted
+        slope_ratio, slope_phase = plant.slopes(fitted.frequency_hz)
+        return replace(
+            fitted,
+            ratio_std=math.hypot(fitted.ratio_std, slope_ratio * f_std_hz),
+            phase_std_rad=math.hypot(fitted.phase_std_rad, slope_phase * f_std_hz),
+        )
 
     # ----- frequency, operating point, memory -----
     def _excitation_frequency(self, now: float) -> tuple[float, float] | None:

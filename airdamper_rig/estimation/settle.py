@@ -78,6 +78,12 @@ class PlantModel:
         s = s_rad_s / self.natural_frequency_rad_s
         return complex(np.polyval(self.num, s) / np.polyval(self.den, s))
 
+    def slopes(self, frequency_hz: float) -> tuple[float, float]:
+        """d|H|/df [1/Hz] and d arg(H)/df [rad/Hz] at ``frequency_hz`` (central differences)."""
+        step = 1e-4 * frequency_hz
+        high, low = (self.response(2j * math.pi * (frequency_hz + d)) for d in (step, -step))
+        return (abs(high) - abs(low)) / (2 * step), float(np.angle(high / low)) / (2 * step)
+
     def approach(self, t_s: np.ndarray, frequency_hz: np.ndarray) -> FreeResponse:
         """Free response left at ``t_s[-1]`` by the excitation frequency having followed ``frequency_hz``
         (steady before ``t_s[0]``, held between samples; all > 0)."""
