@@ -459,8 +459,38 @@ def run() -> dict[str, Any]:
         "plus the cam's arrival at each step's midpoint (about 0.2 s with the 0.3 s lag) and the sweep's "
         "reaction; precision (target_rel_std) does not bound these windows at the default 2e-3."
     )
+    cams = cam_behaviours()
+    results["cam_behaviours"] = cams
+    lines += [
+        "",
+        "Cam behaviours it was not tuned to (issue 25): the property test's population, "
+        f"{cams['dwells']} dwells from an independent generator (test/foreign_rig.py: ramps, lags, "
+        "overshooting loops, ripple, speed noise to 0.5 %, encoder counts; "
+        "test/test_estimation_cam_behaviours.py). Goals: >= 99.5 % of the eligible dwells give a point, "
+        "Mt1 coverage 94-96 %, 0 points beyond 5 sigma.",
+        "",
+        "| eligible dwells with a point | Mt1 coverage [%] | phase coverage [%] / rms z | beyond 5 sigma "
+        "| CPU per 5-dwell record [s] |",
+        "|---|---|---|---|---|",
+        f"| {cams['eligible_with_point']}/{cams['eligible']} ({100 * cams['eligible_share']:.2f} %) | "
+        f"{100 * cams['coverage_mt1']:.1f} | {100 * cams['coverage_phase']:.1f} / "
+        f"{cams['rms_z_phase']:.3f} | "
+        f"{cams['mid_transient']} | {cams['cpu_per_record_s']:.2f} |",
+    ]
     results["markdown"] = "\n".join(lines)
     return results
+
+
+def cam_behaviours() -> dict[str, Any]:
+    """The issue-25 property population through the pipeline (the test's harness and generator)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
+    import test_estimation_cam_behaviours as cb  # lives beside the tests
+
+    start = time.process_time()
+    outcomes = [o for seed in range(cb.FIRST_SEED, cb.FIRST_SEED + cb.RECORDS) for o in cb.run_record(seed)]
+    cpu = (time.process_time() - start) / cb.RECORDS
+    summary = cb.summarise(outcomes)
+    return {**summary.__dict__, "eligible_share": summary.eligible_share, "cpu_per_record_s": cpu}
 
 
 if __name__ == "__main__":

@@ -93,9 +93,10 @@ def test_every_dwell_of_a_bag_whose_cam_ramps_gives_its_point(case: str, tmp_pat
 
 
 def test_a_bag_without_any_point_says_so_and_fails_with_require_points(tmp_path: Path) -> None:
-    """1.5-s dwells are too short for any point: the summary says so loudly, on stderr, and
-    ``--require-points`` turns it into exit 1 for scripts; without it the replay still exits 0."""
-    record = _ramped_record(5, [2.0, 2.6, 3.2], 1.5, fr.CamSignal(noise_rel=2e-4))
+    """1.2-s dwells after 0.5-s ramps hold no minimum window (2.6 cycles: 1.0-1.3 s): the summary says so
+    loudly, on stderr, and ``--require-points`` turns it into exit 1 for scripts; without it the replay
+    still exits 0."""
+    record = _ramped_record(5, [2.0, 2.3, 2.6], 1.2, fr.CamSignal(noise_rel=2e-4))
     bag = tmp_path / "bag"
     fr.write_bag(record, bag, "mcap")
     strict = _replay(bag, tmp_path / "strict", "--require-points")
