@@ -224,7 +224,7 @@ def test_estimator_raw_streams_decode_like_the_typed_messages() -> None:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from airdamper_rig.nodes.transmissibility_estimator import JOINT_INPUTS, decode_taken, restart_segments
+    from airdamper_rig.estimation.feeder import JOINT_INPUTS, decode_taken, restart_segments
 
     messages = []
     for stamp_s, value in ((1.25, 0.5), (1.5, math.nan), (0.0, 0.2), (2.0, -3.0)):
@@ -233,7 +233,7 @@ def test_estimator_raw_streams_decode_like_the_typed_messages() -> None:
         messages.append(serialize_message(msg))
     messages.append(serialize_message(JointState(name=["cam"])))  # no velocity: a bad message
     messages.append(b"\x00\x01\x00\x00junk")  # not a JointState
-    t, v = decode_taken(JOINT_INPUTS["cam"][2], messages)
+    t, v = decode_taken(JOINT_INPUTS["cam"].decode, messages)
     assert t[:4].tolist() == [1.25, 1.5, 0.0, 2.0] and v[0] == 0.5 and v[3] == -3.0
     assert math.isnan(v[1]) and math.isnan(v[4]) and math.isnan(t[5]) and t.size == 6
     assert restart_segments(np.array([5.0, 6.0, 0.1, 0.2, 7.0])) == [slice(0, 2), slice(2, 5)]
@@ -286,10 +286,10 @@ def test_estimator_polls_feed_every_message_as_bag_replay_does(tmp_path: Path) -
     from airdamper_rig.bag.replay import load_streams
     from airdamper_rig.bag.types import message_definition
     from airdamper_rig.bag.writer import BagWriter
-    from airdamper_rig.nodes.transmissibility_estimator import JOINT_INPUTS, OPERATING_INPUTS, InputFeeder
+    from airdamper_rig.estimation.feeder import JOINT_INPUTS, OPERATING_INPUTS, InputFeeder
 
     rng = np.random.default_rng(3)
-    topics = {key: topic for key, (topic, _, _) in {**JOINT_INPUTS, **OPERATING_INPUTS}.items()}
+    topics = {key: source.topic.name for key, source in {**JOINT_INPUTS, **OPERATING_INPUTS}.items()}
     rates_hz = {
         "base": 250.0,
         "sprung": 250.0,
@@ -325,10 +325,10 @@ def test_estimator_polls_feed_every_message_as_bag_replay_does(tmp_path: Path) -
 
     writer = BagWriter(tmp_path / "bag", storage="mcap")
     channels = {}
-    for key, (topic, msg_class, _) in {**JOINT_INPUTS, **OPERATING_INPUTS}.items():
-        msgtype = f"{msg_class.__module__.split('.')[0]}/msg/{msg_class.__name__}"
+    for key, source in {**JOINT_INPUTS, **OPERATING_INPUTS}.items():
+        msgtype = source.topic.type
         msgdef, rihs01 = message_definition(msgtype)
-        channels[key] = writer.add_topic(topic, msgtype, msgdef=msgdef, rihs01=rihs01)
+        channels[key] = writer.add_topic(source.topic.name, msgtype, msgdef=msgdef, rihs01=rihs01)
     for ns, key, raw in sent:
         writer.write(channels[key], ns, raw)
     writer.close()

@@ -3,8 +3,9 @@
 Needs ``/lvdt/base`` and ``/lvdt/sprung`` (sensor_msgs/JointState, sample time in header.stamp); uses
 ``/cam/joint_state`` (velocity [rad/s] -> excitation frequency), ``/damper/pressure`` (FluidPressure),
 ``/damper/zeta_a`` and ``/damper/k`` (Float64) when present. Samples are decoded in bulk
-(:mod:`airdamper_rig.bag.cdr`) and fed in bag (arrival) order in slices of ``FEED_PERIOD_S`` of bag
-time, polling after each slice, as the live node sees them arrive. Every dwell (a stretch at one
+(:mod:`airdamper_rig.bag.cdr`), kept and stamped by the live node's rules (:mod:`airdamper_rig.estimation.
+feeder`) and fed in bag (arrival) order in slices of ``FEED_PERIOD_S`` of bag time, polling after each
+slice, as the live node sees them arrive. Every dwell (a stretch at one
 frequency) leaves a record; replay_bag writes them to dwells.csv beside curve.csv, with the reason for
 each dwell that gave no point.
 """
@@ -12,7 +13,6 @@ each dwell that gave no point.
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import cast
@@ -22,41 +22,37 @@ from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64MultiArray as Float64MultiArray
 
 from airdamper_rig import contract
-from airdamper_rig.bag.cdr import (
-    CdrError,
-    JointStateColumns,
-    decode_float64,
-    decode_joint_state_rows,
-    decode_joint_states,
-    decode_stamped_float64,
-)
+from airdamper_rig.bag.cdr import CdrError, JointStateColumns, decode_joint_state_rows, decode_joint_states
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.fastread import NotIndexedError, Payloads, read_mcap_topics
 from airdamper_rig.bag.reader import Bag, open_bag
 from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
 from airdamper_rig.estimation.dwell import DwellRecord, write_dwells_csv
-from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline, latest_base_time
+from airdamper_rig.estimation.feeder import (
+    JOINT_INPUTS,
+    OPERATING_INPUTS,
+    InputCleaner,
+    Samples,
+    feed_pipeline,
+)
+from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
 from airdamper_rig.model.geometry import RigGeometry
 
 REQUIRED_TOPICS = {t.name: t.type for t in (contract.LVDT_BASE, contract.LVDT_SPRUNG)}
 OPTIONAL_TOPICS = {
-    t.name: t.type
-    for t in (contract.CAM_JOINT_STATE, contract.DAMPER_PRESSURE, contract.DAMPER_ZETA_A, contract.DAMPER_K)
+    i.topic.name: i.topic.type
+    for i in (*JOINT_INPUTS.values(), *OPERATING_INPUTS.values())
+    if i.topic.name not in REQUIRED_TOPICS
 }
 FEED_PERIOD_S = 0.5  # = the pipeline's update period; its grid evaluation makes the result independent of it
 
 
-@dataclass
-class Stream:
-    """One topic's decoded samples: sample time [s], value, and arrival (bag) time [ns]."""
-
-    t_s: np.ndarray
-    value: np.ndarray
-    bag_ns: np.ndarray
+class Stream(Samples):
+    """One topic's samples as the live node keeps them: sample time [s], value, arrival (bag) time [ns]."""
 
     @property
-    def size(self) -> int:
-        return int(self.t_s.size)
+    def bag_ns(self) -> np.ndarray:
+        return self.arrival_ns
 
 
 @dataclass
@@ -183,42 +179,26 @@ def load_streams(bag: Path | str, *, fast: bool = True) -> BagStreams:
         raise BagError(f"bag {bag}: undecodable message: {exc}") from None
 
 
-def _joint_stream(raw: _Raw, column: str) -> Stream:
-    """Valid samples only, as the live node keeps them (stamp > 0, a finite value present)."""
-    cols = raw.joint_states()
-    value = getattr(cols, column)
-    keep = (cols.stamp_s > 0.0) & np.isfinite(value)
-    return Stream(cols.stamp_s[keep], value[keep], raw.bag_ns[keep])
-
-
 def _decode(raw: dict[str, _Raw]) -> BagStreams:
-    streams = BagStreams(
-        base=_joint_stream(raw[contract.LVDT_BASE.name], "position"),
-        sprung=_joint_stream(raw[contract.LVDT_SPRUNG.name], "position"),
+    """Every message decoded (CdrError on a malformed one), then kept and stamped by the live node's rules
+    (estimation.feeder.InputCleaner), on the whole bag at once."""
+    decoded: dict[str, Samples] = {}
+    for key, source in (JOINT_INPUTS | OPERATING_INPUTS).items():
+        topic = raw.get(source.topic.name)
+        if topic is None or not topic.size:
+            continue
+        if key in JOINT_INPUTS:
+            t, value = source.pick(topic.joint_states())
+        else:
+            t, value = source.decode(topic.as_bytes())
+        decoded[key] = Samples(t, value, topic.bag_ns)
+    kept = {key: Stream(s.t_s, s.value, s.arrival_ns) for key, s in InputCleaner().clean(decoded).items()}
+    return BagStreams(
+        base=kept["base"],
+        sprung=kept["sprung"],
+        cam=kept["cam"] if "cam" in decoded else None,
+        operating={key: kept[key] for key in OPERATING_INPUTS if key in decoded},
     )
-    present = {t: r for t, r in raw.items() if r.size}
-    if contract.CAM_JOINT_STATE.name in present:
-        streams.cam = _joint_stream(present[contract.CAM_JOINT_STATE.name], "velocity")
-    base = streams.base  # a sample without a stamp of its own: the latest base sample's time, as live
-
-    def arrived(bag_ns: np.ndarray) -> np.ndarray:
-        return latest_base_time(base.t_s, base.bag_ns, bag_ns)
-
-    if contract.DAMPER_PRESSURE.name in present:
-        bag_ns = present[contract.DAMPER_PRESSURE.name].bag_ns
-        t, p = decode_stamped_float64(present[contract.DAMPER_PRESSURE.name].as_bytes())
-        streams.operating["pressure_pa"] = Stream(np.where(t > 0.0, t, arrived(bag_ns)), p, bag_ns)
-    for topic, key in ((contract.DAMPER_ZETA_A.name, "zeta_a"), (contract.DAMPER_K.name, "k")):
-        if topic in present:  # Float64 has no stamp
-            bag_ns = present[topic].bag_ns
-            streams.operating[key] = Stream(
-                arrived(bag_ns), decode_float64(present[topic].as_bytes()), bag_ns
-            )
-    return streams
-
-
-def _slices(bag_ns: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    return np.searchsorted(bag_ns, edges, side="left")
 
 
 def run_pipeline(
@@ -229,36 +209,24 @@ def run_pipeline(
     dwells_out: list[DwellRecord] | None = None,
 ) -> list[TransmissibilityPoint]:
     """Feed the streams to a TransmissibilityPipeline (with the model of ``geometry``, as the live node
-    has it) in arrival order; all points, finish() included. The dwell records go to ``dwells_out``."""
+    has it) in arrival order, ``feed_period_s`` of bag time at a time (estimation.feeder.feed_pipeline); all
+    points, finish() included. The dwell records go to ``dwells_out``."""
     pipeline = TransmissibilityPipeline(config, geometry)
     dwells = dwells_out if dwells_out is not None else []
     step = int(feed_period_s * 1e9)
-    all_ns = [s.bag_ns for s in (streams.base, streams.sprung, streams.cam) if s is not None]
-    all_ns += [s.bag_ns for s in streams.operating.values()]
-    first = min(int(a[0]) for a in all_ns if a.size)
-    last = max(int(a[-1]) for a in all_ns if a.size)
-    edges = np.arange(first + step, last + 2 * step, step, dtype=np.int64)
-    feeds: list[tuple[Stream, Callable[[np.ndarray, np.ndarray], None]]] = [
-        (streams.base, pipeline.add_base),
-        (streams.sprung, pipeline.add_sprung),
-    ]
+    inputs: dict[str, Stream] = {"base": streams.base, "sprung": streams.sprung, **streams.operating}
     if streams.cam is not None:
-        feeds.append((streams.cam, pipeline.add_cam))
-    cuts = [(s, add, _slices(s.bag_ns, edges)) for s, add in feeds]
-    op_cuts = [(key, s, _slices(s.bag_ns, edges)) for key, s in streams.operating.items()]
+        inputs["cam"] = streams.cam
+    first = min(int(s.bag_ns[0]) for s in inputs.values() if s.size)
+    last = max(int(s.bag_ns[-1]) for s in inputs.values() if s.size)
+    edges = np.arange(first + step, last + 2 * step, step, dtype=np.int64)
+    cuts = {key: np.searchsorted(s.bag_ns, edges, side="left") for key, s in inputs.items()}
     points: list[TransmissibilityPoint] = []
-    lo = {id(s): 0 for s, _ in feeds} | {key: 0 for key in streams.operating}
     for k in range(edges.size):
-        for s, add, cut in cuts:
-            a, b = lo[id(s)], int(cut[k])
-            if b > a:
-                add(s.t_s[a:b], s.value[a:b])
-                lo[id(s)] = b
-        for key, s, cut in op_cuts:
-            a, b = lo[key], int(cut[k])
-            for j in range(a, b):
-                pipeline.add_operating_point(float(s.t_s[j]), **{key: float(s.value[j])})
-            lo[key] = b
+        feed_pipeline(
+            pipeline,
+            {key: s.part(slice(cuts[key][k - 1] if k else 0, cuts[key][k])) for key, s in inputs.items()},
+        )
         points.extend(pipeline.poll())
         dwells.extend(pipeline.poll_dwells())
     points.extend(pipeline.finish())
