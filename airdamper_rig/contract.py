@@ -1,5 +1,5 @@
 """The graph's contract as plain data, importable without ROS: topic names, message types, QoS, column
-lists, diagnostic levels, DDS-isolation defaults and stamp conversions.
+lists, diagnostic levels and stamp conversions.
 
 Nodes, the CLI, bring-up, bag replay, the foreign client and the tests take every name from here; the nodes
 turn a :class:`Qos` into an rclpy profile (``nodes.common.qos_profile``). README "Topics" documents it.
@@ -8,8 +8,6 @@ turn a :class:`Qos` into an rclpy profile (``nodes.common.qos_profile``). README
 from __future__ import annotations
 
 import enum
-import os
-from collections.abc import MutableMapping
 from dataclasses import dataclass, replace
 from typing import Protocol
 
@@ -183,22 +181,6 @@ _LEVEL_CODES = {Level.OK: 0, Level.WARN: 1, Level.ERROR: 2, Level.STALE: 3}
 DiagnosticValue = bool | int | float | str
 """A /diagnostics key/value's value (published as text)."""
 DIAGNOSTICS_PERIOD_S = 1.0
-
-
-# ---- DDS isolation ----------------------------------------------------------------------------------------
-def ensure_dds_isolation(environ: MutableMapping[str, str] | None = None, node: str | None = None) -> None:
-    """Default ROS_AUTOMATIC_DISCOVERY_RANGE to LOCALHOST (in ``environ``, else os.environ) unless set.
-
-    With AIRDAMPER_NET set, the secured TLS profile of airdamper_rig.net instead (``node``: the graph node
-    the environment is for); raises airdamper_rig.net.NetError when it cannot be set up.
-    """
-    env = os.environ if environ is None else environ
-    if env.get("AIRDAMPER_NET") or env.get("AIRDAMPER_PEERS"):
-        from airdamper_rig.net.env import apply_net_environment  # cryptography: import on use
-
-        apply_net_environment(env, node)
-        return
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
 # ---- stamps -----------------------------------------------------------------------------------------------

@@ -11,8 +11,8 @@ import time
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from airdamper_rig.contract import ensure_dds_isolation
 from airdamper_rig.net.guard import refuse_off_profile
+from airdamper_rig.net.isolation import ensure_dds_isolation
 
 if TYPE_CHECKING:
     from rclpy.parameter_client import AsyncParameterClient

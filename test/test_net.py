@@ -18,11 +18,11 @@ import pytest
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 
-from airdamper_rig.contract import ensure_dds_isolation
 from airdamper_rig.net import NetError
 from airdamper_rig.net import guard as net_guard
 from airdamper_rig.net.check import ListenerMissingError, _address, process_sockets, verify_process
 from airdamper_rig.net.env import DEFAULT_PORT, NODE_PORT_SLOTS, apply_net_environment, net_config
+from airdamper_rig.net.isolation import ensure_dds_isolation
 from airdamper_rig.net.pki import HostIdentity, PkiError, check_identity, create_ca, issue_host
 from airdamper_rig.net.profile import openssl_conf, profile_xml
 

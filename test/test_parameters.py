@@ -156,11 +156,13 @@ def test_stamp_round_trip(t_s: float) -> None:
 
 
 def test_dds_isolation_default_keeps_a_users_choice() -> None:
+    from airdamper_rig.net.isolation import ensure_dds_isolation
+
     env: dict[str, str] = {}
-    contract.ensure_dds_isolation(env)
+    ensure_dds_isolation(env)
     assert env == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
-    contract.ensure_dds_isolation(env)
+    ensure_dds_isolation(env)
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
 
 

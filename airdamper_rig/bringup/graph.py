@@ -24,7 +24,7 @@ import yaml
 from airdamper_rig.bringup.ament import config_file, resolve_executable
 from airdamper_rig.bringup.parameter_memory import ParameterMemory, changed_parameters, describe
 from airdamper_rig.bringup.supervisor import ManagedProcess, Reporter, RestartPolicy, Supervisor, stop_all
-from airdamper_rig.contract import ensure_dds_isolation
+from airdamper_rig.net.isolation import ensure_dds_isolation
 
 # hardware node -> the board (device link name under run_dir/devices/) its `port` points at in simulation
 SIM_BOARDS: dict[str, str] = {

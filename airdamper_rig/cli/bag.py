@@ -140,7 +140,7 @@ def _play_loop(bag: Any, connections: list[Any], options: Any, args: argparse.Na
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from airdamper_rig.contract import ensure_dds_isolation
+    from airdamper_rig.net.isolation import ensure_dds_isolation
 
     ensure_dds_isolation()
     rclpy.init(args=["bag_player"])

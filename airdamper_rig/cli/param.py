@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     if args.timeout <= 0:
         print("error: --timeout must be > 0", file=sys.stderr)
         return 2
-    from airdamper_rig.contract import ensure_dds_isolation
+    from airdamper_rig.net.isolation import ensure_dds_isolation
     from airdamper_rig.rosclient import RosClient
 
     ensure_dds_isolation()

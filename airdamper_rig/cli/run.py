@@ -32,7 +32,7 @@ def main(argv: list[str]) -> int:
         package_executables,
         resolve_executable,
     )
-    from airdamper_rig.contract import ensure_dds_isolation
+    from airdamper_rig.net.isolation import ensure_dds_isolation
 
     which = argv[:1] == ["--which"]
     if which:

@@ -81,7 +81,7 @@ def default_run_dir() -> Path:
 def run(args: argparse.Namespace) -> int:
     from airdamper_rig.bringup.ament import ExecutableNotFoundError
     from airdamper_rig.bringup.graph import Graph, GraphError
-    from airdamper_rig.contract import ensure_dds_isolation
+    from airdamper_rig.net.isolation import ensure_dds_isolation
 
     if args.restart_limit < 0:
         print("error: --restart-limit must be >= 0", file=sys.stderr)

@@ -31,9 +31,9 @@ from airdamper_rig.contract import (
     DiagnosticValue,
     Level,
     Qos,
-    ensure_dds_isolation,
 )
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry
+from airdamper_rig.net.isolation import ensure_dds_isolation
 from airdamper_rig.nodes.rclpy_adapter import RCLError, StoppableSpin
 from airdamper_rig.parameters import ParameterTable, ParameterValue
 
