@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from airdamper_rig.model import plant_kernel
 from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.frf import frf_maxwell, frf_three_element
 from airdamper_rig.model.geometry import RigGeometry
@@ -331,6 +332,45 @@ def test_iso6358_flow_law() -> None:
     choked = iso6358_mass_flow_kg_s(7e5, 1e5, 293.15, 293.15, 1e-9, b)
     assert choked == pytest.approx(1e-9 * 1.185 * 7e5)
     assert iso6358_mass_flow_kg_s(1e5, 7e5, 293.15, 293.15, 1e-9, b) == pytest.approx(-choked)
+
+
+def test_flow_laws_compiled_and_plain_python_agree() -> None:
+    """One model, two executions: the plant's numba copies of the flow laws give what the plain-Python
+    laws (the pressure controller's safety observer calls those) give, over wide random ranges and at the
+    laws' edges (choked, laminar edge, equal pressures, reverse flow)."""
+    rng = np.random.default_rng(26)
+    n = 4000
+    b = rng.uniform(0.0, 0.95, n)
+    p_up = 10 ** rng.uniform(3.0, 6.5, n)
+    # pressure ratios across every branch, with a share just around the laminar edge and at b itself
+    ratio = np.concatenate(
+        [
+            rng.uniform(0.0, 1.2, n - 600),
+            0.999 + rng.uniform(-2e-6, 2e-6, 300),
+            np.ones(100),
+            b[:200],
+        ]
+    )
+    p_down = p_up * ratio
+    t_a, t_b = rng.uniform(200.0, 450.0, (2, n))
+    conductance = np.where(rng.random(n) < 0.05, 0.0, 10 ** rng.uniform(-12.0, -6.0, n))
+    for i in range(n):
+        assert plant_kernel.iso6358_flow_function(ratio[i], b[i]) == pytest.approx(
+            iso6358_flow_function(ratio[i], b[i]), rel=1e-13, abs=1e-300
+        )
+        args = (p_up[i], p_down[i], t_a[i], t_b[i], conductance[i], b[i])
+        assert plant_kernel.iso6358_mass_flow_kg_s(*args) == pytest.approx(
+            iso6358_mass_flow_kg_s(*args), rel=1e-13, abs=1e-300
+        )
+        assert plant_kernel.iso6358_mass_flow_kg_s(*args) == pytest.approx(
+            -iso6358_mass_flow_kg_s(p_down[i], p_up[i], t_b[i], t_a[i], conductance[i], b[i]),
+            rel=1e-13,
+            abs=1e-300,
+        )
+        capillary = (p_up[i], p_down[i], conductance[i], t_a[i])
+        assert plant_kernel.capillary_mass_flow_kg_s(*capillary) == pytest.approx(
+            capillary_mass_flow_kg_s(*capillary), rel=1e-13, abs=1e-300
+        )
 
 
 def test_capillary_flow_linearises_to_cr_dp() -> None:

@@ -16,9 +16,9 @@ import math
 
 import numpy as np
 
-from airdamper_rig.model.compiled import compiled
+from airdamper_rig.model import pneumatics
+from airdamper_rig.model.compiled import compiled, compiled_copy
 from airdamper_rig.model.geometry import GAS_CONSTANT_AIR_J_PER_KG_K
-from airdamper_rig.model.pneumatics import capillary_mass_flow_kg_s, iso6358_mass_flow_kg_s
 
 X1, V1, PC1, PC2, PT1, PT2, TT1, TT2, ANGLE, OMEGA, Y = range(11)
 N_STATES = 11
@@ -56,6 +56,15 @@ OK, TOO_MANY_STEPS, NOT_FINITE, BAD_SAMPLES = range(4)
 _R = GAS_CONSTANT_AIR_J_PER_KG_K
 # numba signatures (C-contiguous float64 vectors and matrices): compiled at import, never in the plant loop
 _RHS_SIGNATURE = "void(f8[::1], f8[::1], f8[::1], f8[::1])"
+
+# the flow laws of model/pneumatics.py (plain Python there, for the hardware nodes), compiled for the plant
+iso6358_flow_function = compiled_copy(pneumatics.iso6358_flow_function, "f8(f8, f8)")
+iso6358_mass_flow_kg_s = compiled_copy(
+    pneumatics.iso6358_mass_flow_kg_s,
+    "f8(f8, f8, f8, f8, f8, f8)",
+    iso6358_flow_function=iso6358_flow_function,
+)
+capillary_mass_flow_kg_s = compiled_copy(pneumatics.capillary_mass_flow_kg_s, "f8(f8, f8, f8, f8)")
 
 
 @compiled("f8(f8[::1], f8, f8, f8)")

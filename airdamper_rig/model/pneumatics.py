@@ -7,15 +7,15 @@
 - Capillary (Hagen-Poiseuille, isothermal compressible): m = c_r (p_a^2 - p_b^2) / (2 R T).
 - Thermal relaxation of a gas volume towards its wall temperature with time constant tau.
 
-The laws are compiled with numba at import (``njit`` with explicit float64 signatures, cached on disk): the
-plant's compiled right-hand side calls them, and Python callers get the same machine code.
+One model, two executions: these are plain Python (a few float operations each), so a hardware node (the
+pressure controller's safety observer) calls them without a JIT compiler; ``model/plant_kernel.py`` compiles
+these same functions with numba for the plant's right-hand side, and a test checks that both agree.
 """
 
 from __future__ import annotations
 
 import math
 
-from airdamper_rig.model.compiled import compiled
 from airdamper_rig.model.geometry import GAS_CONSTANT_AIR_J_PER_KG_K
 
 ANR_TEMPERATURE_K = 293.15
@@ -29,7 +29,6 @@ VALVE_CONDUCTANCE_M3_PER_S_PA = 0.1 * DM3_PER_S_BAR_IN_SI  # fill and vent path 
 VALVE_CRITICAL_PRESSURE_RATIO = 0.3
 
 
-@compiled("f8(f8, f8)")
 def iso6358_flow_function(pressure_ratio: float, critical_ratio: float) -> float:
     """Flow fraction phi(p_down/p_up) in [0, 1]: 1 when choked (ratio <= b), elliptic above, 0 at ratio 1."""
     if pressure_ratio <= critical_ratio:
@@ -44,7 +43,6 @@ def iso6358_flow_function(pressure_ratio: float, critical_ratio: float) -> float
     return math.sqrt(1.0 - r * r)
 
 
-@compiled("f8(f8, f8, f8, f8, f8, f8)")
 def iso6358_mass_flow_kg_s(
     p_from_pa: float,
     p_to_pa: float,
@@ -71,7 +69,6 @@ def iso6358_mass_flow_kg_s(
     )
 
 
-@compiled("f8(f8, f8, f8, f8)")
 def capillary_mass_flow_kg_s(
     p_from_pa: float, p_to_pa: float, conductance_m3_per_pa_s: float, temperature_k: float
 ) -> float:
