@@ -69,7 +69,8 @@ class SuiteClock:
         out += [f"  {seconds:7.1f} s  {self.layers[node]:<11}  {node}" for node, seconds in ranked]
         wall = time.monotonic() - self.started
         summed = sum(self.seconds.values())
-        out.append(f"total: {len(self.seconds)} tests, {summed:.1f} s of test time in {wall:.1f} s of wall time")
+        tests = len(self.seconds)
+        out.append(f"total: {tests} tests, {summed:.1f} s of test time in {wall:.1f} s of wall time")
         return out
 
 

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import random
 import time
+import tracemalloc
+from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -10,7 +15,13 @@ import pytest
 from conftest import BoardPlant, wait_until
 
 from airdamper_rig.devices.driver import BoardDriver, SequenceTracker
-from airdamper_rig.devices.emulators import BoardEmulator, DeviceClock, LvdtBoard, PressureBoard
+from airdamper_rig.devices.emulators import (
+    COMMAND_HISTORY,
+    BoardEmulator,
+    DeviceClock,
+    LvdtBoard,
+    PressureBoard,
+)
 from airdamper_rig.devices.protocol import (
     IdentifyQuery,
     LvdtSample,
@@ -18,6 +29,7 @@ from airdamper_rig.devices.protocol import (
     SetRate,
     SetValve,
     Stop,
+    encode,
 )
 
 
@@ -270,6 +282,38 @@ def test_valve_keepalive_and_board_watchdog(tmp_path: Path) -> None:
     finally:
         driver.close()
         plant.close()
+
+
+def test_a_board_under_a_long_command_stream_keeps_bounded_memory(tmp_path: Path) -> None:
+    """A host sends about 100 commands a second for as long as the sim runs: the board keeps only the last
+    COMMAND_HISTORY for inspection (a list of every command grew sim_plant by about 36 MB an hour)."""
+    board = PressureBoard("pressure", link_path=tmp_path / "pressure")
+    host = os.open(board.port, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    rng = random.Random(26)
+    sent: deque[float] = deque(maxlen=5)  # the last few sent (a list would be the growth measured)
+
+    def send(n: int) -> None:
+        for _ in range(n // 50):
+            batch = [round(rng.uniform(-1.0, 1.0), 3) for _ in range(50)]
+            os.write(host, b"".join(encode(SetValve(v)) for v in batch))
+            sent.extend(batch)
+            board.service()
+            with contextlib.suppress(BlockingIOError):
+                os.read(host, 1 << 16)  # the board's ACKs, read as a host does
+
+    try:
+        send(3 * COMMAND_HISTORY)
+        tracemalloc.start()
+        before = tracemalloc.take_snapshot()
+        send(20 * COMMAND_HISTORY)
+        grown = sum(d.size_diff for d in tracemalloc.take_snapshot().compare_to(before, "filename"))
+        tracemalloc.stop()
+        assert len(board.commands) == COMMAND_HISTORY
+        assert [c.command for c in board.commands if isinstance(c, SetValve)][-5:] == list(sent)
+        assert grown < 64 * 1024, f"{grown} bytes more after {20 * COMMAND_HISTORY} commands"
+    finally:
+        os.close(host)
+        board.close()
 
 
 def test_sequence_tracker_wraps_and_restarts() -> None:

@@ -47,6 +47,8 @@ from airdamper_rig.devices.protocol import (
 FAULTS = ("garbage", "drop", "bad_checksum", "silence", "disconnect", "restart")
 FIRMWARE = "emu-1.0"
 MAX_BACKLOG_LINES = 20000
+COMMAND_HISTORY = 1000
+"""Commands a board keeps for inspection (``BoardEmulator.commands``)."""
 
 
 class DeviceClock:
@@ -149,7 +151,9 @@ class BoardEmulator:
         self.host_connected = False
         self.lines_sent = 0
         self.lines_lost = 0
-        self.commands: list[Command] = []  # every valid command received, in order (for tests/inspection)
+        # the last COMMAND_HISTORY valid commands received, in order (for tests/inspection); bounded, since a
+        # host sends about 100 a second for as long as the sim runs (a list grew sim_plant by 36 MB an hour)
+        self.commands: deque[Command] = deque(maxlen=COMMAND_HISTORY)
         self._link = Path(link_path) if link_path is not None else None
         self._pty: _Pty | None = _Pty(self._link)
         self._parser = LineParser("host")
