@@ -41,14 +41,20 @@ lint: venv
 	$(VENV)/bin/mypy  # mypy.ini: strict on the pure layers
 
 # pytest exits 5 when it collects no test: make treats that as a failure, as it should.
-test: sysdeps lint
-	$(VENV)/bin/pytest
+# Two xdist workers: the `graph` tests one at a time on one of them (their xdist group), everything else on
+# both (docs/performance.md, "Test time"). PYTEST_WORKERS=0 runs the suite in this one process.
+PYTEST_WORKERS ?= 2
+PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadgroup)
 
+test: sysdeps lint
+	$(VENV)/bin/pytest $(PARALLEL)
+
+# the inner loop: the pure layers only (no ROS process), under a minute
 unit: venv sysdeps
-	$(VENV)/bin/pytest -m "not integration"
+	$(VENV)/bin/pytest $(PARALLEL) -m "not integration"
 
 integration: venv sysdeps
-	$(VENV)/bin/pytest -m integration
+	$(VENV)/bin/pytest $(PARALLEL) -m integration
 
 demo: venv
 	$(VENV)/bin/airdamper demo

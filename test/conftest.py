@@ -2,6 +2,11 @@
 
 Integration tests start the real executables from the venv as separate processes over DDS; nothing at the
 ROS level is mocked. Every test that touches ROS gets its own random ROS_DOMAIN_ID.
+
+Lanes (docs/performance.md, "Test time"): `make test` runs two pytest-xdist workers with ``--dist
+loadgroup``. A test marked ``graph`` (it starts a whole sim graph: sim_plant and its nodes) joins the xdist
+group GRAPH_LANE, so the graph tests run one at a time on one worker, and the pure tests and the small
+integration tests share the other worker (and this one when it is free). ``graph`` implies ``integration``.
 """
 
 from __future__ import annotations
@@ -19,9 +24,16 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from suite_summary import pytest_runtest_logreport, pytest_sessionstart, pytest_terminal_summary
 
 from airdamper_rig.devices.emulators import BoardEmulator
 from airdamper_rig.rosclient import RosClient
+
+__all__ = [
+    "pytest_runtest_logreport",
+    "pytest_sessionstart",
+    "pytest_terminal_summary",
+]  # the summary of where the time went
 
 VENV_BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -126,6 +138,19 @@ def processes(ros_domain: int, tmp_path: Path, request: pytest.FixtureRequest) -
     report = getattr(request.node, "rep_call", None)
     if report is not None and report.failed:
         print(group.dump_logs())
+
+
+GRAPH_LANE = "graph"
+"""The xdist group of every ``graph`` test: one whole sim graph at a time on a 2-core machine."""
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """``graph`` tests: also ``integration``, and in the graph lane (before ``-m`` selects)."""
+    for item in items:
+        if item.get_closest_marker("graph") is not None:
+            item.add_marker(pytest.mark.integration)
+            item.add_marker(pytest.mark.xdist_group(GRAPH_LANE))
 
 
 @pytest.hookimpl(tryfirst=True, hookwrapper=True)

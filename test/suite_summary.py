@@ -77,6 +77,10 @@ class SuiteClock:
 _clock = SuiteClock()
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    _clock.started = time.monotonic()
+
+
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
     _clock.add(report)
 
