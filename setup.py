@@ -6,7 +6,8 @@ from setuptools import find_packages, setup
 
 PACKAGE = "airdamper_rig"
 
-# executable name -> module with a main(); the contract of DESIGN.md
+# executable name -> module with a main(); the contract of DESIGN.md. Each console script starts through
+# airdamper_rig.nodes.entry (the stop signals caught before the module's imports), which runs that main().
 NODE_EXECUTABLES = {
     "cam_motor": "airdamper_rig.nodes.cam_motor",
     "lvdt_publisher": "airdamper_rig.nodes.lvdt_publisher",
@@ -36,7 +37,7 @@ setup(
     license="Apache-2.0",
     tests_require=["pytest"],
     entry_points={
-        "console_scripts": [f"{exe} = {mod}:main" for exe, mod in NODE_EXECUTABLES.items()]
+        "console_scripts": [f"{exe} = airdamper_rig.nodes.entry:{exe}" for exe in NODE_EXECUTABLES]
         + ["airdamper = airdamper_rig.cli.main:main"],
     },
 )

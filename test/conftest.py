@@ -3,10 +3,10 @@
 Integration tests start the real executables from the venv as separate processes over DDS; nothing at the
 ROS level is mocked. Every test that touches ROS gets its own random ROS_DOMAIN_ID.
 
-Lanes (docs/performance.md, "Test time"): `make test` runs two pytest-xdist workers with ``--dist
-loadgroup``. A test marked ``graph`` (it starts a whole sim graph: sim_plant and its nodes) joins the xdist
-group GRAPH_LANE, so the graph tests run one at a time on one worker, and the pure tests and the small
-integration tests share the other worker (and this one when it is free). ``graph`` implies ``integration``.
+Lanes (docs/performance.md, "Test time"): `make test` runs three pytest-xdist workers with ``--dist
+loadgroup``. A test marked ``graph`` (it starts a whole sim graph: sim_plant and its nodes) joins one of
+GRAPH_LANES xdist groups (by its module), so at most two graphs run at once, each lane one test after the
+other; the pure tests and the small integration tests fill the rest. ``graph`` implies ``integration``.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import subprocess
 import sys
 import threading
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -140,17 +141,47 @@ def processes(ros_domain: int, tmp_path: Path, request: pytest.FixtureRequest) -
         print(group.dump_logs())
 
 
-GRAPH_LANE = "graph"
-"""The xdist group of every ``graph`` test: one whole sim graph at a time on a 2-core machine."""
+GRAPH_LANES = 2
+"""Whole sim graphs that run at once (`make test`): each lane is an xdist group, one graph at a time."""
+LANE_OF_MODULE = {  # measured seconds (2026-12-25) balanced over the lanes; unlisted modules: by name
+    "test_bringup_graph": 1,  # 190 s
+    "test_sweep": 1,  # 155 s
+    "test_safety_sim": 1,  # 55 s
+    "test_firmware_sweep": 1,  # 30 s
+    "test_view_page": 1,  # 30 s
+    "test_view_bridge": 1,  # 20 s
+    "test_tune_sim": 2,  # 130 s
+    "test_identification_sim": 2,  # 95 s
+    "test_net_netns": 2,  # 75 s
+    "test_hardware_nodes_sim": 2,  # 45 s
+    "test_clean_stop": 2,  # 150 s
+}
+PURE_NICENESS = 10
+"""Pure tests run at this niceness under xdist (as root): the graphs' processes keep the CPU they need."""
+
+
+def graph_lane(module: str) -> str:
+    """The xdist group of a ``graph`` test's module: ``graph-1`` ... ``graph-<GRAPH_LANES>``."""
+    lane = LANE_OF_MODULE.get(module, zlib.crc32(module.encode()) % GRAPH_LANES + 1)
+    return f"graph-{lane}"
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """``graph`` tests: also ``integration``, and in the graph lane (before ``-m`` selects)."""
+    """``graph`` tests: also ``integration`` (before ``-m`` selects), in their lane, and first (the longest
+    units start first; their order within a module is kept: module-scoped graphs rely on it)."""
     for item in items:
         if item.get_closest_marker("graph") is not None:
             item.add_marker(pytest.mark.integration)
-            item.add_marker(pytest.mark.xdist_group(GRAPH_LANE))
+            item.add_marker(pytest.mark.xdist_group(graph_lane(item.module.__name__ if item.module else "")))
+    items.sort(key=lambda item: item.get_closest_marker("graph") is None)
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Under xdist as root: pure tests at PURE_NICENESS, tests that start processes at 0 (inherited)."""
+    if "PYTEST_XDIST_WORKER" in os.environ and os.geteuid() == 0:
+        pure = item.get_closest_marker("integration") is None
+        os.setpriority(os.PRIO_PROCESS, 0, PURE_NICENESS if pure else 0)
 
 
 @pytest.hookimpl(tryfirst=True, hookwrapper=True)

@@ -32,7 +32,7 @@ from airdamper_rig.bringup.graph import graph_nodes
 from airdamper_rig.model.damper import plan_pressure_target
 from airdamper_rig.model.geometry import RigGeometry
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.graph, pytest.mark.slow]
 SIM_NODES = graph_nodes(sim=True)
 MODES = {"processes": (), "one_process": ("--one-process",)}
 UP_TIMEOUT_S = 180.0

@@ -17,6 +17,7 @@ VENV_BIN = Path(sys.executable).parent
 
 
 @pytest.mark.integration
+@pytest.mark.graph
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_sim_sweep_on_firmware_lvdt_boards_within_0_2_percent_of_theory(

@@ -20,7 +20,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 from airdamper_rig.model.damper import pressure_for_zeta_a
 from airdamper_rig.model.geometry import RigGeometry
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.graph, pytest.mark.slow]
 BOARDS = {"cam_motor": "cam_motor", "lvdt_base": "lvdt_base", "lvdt_sprung": "lvdt_sprung"}
 BOARDS["pressure_controller"] = "pressure"
 RATE_HZ = 250.0  # the LVDT rate of rig.yaml

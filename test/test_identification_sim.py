@@ -16,7 +16,7 @@ from conftest import VENV_BIN, wait_until
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.identification import rig_parameters
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.graph]
 
 NOMINAL = RigGeometry()
 TRUE_PLANT = {"spring_rate_n_per_m": 1515.6, "system_damping_ratio": 0.10, "pipe_diameter_m": 0.0027}

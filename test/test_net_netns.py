@@ -56,6 +56,7 @@ DDS_VARS = (
 
 pytestmark = [
     pytest.mark.integration,
+    pytest.mark.graph,
     pytest.mark.skipif(bool(available()), reason=available() or "ok"),
 ]
 

@@ -20,7 +20,7 @@ from std_srvs.srv import Trigger
 from airdamper_rig.model.damper import pressure_for_zeta_a
 from airdamper_rig.model.geometry import RigGeometry
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.graph]
 MAX_PA = 4.0e5  # pressure_max_pa of this test
 ALLOWED_PA = 1.02 * MAX_PA  # the goal: never above pressure_max_pa + 2 %
 ERROR_WITHIN_S = 3.0

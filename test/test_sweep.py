@@ -93,6 +93,7 @@ def test_a_frequency_request_unanswered_for_its_whole_budget_gives_up(tmp_path: 
 
 
 @pytest.mark.integration
+@pytest.mark.graph
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_sim_sweep_within_one_percent_of_physical_theory(ros_domain: int, tmp_path: Path) -> None:
@@ -158,6 +159,7 @@ def _node_pid(executable: str, run_dir: Path) -> int | None:
 
 
 @pytest.mark.integration
+@pytest.mark.graph
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_a_node_killed_mid_point_gets_that_point_measured_again(ros_domain: int, tmp_path: Path) -> None:

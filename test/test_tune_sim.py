@@ -15,7 +15,7 @@ from airdamper_rig.model import optima
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.tuning import predict
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.graph]
 
 NOMINAL = RigGeometry()
 TRUE_PLANT = {"spring_rate_n_per_m": 1515.6, "system_damping_ratio": 0.10, "pipe_diameter_m": 0.0018}

@@ -21,7 +21,7 @@ from airdamper_rig.view import free_local_port
 from airdamper_rig.view.foxglove_client import FoxgloveClient, ServiceCallError
 from airdamper_rig.view.schemas import message_schema
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.graph, pytest.mark.slow]
 ZETA = "/pressure_controller.target_zeta_a"
 
 

@@ -19,7 +19,7 @@ import pytest
 from airdamper_rig.view import free_local_port
 from airdamper_rig.view.browser import HeadlessChromium
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.graph, pytest.mark.slow]
 VENV_BIN = Path(sys.executable).parent
 LAMBDAS = "0.9,1.1"
 # the graph's own target (config/rig.yaml, the sim's initial 2 bar): no pressure change, so no thermal wait

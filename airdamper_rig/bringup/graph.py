@@ -154,7 +154,7 @@ def container_command(
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     nodes = [f"{spec.name}={spec.executable}" for spec in specs]
-    return [sys.executable, "-m", "airdamper_rig.nodes.container", *nodes, *ros_args], env
+    return [sys.executable, "-m", "airdamper_rig.nodes.entry", "container", *nodes, *ros_args], env
 
 
 def _stderr_reporter(message: str) -> None:

@@ -134,13 +134,16 @@ class BoardNode(LifecycleNode):
         return super().on_shutdown(state)
 
     def close(self) -> None:
-        """Stop the actuator and release the port (also called by ``spin`` at exit)."""
+        """Stop the actuator and release the port, then end the /clock thread (also called by ``spin`` at
+        exit, before the node is destroyed: no thread of the node may be inside rcl while it is)."""
         self.active = False
         if self.driver is not None:
             with self.frame_lock:  # not around close(): it joins the read thread, which may wait for the lock
                 self.make_safe()
             self.driver.close()
             self.driver = None
+        if self._clock_reader is not None:
+            self._clock_reader.stop()
 
     # ---- plumbing ----------------------------------------------------------------------------------------
     def ros_time_s(self) -> float | None:

@@ -35,6 +35,7 @@ from airdamper_rig.contract import (
 )
 from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry
 from airdamper_rig.nodes.rclpy_adapter import RCLError, StoppableSpin
+from airdamper_rig.nodes.stop_signals import stop_requested
 from airdamper_rig.parameters import ParameterTable, ParameterValue
 
 C = TypeVar("C")
@@ -292,13 +293,18 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
     try:
         try:
             for factory in node_factories:
+                if stop_requested():  # SIGINT/SIGTERM while starting (nodes/stop_signals.py)
+                    break
                 nodes.append(factory())
         except (ValueError, ParameterException) as exc:  # bad parameters at startup: one line, exit 2
+            if stop_requested():
+                return 0
             print(f"error: {exc}", file=sys.stderr)
             return 2
         for node in nodes:
             executors.add_node(node)
-        executors.spin()
+        if not stop_requested():
+            executors.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
