@@ -72,6 +72,10 @@ bench: venv
 colcon: venv
 	rm -rf build/colcon install/colcon log/colcon
 	$(VENV)/bin/colcon --log-base log/colcon build --base-paths . --build-base build/colcon --install-base install/colcon
+	# the plant's numba code compiled once into the install (as make venv does), not at sim_plant's first start
+	PYTHONPATH="$$(ls -d install/colcon/airdamper_rig/lib/python3*/site-packages \
+	  install/colcon/airdamper_rig/local/lib/python3*/dist-packages 2>/dev/null | head -1)" \
+	  $(PY) -c "import airdamper_rig.model.plant"
 
 clean:
 	rm -rf build install log .pytest_cache .ruff_cache runs firmware/build

@@ -3,7 +3,8 @@
 Run inside a namespace host by test/test_net_netns.py (and bench/bench_net.py) with the environment of the
 participant under test: the lab's own profile (AIRDAMPER_NET), an intruder's XML profile, or plain DDS.
 For SECONDS it collects the node names it sees and /lvdt/base samples, and tries once the parameter
-services of pressure_controller are there to set target_zeta_a = ZETA_A. It prints what it has got so far
+services of pressure_controller are there to set target_zeta_a = ZETA_A (again after a set that got no answer
+within 5 s). It prints what it has got so far
 every 0.2 s (the last line is the result), so a probe that crashes still says what it received.
 """
 
@@ -31,7 +32,8 @@ def main() -> int:
         print(json.dumps(result), flush=True)  # so far: a probe that dies (Fast DDS aborts) leaves this
         while time.monotonic() < deadline:
             seen |= {name for name, _ in client.node.get_node_names_and_namespaces()} - {"net_probe"}
-            if result["param"] == "unreachable" and params.services_are_ready():
+            # an unanswered set is tried again until the end (a loaded machine answers late, not never)
+            if result["param"] in ("unreachable", "no answer") and params.services_are_ready():
                 try:
                     answer = client.wait_for(
                         params.set_parameters([Parameter("target_zeta_a", value=zeta_a)]), 5

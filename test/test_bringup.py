@@ -358,7 +358,8 @@ def test_one_process_graph_hosts_every_node_in_one_container(tmp_path: Path) -> 
     [process] = graph.processes
     assert process.nodes == tuple(n.name for n in graph_nodes(sim=True))
     assert graph.process("lvdt_sprung") is process
-    hosted, ros_args = parse_nodes(process.argv[3:])
+    assert process.argv[1:4] == ["-m", "airdamper_rig.nodes.entry", "container"]  # signals caught first
+    hosted, ros_args = parse_nodes(process.argv[4:])
     assert hosted == [(n.name, n.executable) for n in graph_nodes(sim=True)]
     assert ros_args == ["--ros-args", *[a for p in graph.params_files for a in ("--params-file", str(p))]]
     with pytest.raises(ValueError, match="EXECUTABLE one of"):

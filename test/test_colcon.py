@@ -49,7 +49,18 @@ def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
         timeout=240,
     )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    return root / "install" / "airdamper_rig"
+    prefix = root / "install" / "airdamper_rig"
+    # as `make colcon` does: the plant's machine code compiled once into the install, not at the first start
+    site = [*prefix.glob("lib/python3*/site-packages"), *prefix.glob("local/lib/python3*/dist-packages")][0]
+    compiled = subprocess.run(
+        [str(VENV_BIN / "python"), "-c", "import airdamper_rig.model.plant"],
+        env=dict(os.environ, PYTHONPATH=str(site)),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert compiled.returncode == 0, compiled.stderr[-3000:]
+    return prefix
 
 
 def test_six_executables_in_lib(install: Path) -> None:

@@ -49,14 +49,23 @@ from airdamper_rig.sim.schedule import Schedule
 
 
 class Host:
-    """A pyserial client of one board: write commands, read every frame."""
+    """A pyserial client of one board: write commands, read every frame. Like BoardDriver, it keeps its
+    last setpoint (SPEED, VALVE) alive: :func:`run` re-sends it every chunk, so the board's 1 s watchdog (on
+    the wall clock) never sees a silent host however slowly a loaded machine runs the plant."""
 
     def __init__(self, port: str) -> None:
         self.serial = serial.serial_for_url(port, timeout=0)
         self.parser = LineParser("device")
+        self.setpoint: SetSpeed | SetValve | None = None
 
     def send(self, command: object) -> None:
+        if isinstance(command, SetSpeed | SetValve):
+            self.setpoint = command
         self.serial.write(encode(command))
+
+    def keep_alive(self) -> None:
+        if self.setpoint is not None:
+            self.serial.write(encode(self.setpoint))
 
     def read(self) -> list[object]:
         frames: list[object] = []
@@ -84,6 +93,8 @@ def run(rig: SimRig, seconds: float, hosts: list[Host], chunk_s: float = 0.01) -
     """Advance in chunks, reading the hosts as a live driver would; returns (truths, frames per host)."""
     truths, frames = [], [[] for _ in hosts]
     for _ in range(round(seconds / chunk_s)):
+        for h in hosts:
+            h.keep_alive()
         truths += rig.step(chunk_s)
         for h, f in zip(hosts, frames, strict=True):
             f += h.read()

@@ -15,6 +15,9 @@ from typing import Any
 
 from airdamper_rig.contract import NS_PER_S
 
+ACKED_TIMEOUT_S = 10.0
+"""How long `bag play` waits at the end for reliable subscribers to acknowledge every message."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="bag_verb", metavar="ACTION", required=True)
@@ -146,6 +149,7 @@ def _play_loop(bag: Any, connections: list[Any], options: Any, args: argparse.Na
         expected = sum(c.msgcount for c in connections)
         while True:
             sent = player.play_once(bag)
+            player.wait_for_delivery(ACKED_TIMEOUT_S)
             print(f"played {sent} of {expected} messages from {args.bag}", file=sys.stderr)
             if not args.loop or not rclpy.ok():
                 return 0
@@ -181,6 +185,17 @@ class _Player:
             if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
                 return
             time.sleep(0.05)
+
+    def wait_for_delivery(self, timeout_s: float) -> None:
+        """Wait until every reliable subscriber acknowledged what was published (or ``timeout_s`` passed):
+        a player that exits at once takes its unacknowledged messages with it, and a slow subscriber on a
+        loaded machine then misses the last of them."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout_s
+        for publisher in self.publishers.values():
+            left = max(0.0, deadline - time.monotonic())
+            publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
     def play_once(self, bag: Any) -> int:
         """Publish every message of the chosen topics, timed from the bag's first stored message."""

@@ -20,6 +20,7 @@ class ProtocolClient:
         self.parser = LineParser("device")
         self.parser.resync()  # the open flushed the port's input, maybe in the middle of a line
         self.received: list[tuple[float, DeviceFrame]] = []  # (monotonic receipt time, frame), every frame
+        self._unread: list[DeviceFrame] = []  # frames read after the one a wait_for returned at
 
     def send(self, command: Command) -> None:
         self.serial.write(encode(command))
@@ -29,7 +30,7 @@ class ProtocolClient:
 
     def read(self) -> list[DeviceFrame]:
         """The frames completed by what has arrived (recorded in ``received`` too)."""
-        frames: list[DeviceFrame] = []
+        frames, self._unread = self._unread, []
         while data := self.serial.read(65536):
             now = time.monotonic()
             new = self.parser.feed(data)
@@ -40,13 +41,16 @@ class ProtocolClient:
     def wait_for(
         self, predicate: Callable[[DeviceFrame], bool], timeout_s: float, poll_s: float = 0.0005
     ) -> list[DeviceFrame]:
-        """Read until a frame satisfies ``predicate`` (it is the last returned); TimeoutError otherwise."""
+        """Read until a frame satisfies ``predicate`` (it is the last returned; the frames that came with it
+        and after it are returned by the next read); TimeoutError otherwise."""
         frames: list[DeviceFrame] = []
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            for frame in self.read():
+            batch = self.read()
+            for i, frame in enumerate(batch):
                 frames.append(frame)
                 if predicate(frame):
+                    self._unread = batch[i + 1 :]
                     return frames
             time.sleep(poll_s)
         raise TimeoutError(f"no matching frame within {timeout_s} s (got {len(frames)} others)")

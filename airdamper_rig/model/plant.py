@@ -31,7 +31,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import odeint
 
 from airdamper_rig.model.damper import dashpot_n_s_per_m, spring_per_pi_over_nt_m
 from airdamper_rig.model.geometry import (
@@ -307,6 +306,10 @@ class Plant:
         group = np.cumsum(distinct) - 1  # instants closer than the resolution share one state
         if group[-1] == 0:
             return np.tile(self.state, (samples.size, 1))
+        # imported here: scipy.integrate costs sim_plant about 0.5 s of start-up (2 s loaded), and LSODA
+        # runs only as the reference integrator or in a stiff fallback (rare: the first one pays the import)
+        from scipy.integrate import odeint
+
         c, out = self._c, np.empty(N_STATES)
 
         def derivative(_t: float, y: np.ndarray) -> np.ndarray:

@@ -302,6 +302,8 @@ def spin_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | N
             print(f"error: {exc}", file=sys.stderr)
             return 2
         for node in nodes:
+            if stop_requested() or not node.context.ok():  # stopped while starting: nothing to spin
+                break  # (an executor built on a shut-down context prints a traceback when collected)
             executors.add_node(node)
         if not stop_requested():
             executors.spin()

@@ -1,0 +1,83 @@
+"""The clean-stop test in every state, mode and signal, REPEATS times each (issue 26: 20).
+
+Runs test/test_clean_stop.py (its every (mode, signal) combination: ``AIRDAMPER_STOP_FULL=1``, each
+``AIRDAMPER_STOP_REPEATS`` times) as a pytest subprocess and counts, per state, the runs in which every node
+ended with exit code 0 and no abort, traceback or fatal error in its log. Environment: BENCH_STOP_REPEATS
+(default 20). Goal: 0 aborts and 0 non-zero exits in 20 repetitions of each state.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+REPEATS = int(os.environ.get("BENCH_STOP_REPEATS", "20"))
+REPO = Path(__file__).resolve().parents[1]
+STATES = {
+    "test_stop_while_starting": "while starting",
+    "test_stop_while_a_board_is_missing": "while a board is missing",
+    "test_stop_while_a_tls_peer_never_connected": "while a TLS peer never connected",
+    "test_stop_mid_fill": "mid-fill",
+    "test_stop_mid_sweep": "mid-sweep",
+}
+
+
+def run() -> dict[str, Any]:
+    env = {**os.environ, "AIRDAMPER_STOP_FULL": "1", "AIRDAMPER_STOP_REPEATS": str(REPEATS)}
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="bench_stop_") as tmp:
+        report = Path(tmp) / "junit.xml"
+        proc = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test/test_clean_stop.py",
+             f"--junitxml={report}", "--timeout=600"],
+            cwd=REPO, env=env, capture_output=True, text=True,
+        )  # fmt: skip
+        cases = list(ET.parse(report).getroot().iter("testcase")) if report.exists() else []
+    runs: Counter[str] = Counter()
+    clean: Counter[str] = Counter()
+    failures: list[str] = []
+    for case in cases:
+        name = case.get("name", "")
+        state = STATES.get(name.split("[", 1)[0], name)
+        mode = re.search(r"\[(.*)\]", name)
+        key = f"{state} ({mode.group(1).rsplit('-', 1)[0] if mode else ''})"
+        runs[key] += 1
+        problem = case.find("failure")
+        problem = problem if problem is not None else case.find("error")
+        if problem is not None:
+            message = problem.get("message", "")
+            failures.append(f"{name}: {message.splitlines()[0][:300] if message else ''}")
+        else:
+            clean[key] += 1
+    rows = ["| state (mode-signal) | runs | clean (exit 0, no abort) |", "|---|---:|---:|"]
+    rows += [f"| {key} | {runs[key]} | {clean[key]} |" for key in sorted(runs)]
+    load = os.getloadavg()
+    markdown = "\n".join(rows) + (
+        f"\n\n{sum(runs.values())} runs, {sum(clean.values())} clean, in {time.monotonic() - started:.0f} s "
+        f"(pytest exit {proc.returncode}). Goal: 0 aborts and 0 non-zero exits in {REPEATS} repetitions of "
+        f"each state. Load average at the end {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} on "
+        f"{os.cpu_count()} cores.\n" + ("".join(f"\n- {f}" for f in failures[:20]) + "\n" if failures else "")
+    )
+    return {
+        "repeats": REPEATS,
+        "runs": dict(runs),
+        "clean": dict(clean),
+        "failures": failures,
+        "pytest_exit": proc.returncode,
+        "pytest_tail": proc.stdout[-3000:],
+        "markdown": markdown,
+    }
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(run(), indent=2, default=str))
