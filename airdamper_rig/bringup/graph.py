@@ -264,7 +264,9 @@ class Graph:
         raise KeyError(f"no node {name!r} in the graph (nodes: {', '.join(self.node_names)})")
 
     def start(self) -> None:
-        """Start every node (sim_plant first, giving it a moment to create the device links) and supervise.
+        """Start every node at once (sim_plant first) and supervise. The board nodes do not wait for
+        sim_plant's device links: their drivers retry opening every 0.1 s until the first connect, so the
+        nodes' start-up overlaps the plant's.
 
         Children get SIGTERM if the thread calling start() dies (PR_SET_PDEATHSIG): call it from a thread
         that lives as long as the graph (normally the main thread). If a start fails, what runs is stopped.
@@ -278,8 +280,6 @@ class Graph:
                 p.start()
                 for node in p.nodes:
                     self.report(f"started {node} (pid {p.pid}), log {self.logs_dir / f'{node}.log'}")
-                if p.name == "sim_plant":
-                    self._wait_for_devices(p, timeout_s=30.0)
         except OSError as exc:
             self.stop()
             raise GraphError(f"cannot start {p.name}: {exc}") from exc
@@ -309,20 +309,6 @@ class Graph:
                 process.argv += ["--params-file", str(path)]
                 restored = describe(self.parameters.values(node))
                 self.report(f"{node}: restoring run-time parameters {restored}")
-
-    def _wait_for_devices(self, plant: ManagedProcess, timeout_s: float) -> None:
-        """Wait until sim_plant created every board link, so drivers open them on their first try."""
-        links = [self.devices_dir / board for board in SIM_BOARDS.values()]
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline and plant.alive():
-            if all(os.path.exists(link) for link in links):
-                return
-            time.sleep(0.1)
-        missing = [link.name for link in links if not os.path.exists(link)]
-        if missing:
-            self.report(
-                f"sim_plant has not created device links {', '.join(missing)} yet; starting nodes anyway"
-            )
 
     def check_network(self, *, force: bool = False) -> None:
         """With AIRDAMPER_NET: NetError when a running node is off the secured profile (see net/guard.py)."""

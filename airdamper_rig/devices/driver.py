@@ -251,7 +251,10 @@ class BoardDriver:
         while not self._stop.is_set():
             if not self._open(first):
                 self._stop.wait(delay)
-                delay = min(2 * delay, self._backoff[1])
+                # before the first connect the port may only not exist yet (a node started beside the sim
+                # plant that creates it): keep the first pace; the backoff is for reconnects
+                if not first:
+                    delay = min(2 * delay, self._backoff[1])
                 continue
             first = False
             delay = self._backoff[0]
