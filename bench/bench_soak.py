@@ -20,6 +20,7 @@ import itertools
 import os
 import random
 import tempfile
+import threading
 import time
 from array import array
 from pathlib import Path
@@ -54,28 +55,55 @@ def slope_mb_per_h(times_s: list[float], values_mb: list[float]) -> float:
     return cov / var * 3600.0
 
 
-class StampCounter:
-    """Every stamp of a JointState topic [s], 8 bytes each (a soak at 3x brings millions)."""
+class StampPoller:
+    """Every stamp [s] of the LVDT topics, taken serialized in bulk on a thread of its own (a RawWaitSet
+    and one vectorized decode per poll, as the estimator takes them): a Python callback per message cost the
+    probe more CPU than a loaded machine left it at 3x, and the probe, not the graph, lost samples."""
 
-    def __init__(self) -> None:
-        self.stamps = array("d")
+    def __init__(self, node: Any, topics: dict[str, str], qos: Any) -> None:
+        from sensor_msgs.msg import JointState
 
-    def __call__(self, msg: Any) -> None:
-        self.stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+        from airdamper_rig.nodes.rclpy_adapter import RawWaitSet
 
-    def in_window(self, start_s: float, end_s: float) -> int:
-        return sum(1 for s in self.stamps if start_s < s <= end_s)
+        self.stamps = {name: array("d") for name in topics}
+        self._waitset = RawWaitSet(node)
+        for name, topic in topics.items():
+            self._waitset.subscribe(name, topic, JointState, qos)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="soak-lvdt", daemon=True)
+        self._thread.start()
 
-    def largest_step_s(self, start_s: float, end_s: float) -> float:
-        inside = [s for s in self.stamps if start_s < s <= end_s]
+    def _run(self) -> None:
+        from airdamper_rig.bag.cdr import decode_joint_states
+
+        try:
+            while not self._stop.is_set():
+                if self._waitset.wait(0.5):
+                    for name, stamps in self.stamps.items():
+                        taken = [data for data, _ in self._waitset.take(name)]
+                        stamps.extend(decode_joint_states(taken).stamp_s.tolist())
+                self._stop.wait(0.05)  # a poll every 50 ms takes what came meanwhile in one go
+        finally:
+            self._waitset.destroy()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._waitset.wake()
+        self._thread.join(5.0)
+
+    def in_window(self, name: str, start_s: float, end_s: float) -> int:
+        return sum(1 for s in self.stamps[name] if start_s < s <= end_s)
+
+    def largest_step_s(self, name: str, start_s: float, end_s: float) -> float:
+        inside = [s for s in self.stamps[name] if start_s < s <= end_s]
         return max((b - a for a, b in itertools.pairwise(inside)), default=float("nan"))
 
 
-def _wait_past(counters: dict[str, StampCounter], plant_s: float, timeout_s: float) -> float | None:
-    """Wall seconds until every counter holds a stamp after ``plant_s`` (None: not in time)."""
+def _wait_past(poller: StampPoller, plant_s: float, timeout_s: float) -> float | None:
+    """Wall seconds until every topic has a stamp after ``plant_s`` (None: not in time)."""
     start = time.monotonic()
     while time.monotonic() - start < timeout_s:
-        if all(c.stamps and c.stamps[-1] > plant_s for c in counters.values()):
+        if all(s and s[-1] > plant_s for s in poller.stamps.values()):
             return time.monotonic() - start
         time.sleep(0.05)
     return None
@@ -97,7 +125,6 @@ def run() -> dict[str, Any]:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
 
     from airdamper_rig.bringup.graph import Graph
     from airdamper_rig.model.geometry import RigGeometry
@@ -114,9 +141,7 @@ def run() -> dict[str, Any]:
             graph.wait_until_up(UP_TIMEOUT_S)
             with RosClient(f"bench_soak_{os.getpid()}") as probe:
                 reliable = QoSProfile(depth=50000, reliability=ReliabilityPolicy.RELIABLE)
-                counters = {n: StampCounter() for n in LVDT_TOPICS}
-                for node, topic in LVDT_TOPICS.items():
-                    probe.subscribe(topic, JointState, counters[node], reliable)
+                poller = StampPoller(probe.node, LVDT_TOPICS, reliable)
                 diags: list[Any] = []
                 probe.subscribe("/diagnostics", DiagnosticArray, diags.append, 200)
                 _excite(probe, RigGeometry().natural_frequency_hz)
@@ -130,12 +155,13 @@ def run() -> dict[str, Any]:
                     del diags[:-50]  # keep the newest for the snapshots, not an hour of them
                     time.sleep(min(SAMPLE_S, max(0.0, SOAK_S - elapsed)))
                 _, plant1, emitted1 = _plant_snapshot(diags)
-                catch_up = _wait_past(counters, plant1, 60.0)
-                received = {n: c.in_window(plant0, plant1) for n, c in counters.items()}
+                catch_up = _wait_past(poller, plant1, 60.0)
+                poller.close()
+                received = {n: poller.in_window(n, plant0, plant1) for n in LVDT_TOPICS}
                 emitted = {n: emitted1[n] - emitted0[n] for n in LVDT_TOPICS}
                 lost_topic = {n: emitted[n] - received[n] for n in LVDT_TOPICS}
                 lost_driver = {n: _driver_gaps(diags, n) - gaps0[n] for n in LVDT_TOPICS}
-                largest_step = {n: c.largest_step_s(plant0, plant1) for n, c in counters.items()}
+                largest_step = {n: poller.largest_step_s(n, plant0, plant1) for n in LVDT_TOPICS}
                 diags.clear()
         problems = _log_problems(run_dir / "logs")
     growth = {
