@@ -156,8 +156,10 @@ LANE_OF_MODULE = {  # measured seconds (2026-12-25) balanced over the lanes; unl
     "test_hardware_nodes_sim": 2,  # 45 s
     "test_clean_stop": 2,  # 150 s
 }
-PURE_NICENESS = 10
-"""Pure tests run at this niceness under xdist (as root): the graphs' processes keep the CPU they need."""
+PURE_NICENESS = 5
+"""Pure tests run at this niceness under xdist (as root): the graphs' processes keep the CPU they need (a
+pure test gets about a third of a graph process's share; at 10 the pure tests that wait on threads or ptys
+starved on a saturated machine)."""
 
 
 def graph_lane(module: str) -> str:

@@ -225,9 +225,9 @@ def test_a_device_vanishing_mid_read_is_retried_and_the_replug_read(tmp_path: Pa
         first.write(lvdt_line(1) + lvdt_line(2)[:6])  # the device goes in the middle of a line
         assert wait_until(lambda: len(frames) == 1, 10.0)
         first.unplug()
+        link.unlink()  # as udev removes a vanished device's link (its /dev/pts number is anyone's now)
         assert wait_until(lambda: driver.stats().last_error.startswith("open: "), 10.0)  # retrying
         assert not driver.connected and "\n" not in driver.stats().last_error
-        link.unlink()
         link.symlink_to(second.path)  # replugged
         assert wait_until(lambda: driver.stats().reconnects == 1, 10.0)
         assert wait_until(lambda: b"IDN" in os.read(second.master, 4096), 10.0, interval_s=0.02)
