@@ -60,6 +60,28 @@ def _tank(board: Any, t_s: float) -> None:
     board.emit(t_s, board.tank_pa)
 
 
+def board_players(d: Path) -> dict[str, Player]:
+    """The three hardware nodes' boards on ptys in ``d``, played: an LVDT sine, a cam turning at the commanded
+    speed, a tank the valve fills and vents (by the node they serve)."""
+    from airdamper_rig.devices.emulators import CamMotorBoard, LvdtBoard, PressureBoard
+
+    return {
+        "lvdt_base": Player(
+            LvdtBoard("lvdt_base", link_path=d / "lvdt_base"),
+            lambda b, t: b.emit(t, 1.5e-3 * math.sin(2 * math.pi * 2.5 * t)),
+        ),
+        "cam_motor": Player(
+            CamMotorBoard("cam_motor", link_path=d / "cam_motor"),
+            lambda b, t: b.emit(
+                t,
+                (2 * math.pi * b.commanded_speed_hz * t) % (2 * math.pi),
+                2 * math.pi * b.commanded_speed_hz,
+            ),
+        ),
+        "pressure_controller": Player(PressureBoard("pressure", link_path=d / "pressure"), _tank),
+    }
+
+
 LISTENED = "pressure_controller, its six /damper topics subscribed"
 ONE_PROCESS = "all three in one process (--one-process), six /damper topics subscribed"
 
@@ -103,28 +125,13 @@ def run() -> dict[str, Any]:
 
     from airdamper_rig.bringup.ament import config_file, resolve_executable
     from airdamper_rig.bringup.graph import write_params_file
-    from airdamper_rig.devices.emulators import CamMotorBoard, LvdtBoard, PressureBoard
     from airdamper_rig.rosclient import RosClient
     from bench.bench_graph_cpu import _stop, measure
 
     rig_yaml = str(config_file("rig.yaml"))
     with tempfile.TemporaryDirectory(prefix="bench_node_cpu_") as tmp:
         d = Path(tmp)
-        players = {
-            "lvdt_base": Player(
-                LvdtBoard("lvdt_base", link_path=d / "lvdt_base"),
-                lambda b, t: b.emit(t, 1.5e-3 * math.sin(2 * math.pi * 2.5 * t)),
-            ),
-            "cam_motor": Player(
-                CamMotorBoard("cam_motor", link_path=d / "cam_motor"),
-                lambda b, t: b.emit(
-                    t,
-                    (2 * math.pi * b.commanded_speed_hz * t) % (2 * math.pi),
-                    2 * math.pi * b.commanded_speed_hz,
-                ),
-            ),
-            "pressure_controller": Player(PressureBoard("pressure", link_path=d / "pressure"), _tank),
-        }
+        players = board_players(d)
         commands = {
             "lvdt_base": ("lvdt_publisher", ["-r", "__node:=lvdt_base"]),
             "cam_motor": ("cam_motor", []),

@@ -15,10 +15,8 @@ process's VmHWM. Goals (issue 26): each hardware node <= 1.5 s and <= 90 MB on a
 
 from __future__ import annotations
 
-import math
 import os
 import random
-import signal
 import statistics
 import subprocess
 import tempfile
@@ -44,15 +42,11 @@ def peak_rss_mb(pid: int) -> float:
     raise RuntimeError(f"no VmHWM for pid {pid}")
 
 
-def _interrupt(proc: subprocess.Popen[bytes], timeout_s: float = 30.0) -> int | None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(10)
-            return None
+def _interrupt(proc: subprocess.Popen[bytes]) -> int | None:
+    """SIGINT, then SIGKILL after 60 s (bench_graph_cpu._stop); the exit code (negative: killed)."""
+    from bench.bench_graph_cpu import _stop
+
+    _stop(proc)
     return proc.returncode
 
 
@@ -71,24 +65,9 @@ def _hardware_nodes(probe: Any, d: Path) -> dict[str, dict[str, Any]]:
 
     from airdamper_rig.bringup.ament import config_file, resolve_executable
     from airdamper_rig.bringup.graph import write_params_file
-    from airdamper_rig.devices.emulators import CamMotorBoard, LvdtBoard, PressureBoard
-    from bench.bench_node_cpu import Player, _tank
+    from bench.bench_node_cpu import board_players
 
-    players = {
-        "lvdt_base": Player(
-            LvdtBoard("lvdt_base", link_path=d / "lvdt_base"),
-            lambda b, t: b.emit(t, 1.5e-3 * math.sin(2 * math.pi * 2.5 * t)),
-        ),
-        "cam_motor": Player(
-            CamMotorBoard("cam_motor", link_path=d / "cam_motor"),
-            lambda b, t: b.emit(
-                t,
-                (2 * math.pi * b.commanded_speed_hz * t) % (2 * math.pi),
-                2 * math.pi * b.commanded_speed_hz,
-            ),
-        ),
-        "pressure_controller": Player(PressureBoard("pressure", link_path=d / "pressure"), _tank),
-    }
+    players = board_players(d)
     nodes = {  # name -> (executable, args, first-sample topic, its type)
         "lvdt_base": ("lvdt_publisher", ["-r", "__node:=lvdt_base"], "/lvdt/base", JointState),
         "cam_motor": ("cam_motor", [], "/cam/joint_state", JointState),
@@ -196,7 +175,7 @@ def _up(probe: Any, d: Path) -> dict[str, Any]:
             time.sleep(SETTLE_S)
             peaks = _graph_peaks(proc.pid)
         finally:
-            code = _interrupt(proc, 60.0)
+            code = _interrupt(proc)
         runs.append(
             {
                 "streaming_s": max(firsts.values()),
