@@ -24,7 +24,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import VENV_BIN, RosProbe, wait_until
+from conftest import VENV_BIN, RosProbe, stop_process, wait_until
 from std_msgs.msg import Float64, Float64MultiArray
 
 from airdamper_rig.bringup.graph import Graph
@@ -264,10 +264,5 @@ def test_stop_mid_sweep(
         assert sweep.poll() is None, out.read_text()
         results = stop_every_node(graph, SIGNALS[sig])
     finally:
-        sweep.send_signal(signal.SIGINT)
-        try:
-            sweep.wait(60)
-        except subprocess.TimeoutExpired:
-            sweep.kill()
-            sweep.wait(10)
+        stop_process(sweep, timeout_s=60.0)
     assert_clean(results, "mid-sweep")
