@@ -172,16 +172,22 @@ def graph_lane(module: str) -> str:
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """``graph`` tests: also ``integration`` (before ``-m`` selects), in their lane, and first (the longest
     units start first; their order within a module is kept: module-scoped graphs rely on it)."""
+    global _graphs_in_session
     for item in items:
         if item.get_closest_marker("graph") is not None:
             item.add_marker(pytest.mark.integration)
             item.add_marker(pytest.mark.xdist_group(graph_lane(item.module.__name__ if item.module else "")))
+            _graphs_in_session = True
     items.sort(key=lambda item: item.get_closest_marker("graph") is None)
 
 
+_graphs_in_session = False  # set at collection (each xdist worker collects): only then are pure tests niced
+
+
 def pytest_runtest_setup(item: pytest.Item) -> None:
-    """Under xdist as root: pure tests at PURE_NICENESS, tests that start processes at 0 (inherited)."""
-    if "PYTEST_XDIST_WORKER" in os.environ and os.geteuid() == 0:
+    """Under xdist as root, with graphs in the run: pure tests at PURE_NICENESS, tests that start processes
+    at 0 (inherited). `make unit` (no graph) keeps every test at 0: niced, it lost the CPU to other jobs."""
+    if _graphs_in_session and "PYTEST_XDIST_WORKER" in os.environ and os.geteuid() == 0:
         pure = item.get_closest_marker("integration") is None
         os.setpriority(os.PRIO_PROCESS, 0, PURE_NICENESS if pure else 0)
 
