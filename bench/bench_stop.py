@@ -47,8 +47,9 @@ def run() -> dict[str, Any]:
     for case in cases:
         name = case.get("name", "")
         state = STATES.get(name.split("[", 1)[0], name)
-        mode = re.search(r"\[(.*)\]", name)
-        key = f"{state} ({mode.group(1).rsplit('-', 1)[0] if mode else ''})"
+        ids = re.search(r"\[(.*)\]", name)
+        parts = ids.group(1).split("-") if ids else []  # mode, signal, repeat[, side]
+        key = f"{state} ({'-'.join(p for i, p in enumerate(parts) if i != 2)})"
         runs[key] += 1
         problem = case.find("failure")
         problem = problem if problem is not None else case.find("error")
