@@ -179,10 +179,15 @@ def test_lvdt_rate_changes_over_ros_never_crash_sim_plant(processes, ros_probe, 
     assert wait_until(lambda: len(sprung) > 200 and len(clock) > 0, 60.0), processes.dump_logs()
 
     def rate_hz_over(plant_seconds: float) -> float:
-        """Samples per plant second of the newest ``plant_seconds`` (sim-time stamps)."""
+        """The sample rate [Hz] of the newest ``plant_seconds``, from the spacing of the sim-time stamps: the
+        5th percentile of the steps between received samples is one sample period even when the probe or
+        the transport lost most of a 2000 Hz stream on a loaded machine (then most steps are multiples of it;
+        counting the samples read 256 Hz at 2000 once). NaN with fewer than 20 samples in the window."""
         stamps = np.array([stamp_s(m.header.stamp) for m in list(sprung)])
         recent = stamps[stamps > stamps[-1] - plant_seconds]
-        return (recent.size - 1) / (recent[-1] - recent[0])
+        if recent.size < 20:
+            return float("nan")
+        return 1.0 / float(np.percentile(np.diff(recent), 5))
 
     for rate in (1000.0, 250.0, 130.0, 2000.0, 1000.0):
         assert set_param(ros_probe, "sample_rate_hz", rate, node="/lvdt_sprung").successful
