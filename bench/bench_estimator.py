@@ -194,7 +194,7 @@ def _plant_transfer() -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-CONDITIONER_BANDWIDTH_HZ = 250.0  # the LVDT noise comes through it (PHYSICS.md: 200-300 Hz)
+CONDITIONER_BANDWIDTH_HZ = 250.0  # the LVDT noise comes through it (docs/physics.md: 200-300 Hz)
 
 
 def _stepped_points(

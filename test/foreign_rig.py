@@ -2,7 +2,7 @@
 
 The estimator's own test records (``airdamper_rig.estimation.synthetic``) carry its own assumptions about
 the cam: a ramp behind a first-order motor lag, a smooth speed signal. This module is a second, independent
-author: it imports numpy, scipy and rosbags only, writes the rig's physics from PHYSICS.md's equations
+author: it imports numpy, scipy and rosbags only, writes the rig's physics from docs/physics.md's equations
 itself, and draws what a real rig varies (the drive's approach to a new speed, speed ripple, speed noise and
 encoder quantisation, LVDT noise, clocks, jitter, dropouts) from wide ranges. Tests use it for
 
@@ -55,7 +55,7 @@ class Rig:
         n: float = 1.4,
         mu: float = 1.81e-5,
     ) -> Rig:
-        """PHYSICS.md: k_a = 2 n p s^2 / v_t, K_c = Nt k_a, c_a = 2 s^2 / c_r, c_r = pi d^4 / (128 mu l)."""
+        """physics.md: k_a = 2 n p s^2 / v_t, K_c = Nt k_a, c_a = 2 s^2 / c_r, c_r = pi d^4 / (128 mu l)."""
         s = math.pi / 4.0 * (bore_free_piston_m**2 - rod_m**2)
         v_c = s * stroke_height_m
         k_a = 2.0 * n * pressure_pa * s**2 / (tank_ratio * v_c)

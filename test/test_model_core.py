@@ -1,4 +1,4 @@
-"""Core damper equations and FRFs against PHYSICS.md's verified numbers."""
+"""Core damper equations and FRFs against docs/physics.md's verified numbers."""
 
 from __future__ import annotations
 
@@ -92,7 +92,7 @@ def test_case1_peak_matches_physics_md() -> None:
 
 def test_three_element_tends_to_maxwell_of_cylinder_spring_as_tank_grows() -> None:
     # At fixed pressure the tank spring k = K_c / Nt vanishes as Nt grows: the device becomes the Maxwell
-    # element of the cylinder spring K_c and the dashpot (PHYSICS.md, and the discrepancy it implies).
+    # element of the cylinder spring K_c and the dashpot (docs/physics.md, and the discrepancy it implies).
     lam = np.linspace(0.1, 3.0, 50)
     kc, c_a_alpha = 2.0, 0.5  # cylinder spring and dashpot alpha in k1 units, held fixed
     for nt in [1e3, 1e5]:

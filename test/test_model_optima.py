@@ -76,7 +76,7 @@ def test_hinf_without_system_damping_is_the_fixed_point_seed(k: float) -> None:
 
 
 def test_lambda1_optimum_overdamps_at_large_k() -> None:
-    # PHYSICS.md: at k = 0.9 the lambda = 1 optimum peaks near lambda 1.29, ~20 % above the H-inf optimum.
+    # docs/physics.md: at k = 0.9 the lambda = 1 optimum peaks near lambda 1.29, ~20 % above the H-inf one.
     z1_opt = float(optima.zeta_a_opt_lambda1(0.9, ZETA1))
     peak, lam = optima.peak_transmissibility(0.9, z1_opt, ZETA1)
     best = optima.hinf_optimum(0.9, ZETA1)

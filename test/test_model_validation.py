@@ -1,4 +1,4 @@
-"""The paper's discrepancies: corrected values come from the model and match PHYSICS.md's verified numbers."""
+"""The paper's discrepancies: corrected values come from the model and match docs/physics.md's numbers."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 Model of one stream, with tau = t - t_ref and w = 2 pi f:
   y(t) = a1 cos(w tau) + b1 sin(w tau) + c + d tau + sum_{h=2..H} (a_h cos(h w tau) + b_h sin(h w tau)),
 i.e. the fundamental is A cos(w tau + phi) with a1 = A cos phi, b1 = -A sin phi. With white noise the fit
-attains the Cramer-Rao bound var(A)/A^2 = 2 sigma^2 / (N A^2) (PHYSICS.md); the covariance below is
+attains the Cramer-Rao bound var(A)/A^2 = 2 sigma^2 / (N A^2) (docs/physics.md); the covariance below is
 kappa sigma_hat^2 (X^T X)^-1 with sigma_hat^2 = RSS / (N - p) and kappa the noise's long-run over white
 variance (:func:`noise_correlation_factor`): 1 for white noise, above 1 when the samples are closer than the
 noise's correlation time, e.g. an LVDT conditioner of 250 Hz bandwidth read at 1 kHz. The sine is slow

@@ -31,7 +31,7 @@ from airdamper_rig.model.thermal import fill_temperature_ratio, relaxation_time_
 DEFAULT_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.4, 1.6, 1.8, 2.0)
 MATCH_REL = 0.02  # a point belongs to a step when its frequency is within this of the commanded one
 THERMAL_TOLERANCE_REL = 2e-4  # Mt1 error the warm tank may still cause when the sweep starts measuring
-TANK_TIME_CONSTANT_S = 40.0  # thermal time constant of the tanks (PHYSICS.md: 20-60 s; the sim plant's)
+TANK_TIME_CONSTANT_S = 40.0  # thermal time constant of the tanks (docs/physics.md: 20-60 s; the sim plant's)
 
 
 def parse_lambdas(text: str) -> list[float]:

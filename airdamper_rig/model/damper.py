@@ -1,6 +1,6 @@
 """Air damper design equations (paper eqs 1-10, corrected) and their inversion. SI units throughout.
 
-Vectorised over the operating pressure ``pressure_pa`` (ABSOLUTE, Pa). Symbols follow PHYSICS.md:
+Vectorised over the operating pressure ``pressure_pa`` (ABSOLUTE, Pa). Symbols follow docs/physics.md:
 k_a = 2 n pi s^2 / v_t (tank air spring), K_c = 2 n pi s^2 / v_c (cylinder air spring),
 c_a = 2 s^2 / c_r (capillary dashpot, independent of pressure), zeta_a = c_a / (2 m1 w_a).
 """

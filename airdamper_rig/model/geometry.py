@@ -69,7 +69,7 @@ class RigGeometry:
     """Geometry of the rig and damper, SI units. Defaults: the paper's rig with the reachable pipe.
 
     d_pipe = 2.85 mm, l_pipe = 3 m and Nt = 60 put the paper's highlighted point (k = 0.4,
-    zeta_a = 0.33) at pi = 2 bar absolute (PHYSICS.md).
+    zeta_a = 0.33) at pi = 2 bar absolute (docs/physics.md).
     """
 
     sprung_mass_kg: float = 4.0

@@ -12,7 +12,7 @@ Parameters, reported at the reference pressure p_ref (the first curve's operatin
   k                     k_a(p_ref) / k1
   zeta_a                c_a / (2 sqrt(k_a(p_ref) m1))
 A row at pressure p sees k(p) = k p / p_ref and zeta_a(p) = zeta_a sqrt(p_ref / p): the air spring k_a grows
-as p and the capillary dashpot c_a does not depend on p (PHYSICS.md). When k is not free it is derived from
+as p and the capillary dashpot c_a does not depend on p (docs/physics.md). If k is not free it is derived from
 the geometry: k = k_a(p_ref) / (m1 (2 pi f1)^2). Fixed parameters keep their nominal values. The sprung mass
 m1 cannot be identified from a transmissibility (only ratios enter): the implied spring rate assumes it.
 

@@ -54,7 +54,7 @@ class PressureOptimum:
 
 
 def zeta_a_opt_lambda1(k: float | np.ndarray, zeta1: float) -> np.ndarray:
-    """Closed-form zeta_a minimising the paper-model Mt1 at lambda = 1 (PHYSICS.md), vectorised over k.
+    """Closed-form zeta_a minimising the paper-model Mt1 at lambda = 1 (docs/physics.md), vectorised over k.
 
     a = k - 8 zeta1^2;  zeta_a_opt = sqrt(k) [a + sqrt(a^2 + 16 zeta1^2 (1 + 2k))] / (8 zeta1 (1 + 2k)).
     """

@@ -4,7 +4,7 @@ State vector (SI; indices X1 ... Y, defined with the compiled core and re-export
 p_c1, p_c2 (chambers), p_t1, p_t2 (tanks) [Pa abs], T_t1, T_t2 (tank gas) [K], cam angle [rad], cam speed
 [rad/s], y [m] (Maxwell internal node, paper model).
 
-``physical`` (default, PHYSICS.md "Physical model"): z = x1 - u, V_c1,2 = v_c -/+ s z, capillary mass flow
+``physical`` (default, docs/physics.md "Physical model"): z = x1 - u, V_c1,2 = v_c -/+ s z, capillary flow
 m_i = c_r (p_ci^2 - p_ti^2) / (2 R T0) from chamber i to tank i, polytropic chambers
 p_ci' = n (R T0 m_in - p_ci V_ci') / V_ci, tanks with an energy balance (adiabatic index n, heat exchange with
 the wall at ``thermal_time_constant_s``; 0 = tanks polytropic at T0), one proportional fill/vent valve

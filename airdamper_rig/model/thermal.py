@@ -3,7 +3,7 @@
 Filling a tank adds air at the wall temperature T0 and compresses the air inside, so the gas ends warmer:
 with n the polytropic index and no heat exchange during the fill, p2 = p1 + n R T0 dm / V gives
 T2 / T0 = p2 / (p1 + (p2 - p1) / n), about 1 + (1 - 1/n) dp / p2 (venting cools it the same way). The gas
-then relaxes to T0 with the tanks' thermal time constant (20-60 s, PHYSICS.md).
+then relaxes to T0 with the tanks' thermal time constant (20-60 s, docs/physics.md).
 
 A warm tank is a stiffer spring: the capillary returns air at T0 to it, but the air it breathes out leaves
 at T, so over a cycle dp/dt = n R T_in m / V with T_in between T0 and T, and the tank spring is
