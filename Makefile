@@ -79,3 +79,10 @@ colcon: venv
 
 clean:
 	rm -rf build install log .pytest_cache .ruff_cache runs firmware/build
+
+# Architecture measures recomputed from the source (scripts/arch.py): import cycles, rclpy imports outside
+# nodes/ bringup/ cli/ rosclient.py, private rclpy attributes outside nodes/rclpy_adapter.py. Exit 1 while
+# any count is above 0.
+.PHONY: arch
+arch: venv
+	$(PY) scripts/arch.py
