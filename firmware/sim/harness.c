@@ -19,6 +19,7 @@
 
 #include <avr_adc.h>
 #include <avr_eeprom.h>
+#include <avr_extint.h>
 #include <avr_ioport.h>
 #include <avr_uart.h>
 #include <sim_elf.h>
@@ -279,6 +280,25 @@ static void arm_timers(sim_t *s) {
     }
 }
 
+/* simavr 1.6 emulates INT0/INT1 in their reset mode (low level, ISC = 00) by polling the pin on every AVR
+ * cycle while it is low, enabled in EIMSK or not: a cycle timer and an avr_ioctl per cycle, 16 million a
+ * second. The pressure board's vent output (PD3 = INT1) is low whenever the vent is closed, which cost its
+ * harness 0.7 core at rate 1. No image uses a level-triggered interrupt, so the harness turns that polling off
+ * (simavr then triggers the level mode like a falling edge) after every reset, before the firmware runs. */
+static avr_cycle_count_t no_level_polling(struct avr_t *avr, avr_cycle_count_t when, void *param) {
+    (void)when;
+    (void)param;
+    avr_extint_set_strict_lvl_trig(avr, 0, 0);
+    avr_extint_set_strict_lvl_trig(avr, 1, 0);
+    return 0;
+}
+
+/* Runs first at every reset (avr_register_io prepends; the reset clears the cycle timers before the IO
+ * modules' resets, so a timer registered here survives): one cycle later every module has reset. */
+static void reset_hook(avr_io_t *io) { avr_cycle_timer_register(io->avr, 1, no_level_polling, NULL); }
+
+static avr_io_t reset_hook_io = {.kind = "harness", .reset = reset_hook};
+
 static void set_name_eeprom(sim_t *s) {
     uint8_t name[16] = {0};
     if (!s->name) return;
@@ -307,6 +327,8 @@ static void setup_avr(sim_t *s) {
     avr->frequency = (uint32_t)s->h.frequency_hz;
     avr->vcc = avr->avcc = avr->aref = 5000;
     avr->sleep = no_sleep;
+    avr_register_io(avr, &reset_hook_io);
+    no_level_polling(avr, 0, NULL);
     s->h.avr = avr;
     uint32_t flags = 0;
     avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
