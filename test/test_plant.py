@@ -12,6 +12,7 @@ from airdamper_rig.model.frf import frf_maxwell, frf_three_element
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.plant import (
     INTEGRATORS,
+    N_STATES,
     OMEGA,
     PC1,
     PT2,
@@ -400,7 +401,7 @@ def test_advance_takes_any_sequence_of_sample_times_and_any_state_array() -> Non
     times = np.linspace(0.0, 0.1, 21)
     rows_a = a.advance(0.1, PlantInputs(cam_speed_command_rad_s=10.0), times[::2])
     rows_b = b.advance(0.1, PlantInputs(cam_speed_command_rad_s=10.0), tuple(times[::2]))
-    assert np.array_equal(rows_a, rows_b) and rows_a.shape == (11, 11)
+    assert np.array_equal(rows_a, rows_b) and rows_a.shape == (11, N_STATES)
     assert np.array_equal(a.state, b.state)
     with pytest.raises(ValueError, match="sample_times_s"):
         a.advance(0.2, PlantInputs(), [0.05])  # before the plant time

@@ -1,8 +1,8 @@
 """The rig's plant ODE (pure, no ROS): sprung mass, cam, chamber/tank pressures, valves, thermal relaxation.
 
-State vector (SI; indices X1 ... Y, defined with the compiled core and re-exported here): x1 [m], v1 [m/s],
+State vector (SI; indices X1 ... IA, defined with the compiled core and re-exported here): x1 [m], v1 [m/s],
 p_c1, p_c2 (chambers), p_t1, p_t2 (tanks) [Pa abs], T_t1, T_t2 (tank gas) [K], cam angle [rad], cam speed
-[rad/s], y [m] (Maxwell internal node, paper model).
+[rad/s], y [m] (Maxwell internal node, paper model), cam motor armature current [A].
 
 ``physical`` (default, PHYSICS.md "Physical model"): z = x1 - u, V_c1,2 = v_c -/+ s z, capillary mass flow
 m_i = c_r (p_ci^2 - p_ti^2) / (2 R T0) from chamber i to tank i, polytropic chambers
@@ -12,7 +12,10 @@ whose ISO 6358 conductance is split equally between the two tank ports, and
 m1 x1'' = -k1 z - c1 z' - s (p_c1 - p_c2).
 ``paper``: the paper's Maxwell element (k_a(p) in series with c_a) on the mass; the air is one lumped volume
 (both chambers and tanks at one pressure, all four pressure states equal) that the valve fills and vents.
-Cam: speed follows the commanded speed with a first-order lag; base u = U sin(angle).
+Cam: base u = U sin(angle). Its speed follows the commanded speed with a first-order lag (an ideal
+speed-controlled drive: the emulated board), or, when a board drives the H-bridge (``bridge_duty``: the cam
+motor firmware), the DC gearmotor of model/motor.py turns it against the load of the base (armature current
+state ``armature_current`` [A]).
 
 Integration (``integrator``): ``dopri5`` (default) is an adaptive Dormand-Prince 5(4) scheme compiled with
 numba (``model/plant_kernel.py``): one call per chunk, the step size carried from chunk to chunk (an input
@@ -28,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import odeint
@@ -43,39 +46,54 @@ from airdamper_rig.model.geometry import (
     check_non_negative,
     check_positive,
 )
+from airdamper_rig.model.motor import CAM_MOTOR_PARAMETERS, CamMotorConfig
 from airdamper_rig.model.plant_kernel import ANGLE as ANGLE
 from airdamper_rig.model.plant_kernel import (
     BAD_SAMPLES,
     C_B,
+    C_B_VISC,
+    C_BASE_MASS,
     C_C1,
     C_CA,
     C_CR,
     C_ECC,
     C_FILL_PORT,
+    C_GEAR,
+    C_GEAR_EFF,
+    C_J_SHAFT,
     C_K1,
     C_KA_PER_P,
     C_M1,
+    C_MOTOR_K,
+    C_MOTOR_L,
+    C_MOTOR_R,
+    C_MOTOR_V,
     C_N,
     C_P_ATM,
     C_P_SUPPLY,
     C_PAPER,
     C_S,
     C_T0,
+    C_T_COULOMB,
     C_TAU_M,
     C_TAU_TH,
     C_VC,
     C_VENT_PORT,
     C_VT,
     N_CONSTANTS,
+    N_INPUTS,
     N_STATES,
     OK,
+    U_BRIDGE,
     U_CAM,
+    U_DUTY,
     U_STALLED,
     U_VALVE,
     WORK_ROWS,
     dopri5_advance,
     rhs,
 )
+from airdamper_rig.model.plant_kernel import IA as IA
 from airdamper_rig.model.plant_kernel import OMEGA as OMEGA
 from airdamper_rig.model.plant_kernel import PC1 as PC1
 from airdamper_rig.model.plant_kernel import PC2 as PC2
@@ -105,11 +123,13 @@ STATE_NAMES = (
     "cam_angle",
     "cam_speed",
     "maxwell_node",
+    "armature_current",
 )
 MODELS = ("physical", "paper")
 INTEGRATORS = ("dopri5", "lsoda")
 TIME_RESOLUTION_S = 1e-9  # LSODA: sample instants closer than this are one instant
-ABSOLUTE_TOLERANCES = (1e-12, 1e-10, 1e-4, 1e-4, 1e-4, 1e-4, 1e-7, 1e-7, 1e-10, 1e-9, 1e-12)  # per state, SI
+# per state, SI
+ABSOLUTE_TOLERANCES = (1e-12, 1e-10, 1e-4, 1e-4, 1e-4, 1e-4, 1e-7, 1e-7, 1e-10, 1e-9, 1e-12, 1e-7)
 MAX_STEPS_PER_S = 50_000  # dopri5 step budget per plant second (plus 100 per chunk); beyond it: LSODA
 STIFF_RETRY_S = 1.0  # after a fallback, LSODA integrates this much plant time before dopri5 tries again
 _R = GAS_CONSTANT_AIR_J_PER_KG_K
@@ -122,7 +142,8 @@ class PlantConfig:
     geometry: RigGeometry = DEFAULT_GEOMETRY
     model: str = "physical"
     eccentricity_m: float = 1.5e-3
-    motor_time_constant_s: float = 0.3
+    motor_time_constant_s: float = 0.3  # the emulated board's speed-controlled drive
+    cam_motor: CamMotorConfig = field(default_factory=CamMotorConfig)  # the drive the firmware board runs
     supply_pressure_pa: float = VALVE_SUPPLY_PRESSURE_PA
     atmospheric_pressure_pa: float = ATMOSPHERIC_PRESSURE_PA
     air_temperature_k: float = DEFAULT_AIR_TEMPERATURE_K
@@ -155,39 +176,48 @@ class PlantConfig:
             raise ValueError(f"rtol must be in (0, 1e-2), got {self.rtol!r}")
 
 
-PLANT_PARAMETERS = ParameterTable(
-    ParameterSpec(name, description, minimum, maximum, read_only=True)
-    for name, description, minimum, maximum in (
-        # above 5 mm the piston can reach the cylinder end near resonance (no end stops in the model)
-        ("eccentricity_m", "cam eccentricity U [m] (<= 5 mm: the model has no end stops)", 1e-6, 5e-3),
-        ("motor_time_constant_s", "cam motor speed lag [s]", 0.001, 10.0),
-        ("supply_pressure_pa", "fill valve supply [Pa abs]", 1.1e5, 1.0e6),
-        ("atmospheric_pressure_pa", "vent side [Pa abs]", 5e4, 1.2e5),
-        ("air_temperature_k", "air, wall and supply temperature [K]", 200.0, 400.0),
-        (
-            "fill_conductance_m3_per_s_pa",
-            "ISO 6358 sonic conductance C of the fill path [m^3/(s Pa)] (1e-8 = 1 dm^3/(s bar))",
-            0.0,
-            1e-7,
-        ),
-        (
-            "vent_conductance_m3_per_s_pa",
-            "ISO 6358 sonic conductance C of the vent path [m^3/(s Pa)]",
-            0.0,
-            1e-7,
-        ),
-        ("critical_pressure_ratio", "ISO 6358 critical ratio b [-]", 0.0, 0.99),
-        ("thermal_time_constant_s", "tank heat exchange time constant [s] (0 = tanks at T0)", 0.0, 1e4),
+PLANT_PARAMETERS = (
+    ParameterTable(
+        ParameterSpec(name, description, minimum, maximum, read_only=True)
+        for name, description, minimum, maximum in (
+            # above 5 mm the piston can reach the cylinder end near resonance (no end stops in the model)
+            ("eccentricity_m", "cam eccentricity U [m] (<= 5 mm: the model has no end stops)", 1e-6, 5e-3),
+            (
+                "motor_time_constant_s",
+                "cam speed lag of the emulated (speed-controlled) drive [s]",
+                0.001,
+                10.0,
+            ),
+            ("supply_pressure_pa", "fill valve supply [Pa abs]", 1.1e5, 1.0e6),
+            ("atmospheric_pressure_pa", "vent side [Pa abs]", 5e4, 1.2e5),
+            ("air_temperature_k", "air, wall and supply temperature [K]", 200.0, 400.0),
+            (
+                "fill_conductance_m3_per_s_pa",
+                "ISO 6358 sonic conductance C of the fill path [m^3/(s Pa)] (1e-8 = 1 dm^3/(s bar))",
+                0.0,
+                1e-7,
+            ),
+            (
+                "vent_conductance_m3_per_s_pa",
+                "ISO 6358 sonic conductance C of the vent path [m^3/(s Pa)]",
+                0.0,
+                1e-7,
+            ),
+            ("critical_pressure_ratio", "ISO 6358 critical ratio b [-]", 0.0, 0.99),
+            ("thermal_time_constant_s", "tank heat exchange time constant [s] (0 = tanks at T0)", 0.0, 1e4),
+        )
     )
-) + ParameterTable(
-    [
-        ParameterSpec("model", f"plant model: {' | '.join(MODELS)}", read_only=True),
-        ParameterSpec(
-            "integrator",
-            f"plant integrator: {' | '.join(INTEGRATORS)} (lsoda: the reference)",
-            read_only=True,
-        ),
-    ]
+    + CAM_MOTOR_PARAMETERS.nested("cam_motor")
+    + ParameterTable(
+        [
+            ParameterSpec("model", f"plant model: {' | '.join(MODELS)}", read_only=True),
+            ParameterSpec(
+                "integrator",
+                f"plant integrator: {' | '.join(INTEGRATORS)} (lsoda: the reference)",
+                read_only=True,
+            ),
+        ]
+    )
 )
 """The sim plant's parameters of PlantConfig (the geometry is GEOMETRY_PARAMETERS, shared by every node)."""
 
@@ -196,9 +226,10 @@ PLANT_PARAMETERS = ParameterTable(
 class PlantInputs:
     """Inputs held constant over one integration chunk."""
 
-    cam_speed_command_rad_s: float = 0.0
-    valve_command: float = 0.0  # -1 full vent .. +1 full fill
+    cam_speed_command_rad_s: float = 0.0  # the speed-controlled drive's command
+    valve_command: float = 0.0  # -1 full vent .. +1 full fill (a PWM duty: its mean opening)
     motor_stalled: bool = False
+    bridge_duty: float | None = None  # -1..1: the H-bridge drives the DC motor (None: speed-controlled)
 
 
 def _constants(cfg: PlantConfig) -> np.ndarray:
@@ -222,13 +253,20 @@ def _constants(cfg: PlantConfig) -> np.ndarray:
         cfg.motor_time_constant_s,
     )
     c[C_ECC], c[C_PAPER] = cfg.eccentricity_m, float(cfg.model == "paper")
+    m = cfg.cam_motor
+    c[C_MOTOR_V], c[C_MOTOR_R], c[C_MOTOR_L] = m.supply_voltage_v, m.resistance_ohm, m.inductance_h
+    c[C_MOTOR_K], c[C_GEAR], c[C_GEAR_EFF] = m.torque_constant_nm_per_a, m.gear_ratio, m.gear_efficiency
+    c[C_J_SHAFT], c[C_B_VISC] = m.shaft_inertia_kg_m2, m.viscous_friction_nm_s_per_rad
+    c[C_T_COULOMB], c[C_BASE_MASS] = m.coulomb_friction_nm, m.base_mass_kg
     return c
 
 
 def _input_vector(inputs: PlantInputs) -> np.ndarray:
-    u = np.empty(3)
+    u = np.zeros(N_INPUTS)
     u[U_CAM], u[U_VALVE] = inputs.cam_speed_command_rad_s, inputs.valve_command
     u[U_STALLED] = 1.0 if inputs.motor_stalled else 0.0
+    if inputs.bridge_duty is not None:
+        u[U_BRIDGE], u[U_DUTY] = 1.0, max(-1.0, min(1.0, inputs.bridge_duty))
     return u
 
 
@@ -250,7 +288,7 @@ class Plant:
         self.lsoda_fallbacks = 0
         t0 = config.air_temperature_k
         p = float(initial_pressure_pa)
-        self.state = np.array([0.0, 0.0, p, p, p, p, t0, t0, 0.0, 0.0, 0.0])
+        self.state = np.array([0.0, 0.0, p, p, p, p, t0, t0, 0.0, 0.0, 0.0, 0.0])
         self.t_s = 0.0
 
     def derivative(self, state: Sequence[float], inputs: PlantInputs) -> np.ndarray:
@@ -268,7 +306,7 @@ class Plant:
     ) -> np.ndarray:
         """Integrate to ``t_end_s`` with constant ``inputs``; return the states at ``sample_times_s`` (rows).
 
-        Sample times must be sorted and within [t_s, t_end_s]; the result has shape (len(samples), 11).
+        Sample times must be sorted and within [t_s, t_end_s]; the result has shape (len(samples), N_STATES).
         """
         t_end_s = float(t_end_s)
         if t_end_s < self.t_s:

@@ -18,10 +18,11 @@ import numpy as np
 
 from airdamper_rig.model.compiled import compiled
 from airdamper_rig.model.geometry import GAS_CONSTANT_AIR_J_PER_KG_K
+from airdamper_rig.model.motor import GRAVITY_M_S2, W_SMOOTH_RAD_S
 from airdamper_rig.model.pneumatics import capillary_mass_flow_kg_s, iso6358_mass_flow_kg_s
 
-X1, V1, PC1, PC2, PT1, PT2, TT1, TT2, ANGLE, OMEGA, Y = range(11)
-N_STATES = 11
+X1, V1, PC1, PC2, PT1, PT2, TT1, TT2, ANGLE, OMEGA, Y, IA = range(12)
+N_STATES = 12
 STALL_TIME_CONSTANT_S = 0.02
 
 (
@@ -45,10 +46,20 @@ STALL_TIME_CONSTANT_S = 0.02
     C_TAU_M,
     C_ECC,
     C_PAPER,
-) = range(20)
-N_CONSTANTS = 20
-U_CAM, U_VALVE, U_STALLED = range(3)
-N_INPUTS = 3
+    C_MOTOR_V,
+    C_MOTOR_R,
+    C_MOTOR_L,
+    C_MOTOR_K,
+    C_GEAR,
+    C_GEAR_EFF,
+    C_J_SHAFT,
+    C_B_VISC,
+    C_T_COULOMB,
+    C_BASE_MASS,
+) = range(30)
+N_CONSTANTS = 30
+U_CAM, U_VALVE, U_STALLED, U_BRIDGE, U_DUTY = range(5)
+N_INPUTS = 5
 
 # dopri5_advance status codes
 OK, TOO_MANY_STEPS, NOT_FINITE, BAD_SAMPLES = range(4)
@@ -81,11 +92,28 @@ def _tank_rates(
     return dp, t * (dp / p - (m_pipe + m_valve) * _R * t / (p * volume))
 
 
-@compiled("f8(f8[::1], f8, f8[::1])")
-def _cam_rate(c: np.ndarray, omega: float, u: np.ndarray) -> float:
+@compiled("UniTuple(f8, 2)(f8[::1], f8[::1], f8[::1], f8)")
+def _cam_rates(c: np.ndarray, y: np.ndarray, u: np.ndarray, x1_accel: float) -> tuple[float, float]:
+    """(w', i') of the cam drive (model/motor.py): an ideal speed-controlled drive (first-order lag, the
+    emulated board; no current) or, with ``u[U_BRIDGE]``, the DC gearmotor on its H-bridge loaded by the base
+    (``x1_accel``: the sprung mass's acceleration [m/s^2])."""
+    omega, current = y[OMEGA], y[IA]
+    if u[U_BRIDGE] == 0.0:
+        rate = -omega / STALL_TIME_CONSTANT_S if u[U_STALLED] != 0.0 else (u[U_CAM] - omega) / c[C_TAU_M]
+        return float(rate), -current * c[C_MOTOR_R] / c[C_MOTOR_L]
+    emf = c[C_MOTOR_K] * c[C_GEAR] * omega
+    current_rate = (u[U_DUTY] * c[C_MOTOR_V] - c[C_MOTOR_R] * current - emf) / c[C_MOTOR_L]
     if u[U_STALLED] != 0.0:
-        return -omega / STALL_TIME_CONSTANT_S
-    return float((u[U_CAM] - omega) / c[C_TAU_M])
+        return -omega / STALL_TIME_CONSTANT_S, current_rate
+    angle = y[ANGLE]
+    lever = c[C_ECC] * math.cos(angle)  # du/dtheta [m]
+    weight = (c[C_BASE_MASS] + c[C_M1]) * GRAVITY_M_S2
+    centripetal = -c[C_BASE_MASS] * c[C_ECC] * math.sin(angle) * omega * omega
+    load = lever * (weight + c[C_M1] * x1_accel + centripetal)
+    drive = c[C_GEAR_EFF] * c[C_GEAR] * c[C_MOTOR_K] * current
+    friction = c[C_B_VISC] * omega + c[C_T_COULOMB] * math.tanh(omega / W_SMOOTH_RAD_S)
+    inertia = c[C_J_SHAFT] + c[C_BASE_MASS] * lever * lever
+    return (drive - friction - load) / inertia, current_rate
 
 
 @compiled(_RHS_SIGNATURE)
@@ -105,7 +133,7 @@ def _rhs_physical(y: np.ndarray, c: np.ndarray, u: np.ndarray, out: np.ndarray) 
     out[PT1], out[TT1] = _tank_rates(c, pt1, y[TT1], c[C_VT], m1, _valve_flow(c, pt1, y[TT1], valve))
     out[PT2], out[TT2] = _tank_rates(c, pt2, y[TT2], c[C_VT], m2, _valve_flow(c, pt2, y[TT2], valve))
     out[ANGLE] = omega
-    out[OMEGA] = _cam_rate(c, omega, u)
+    out[OMEGA], out[IA] = _cam_rates(c, y, u, out[V1])
     out[Y] = 0.0
 
 
@@ -123,7 +151,7 @@ def _rhs_paper(y: np.ndarray, c: np.ndarray, u: np.ndarray, out: np.ndarray) -> 
     out[PC1] = out[PC2] = out[PT1] = out[PT2] = dp
     out[TT1] = out[TT2] = dt
     out[ANGLE] = omega
-    out[OMEGA] = _cam_rate(c, omega, u)
+    out[OMEGA], out[IA] = _cam_rates(c, y, u, out[V1])
     out[Y] = y[V1] - force / c[C_CA]
 
 
