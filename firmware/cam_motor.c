@@ -2,8 +2,9 @@
  * the external interrupts, and the speed loop (PI with feed-forward, 500 Hz) in the firmware.
  *   D6 (PD6, OC0A)  motor PWM, 7.8 kHz      D7 (PD7)  direction (low = forward)
  *   D2 (PD2, INT0)  encoder A               D3 (PD3, INT1)  encoder B (both with pull-ups)
- * SPEED 0..20 rev/s (= the excitation frequency), STOP / watchdog: PWM off at once (the cam coasts).
- * CAM lines: angle from the encoder count (0 at boot), speed from edge timing (M/T method). */
+ * SPEED 0..20 rev/s (= the excitation frequency), STOP / watchdog: PWM off at once (a sign-magnitude bridge
+ * then shorts the motor: it brakes on its back-EMF). CAM lines: angle from the encoder count (0 at boot),
+ * speed from edge timing (M/T method over a window of at least 10 ms that slides at the control rate). */
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/pgmspace.h>
@@ -16,20 +17,22 @@
 #ifndef ENCODER_LINES
 #define ENCODER_LINES 100 /* lines per cam revolution; x4 quadrature counts */
 #endif
+/* The lab's drive (docs/firmware.md, model/motor.py): a 24 V 6000 rpm motor, 12:1 gearhead, flywheel */
 #ifndef MOTOR_FULL_SPEED_HZ
-#define MOTOR_FULL_SPEED_HZ 25.0 /* cam rev/s at 100 % duty, no load: the feed-forward */
+#define MOTOR_FULL_SPEED_HZ 8.0 /* cam rev/s at 100 % duty, friction only: the feed-forward */
 #endif
 #ifndef SPEED_KP
-#define SPEED_KP 0.01 /* duty per (rad/s) */
+#define SPEED_KP 0.6 /* duty per (rad/s) */
 #endif
 #ifndef SPEED_KI
-#define SPEED_KI 0.07 /* duty per rad */
+#define SPEED_KI 10.0 /* duty per rad */
 #endif
 #define COUNTS_PER_REV (4L * ENCODER_LINES)
 #define CONTROL_HZ 500U
 #define CONTROL_TICKS (TICKS_PER_S / CONTROL_HZ)
 #define MIN_WINDOW_TICKS (TICKS_PER_S / 100U) /* speed from edges at least 10 ms apart */
 #define STOPPED_TICKS (TICKS_PER_S / 4U)      /* no edge for 0.25 s: stopped */
+#define HISTORY 16U /* control ticks of (last edge, count) kept for the sliding window: 32 ms */
 
 const char board_kind[] PROGMEM = "cam_motor";
 const uint32_t board_boot_rate_uhz = 100000000UL;
@@ -41,8 +44,11 @@ static volatile uint16_t encoder_errors; /* both channels changed at once: a mis
 static uint8_t encoder_state;
 static volatile int32_t speed_mrad_s; /* latest estimate, latched into samples */
 static float target_rad_s, integral, speed_rad_s;
-static int32_t window_count;
-static uint32_t window_ticks;
+static struct {
+    uint32_t edge_ticks;
+    int32_t count;
+} history[HISTORY]; /* at each control tick: the latest edge's time and the count then */
+static uint8_t history_head;
 
 static void motor_duty(float duty) {
     uint8_t value = duty <= 0.0f ? 0 : duty >= 1.0f ? 255 : (uint8_t)(duty * 255.0f + 0.5f);
@@ -72,7 +78,8 @@ void board_init(void) {
     EICRA = _BV(ISC00) | _BV(ISC10); /* any change on INT0 and INT1 */
     EIFR = _BV(INTF0) | _BV(INTF1);
     EIMSK = _BV(INT0) | _BV(INT1);
-    window_ticks = ticks32();
+    last_edge_ticks = ticks32();
+    for (uint8_t i = 0; i < HISTORY; i++) history[i].edge_ticks = last_edge_ticks;
     clock_start_control_tick((uint16_t)CONTROL_TICKS);
 }
 
@@ -113,25 +120,34 @@ void board_sample_instant(uint16_t seq, uint64_t ticks, uint32_t rate_uhz) {
     sample_push(&sample);
 }
 
+/* M/T speed: the counts between the latest edge and the newest earlier edge at least MIN_WINDOW_TICKS before
+ * it, over their time apart. The window slides at every control tick (the estimate is at most 2 ms old, its
+ * centre half a window). Without an edge for longer than a window |speed| is at most one count per that
+ * time. The edge and the time since it are read together: an edge between the two reads would otherwise
+ * look late and clip the estimate (the speed loop then kicked to full duty a few times a second). */
 static void estimate_speed(void) {
     int32_t count;
-    uint32_t edge;
+    uint32_t edge, since_edge;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         count = encoder_count;
         edge = last_edge_ticks;
+        since_edge = ticks32() - edge;
     }
-    uint32_t since_edge = ticks32() - edge;
+    history[history_head].edge_ticks = edge;
+    history[history_head].count = count;
     const float rad_per_count = 2.0f * (float)M_PI / (float)COUNTS_PER_REV;
-    if (count != window_count && edge - window_ticks >= MIN_WINDOW_TICKS) {
-        speed_rad_s = (float)(count - window_count) * rad_per_count * (float)TICKS_PER_S /
-                      (float)(edge - window_ticks);
-        window_count = count;
-        window_ticks = edge;
-    } else if (since_edge > STOPPED_TICKS) {
+    for (uint8_t i = 1; i < HISTORY; i++) {
+        uint8_t k = (uint8_t)((history_head + HISTORY - i) % HISTORY);
+        if (history[k].count != count && edge - history[k].edge_ticks >= MIN_WINDOW_TICKS) {
+            speed_rad_s = (float)(count - history[k].count) * rad_per_count * (float)TICKS_PER_S /
+                          (float)(edge - history[k].edge_ticks);
+            break;
+        }
+    }
+    history_head = (uint8_t)((history_head + 1U) % HISTORY);
+    if (since_edge > STOPPED_TICKS) {
         speed_rad_s = 0.0f;
-        window_count = count;
-        window_ticks = edge;
-    } else if (since_edge > 0) { /* no edge for a while: |speed| is at most one count per that time */
+    } else if (since_edge > MIN_WINDOW_TICKS) {
         float bound = rad_per_count * (float)TICKS_PER_S / (float)since_edge;
         if (speed_rad_s > bound) speed_rad_s = bound;
         if (speed_rad_s < -bound) speed_rad_s = -bound;

@@ -358,7 +358,7 @@ def test_cam_speed_loop_holds_speed_and_the_watchdog_and_stop_cut_the_motor(cam)
     board, link = cam
     target = SetSpeed(2.0)
     assert exchange(link, encode(target), timeout_s=5.0) == [Ack("SPEED")]
-    avr_samples(link, CamSample, 2.5, target)  # spin up (tau 0.15 s) and settle the PI loop
+    avr_samples(link, CamSample, 2.5, target)  # spin up (tau 0.24 s) and settle the PI loop
     samples = avr_samples(link, CamSample, 1.0, target)
     speeds = np.array([s.speed_rad_s for s in samples])
     assert np.mean(speeds) == pytest.approx(2 * math.pi * 2.0, rel=0.005)
@@ -401,12 +401,13 @@ def test_pressure_board_measures_drives_the_valves_and_fails_safe(pressure) -> N
     assert all(r.valve_command == 0.0 for r in readings)
     assert exchange(link, encode(SetValve(0.5))) == [Ack("VALVE")]
     out = board.outputs()
-    assert out["fill"] == pytest.approx(128 / 255, abs=1e-4) and out["vent"] == 0.0  # OUT has 4 decimals
+    # VALVE 0.5 -> OCR2A 128: the pin is high for 129 of 256 timer counts
+    assert out["fill"] == pytest.approx(129 / 256, abs=1e-6) and out["vent"] == 0.0
     readings = [f for f in link.collect(0.3, keepalive=SetValve(0.5)) if isinstance(f, PressureSample)]
     assert readings[-1].valve_command == 0.5 and readings[-1].pressure_pa > 2.0e5  # filling
     assert exchange(link, encode(SetValve(-0.25))) == [Ack("VALVE")]
     out = board.outputs()
-    assert out["fill"] == 0.0 and out["vent"] == pytest.approx(64 / 255, abs=1e-4)
+    assert out["fill"] == 0.0 and out["vent"] == pytest.approx(65 / 256, abs=1e-6)
     assert exchange(link, frame_line("VALVE,1.5")) == []  # outside the protocol range: ignored
     # watchdog: 1 s (AVR time) without a command closes the valve
     last_command = bracketed_avr_time(

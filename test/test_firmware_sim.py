@@ -31,8 +31,10 @@ def test_firmware_board_names_and_the_conditioner_scale() -> None:
     assert parse_firmware_boards("") == ()
     assert parse_firmware_boards("lvdt") == ("lvdt_base", "lvdt_sprung")
     assert parse_firmware_boards(" lvdt_sprung ,lvdt_sprung") == ("lvdt_sprung",)
-    with pytest.raises(ValueError, match="cam_motor"):
-        parse_firmware_boards("lvdt_base,cam_motor")
+    assert parse_firmware_boards("pressure,lvdt_base,cam_motor") == ("cam_motor", "lvdt_base", "pressure")
+    assert parse_firmware_boards("all") == ("cam_motor", "lvdt_base", "lvdt_sprung", "pressure")
+    with pytest.raises(ValueError, match="cam_motor, lvdt_base"):
+        parse_firmware_boards("lvdt_base,valve")
     assert (
         conditioner_volts(0.0) == 2.5 and conditioner_volts(0.025) == 5.0 and conditioner_volts(-1.0) == 0.0
     )
@@ -41,7 +43,7 @@ def test_firmware_board_names_and_the_conditioner_scale() -> None:
     assert FIRMWARE_PARAMETERS.build(base, FIRMWARE_PARAMETERS.values_of(base)) == base
     assert FIRMWARE_PARAMETERS["firmware_boards"].read_only
     with pytest.raises(ValueError, match="lvdt_base, lvdt_sprung"):
-        FIRMWARE_PARAMETERS.build(base, {"firmware_boards": "pressure"})
+        FIRMWARE_PARAMETERS.build(base, {"firmware_boards": "pressur"})
 
 
 @pytest.mark.integration

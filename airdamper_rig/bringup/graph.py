@@ -93,9 +93,11 @@ def net_guard() -> Any:
     return None if config is None else NetGuard(config)
 
 
-def default_params_files(sim: bool) -> list[Path]:
-    """config/rig.yaml, then (sim) config/sim.yaml: later files win."""
-    return [config_file("rig.yaml")] + ([config_file("sim.yaml")] if sim else [])
+def default_params_files(sim: bool, firmware: bool = False) -> list[Path]:
+    """config/rig.yaml, then (sim) config/sim.yaml, then (firmware) config/sim_firmware.yaml: later files
+    win."""
+    files = [config_file("rig.yaml")] + ([config_file("sim.yaml")] if sim else [])
+    return files + ([config_file("sim_firmware.yaml")] if sim and firmware else [])
 
 
 def sim_device_parameters(device_dir: Path) -> dict[str, dict[str, Any]]:
@@ -185,6 +187,7 @@ class Graph:
         run_dir: Path,
         *,
         sim: bool = True,
+        firmware: bool = False,
         view: bool = False,
         params_files: Sequence[Path] = (),
         overrides: Mapping[str, Mapping[str, object]] = {},
@@ -197,6 +200,8 @@ class Graph:
     ) -> None:
         self.run_dir = Path(run_dir).resolve()
         self.sim = sim
+        if firmware and not sim:
+            raise GraphError("firmware boards run in the simulated plant: firmware needs sim")
         self.nodes = select_nodes(graph_nodes(sim, view), only)
         self.report = report or _stderr_reporter
         self.stop_grace_s = stop_grace_s
@@ -209,7 +214,10 @@ class Graph:
         if unknown:
             raise GraphError(f"overrides name nodes not in the graph: {', '.join(unknown)}")
         generated = merge_parameters(sim_device_parameters(self.devices_dir) if sim else {}, overrides)
-        self.params_files = [*default_params_files(sim), *(Path(p).resolve() for p in params_files)]
+        self.params_files = [
+            *default_params_files(sim, firmware),
+            *(Path(p).resolve() for p in params_files),
+        ]
         if generated:
             self.params_files.append(write_params_file(generated, self.run_dir / "params" / "graph.yaml"))
         if one_process and os.environ.get("AIRDAMPER_NET"):

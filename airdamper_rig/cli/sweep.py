@@ -66,10 +66,12 @@ RECORDED_TOPICS = tuple(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from airdamper_rig.cli.net import add_net_arguments
+    from airdamper_rig.cli.up import add_firmware_argument
 
     parser.add_argument(
         "--sim", action="store_true", help="bring up the whole graph against the simulated plant"
     )
+    add_firmware_argument(parser)
     add_net_arguments(parser)
     parser.add_argument(
         "--lambda",
@@ -142,9 +144,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from airdamper_rig.cli.net import apply_net_arguments
+    from airdamper_rig.cli.up import check_firmware_argument
 
     apply_net_arguments(args)
     try:
+        firmware_error = check_firmware_argument(args)
+        if firmware_error:
+            raise ValueError(firmware_error)
         lambdas = parse_lambdas(args.lambdas)
         if not (math.isfinite(args.zeta_a) and args.zeta_a > 0):
             raise ValueError(f"--zeta-a must be finite and > 0, got {args.zeta_a}")
@@ -242,15 +248,20 @@ class Progress:
 
 
 def start_sim_graph(
-    out: Path, params_files: Sequence[Path], real_time_factor: float | None, up_timeout_s: float
+    out: Path,
+    params_files: Sequence[Path],
+    real_time_factor: float | None,
+    up_timeout_s: float,
+    firmware: bool = False,
 ) -> Any:
-    """Bring up the whole graph against the simulated plant (logs in out/logs) and wait until it is up."""
+    """Bring up the whole graph against the simulated plant (logs in out/logs) and wait until it is up; with
+    ``firmware`` every board runs its firmware image (config/sim_firmware.yaml)."""
     from airdamper_rig.bringup.graph import Graph
 
     overrides: dict[str, dict[str, object]] = {}
     if real_time_factor is not None:
         overrides["sim_plant"] = {"real_time_factor": float(real_time_factor)}
-    graph = Graph(out, sim=True, params_files=list(params_files), overrides=overrides)
+    graph = Graph(out, sim=True, firmware=firmware, params_files=list(params_files), overrides=overrides)
     print(f"starting the simulated graph (logs in {out / 'logs'}) ...", file=sys.stderr)
     try:
         graph.start()
@@ -284,7 +295,11 @@ class Sweep:
         try:
             if self.args.sim and self.graph is None:
                 self.graph = start_sim_graph(
-                    self.out, self.args.params, self.args.real_time_factor, self.args.up_timeout
+                    self.out,
+                    self.args.params,
+                    self.args.real_time_factor,
+                    self.args.up_timeout,
+                    firmware=self.args.firmware,
                 )
             with RosClient("airdamper_sweep") as client:
                 self._subscribe(client)

@@ -32,9 +32,12 @@ IDENTIFICATION_REL_STD = 3e-4  # mt1_std/mt1 per point: fit goals of issue 12 (0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from airdamper_rig.cli.up import add_firmware_argument
+
     parser.add_argument(
         "--sim", action="store_true", help="bring up the whole graph against the simulated plant"
     )
+    add_firmware_argument(parser)
     parser.add_argument(
         "--criterion", choices=("hinf", "lambda1"), required=True,
         help="hinf: minimise the peak of Mt1; lambda1: minimise Mt1 at the identified natural frequency",
@@ -89,7 +92,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from airdamper_rig.cli.up import check_firmware_argument
+
     try:
+        firmware_error = check_firmware_argument(args)
+        if firmware_error:
+            raise ValueError(firmware_error)
         pressures = _pressures(args.identify_pa)
         lambdas = sweep.parse_lambdas(args.lambdas)
         if args.verify_points < 1 or not (math.isfinite(args.verify_span) and 0 < args.verify_span < 0.5):
@@ -140,7 +148,11 @@ class Tune:
         try:
             if self.args.sim:
                 self.graph = sweep.start_sim_graph(
-                    self.out, self.args.params, self.args.real_time_factor, self.args.up_timeout
+                    self.out,
+                    self.args.params,
+                    self.args.real_time_factor,
+                    self.args.up_timeout,
+                    firmware=self.args.firmware,
                 )
             return self._tune()
         except PlanError as exc:
@@ -240,7 +252,8 @@ class Tune:
             "--settle-timeout", str(self.args.settle_timeout),
             "--target-rel-std", repr(self.args.target_rel_std),
         ]  # fmt: skip
-        argv += ["--sim"] * self.args.sim + ["--no-record"] * self.args.no_record
+        argv += ["--sim"] * self.args.sim + ["--firmware"] * self.args.firmware
+        argv += ["--no-record"] * self.args.no_record
         parser = argparse.ArgumentParser()
         sweep.add_arguments(parser)
         print(

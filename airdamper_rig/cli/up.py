@@ -1,10 +1,11 @@
-"""`airdamper up [--sim] [--view] [--only NODE,...] [--params FILE ...] [--one-process]`: the whole graph,
-one process per node (like ros2 launch), or every node in one process (``--one-process``, like a component
-container).
+"""`airdamper up [--sim [--firmware]] [--view] [--only NODE,...] [--params FILE ...] [--one-process]`: the
+whole graph, one process per node (like ros2 launch), or every node in one process (``--one-process``, like a
+component container).
 
-Loads config/rig.yaml (shared geometry under /**), with --sim config/sim.yaml, then each --params FILE (later
-files win). Waits until every node is visible and answers its parameter services, prefixes each node's output
-with its name, keeps per-node logs in the run folder, restarts crashed nodes (bounded, with backoff) and stops
+Loads config/rig.yaml (shared geometry under /**), with --sim config/sim.yaml, with --firmware
+config/sim_firmware.yaml (every board its AVR image under simavr), then each --params FILE (later files win).
+Waits until every node is visible and answers its parameter services, prefixes each node's output with its
+name, keeps per-node logs in the run folder, restarts crashed nodes (bounded, with backoff) and stops
 everything on Ctrl-C or SIGTERM.
 """
 
@@ -26,6 +27,7 @@ if TYPE_CHECKING:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", action="store_true", help="add sim_plant and point every node at its boards")
+    add_firmware_argument(parser)
     parser.add_argument(
         "--view",
         action="store_true",
@@ -68,6 +70,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_firmware_argument(parser: argparse.ArgumentParser) -> None:
+    """``--firmware``: with --sim, every board runs its firmware image under simavr
+    (config/sim_firmware.yaml)."""
+    parser.add_argument(
+        "--firmware",
+        action="store_true",
+        help="with --sim: every board runs its real firmware under simavr in lockstep with the plant "
+        "(config/sim_firmware.yaml; slower than the emulators, docs/firmware.md)",
+    )
+
+
+def check_firmware_argument(args: argparse.Namespace) -> str | None:
+    """The one-line error of a --firmware without --sim, or None."""
+    if getattr(args, "firmware", False) and not args.sim:
+        return "--firmware runs the boards' firmware in the simulated plant: it needs --sim"
+    return None
+
+
 def default_run_dir() -> Path:
     """runs/<UTC timestamp> (with a suffix if that folder exists already)."""
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
@@ -86,6 +106,10 @@ def run(args: argparse.Namespace) -> int:
     if args.restart_limit < 0:
         print("error: --restart-limit must be >= 0", file=sys.stderr)
         return 2
+    firmware_error = check_firmware_argument(args)
+    if firmware_error:
+        print(f"error: {firmware_error}", file=sys.stderr)
+        return 2
     apply_net_arguments(args)
     ensure_dds_isolation()
     stop = threading.Event()
@@ -96,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         graph = Graph(
             run_dir,
             sim=args.sim,
+            firmware=args.firmware,
             view=args.view,
             params_files=args.params,
             restart_limit=args.restart_limit,

@@ -390,6 +390,7 @@ class CamMotorBoard(BoardEmulator):
 
     board_kind = "cam_motor"
     default_rate_hz = 100.0
+    bridge_duty: float | None = None  # an ideal speed-controlled drive: the plant follows the speed command
 
     def __init__(self, name: str, **kwargs: Any) -> None:
         self.commanded_speed_hz = 0.0
@@ -423,8 +424,11 @@ class PressureBoard(BoardEmulator):
         self.valve_command = 0.0
         super().__init__(name, **kwargs)
 
-    def emit(self, t_s: float, pressure_pa: float) -> None:
-        """Send a transducer frame [Pa absolute] with the valve command being applied."""
+    def emit(self, t_s: float, pressure_pa: float | None) -> None:
+        """Send a transducer frame [Pa absolute] with the valve command being applied (None: a silent
+        transducer, no frame)."""
+        if pressure_pa is None:
+            return
         p = min(2e6, max(0.0, pressure_pa)) if math.isfinite(pressure_pa) else 0.0
         valve = self.valve_command
         self._emit_sample(t_s, lambda seq, t_us: PressureSample(seq, t_us, p, valve))

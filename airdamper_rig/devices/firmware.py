@@ -188,8 +188,12 @@ class FirmwareBoard:
     # ---- control channel ---------------------------------------------------------------------------------
     def send(self, line: str) -> None:
         """Write one control line without waiting for a reply (PTS, RUN)."""
+        self.send_lines([line])
+
+    def send_lines(self, lines: Sequence[str]) -> None:
+        """Write control lines in one write, without waiting for replies."""
         try:
-            self._stdin.write(line.encode() + b"\n")
+            self._stdin.write("".join(f"{line}\n" for line in lines).encode())
             self._stdin.flush()
         except (BrokenPipeError, ValueError) as exc:
             raise RuntimeError(f"{self.board} harness is gone: {self._stderr()}") from exc

@@ -16,7 +16,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, TimeReference
 
 from airdamper_rig.contract import CLOCK, GROUND_TRUTH_NAMES, SIM_BOARD_CLOCK, SIM_GROUND_TRUTH, stamp_parts
-from airdamper_rig.devices.emulators import BoardEmulator
 from airdamper_rig.devices.firmware import FirmwareUnavailableError
 from airdamper_rig.nodes.common import (
     DeclaredParameters,
@@ -28,6 +27,7 @@ from airdamper_rig.nodes.common import (
     spin,
 )
 from airdamper_rig.nodes.rclpy_adapter import RCLError
+from airdamper_rig.sim.boards import SimBoard
 from airdamper_rig.sim.firmware_boards import FIRMWARE_PARAMETERS, FirmwareBoardsConfig, open_sim_boards
 from airdamper_rig.sim.rig import (
     FAULT_PARAMETERS,
@@ -78,7 +78,7 @@ class SimPlant(Node):
         self.get_logger().info(f"sim_plant up: model {config.plant.model}, seed {config.seed}")
 
     @staticmethod
-    def _open_boards(config: SimConfig, device_dir: str, firmware_boards: str) -> dict[str, BoardEmulator]:
+    def _open_boards(config: SimConfig, device_dir: str, firmware_boards: str) -> dict[str, SimBoard]:
         try:
             return open_sim_boards(config, Path(device_dir) if device_dir else None, firmware_boards)
         except FirmwareUnavailableError as exc:

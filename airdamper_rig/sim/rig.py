@@ -1,10 +1,13 @@
-"""The simulated rig: plant ODE + sensor models + the four emulated boards (contract C1), no rclpy.
+"""The simulated rig: plant ODE + sensor models + the four boards (contract C1), no rclpy.
 
-Each ``step(dt_s)`` reads the host commands (``service``), integrates the plant over the chunk (one
-``Plant.advance`` with constant inputs) with its states at every board's sample instants (plant time, at each
-board's current ``sample_rate_hz``; a rate change, by a host ``RATE`` or a board restart, applies from the
-chunk's start on), applies the sensor models and emits the frames, and returns ground-truth samples at
-``ground_truth_rate_hz``.
+The boards are emulated (devices/emulators.py) or the real firmware in lockstep harnesses
+(sim/firmware_boards.py); the rig uses only what sim/boards.py says every board has. Each ``step(dt_s)``
+reads the host commands (``service``), integrates the plant over the chunk with its states at every board's
+sample instants (plant time, at each board's current ``sample_rate_hz``; a rate change, by a host ``RATE``
+or a board restart, applies from the chunk's start on), applies the sensor models and emits the frames, and
+returns ground-truth samples at ``ground_truth_rate_hz``. Inputs are constant over a chunk, or, with boards
+in lockstep, over each of their periods: the plant stops at every multiple of a period, the board runs to
+it (``exchange``), and what it then drives holds for the next piece.
 The pressure board reports the tank-1 port pressure (Pa abs, with its ripple); the operating pressure of
 the theory is the static mean of both tanks (ground truth ``operating_pressure``).
 """
@@ -16,7 +19,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -57,6 +60,14 @@ from airdamper_rig.model.sensors import (
     PressureTransducer,
 )
 from airdamper_rig.parameters import ParameterSpec, ParameterTable, replace_paths
+from airdamper_rig.sim.boards import (
+    CamSimBoard,
+    LockstepBoard,
+    LvdtSimBoard,
+    PressureSimBoard,
+    SimBoard,
+    SupplyBoard,
+)
 from airdamper_rig.sim.schedule import Schedule
 
 PLANT_QUANTUM_S = 1e-3  # chunk boundaries (where inputs may change) fall on multiples of this
@@ -167,6 +178,7 @@ class Faults:
     pressure_sensor: str = ""  # PRESSURE_FAILURES: reads 0, freezes, or the board goes silent
     serial_garbage: str = ""  # comma-separated board names (or "all"): random bytes on those lines
     motor_stall: bool = False  # the cam jams: speed falls to 0 within ~20 ms whatever the command
+    brownout: str = ""  # comma-separated board names (or "all"): supply below the brown-out level (firmware)
 
     def __post_init__(self) -> None:
         if self.lvdt_dropout not in LVDT_DROPOUTS:
@@ -175,7 +187,8 @@ class Faults:
             raise ValueError(
                 f"pressure_sensor must be one of {PRESSURE_FAILURES}, got {self.pressure_sensor!r}"
             )
-        garbage_boards(self.serial_garbage)
+        board_set("serial_garbage", self.serial_garbage)
+        board_set("brownout", self.brownout)
 
     def lvdt_silent(self, board: str) -> bool:
         return self.lvdt_dropout == "both" or board == f"lvdt_{self.lvdt_dropout}"
@@ -190,20 +203,30 @@ FAULT_PARAMETERS = ParameterTable(
         ),
         ParameterSpec("serial_garbage", f"random bytes on boards: 'all' or comma list of {BOARD_NAMES}"),
         ParameterSpec("motor_stall", "cam motor jammed (speed falls to 0)"),
+        ParameterSpec(
+            "brownout",
+            "supply below the brown-out level (firmware boards: held in reset): 'all' or comma list of "
+            f"{BOARD_NAMES}",
+        ),
     ]
 ).mapped(name=lambda n: f"fault_{n}")
 """sim_plant's fault parameters (``fault_<field of Faults>``), settable at run time."""
 
 
-def garbage_boards(spec: str) -> frozenset[str]:
-    """Parse a serial-garbage spec ('', 'all' or comma-separated board names); raise naming a bad name."""
+def board_set(fault: str, spec: str) -> frozenset[str]:
+    """Parse a per-board fault spec ('', 'all' or comma-separated board names); raise naming a bad name."""
     names = {n.strip() for n in spec.split(",") if n.strip()}
     if names == {"all"}:
         return frozenset(BOARD_NAMES)
     unknown = sorted(names - set(BOARD_NAMES))
     if unknown:
-        raise ValueError(f"serial_garbage: unknown board(s) {unknown}; use 'all' or any of {BOARD_NAMES}")
+        raise ValueError(f"{fault}: unknown board(s) {unknown}; use 'all' or any of {BOARD_NAMES}")
     return frozenset(names)
+
+
+def garbage_boards(spec: str) -> frozenset[str]:
+    """The boards of a serial-garbage spec."""
+    return board_set("serial_garbage", spec)
 
 
 @dataclass(frozen=True)
@@ -215,7 +238,7 @@ class GroundTruth:
     velocities: tuple[float, ...]
 
 
-def open_boards(config: SimConfig, device_dir: Path | None = None) -> dict[str, BoardEmulator]:
+def open_boards(config: SimConfig, device_dir: Path | None = None) -> dict[str, SimBoard]:
     """Create the four boards (links ``<device_dir>/<board>`` when given); LVDT clocks drift per seed."""
     rng = np.random.default_rng([config.seed, 1])
     drift = config.lvdt_clock_drift_ppm
@@ -228,7 +251,7 @@ def open_boards(config: SimConfig, device_dir: Path | None = None) -> dict[str, 
             offset_s=float(rng.uniform(0.0, 10.0)), drift_ppm=float(rng.uniform(-drift, drift))
         )
 
-    boards: dict[str, BoardEmulator] = {}
+    boards: dict[str, SimBoard] = {}
     try:
         boards["cam_motor"] = CamMotorBoard(
             "cam_motor", link_path=link("cam_motor"), sample_rate_hz=config.cam_sample_rate_hz
@@ -250,12 +273,22 @@ def open_boards(config: SimConfig, device_dir: Path | None = None) -> dict[str, 
 class SimRig:
     """Plant + sensors + boards, advanced chunk by chunk in plant time."""
 
-    def __init__(self, config: SimConfig, boards: Mapping[str, BoardEmulator]) -> None:
+    def __init__(self, config: SimConfig, boards: Mapping[str, SimBoard]) -> None:
         missing = sorted(set(BOARD_NAMES) - set(boards))
         if missing:
             raise ValueError(f"SimRig needs boards {BOARD_NAMES}; missing {missing}")
         self.config = config
-        self.boards = dict(boards)
+        self.boards: dict[str, SimBoard] = dict(boards)
+        self.cam = cast(CamSimBoard, self.boards["cam_motor"])
+        self.valve = cast(PressureSimBoard, self.boards["pressure"])
+        self.lvdts = {name: cast(LvdtSimBoard, self.boards[name]) for name in ("lvdt_base", "lvdt_sprung")}
+        self._lockstep = {
+            name: board for name, board in self.boards.items() if isinstance(board, LockstepBoard)
+        }
+        self._lockstep_quanta = {
+            name: max(1, round(board.lockstep_period_s / PLANT_QUANTUM_S))
+            for name, board in self._lockstep.items()
+        }
         for board in self.boards.values():
             board.buffer_output = True  # frames are written at once, before their /clock (step)
         self._write_periods = {
@@ -292,13 +325,25 @@ class SimRig:
         return float(self.plant.operating_pressure_pa(self.state))
 
     def set_faults(self, faults: Faults) -> None:
-        """Apply a new fault set (board-level garbage is switched on the emulators)."""
+        """Apply a new fault set (board-level garbage and supply on the boards). ValueError: a brown-out of a
+        board without a brown-out detector (an emulated one)."""
+        old_supply, new_supply = (
+            board_set("brownout", self.faults.brownout),
+            board_set("brownout", faults.brownout),
+        )
+        emulated = sorted(n for n in new_supply if not isinstance(self.boards[n], SupplyBoard))
+        if emulated:
+            raise ValueError(
+                f"brownout: only firmware boards have a brown-out detector; emulated: {emulated}"
+            )
         old = garbage_boards(self.faults.serial_garbage)
         new = garbage_boards(faults.serial_garbage)
         for name in old - new:
             self.boards[name].clear_faults()
         for name in new - old:
             self.boards[name].inject_fault("garbage", probability=self.config.garbage_probability)
+        for name in old_supply ^ new_supply:
+            cast(SupplyBoard, self.boards[name]).set_supply_low(name in new_supply)
         self._pressure.set_failure(faults.pressure_sensor)
         self.faults = faults
 
@@ -316,15 +361,14 @@ class SimRig:
             board.flush()
 
     def inputs(self) -> PlantInputs:
-        """Plant inputs from the host commands the boards hold (and the faults)."""
-        cam: CamMotorBoard = self.boards["cam_motor"]  # type: ignore[assignment]
-        valve: PressureBoard = self.boards["pressure"]  # type: ignore[assignment]
+        """Plant inputs from what the boards drive (and the faults)."""
         if not self.faults.valve_stuck:
-            self.valve_opening = max(-1.0, min(1.0, float(valve.valve_command)))
+            self.valve_opening = max(-1.0, min(1.0, float(self.valve.valve_command)))
         return PlantInputs(
-            cam_speed_command_rad_s=TWO_PI * float(cam.commanded_speed_hz),
+            cam_speed_command_rad_s=TWO_PI * float(self.cam.commanded_speed_hz),
             valve_command=self.valve_opening,
             motor_stalled=self.faults.motor_stall,
+            bridge_duty=self.cam.bridge_duty,
         )
 
     def board_counters(self) -> list[tuple[str, int]]:
@@ -342,24 +386,21 @@ class SimRig:
         and write the frames of each board whose write is due (``stream_write_period_s``)."""
         for board in self.boards.values():
             board.service()  # commands and replies; the frames wait for their board's write
-        inputs = self.inputs()
         if not 0.0 <= dt_s < math.inf:
             check_non_negative("dt_s", dt_s)  # raises, naming the bad value
         quanta = self._quanta + round(dt_s / PLANT_QUANTUM_S)
         if quanta == self._quanta:
+            self.inputs()  # (what the boards drive is read once per step, moving or not)
             return []
         t_now, t_end = self.t_s, quanta * PLANT_QUANTUM_S
         for name, schedule in self._schedules.items():
             schedule.set_rate(self.boards[name].sample_rate_hz, t_now)
         due = [schedule.take(t_end) for schedule in (*self._schedules.values(), self._truth_schedule)]
-        times = np.concatenate(due)
-        order = np.argsort(times, kind="stable")
-        rows = np.empty((times.size, self.plant.state.size))
-        rows[order] = self.plant.advance(t_end, inputs, times[order])
+        rows = self._advance(quanta, due)
         self._quanta = quanta
         start = 0
         for name, board_times in zip(self._schedules, due, strict=False):
-            if board_times.size:
+            if board_times.size and name not in self._lockstep:  # lockstep boards had theirs per piece
                 self._emit(name, board_times, rows[start : start + board_times.size])
             start += board_times.size
         self._write_due_frames(t_end)
@@ -367,6 +408,47 @@ class SimRig:
             return []
         truth_times, truth_rows = due[-1], rows[start:]
         return [self._ground_truth(t, row) for t, row in zip(truth_times.tolist(), truth_rows, strict=True)]
+
+    def _piece_ends(self, quanta: int) -> list[int]:
+        """Where the plant stops in this step [quanta]: every multiple of a lockstep board's period, and the
+        step's end."""
+        ends = {quanta}
+        for period in self._lockstep_quanta.values():
+            ends.update(range((self._quanta // period + 1) * period, quanta, period))
+        return sorted(ends)
+
+    def _advance(self, quanta: int, due: list[np.ndarray]) -> np.ndarray:
+        """Integrate to ``quanta`` piece by piece with the inputs the boards drive; the states at the ``due``
+        instants (concatenated, in ``due``'s order). Each lockstep board gets its samples of a piece and then
+        runs to the piece's end."""
+        times = np.concatenate(due)
+        order = np.argsort(times, kind="stable")
+        sorted_times = times[order]
+        position = np.empty(times.size, dtype=int)
+        position[order] = np.arange(times.size)  # where each instant sits in the sorted order
+        sorted_rows = np.empty((times.size, self.plant.state.size))
+        offsets = np.cumsum([0, *(d.size for d in due)])
+        names = list(self._schedules)
+        emitted = dict.fromkeys(self._lockstep, 0)
+        done = 0
+        for end in self._piece_ends(quanta):
+            t_end = end * PLANT_QUANTUM_S
+            stop = times.size if end == quanta else int(np.searchsorted(sorted_times, t_end, side="right"))
+            sorted_rows[done:stop] = self.plant.advance(t_end, self.inputs(), sorted_times[done:stop])
+            done = stop
+            for name, board in self._lockstep.items():
+                i = names.index(name)
+                mine = position[offsets[i] : offsets[i + 1]]
+                upto = int(np.searchsorted(mine, stop))  # this board's samples the plant has reached
+                if upto > emitted[name]:
+                    got = mine[emitted[name] : upto]
+                    self._emit(name, sorted_times[got], sorted_rows[got])
+                    emitted[name] = upto
+                if end % self._lockstep_quanta[name] == 0 or end == quanta:
+                    board.exchange(t_end, self.plant.state)
+        rows = np.empty_like(sorted_rows)
+        rows[order] = sorted_rows
+        return rows
 
     def _write_due_frames(self, t_s: float) -> None:
         """One write per board whose step ``t_s`` [s] ends in a later period of its write period (pressure:
@@ -379,28 +461,26 @@ class SimRig:
                 self._last_write_s[name] = t_s
 
     def _emit(self, name: str, times: np.ndarray, states: np.ndarray) -> None:
-        board = self.boards[name]
         emitted = 0
         if name == "cam_motor":
             for t, angle, omega in zip(
                 times.tolist(), states[:, ANGLE].tolist(), states[:, OMEGA].tolist(), strict=True
             ):
-                board.emit(t, angle % TWO_PI, omega)  # type: ignore[attr-defined]
+                self.cam.emit(t, angle % TWO_PI, omega)
                 emitted += 1
         elif name == "pressure":
             for t, p in zip(times.tolist(), states[:, PT1].tolist(), strict=True):
                 reading = self._pressure.measure(p)
-                if reading is not None:
-                    board.emit(t, reading)  # type: ignore[attr-defined]
-                    emitted += 1
+                self.valve.emit(t, reading)
+                emitted += reading is not None
         else:
             positions = self.plant.base_position_m(states) if name == "lvdt_base" else states[:, X1]
-            sensor = self._lvdt[name]
+            sensor, board = self._lvdt[name], self.lvdts[name]
             silent = self.faults.lvdt_silent(name)
             for t, x in zip(times.tolist(), positions.tolist(), strict=True):
                 value = sensor.measure(t, x)  # the sensor keeps filtering and drawing noise while silent
                 if not silent:
-                    board.emit(t, value)  # type: ignore[attr-defined]
+                    board.emit(t, value)
                     emitted += 1
         self.samples_emitted[name] += emitted
 

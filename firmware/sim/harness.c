@@ -53,6 +53,8 @@ typedef struct {
     uint64_t sleep_cycles;
     unsigned long armed;
     int midline; /* the pty got part of a line: its rest must follow before anything is dropped */
+    int muted;   /* MUTE 1: the board's TX line is cut (what the firmware sends is lost) */
+    uint64_t reset_until_cycle; /* SUPPLY low: the MCU is held in reset until this cycle (0: running) */
     uint8_t tccr1b; /* last value the firmware wrote (the hook may run after simavr stored the new one) */
     /* pacing */
     double wall0;
@@ -103,7 +105,7 @@ static void reply(sim_t *s, const char *fmt, ...) {
 
 double harness_time_s(const harness_t *h, uint64_t cycle) { return (double)cycle / h->cycles_per_s; }
 
-static uint64_t cycle_at(const harness_t *h, double t_s) {
+uint64_t harness_cycle_at(const harness_t *h, double t_s) {
     return t_s <= 0 ? 0 : (uint64_t)llround(t_s * h->cycles_per_s);
 }
 
@@ -121,7 +123,17 @@ double harness_gauss(harness_t *h) {
     return sqrt(-2.0 * log(u1)) * cos(2.0 * M_PI * u2);
 }
 
+/* Driven pins are also declared "external" to simavr's port: simavr 1.6 otherwise re-raises an input pin
+ * whose PORT bit (the internal pull-up) is 1 as high at every write to PORTx or DDRx, overriding the level a
+ * push-pull source drives (the encoder lost a count whenever the cam firmware wrote PORTD). */
 void harness_set_pin(harness_t *h, char port, int bit, int level) {
+    static uint8_t external_mask[3], external_value[3];
+    int i = port - 'B';
+    if (i < 0 || i > 2 || bit < 0 || bit > 7) return;
+    external_mask[i] |= (uint8_t)(1u << bit);
+    external_value[i] = (uint8_t)((external_value[i] & ~(1u << bit)) | ((level ? 1u : 0u) << bit));
+    avr_ioport_external_t external = {.name = (unsigned)port, .mask = external_mask[i], .value = external_value[i]};
+    avr_ioctl(h->avr, AVR_IOCTL_IOPORT_SET_EXTERNAL(port), &external);
     avr_irq_t *irq = avr_io_getirq(h->avr, AVR_IOCTL_IOPORT_GETIRQ(port), bit);
     if (irq) avr_raise_irq(irq, level ? 1 : 0);
 }
@@ -136,7 +148,7 @@ int harness_pin(const harness_t *h, char port, int bit) {
 double harness_pwm_duty(const harness_t *h, uint16_t tccra, uint8_t com_shift, uint16_t ocr, char port,
                         int bit) {
     uint8_t com = (uint8_t)((h->avr->data[tccra] >> com_shift) & 3u);
-    if (com == 2) return h->avr->data[ocr] / 255.0; /* non-inverting fast PWM (the duty the pin shows) */
+    if (com == 2) return (h->avr->data[ocr] + 1) / 256.0; /* non-inverting fast PWM (the duty the pin shows) */
     return harness_pin(h, port, bit);
 }
 
@@ -192,6 +204,10 @@ static void uart_output_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     sim_t *s = param;
     uint8_t byte = (uint8_t)value;
     s->tx_bytes++;
+    if (s->muted) {
+        s->tx_dropped++;
+        return;
+    }
     out_append(s, &byte, 1);
     if (byte != '\n') return;
     s->out_lines++;
@@ -251,11 +267,21 @@ static avr_cycle_count_t service_tick(struct avr_t *avr, avr_cycle_count_t when,
     return when + ((sim_t *)param)->service_cycles; /* caps how far a sleeping AVR jumps ahead */
 }
 
+/* Lockstep: wakes a sleeping AVR at the RUN target, so the run ends there (a sleeping core jumps to the next
+ * cycle timer, which may be up to a service period later). */
+static avr_cycle_count_t run_end_tick(struct avr_t *avr, avr_cycle_count_t when, void *param) {
+    (void)avr;
+    (void)when;
+    (void)param;
+    return 0;
+}
+
 static avr_cycle_count_t model_tick(struct avr_t *avr, avr_cycle_count_t when, void *param) {
     (void)avr;
     sim_t *s = param;
     double dt = s->h.model->step_s;
     s->h.model->step(&s->h, harness_time_s(&s->h, when), dt);
+    if (s->h.model_step_off) return 0;
     return when + (avr_cycle_count_t)llround(dt * s->h.cycles_per_s);
 }
 
@@ -274,7 +300,7 @@ static void arm_timers(sim_t *s) {
         s->tccr1b = 0;               /* ... and the IO registers */
         avr_cycle_timer_register(avr, 1ULL << 50, sentinel_tick, s);
         avr_cycle_timer_register(avr, s->service_cycles, service_tick, s);
-        if (s->h.model->step)
+        if (s->h.model->step && !s->h.model_step_off)
             avr_cycle_timer_register(avr, (avr_cycle_count_t)llround(s->h.model->step_s * s->h.cycles_per_s),
                                      model_tick, s);
     }
@@ -374,6 +400,7 @@ static void pump_pty(sim_t *s) {
         s->last_host_byte_wall = wall_s();
     }
     size_t fed = 0;
+    if (s->reset_until_cycle) fed = s->host_in_len; /* the UART is held in reset: the bytes are lost */
     while (fed < s->host_in_len && !s->uart_xoff) avr_raise_irq(s->uart_in, s->host_in[fed++]);
     memmove(s->host_in, s->host_in + fed, s->host_in_len - fed);
     s->host_in_len -= fed;
@@ -460,10 +487,11 @@ static void command_status(sim_t *s) {
     for (int i = 0; i < HARNESS_ADC_CHANNELS; i++) extrapolated += s->h.signals[i].extrapolated;
     reply(s,
           "STATUS t_s=%.9f cycle=%llu tx_bytes=%lu rx_bytes=%lu tx_dropped=%lu backlog_lines=%zu host=%d "
-          "rebases=%lu resets=%lu garbage_lines=%lu extrapolated=%lu cpu_load=%.4f",
+          "rebases=%lu resets=%lu garbage_lines=%lu extrapolated=%lu cpu_load=%.4f held=%d muted=%d",
           harness_time_s(&s->h, s->h.avr->cycle), (unsigned long long)s->h.avr->cycle, s->tx_bytes,
           s->rx_bytes, s->tx_dropped, s->out_lines, host_listening(s), s->rebases, s->resets, s->garbage_lines,
-          extrapolated, 1.0 - (double)s->sleep_cycles / (double)(s->h.avr->cycle ? s->h.avr->cycle : 1));
+          extrapolated, 1.0 - (double)s->sleep_cycles / (double)(s->h.avr->cycle ? s->h.avr->cycle : 1),
+          s->reset_until_cycle != 0, s->muted);
 }
 
 static void do_reset(sim_t *s) {
@@ -474,6 +502,43 @@ static void do_reset(sim_t *s) {
     if (s->h.model->init) s->h.model->init(&s->h); /* re-drive the input pins (reset cleared PINx) */
 }
 
+/* SUPPLY low: the board's 5 V falls below the brown-out level: the MCU is held in reset (every pin an input:
+ * the gate pull-downs keep the valves and the motor off) while time runs on. SUPPLY ok: it is back; the MCU
+ * boots after the start-up time of the Uno's fuses (16K CK + 65 ms). */
+#define BOOT_DELAY_S 0.065
+#define HELD_FOREVER UINT64_MAX
+static void command_supply(sim_t *s, const char *args) {
+    if (!strcmp(args, "low")) {
+        if (!s->reset_until_cycle) avr_reset(s->h.avr);
+        s->reset_until_cycle = HELD_FOREVER;
+        s->host_in_len = 0;
+        s->uart_xoff = 0;
+    } else if (!strcmp(args, "ok")) {
+        if (s->reset_until_cycle == HELD_FOREVER)
+            s->reset_until_cycle = s->h.avr->cycle + harness_cycle_at(&s->h, BOOT_DELAY_S);
+    } else {
+        return reply(s, "ERR usage: SUPPLY low|ok");
+    }
+    reply(s, "OK");
+}
+
+/* Advance a held MCU to ``stop`` without running code; release it (it boots) when the hold ends. */
+static void run_held(sim_t *s, uint64_t stop) {
+    avr_t *avr = s->h.avr;
+    if (stop > s->reset_until_cycle) stop = s->reset_until_cycle;
+    while (avr->cycle < stop) {
+        avr_cycle_count_t next = avr_cycle_timer_process(avr);
+        uint64_t left = stop - avr->cycle;
+        uint64_t step = next == 0 ? 1 : next < left ? next : left;
+        avr->cycle += step;
+        s->sleep_cycles += step;
+    }
+    if (avr->cycle >= s->reset_until_cycle) {
+        s->reset_until_cycle = 0;
+        do_reset(s);
+    }
+}
+
 static void control_line(sim_t *s, char *line) {
     char *args = strchr(line, ' ');
     if (args) *args++ = 0;
@@ -481,8 +546,10 @@ static void control_line(sim_t *s, char *line) {
     if (!strcmp(line, "PTS")) return command_pts(s, args);
     if (!strcmp(line, "RUN")) {
         if (!s->lockstep) return reply(s, "ERR RUN needs --lockstep");
-        s->target_cycle = cycle_at(&s->h, strtod(args, NULL));
+        s->target_cycle = harness_cycle_at(&s->h, strtod(args, NULL));
         s->running = 1;
+        if (s->target_cycle > s->h.avr->cycle)
+            avr_cycle_timer_register(s->h.avr, s->target_cycle - s->h.avr->cycle, run_end_tick, s);
         return;
     }
     if (!strcmp(line, "PING")) return reply(s, "OK");
@@ -498,6 +565,11 @@ static void control_line(sim_t *s, char *line) {
     }
     if (!strcmp(line, "RESET")) {
         do_reset(s);
+        return reply(s, "OK");
+    }
+    if (!strcmp(line, "SUPPLY")) return command_supply(s, args);
+    if (!strcmp(line, "MUTE")) {
+        s->muted = atoi(args) != 0;
         return reply(s, "OK");
     }
     if (!strcmp(line, "OUT")) {
@@ -601,7 +673,8 @@ int harness_main(int argc, char **argv, const board_model_t *model) {
         avr_t *avr = s->h.avr;
         uint64_t stop = avr->cycle + s->service_cycles;
         if (s->lockstep) stop = s->running ? (stop < s->target_cycle ? stop : s->target_cycle) : avr->cycle;
-        while (avr->cycle < stop) {
+        if (s->reset_until_cycle) run_held(s, stop);
+        while (avr->cycle < stop && !s->reset_until_cycle) {
             int state = avr_run(avr);
             if (state == cpu_Done || state == cpu_Crashed) die("the AVR stopped (crashed or slept with interrupts off)");
         }
@@ -610,7 +683,10 @@ int harness_main(int argc, char **argv, const board_model_t *model) {
         if (s->lockstep) {
             if (s->running && avr->cycle >= s->target_cycle) {
                 s->running = 0;
-                reply(s, "DONE %.9f %zu %d", harness_time_s(&s->h, avr->cycle), s->out_lines, host_listening(s));
+                char out[512] = "";
+                if (s->h.model->report) s->h.model->report(&s->h, out, sizeof out);
+                reply(s, "DONE %.9f %zu %d %s", harness_time_s(&s->h, avr->cycle), s->out_lines,
+                      host_listening(s), out);
             }
             pump_control(s);
             if (!s->running && !s->quit) wait_for_io(s, 0.01);

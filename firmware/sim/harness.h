@@ -39,7 +39,7 @@ typedef struct {
     double step_s;
     /* Board-specific control command (line split at the first space); return 1 if handled (and replied). */
     int (*command)(harness_t *h, const char *verb, const char *args);
-    /* One line of the board's outputs and model state (reply to OUT, without the newline). */
+    /* One line of the board's outputs and model state (reply to OUT and the tail of DONE, no newline). */
     void (*report)(harness_t *h, char *out, size_t size);
 } board_model_t;
 
@@ -53,11 +53,13 @@ struct harness {
     signal_t signals[HARNESS_ADC_CHANNELS];
     uint64_t rng;
     uint64_t timer1_start_cycle; /* the firmware's device-time origin (TCCR1B clock select written) */
+    int model_step_off;          /* set by a model that no longer needs its step (its input comes from a plant) */
     FILE *reply;
 };
 
-/* AVR time [s] of a cycle count, with the crystal error. */
+/* AVR time [s] of a cycle count, with the crystal error, and the cycle of an AVR time (0 before 0). */
 double harness_time_s(const harness_t *h, uint64_t cycle);
+uint64_t harness_cycle_at(const harness_t *h, double t_s);
 /* Standard normal deviate from the harness's seeded generator. */
 double harness_gauss(harness_t *h);
 double harness_uniform(harness_t *h);
@@ -66,7 +68,8 @@ void harness_set_pin(harness_t *h, char port, int bit, int level);
 /* Current output level of a pin (the PORT register bit; DDR ignored) and the raw IO byte at ``addr``. */
 int harness_pin(const harness_t *h, char port, int bit);
 uint8_t harness_io(const harness_t *h, uint16_t addr);
-/* Duty [0, 1] of a timer's fast-PWM output: OCR / 255 while the COM bits connect it, else the PORT bit. */
+/* Duty [0, 1] of a timer's 8-bit fast-PWM output: (OCR + 1) / 256 while the COM bits connect it
+ * (non-inverting: set at BOTTOM, cleared after the compare match), else the PORT bit. */
 double harness_pwm_duty(const harness_t *h, uint16_t tccra, uint8_t com_shift, uint16_t ocr, char port,
                         int bit);
 /* Value of a signal_t at time t [s]. */

@@ -1,8 +1,10 @@
-/* Pressure board harness: the damper tanks as one first-order volume, filled from a 7 bar supply and
- * vented to the atmosphere through the PWM-driven solenoids (D11 fill, D3 vent): flow proportional to duty,
- * 8 s time constant at full duty. The transducer (0.5-4.5 V for 0-10 bar abs) reads the pressure plus a
- * 300 Pa ripple at 2.5 Hz (the excitation) on ADC0.
- * Control: TANK pa (set the pressure) | PIN pa|off (a stuck regulator holds it). OUT: fill vent p_pa. */
+/* Pressure board harness: the fill and vent solenoids' PWM (D11 = OC2A, D3 = OC2B) and the transducer on ADC0.
+ * - Lockstep with the sim plant (SIG 0 TABLE): the plant's transducer model drives ADC0 through PTS points and
+ *   reads the valve duties back from DONE; its tank is the plant's.
+ * - Paced (tests without a plant): the damper tanks as one first-order volume, filled from a 7 bar supply and
+ *   vented to the atmosphere: flow proportional to duty, 8 s time constant at full duty. The transducer
+ *   (0.5-4.5 V for 0-10 bar abs) reads the pressure plus a 300 Pa ripple at 2.5 Hz (the excitation).
+ * Control: TANK pa (set the pressure) | PIN pa|off (a stuck regulator holds it). OUT / DONE: fill vent p_pa. */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -27,7 +29,7 @@ static void step(harness_t *h, double t_s, double dt_s) {
 }
 
 static double adc_volts(harness_t *h, int channel, double t_s) {
-    if (channel != 0) return harness_signal(h, channel, t_s);
+    if (channel != 0 || h->signals[0].kind == SIGNAL_TABLE) return harness_signal(h, channel, t_s);
     double p = tank.p + 300.0 * sin(2.0 * M_PI * 2.5 * t_s);
     return 0.5 + 4.0 * p / 1.0e6;
 }
@@ -42,7 +44,7 @@ static int command(harness_t *h, const char *verb, const char *args) {
 }
 
 static void report(harness_t *h, char *out, size_t size) {
-    snprintf(out, size, "fill=%.4f vent=%.4f p_pa=%.3f", fill(h), vent(h), tank.p);
+    snprintf(out, size, "fill=%.6f vent=%.6f p_pa=%.3f", fill(h), vent(h), tank.p);
 }
 
 static const board_model_t model = {.name = "pressure",
