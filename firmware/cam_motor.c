@@ -112,11 +112,35 @@ static void encoder_edge(void) {
 ISR(INT0_vect) { encoder_edge(); }
 ISR(INT1_vect) { encoder_edge(); }
 
+/* The sample instant only latches the count and the speed: the work (a 32-bit modulo, the queue) runs in the
+ * main loop. Done here, it held off an encoder edge's interrupt for up to 75 us, which stamped that edge late
+ * by as much (0.75 % of a 10 ms speed window: the loop then kicked the duty). */
+static sample_t latch;
+static volatile uint8_t latched;
+
 void board_sample_instant(uint16_t seq, uint64_t ticks, uint32_t rate_uhz) {
     (void)rate_uhz;
-    int32_t angle = encoder_count % COUNTS_PER_REV;
-    if (angle < 0) angle += COUNTS_PER_REV;
-    sample_t sample = {seq, ticks_to_us(ticks), angle, speed_mrad_s};
+    if (latched) { /* the main loop has not taken the previous one: this one is lost (a gap) */
+        samples_dropped++;
+        return;
+    }
+    latch.seq = seq;
+    latch.t_us = ticks_to_us(ticks);
+    latch.a = encoder_count;
+    latch.b = speed_mrad_s;
+    latched = 1;
+    wake_events |= EVENT_SAMPLE;
+}
+
+static void push_latched_sample(void) {
+    sample_t sample;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        if (!latched) return;
+        sample = latch;
+        latched = 0;
+    }
+    sample.a %= COUNTS_PER_REV;
+    if (sample.a < 0) sample.a += COUNTS_PER_REV;
     sample_push(&sample);
 }
 
@@ -170,6 +194,7 @@ static void control(void) {
 }
 
 void board_poll(void) {
+    push_latched_sample();
     if (!control_tick_due) return;
     control_tick_due = 0;
     estimate_speed();

@@ -38,7 +38,8 @@ from airdamper_rig.sim.rig import BOARD_NAMES, SimConfig, open_boards
 LVDT_GRID_HZ = 2000.0  # ADC input points per plant second (linear interpolation error < 5e-5 at 6 Hz)
 PRESSURE_GRID_HZ = 1000.0  # transducer points: a 16-conversion burst (1.7 ms) spans two or three
 CAM_PATH_HZ = 500.0  # shaft points between the exchanges (cubic Hermite: error far below a count)
-CAM_LOCKSTEP_S = 1e-3  # plant time between two cam exchanges: the duty the plant applies is at most this old
+CAM_LOCKSTEP_S = 2e-3  # plant time between two cam exchanges: the duty applied is at most this old (the
+# image updates it every 2 ms too; 1 ms changed neither the speed error nor the step response)
 PRESSURE_LOCKSTEP_S = 0.01  # ... pressure: as the emulator's, which reads the host's command every 10 ms
 VOLTS_PER_METER = 100.0  # LVDT conditioner: 5 V over the 50 mm span, 2.5 V at the centre
 TRANSDUCER_ZERO_V = 0.5  # pressure transducer: 0.5 V at 0 Pa abs ... (firmware/pressure.c's constants)

@@ -8,7 +8,7 @@
  *   d(omega)/dt = (u omega_max - omega) / tau - ripple sin(theta), u = +/-duty, with the no-load speed and
  *   time constant of the lab's drive (model/motor.py) and its once-per-revolution load of the base's weight.
  * Control: SHAFT t theta omega | LOAD ripple_rad_s2 | STALL 0|1. OUT / DONE: pwm dir omega_rad_s theta_rad
- * count edges_late. */
+ * count edge_late_max_us edges_lost. */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -33,9 +33,12 @@ static struct {
     /* lockstep: the plant's shaft path */
     int external, have_point;
     double t0, theta0, omega0;
+    long offset; /* encoder count - floor(plant angle / count): the encoder's pins do not jump at the start */
     edge_t edges[EDGE_QUEUE];
     unsigned head, n;
-    unsigned long late, overflow; /* edges applied after their cycle (a reset dropped the timer); lost */
+    uint64_t late_cycles;   /* the most an edge came after its cycle (a run ends within an instruction of its
+                               target; a reset drops the edge timer until the next SHAFT) */
+    unsigned long overflow; /* edges lost (queue full) */
 } m = {.ripple = 3.5};
 
 static void drive_encoder(harness_t *h, long count) {
@@ -116,7 +119,7 @@ static void extend_path(harness_t *h, double t1, double theta1, double omega1) {
             double boundary = (count < target ? count + 1 : count) * per_count;
             double t_cross = pb != pa ? ta + (boundary - pa) / (pb - pa) * (tb - ta) : tb;
             count += count < target ? 1 : -1;
-            push_edge(h, t_cross, count);
+            push_edge(h, t_cross, count + m.offset);
         }
         ta = tb, pa = pb;
     }
@@ -129,9 +132,9 @@ static void command_shaft(harness_t *h, const char *args) {
         fflush(h->reply);
         return;
     }
-    if (!m.external) { /* the first point: the encoder stands where the plant's shaft is */
+    if (!m.external) { /* the first point: the encoder keeps its state, counting on from the plant's angle */
         m.external = 1;
-        move_encoder(h, (long)floor(theta1 / (2.0 * M_PI / COUNTS_PER_REV)));
+        m.offset = m.count - (long)floor(theta1 / (2.0 * M_PI / COUNTS_PER_REV));
     } else if (m.have_point && t1 > m.t0) {
         extend_path(h, t1, theta1, omega1);
     }
@@ -141,7 +144,7 @@ static void command_shaft(harness_t *h, const char *args) {
     if (m.n) { /* (re)arm at the next edge; a reset since cleared the timer, so edges due now go at once */
         uint64_t next = m.edges[m.head].cycle, now = h->avr->cycle;
         if (next <= now) {
-            m.late += m.n && next < now;
+            if (now - next > m.late_cycles) m.late_cycles = now - next;
             edge_tick(h->avr, now, h);
         }
         if (m.n) avr_cycle_timer_register(h->avr, m.edges[m.head].cycle - now, edge_tick, h);
@@ -162,8 +165,9 @@ static int command(harness_t *h, const char *verb, const char *args) {
 }
 
 static void report(harness_t *h, char *out, size_t size) {
-    snprintf(out, size, "pwm=%.6f dir=%d omega_rad_s=%.6f theta_rad=%.6f count=%ld edges_late=%lu edges_lost=%lu",
-             duty(h), harness_pin(h, 'D', 7), m.omega, m.theta, m.count, m.late, m.overflow);
+    snprintf(out, size, "pwm=%.6f dir=%d omega_rad_s=%.6f theta_rad=%.6f count=%ld edge_late_max_us=%.3f edges_lost=%lu",
+             duty(h), harness_pin(h, 'D', 7), m.omega, m.theta, m.count, harness_time_s(h, m.late_cycles) * 1e6,
+             m.overflow);
 }
 
 static const board_model_t model = {
