@@ -16,8 +16,10 @@ from airdamper_rig.estimation.settle import (
     DriveTail,
     DwellTransient,
     PlantModel,
+    drive_noise_hz,
     fit_drive_tail,
     mode_inflation,
+    speed_scatter_hz,
 )
 from airdamper_rig.estimation.sinefit import Decay, Modulation, fit_sine, refine_frequency
 from airdamper_rig.estimation.sweep_plan import (
@@ -131,6 +133,29 @@ def test_drive_tail_fit_and_its_phase() -> None:
     wobbly = 2.5 + 0.01 * np.sin(2 * math.pi * t) * np.exp(-t)  # not one exponential: wait it out
     odd = fit_drive_tail(t, wobbly, 0.0, 5e-4, 2.5)
     assert odd.tail is None and 1.0 < odd.arrived_s < 2.0
+
+
+def test_an_encoder_speed_arrives_within_its_own_scatter() -> None:
+    """A firmware board's speed scatters about its trend (the base weight's once-per-turn ripple, edge
+    timing, an outlier now and then); an ideal drive's does not. The arrival test uses the larger of its
+    floor and three sigmas of that scatter, whatever the ramp it sits on."""
+    rng = np.random.default_rng(5)
+    t = np.arange(0.0, 2.0, 0.01)
+    sigma = 2.5e-3  # Hz: 0.1 % at 2.5 Hz
+    approach = 2.5 + 0.2 * np.exp(-(t - 0.1) / 0.05) * (t >= 0.1) + 0.2 * (t < 0.1)
+    noisy = approach + sigma * rng.standard_normal(t.size) + 0.5e-3 * np.sin(2 * math.pi * 2.5 * t)
+    noisy[rng.choice(t.size, 4, replace=False)] -= 0.008  # a late-stamped edge
+    assert speed_scatter_hz(noisy) == pytest.approx(sigma, rel=0.25)
+    ramp = 2.0 + 5.0 * t + sigma * rng.standard_normal(t.size)  # 5 Hz/s: the scatter, not the slope
+    assert speed_scatter_hz(ramp) == pytest.approx(sigma, rel=0.25)
+    assert speed_scatter_hz(np.full(30, 2.5)) == 0.0 and speed_scatter_hz(np.array([2.5])) == 0.0
+    floor = 5e-4
+    assert drive_noise_hz(np.full(30, 2.5), floor) == floor
+    noise = drive_noise_hz(noisy[-25:], floor)
+    assert 2 * sigma < noise < 5 * sigma
+    fit = fit_drive_tail(t, noisy, 0.1, noise, float(np.median(noisy[-25:])))
+    assert fit.arrived_s < 0.6  # the 50 ms approach is over long before: within the scatter
+    assert fit_drive_tail(t, noisy, 0.1, floor, float(np.median(noisy[-25:]))).arrived_s > 1.5  # (the floor)
 
 
 def test_modulated_and_decaying_fits_recover_the_steady_sine_exactly() -> None:

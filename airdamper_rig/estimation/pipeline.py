@@ -31,7 +31,13 @@ from numpy.typing import ArrayLike
 
 from airdamper_rig.estimation.curve import TransmissibilityPoint
 from airdamper_rig.estimation.dwell import DwellRecord
-from airdamper_rig.estimation.settle import DriveFit, DwellTransient, PlantModel, fit_drive_tail
+from airdamper_rig.estimation.settle import (
+    DriveFit,
+    DwellTransient,
+    PlantModel,
+    drive_noise_hz,
+    fit_drive_tail,
+)
 from airdamper_rig.estimation.sinefit import (
     Decay,
     Modulation,
@@ -518,8 +524,14 @@ class TransmissibilityPipeline:
         speed is ``f_now`` when it does not look like one): while the motor approaches, the speeds of one
         cam window can all lie within half a step of their median with more than a step still to go."""
         t, f = self._cam_hz(now - STEP_SEARCH_S, now)
-        noise = 0.02 * self.config.frequency_step_rel * f_now
+        noise = self._cam_noise_hz(now, 0.02 * self.config.frequency_step_rel * f_now)
         return fit_drive_tail(t, f, self._midpoint_crossing_s(t, f, f_now, now), noise, f_now)
+
+    def _cam_noise_hz(self, now: float, floor_hz: float) -> float:
+        """How far a cam speed may scatter about the drive's trend [Hz]: ``floor_hz`` for an ideal drive,
+        more for an encoder's speed (the load's ripple, the edges' timing), from the last cam window."""
+        _, recent = self._cam_hz(now - self.config.cam_window_s, now)
+        return drive_noise_hz(recent, floor_hz)
 
     def _arrival_s(self, now: float, f_now: float) -> float:
         """Where the cam crossed the midpoint of its step to ``f_now`` (``now`` without a cam)."""
@@ -592,7 +604,8 @@ class TransmissibilityPipeline:
             t, f = self._cam_hz(d.t_start, now)
             _, recent = self._cam_hz(now - cfg.cam_window_s, now)
             last = _median(recent) if recent.size else d.frequency_hz
-            drive = fit_drive_tail(t, f, d.t_start, 0.02 * cfg.frequency_step_rel * d.frequency_hz, last)
+            noise = self._cam_noise_hz(now, 0.02 * cfg.frequency_step_rel * d.frequency_hz)
+            drive = fit_drive_tail(t, f, d.t_start, noise, last)
             tail = drive.tail
             if tail is None:  # nothing left to model, or an approach unlike one exponential: wait it out
                 arrived = drive.arrived_s
@@ -622,9 +635,8 @@ class TransmissibilityPipeline:
         that last confirmed it)."""
         if self._cam_fresh(now):
             t, f = self._cam_hz(d.t_start, now)
-            inside = np.flatnonzero(
-                np.abs(f - self._settled_hz(d, now)) <= 0.05 * self.config.frequency_step_rel * d.frequency_hz
-            )
+            near = self._cam_noise_hz(now, 0.05 * self.config.frequency_step_rel * d.frequency_hz)
+            inside = np.flatnonzero(np.abs(f - self._settled_hz(d, now)) <= near)
             if not inside.size:
                 return d.t_start
             return now if inside[-1] == t.size - 1 else float(t[inside[-1]])

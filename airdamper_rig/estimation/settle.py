@@ -100,8 +100,8 @@ class DriveTail:
 @dataclass(frozen=True)
 class DriveFit:
     """What the cam samples since the step say about the approach: the fitted tail (None when it is over,
-    or does not look like one exponential), the final frequency, and from when on every sample is within
-    the noise of it (the approach is over there, whatever its shape)."""
+    or does not look like one exponential), the final frequency, and from when on every sample (a 3-sample
+    running median) is within the noise of it (the approach is over there, whatever its shape)."""
 
     tail: DriveTail | None
     final_hz: float
@@ -109,6 +109,35 @@ class DriveFit:
 
 
 TAIL_RATES_PER_S = np.geomspace(0.2, MAX_TAIL_RATE_PER_S, 80)  # the exponential fit's rate grid [1/s]
+
+
+SCATTER_SIGMAS = 3.0  # a cam sample farther from the trend than this many sigmas of its scatter is off
+
+
+def speed_scatter_hz(frequency_hz: np.ndarray) -> float:
+    """The cam samples' own scatter [Hz, one sigma] about their trend: from successive differences, robust
+    to a ramp and to outliers (1.4826 MAD / sqrt 2). An encoder's speed carries the load's ripple and its
+    edges' timing jitter; an ideal drive's none (0)."""
+    steps = np.diff(np.asarray(frequency_hz, dtype=float))
+    if steps.size < 2:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(steps - np.median(steps))) / math.sqrt(2.0))
+
+
+def drive_noise_hz(frequency_hz: np.ndarray, floor_hz: float) -> float:
+    """How far a cam sample may sit from the drive's final speed and still count as arrived [Hz]: the
+    floor, or SCATTER_SIGMAS of the samples' scatter when that is larger."""
+    return max(floor_hz, SCATTER_SIGMAS * speed_scatter_hz(frequency_hz))
+
+
+def _running_median3(x: np.ndarray) -> np.ndarray:
+    """Median of each sample and its two neighbours (the ends kept): a monotonic approach passes unchanged,
+    a lone outlier (an encoder edge stamped late) does not."""
+    if x.size < 3:
+        return x
+    out = x.copy()
+    out[1:-1] = np.median(np.stack([x[:-2], x[1:-1], x[2:]]), axis=0)
+    return out
 
 
 def fit_drive_tail(
@@ -149,7 +178,7 @@ def fit_drive_tail(
             final = f_end
             if abs(delta) > noise_hz:
                 tail = DriveTail(float(fit_t[0]), delta, float(rate))
-    off = np.flatnonzero(np.abs(f - final) > noise_hz)
+    off = np.flatnonzero(np.abs(_running_median3(f) - final) > noise_hz)  # (a lone outlier is no approach)
     # the first sample after the last one off the final frequency (still off at the end: not arrived yet)
     arrived = float(t[min(int(off[-1]) + 1, t.size - 1)]) if off.size else float(t[0])
     return DriveFit(tail, final, arrived)
