@@ -40,12 +40,6 @@ def _read(path: Path) -> list[dict[str, str]]:
 
 
 def _sweep(extra: list[str], out: Path) -> dict[str, Any]:
-    import numpy as np
-
-    from airdamper_rig.estimation.dwell import read_dwells_csv
-    from airdamper_rig.model import frf
-    from airdamper_rig.model.geometry import RigGeometry
-
     env = dict(
         os.environ,
         ROS_DOMAIN_ID=str(random.SystemRandom().randint(1, 101)),
@@ -55,9 +49,20 @@ def _sweep(extra: list[str], out: Path) -> dict[str, Any]:
     start = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800)
     wall_s = time.perf_counter() - start
-    result: dict[str, Any] = {"args": extra, "wall_time_s": round(wall_s, 1), "exit_code": proc.returncode}
+    return {"args": extra, **summarise(out, proc.returncode, wall_s, proc.stderr)}
+
+
+def summarise(out: Path, exit_code: int, wall_s: float, stderr: str) -> dict[str, Any]:
+    """A sweep's run folder: its points against the physical theory, plant time, the dwells' limits."""
+    import numpy as np
+
+    from airdamper_rig.estimation.dwell import read_dwells_csv
+    from airdamper_rig.model import frf
+    from airdamper_rig.model.geometry import RigGeometry
+
+    result: dict[str, Any] = {"wall_time_s": round(wall_s, 1), "exit_code": exit_code}
     if not (out / "curve.csv").is_file():
-        result["error"] = proc.stderr[-2000:]
+        result["error"] = stderr[-2000:]
         return result
     geom = RigGeometry()
     rows = sorted(_read(out / "curve.csv"), key=lambda r: float(r["t_end_s"]))
@@ -79,6 +84,9 @@ def _sweep(extra: list[str], out: Path) -> dict[str, Any]:
         per_point_after_first_s=float(np.mean(np.diff(ends))) if len(ends) > 1 else float("nan"),
         physical_limit_per_point_s=float(np.mean(limits)) if limits else float("nan"),
         time_to_point_s=float(np.mean(took)) if took else float("nan"),
+        settle_predicted_median_s=float(np.median([d.settle_predicted_s for d in dwells]))
+        if dwells
+        else float("nan"),
         max_abs_error=max(abs(e) for e in errors),
         errors=errors,
         mean_rel_std=float(np.mean([float(r["mt1_std"]) / float(r["mt1"]) for r in rows])),

@@ -44,13 +44,15 @@ def sim_args(tmp_path: Path, tag: str, overlay: str, topics: tuple[str, ...]) ->
 class SafetyRig:
     """The two processes and what the probe sees of them (sim time throughout)."""
 
-    def __init__(self, processes, ros_probe, tmp_path: Path) -> None:
+    def __init__(self, processes, ros_probe, tmp_path: Path, sim_parameters: str = "") -> None:
+        """``sim_parameters``: more sim_plant parameters, as YAML lines (e.g. its firmware boards)."""
         self.probe = ros_probe
         tag = f"t{uuid.uuid4().hex[:8]}"
         devices = tmp_path / "devices"
         overlay = (
             f"sim_plant:\n  ros__parameters:\n    device_dir: {devices}\n"
-            f"pressure_controller:\n  ros__parameters:\n    port: {devices / 'pressure'}\n"
+            + "".join(f"    {line}\n" for line in sim_parameters.splitlines() if line.strip())
+            + f"pressure_controller:\n  ros__parameters:\n    port: {devices / 'pressure'}\n"
             f"    pressure_max_pa: {MAX_PA}\n    target_zeta_a: 0.27\n"
         )
         args = sim_args(tmp_path, tag, overlay, TOPICS)

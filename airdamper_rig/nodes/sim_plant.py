@@ -16,6 +16,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, TimeReference
 
 from airdamper_rig.contract import CLOCK, GROUND_TRUTH_NAMES, SIM_BOARD_CLOCK, SIM_GROUND_TRUTH, stamp_parts
+from airdamper_rig.devices import firmware
 from airdamper_rig.devices.firmware import FirmwareUnavailableError
 from airdamper_rig.nodes.common import (
     DeclaredParameters,
@@ -28,7 +29,12 @@ from airdamper_rig.nodes.common import (
 )
 from airdamper_rig.nodes.rclpy_adapter import RCLError
 from airdamper_rig.sim.boards import SimBoard
-from airdamper_rig.sim.firmware_boards import FIRMWARE_PARAMETERS, FirmwareBoardsConfig, open_sim_boards
+from airdamper_rig.sim.firmware_boards import (
+    FIRMWARE_PARAMETERS,
+    FirmwareBoardsConfig,
+    open_sim_boards,
+    parse_firmware_boards,
+)
 from airdamper_rig.sim.rig import (
     FAULT_PARAMETERS,
     SIM_PARAMETERS,
@@ -80,6 +86,8 @@ class SimPlant(Node):
     @staticmethod
     def _open_boards(config: SimConfig, device_dir: str, firmware_boards: str) -> dict[str, SimBoard]:
         try:
+            if parse_firmware_boards(firmware_boards):
+                firmware.build()  # incremental: the images the harnesses run are those of this checkout
             return open_sim_boards(config, Path(device_dir) if device_dir else None, firmware_boards)
         except FirmwareUnavailableError as exc:
             raise ValueError(f"firmware_boards: {exc}") from exc
