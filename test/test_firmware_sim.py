@@ -97,3 +97,26 @@ def test_lvdt_firmware_in_lockstep_samples_the_plant_on_its_own_clock(tmp_path: 
             h.close()
     finally:
         rig.close()
+
+
+@pytest.mark.parametrize("verb", ["up", "sweep", "tune"])
+def test_firmware_needs_sim_and_brings_its_config(verb: str, tmp_path: Path, capsys) -> None:
+    import yaml
+
+    from airdamper_rig.bringup.graph import Graph, GraphError, default_params_files
+    from airdamper_rig.cli.main import main
+
+    extra = ["--criterion", "hinf"] if verb == "tune" else []
+    assert (
+        main([verb, "--firmware", "--out" if verb != "up" else "--run-dir", str(tmp_path / "run"), *extra])
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--firmware" in err[0] and "--sim" in err[0], err
+    files = default_params_files(sim=True, firmware=True)
+    assert [f.name for f in files] == ["rig.yaml", "sim.yaml", "sim_firmware.yaml"]
+    values = yaml.safe_load(files[-1].read_text())["sim_plant"]["ros__parameters"]
+    assert values == {"firmware_boards": "all"}
+    assert FIRMWARE_PARAMETERS.build(FirmwareBoardsConfig(), values).firmware_boards == "all"
+    with pytest.raises(GraphError, match="needs sim"):
+        Graph(tmp_path / "graph", sim=False, firmware=True)

@@ -34,7 +34,7 @@ from airdamper_rig.devices.protocol import (
     Stop,
     encode,
 )
-from airdamper_rig.model.plant import INTEGRATORS, MODELS, PC1, PT2, TT1, TT2, PlantConfig
+from airdamper_rig.model.plant import INTEGRATORS, MODELS, OMEGA, PC1, PT2, TT1, TT2, PlantConfig
 from airdamper_rig.model.sensors import PRESSURE_FAILURES, LvdtSensorConfig
 from airdamper_rig.sim.pacing import Pacer
 from airdamper_rig.sim.rig import (
@@ -95,6 +95,66 @@ def run(rig: SimRig, seconds: float, hosts: list[Host], chunk_s: float = 0.01) -
 
 def samples(frames: list[object], kind: type) -> list:
     return [f for f in frames if isinstance(f, kind)]
+
+
+class RecordingLockstepCam:
+    """A cam board in lockstep made for this test: it records what the rig gives it and, at every
+    exchange, drives the H-bridge with a duty of its own schedule."""
+
+    name, port, buffer_output = "cam_motor", "", False
+    backlog_lines, host_connected, commanded_speed_hz = 0, False, 0.0
+    sample_rate_hz = 250.0
+    lockstep_period_s = 0.003
+
+    def __init__(self) -> None:
+        self.bridge_duty: float | None = None
+        self.emitted: list[float] = []
+        self.exchanges: list[tuple[float, float, int]] = []  # (t, the plant's cam speed, samples emitted)
+
+    def emit(self, t_s: float, angle_rad: float, speed_rad_s: float) -> None:
+        assert 0.0 <= angle_rad < 2 * math.pi
+        self.emitted.append(t_s)
+
+    def exchange(self, t_s: float, state: np.ndarray) -> None:
+        self.exchanges.append((t_s, float(state[OMEGA]), len(self.emitted)))
+        self.bridge_duty = 0.5 if len(self.exchanges) % 2 else 0.0
+
+    def service(self) -> None: ...
+    def flush(self) -> None: ...
+    def inject_fault(self, fault: str, **options: float) -> None: ...
+    def clear_faults(self) -> None: ...
+    def close(self) -> None: ...
+
+
+def test_a_lockstep_board_runs_at_every_multiple_of_its_period_after_its_samples(tmp_path: Path) -> None:
+    config = SimConfig(seed=1)
+    boards = open_boards(config, tmp_path / "devices")
+    boards["cam_motor"].close()
+    cam = RecordingLockstepCam()
+    boards["cam_motor"] = cam
+    sim = SimRig(config, boards)
+    try:
+        for _ in range(10):
+            sim.step(0.01)  # 100 ms in 10 ms steps
+        times = [t for t, _, _ in cam.exchanges]
+        expected = sorted(
+            {round(0.003 * k, 9) for k in range(1, 34)} | {round(0.01 * k, 9) for k in range(1, 11)}
+        )
+        assert times == pytest.approx(expected, abs=1e-12)  # every 3 ms, and at each step's end
+        for t, _, emitted in cam.exchanges:  # every sample up to the exchange came before it, none after
+            assert all(e <= t + 1e-12 for e in cam.emitted[:emitted])
+            assert all(e > t + 1e-12 for e in cam.emitted[emitted:])
+        assert cam.emitted == pytest.approx([0.004 * k for k in range(26)], abs=1e-12)
+        # the duty set at an exchange drives the motor until the next: on half the pieces the bridge brakes
+        speeds = [w for _, w, _ in cam.exchanges]
+        assert speeds[1] > speeds[0] >= 0.0 and max(speeds) > 0.1
+        assert sim.cam.bridge_duty in (0.0, 0.5)
+        with pytest.raises(ValueError, match="emulated"):
+            sim.update_faults(brownout="pressure")  # an emulated board has no brown-out detector
+        with pytest.raises(ValueError, match="unknown board"):
+            Faults(brownout="valve")
+    finally:
+        sim.close()
 
 
 def test_links_exist_and_vanish_on_close(tmp_path: Path) -> None:
