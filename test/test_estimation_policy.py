@@ -16,10 +16,10 @@ from airdamper_rig.estimation.settle import (
     DriveTail,
     DwellTransient,
     PlantModel,
-    drive_noise_hz,
     fit_drive_tail,
     mode_inflation,
-    speed_scatter_hz,
+    revolution_mean_hz,
+    speed_spread_hz,
 )
 from airdamper_rig.estimation.sinefit import Decay, Modulation, fit_sine, refine_frequency
 from airdamper_rig.estimation.sweep_plan import (
@@ -135,27 +135,28 @@ def test_drive_tail_fit_and_its_phase() -> None:
     assert odd.tail is None and 1.0 < odd.arrived_s < 2.0
 
 
-def test_an_encoder_speed_arrives_within_its_own_scatter() -> None:
-    """A firmware board's speed scatters about its trend (the base weight's once-per-turn ripple, edge
-    timing, an outlier now and then); an ideal drive's does not. The arrival test uses the larger of its
-    floor and three sigmas of that scatter, whatever the ramp it sits on."""
+def test_an_encoder_speed_arrives_on_the_mean_of_each_turn() -> None:
+    """A firmware board's speed ripples once per turn (the base's weight) and reads an edge stamped late now
+    and then; an ideal drive's does not. The arrival test looks at each turn's mean speed, where both
+    cancel, and dates the arrival half a turn back (the mean lags by that)."""
     rng = np.random.default_rng(5)
-    t = np.arange(0.0, 2.0, 0.01)
-    sigma = 2.5e-3  # Hz: 0.1 % at 2.5 Hz
-    approach = 2.5 + 0.2 * np.exp(-(t - 0.1) / 0.05) * (t >= 0.1) + 0.2 * (t < 0.1)
-    noisy = approach + sigma * rng.standard_normal(t.size) + 0.5e-3 * np.sin(2 * math.pi * 2.5 * t)
-    noisy[rng.choice(t.size, 4, replace=False)] -= 0.008  # a late-stamped edge
-    assert speed_scatter_hz(noisy) == pytest.approx(sigma, rel=0.25)
-    ramp = 2.0 + 5.0 * t + sigma * rng.standard_normal(t.size)  # 5 Hz/s: the scatter, not the slope
-    assert speed_scatter_hz(ramp) == pytest.approx(sigma, rel=0.25)
-    assert speed_scatter_hz(np.full(30, 2.5)) == 0.0 and speed_scatter_hz(np.array([2.5])) == 0.0
-    floor = 5e-4
-    assert drive_noise_hz(np.full(30, 2.5), floor) == floor
-    noise = drive_noise_hz(noisy[-25:], floor)
-    assert 2 * sigma < noise < 5 * sigma
-    fit = fit_drive_tail(t, noisy, 0.1, noise, float(np.median(noisy[-25:])))
-    assert fit.arrived_s < 0.6  # the 50 ms approach is over long before: within the scatter
-    assert fit_drive_tail(t, noisy, 0.1, floor, float(np.median(noisy[-25:]))).arrived_s > 1.5  # (the floor)
+    t = np.arange(0.0, 3.0, 0.01)
+    f_cam = 2.5
+    approach = f_cam + 0.2 * np.exp(-np.clip(t - 0.1, 0.0, None) / 0.05)
+    ripple = 2.5e-3 * np.sin(2 * math.pi * f_cam * t + 0.3) + 1e-3 * np.sin(4 * math.pi * f_cam * t)
+    noisy = approach + ripple + 2e-4 * rng.standard_normal(t.size)
+    noisy[rng.choice(np.arange(60, t.size), 5, replace=False)] -= 0.008  # late-stamped edges
+    means = revolution_mean_hz(t, noisy, f_cam)
+    assert np.max(np.abs(means[t > 1.0] - f_cam)) < 5e-4  # the ripple and the outliers average out
+    assert revolution_mean_hz(t, np.full_like(t, 2.5), f_cam) == pytest.approx(np.full_like(t, 2.5))
+    floor = 5e-4  # 0.02 of a 1 % step at 2.5 Hz: the pipeline's
+    fit = fit_drive_tail(t, noisy, 0.1, floor, f_cam)
+    assert fit.arrived_s < 0.7  # a 50 ms approach: over long before (the raw samples never stay within 5e-4)
+    assert np.max(np.abs(noisy[t > 1.0] - f_cam)) > 5 * floor
+    smooth = fit_drive_tail(t, approach, 0.1, floor, f_cam)  # an ideal drive: where the exponential crosses
+    assert smooth.arrived_s == pytest.approx(0.1 + 0.05 * math.log(0.2 / floor), abs=0.25 / f_cam + 0.02)
+    spread = speed_spread_hz(noisy[t > 1.0])
+    assert 1.5e-3 < spread < 3.5e-3 and speed_spread_hz(np.array([2.5, 2.6])) == 0.0
 
 
 def test_modulated_and_decaying_fits_recover_the_steady_sine_exactly() -> None:

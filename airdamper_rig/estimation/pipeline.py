@@ -35,8 +35,9 @@ from airdamper_rig.estimation.settle import (
     DriveFit,
     DwellTransient,
     PlantModel,
-    drive_noise_hz,
     fit_drive_tail,
+    revolution_mean_hz,
+    speed_spread_hz,
 )
 from airdamper_rig.estimation.sinefit import (
     Decay,
@@ -524,14 +525,17 @@ class TransmissibilityPipeline:
         speed is ``f_now`` when it does not look like one): while the motor approaches, the speeds of one
         cam window can all lie within half a step of their median with more than a step still to go."""
         t, f = self._cam_hz(now - STEP_SEARCH_S, now)
-        noise = self._cam_noise_hz(now, 0.02 * self.config.frequency_step_rel * f_now)
-        return fit_drive_tail(t, f, self._midpoint_crossing_s(t, f, f_now, now), noise, f_now)
+        noise = 0.02 * self.config.frequency_step_rel * f_now
+        crossing = self._midpoint_crossing_s(t, f, f_now, now)
+        after = t >= crossing
+        return fit_drive_tail(t, f, crossing, noise, self._turn_mean_hz(t[after], f[after], f_now))
 
-    def _cam_noise_hz(self, now: float, floor_hz: float) -> float:
-        """How far a cam speed may scatter about the drive's trend [Hz]: ``floor_hz`` for an ideal drive,
-        more for an encoder's speed (the load's ripple, the edges' timing), from the last cam window."""
-        _, recent = self._cam_hz(now - self.config.cam_window_s, now)
-        return drive_noise_hz(recent, floor_hz)
+    @staticmethod
+    def _turn_mean_hz(t: np.ndarray, f: np.ndarray, f_hint: float) -> float:
+        """The mean cam speed over the last turn of these samples [Hz] (``f_hint`` without samples): where
+        an encoder's speed, which ripples once per turn, ends up; a short median sits at the ripple's
+        phase. The samples are the dwell's (after the step): a turn across the step would mix the two."""
+        return float(revolution_mean_hz(t, f, f_hint)[-1]) if f.size else f_hint
 
     def _arrival_s(self, now: float, f_now: float) -> float:
         """Where the cam crossed the midpoint of its step to ``f_now`` (``now`` without a cam)."""
@@ -602,10 +606,8 @@ class TransmissibilityPipeline:
         arrived = d.t_start
         if self._cam_fresh(now):
             t, f = self._cam_hz(d.t_start, now)
-            _, recent = self._cam_hz(now - cfg.cam_window_s, now)
-            last = _median(recent) if recent.size else d.frequency_hz
-            noise = self._cam_noise_hz(now, 0.02 * cfg.frequency_step_rel * d.frequency_hz)
-            drive = fit_drive_tail(t, f, d.t_start, noise, last)
+            last = self._turn_mean_hz(t, f, d.frequency_hz)
+            drive = fit_drive_tail(t, f, d.t_start, 0.02 * cfg.frequency_step_rel * d.frequency_hz, last)
             tail = drive.tail
             if tail is None:  # nothing left to model, or an approach unlike one exponential: wait it out
                 arrived = drive.arrived_s
@@ -635,7 +637,10 @@ class TransmissibilityPipeline:
         that last confirmed it)."""
         if self._cam_fresh(now):
             t, f = self._cam_hz(d.t_start, now)
-            near = self._cam_noise_hz(now, 0.05 * self.config.frequency_step_rel * d.frequency_hz)
+            # the band: a twentieth of a step, or three sigmas of the settled speed's own spread (an
+            # encoder's speed ripples with the load and reads a late edge now and then)
+            steady = f[(t >= d.t_window) & (t <= d.t_confirmed)] if math.isfinite(d.t_confirmed) else f[:0]
+            near = max(0.05 * self.config.frequency_step_rel * d.frequency_hz, 3.0 * speed_spread_hz(steady))
             inside = np.flatnonzero(np.abs(f - self._settled_hz(d, now)) <= near)
             if not inside.size:
                 return d.t_start

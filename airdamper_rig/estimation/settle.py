@@ -100,8 +100,8 @@ class DriveTail:
 @dataclass(frozen=True)
 class DriveFit:
     """What the cam samples since the step say about the approach: the fitted tail (None when it is over,
-    or does not look like one exponential), the final frequency, and from when on every sample (a 3-sample
-    running median) is within the noise of it (the approach is over there, whatever its shape)."""
+    or does not look like one exponential), the final frequency, and from when on the speed (each turn's
+    mean) is within the noise of it (the approach is over there, whatever its shape)."""
 
     tail: DriveTail | None
     final_hz: float
@@ -111,33 +111,26 @@ class DriveFit:
 TAIL_RATES_PER_S = np.geomspace(0.2, MAX_TAIL_RATE_PER_S, 80)  # the exponential fit's rate grid [1/s]
 
 
-SCATTER_SIGMAS = 3.0  # a cam sample farther from the trend than this many sigmas of its scatter is off
+def revolution_mean_hz(t_s: np.ndarray, frequency_hz: np.ndarray, revolution_hz: float) -> np.ndarray:
+    """Each cam sample's trailing mean over one revolution (1 / ``revolution_hz``) [Hz]: the mean speed of
+    the turn that ends there. An encoder's speed (the firmware board's) ripples once per turn with the base's
+    weight and now and then reads an edge stamped late; over a whole turn both average out, a slow approach
+    does not (it lags by half a turn)."""
+    t, f = np.asarray(t_s, dtype=float), np.asarray(frequency_hz, dtype=float)
+    if f.size == 0 or not revolution_hz > 0.0:
+        return f
+    sums = np.concatenate(([0.0], np.cumsum(f)))
+    first = np.searchsorted(t, t - 1.0 / revolution_hz, side="right")
+    first = np.minimum(first, np.arange(f.size))  # at least the sample itself
+    return np.asarray((sums[1:] - sums[first]) / (np.arange(1, f.size + 1) - first))
 
 
-def speed_scatter_hz(frequency_hz: np.ndarray) -> float:
-    """The cam samples' own scatter [Hz, one sigma] about their trend: from successive differences, robust
-    to a ramp and to outliers (1.4826 MAD / sqrt 2). An encoder's speed carries the load's ripple and its
-    edges' timing jitter; an ideal drive's none (0)."""
-    steps = np.diff(np.asarray(frequency_hz, dtype=float))
-    if steps.size < 2:
+def speed_spread_hz(frequency_hz: np.ndarray) -> float:
+    """Robust spread of cam samples about their median [Hz, one sigma: 1.4826 MAD]; 0 for fewer than 3."""
+    f = np.asarray(frequency_hz, dtype=float)
+    if f.size < 3:
         return 0.0
-    return float(1.4826 * np.median(np.abs(steps - np.median(steps))) / math.sqrt(2.0))
-
-
-def drive_noise_hz(frequency_hz: np.ndarray, floor_hz: float) -> float:
-    """How far a cam sample may sit from the drive's final speed and still count as arrived [Hz]: the
-    floor, or SCATTER_SIGMAS of the samples' scatter when that is larger."""
-    return max(floor_hz, SCATTER_SIGMAS * speed_scatter_hz(frequency_hz))
-
-
-def _running_median3(x: np.ndarray) -> np.ndarray:
-    """Median of each sample and its two neighbours (the ends kept): a monotonic approach passes unchanged,
-    a lone outlier (an encoder edge stamped late) does not."""
-    if x.size < 3:
-        return x
-    out = x.copy()
-    out[1:-1] = np.median(np.stack([x[:-2], x[1:-1], x[2:]]), axis=0)
-    return out
+    return float(1.4826 * np.median(np.abs(f - np.median(f))))
 
 
 def fit_drive_tail(
@@ -178,9 +171,16 @@ def fit_drive_tail(
             final = f_end
             if abs(delta) > noise_hz:
                 tail = DriveTail(float(fit_t[0]), delta, float(rate))
-    off = np.flatnonzero(np.abs(_running_median3(f) - final) > noise_hz)  # (a lone outlier is no approach)
-    # the first sample after the last one off the final frequency (still off at the end: not arrived yet)
-    arrived = float(t[min(int(off[-1]) + 1, t.size - 1)]) if off.size else float(t[0])
+    # on the mean speed of each turn (the speed's ripple and outliers cancel over it): the first sample after
+    # the last one off the final frequency, less half a turn (the mean lags by that); still off at the end:
+    # not arrived yet
+    off = np.flatnonzero(np.abs(revolution_mean_hz(t, f, recent_hz) - final) > noise_hz)
+    if not off.size:
+        arrived = float(t[0])
+    else:
+        last = min(int(off[-1]) + 1, t.size - 1)
+        half_turn = 0.5 / recent_hz if recent_hz > 0.0 and last > int(off[-1]) else 0.0
+        arrived = max(float(t[0]), float(t[last]) - half_turn)
     return DriveFit(tail, final, arrived)
 
 
