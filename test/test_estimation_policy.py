@@ -150,9 +150,12 @@ def test_an_encoder_speed_arrives_on_the_mean_of_each_turn() -> None:
     assert np.max(np.abs(means[t > 1.0] - f_cam)) < 5e-4  # the ripple and the outliers average out
     assert revolution_mean_hz(t, np.full_like(t, 2.5), f_cam) == pytest.approx(np.full_like(t, 2.5))
     floor = 5e-4  # 0.02 of a 1 % step at 2.5 Hz: the pipeline's
-    fit = fit_drive_tail(t, noisy, 0.1, floor, f_cam)
+    median = float(np.median(noisy[-25:]))  # the last 0.25 s: it sits at the ripple's phase
+    fit = fit_drive_tail(t, noisy, 0.1, floor, median, turn_hz=float(means[-1]))
     assert fit.arrived_s < 0.7  # a 50 ms approach: over long before (the raw samples never stay within 5e-4)
     assert np.max(np.abs(noisy[t > 1.0] - f_cam)) > 5 * floor
+    assert abs(median - f_cam) > floor  # against the median alone it would never arrive
+    assert fit_drive_tail(t, noisy, 0.1, floor, median).arrived_s == t[-1]
     smooth = fit_drive_tail(t, approach, 0.1, floor, f_cam)  # an ideal drive: where the exponential crosses
     assert smooth.arrived_s == pytest.approx(0.1 + 0.05 * math.log(0.2 / floor), abs=0.25 / f_cam + 0.02)
     spread = speed_spread_hz(noisy[t > 1.0])

@@ -528,7 +528,8 @@ class TransmissibilityPipeline:
         noise = 0.02 * self.config.frequency_step_rel * f_now
         crossing = self._midpoint_crossing_s(t, f, f_now, now)
         after = t >= crossing
-        return fit_drive_tail(t, f, crossing, noise, self._turn_mean_hz(t[after], f[after], f_now))
+        turn = self._turn_mean_hz(t[after], f[after], f_now)
+        return fit_drive_tail(t, f, crossing, noise, f_now, turn)
 
     @staticmethod
     def _turn_mean_hz(t: np.ndarray, f: np.ndarray, f_hint: float) -> float:
@@ -606,8 +607,10 @@ class TransmissibilityPipeline:
         arrived = d.t_start
         if self._cam_fresh(now):
             t, f = self._cam_hz(d.t_start, now)
-            last = self._turn_mean_hz(t, f, d.frequency_hz)
-            drive = fit_drive_tail(t, f, d.t_start, 0.02 * cfg.frequency_step_rel * d.frequency_hz, last)
+            _, recent = self._cam_hz(now - cfg.cam_window_s, now)
+            last = _median(recent) if recent.size else d.frequency_hz
+            noise = 0.02 * cfg.frequency_step_rel * d.frequency_hz
+            drive = fit_drive_tail(t, f, d.t_start, noise, last, self._turn_mean_hz(t, f, d.frequency_hz))
             tail = drive.tail
             if tail is None:  # nothing left to model, or an approach unlike one exponential: wait it out
                 arrived = drive.arrived_s

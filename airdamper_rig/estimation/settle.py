@@ -134,14 +134,22 @@ def speed_spread_hz(frequency_hz: np.ndarray) -> float:
 
 
 def fit_drive_tail(
-    t_s: np.ndarray, frequency_hz: np.ndarray, t_from_s: float, noise_hz: float, recent_hz: float
+    t_s: np.ndarray,
+    frequency_hz: np.ndarray,
+    t_from_s: float,
+    noise_hz: float,
+    recent_hz: float,
+    turn_hz: float | None = None,
 ) -> DriveFit:
     """Fit f(t) = f_final + d exp(-r (t - t0)) to the cam samples from ``t_from_s`` on, starting where the
     observed approach is half done (a ramp before that is not exponential): least squares in f_final and d
     for each r of a grid, then the best r refined on its neighbours. ``recent_hz`` is the latest median
-    speed (where the approach seems to end). The tail is None when the approach is within ``noise_hz`` of
-    its end (nothing left to model) or the fit leaves more than half the noise (not one exponential: an
-    overshooting or stepping speed loop); ``arrived_s`` then says from when on it is over."""
+    speed (where the approach seems to end), ``turn_hz`` the mean speed over the last turn (default: the
+    median; an encoder's speed ripples once per turn, and a short median sits at the ripple's phase). The
+    tail is None when the approach is within ``noise_hz`` of its end (nothing left to model) or the fit
+    leaves more than half the noise (not one exponential: an overshooting or stepping speed loop, or a
+    rippling speed); ``arrived_s`` then says from when on it is over: from when each turn's mean speed stays
+    within ``noise_hz`` of the fitted final speed, or, without a good fit, of ``turn_hz``."""
     keep = t_s >= t_from_s
     t, f = t_s[keep], frequency_hz[keep]
     if t.size < MIN_TAIL_SAMPLES:
@@ -159,6 +167,7 @@ def fit_drive_tail(
 
     tail: DriveTail | None = None
     final = recent_hz
+    good = False
     if fit_t.size >= MIN_TAIL_SAMPLES:
         fits = [solve(r) for r in TAIL_RATES_PER_S]
         i = int(np.argmin([x[0] for x in fits]))
@@ -174,13 +183,14 @@ def fit_drive_tail(
     # on the mean speed of each turn (the speed's ripple and outliers cancel over it): the first sample after
     # the last one off the final frequency, less half a turn (the mean lags by that); still off at the end:
     # not arrived yet
-    off = np.flatnonzero(np.abs(revolution_mean_hz(t, f, recent_hz) - final) > noise_hz)
+    reference = final if good or turn_hz is None else turn_hz
+    off = np.flatnonzero(np.abs(revolution_mean_hz(t, f, recent_hz) - reference) > noise_hz)
     if not off.size:
         arrived = float(t[0])
     else:
         last = min(int(off[-1]) + 1, t.size - 1)
         half_turn = 0.5 / recent_hz if recent_hz > 0.0 and last > int(off[-1]) else 0.0
-        arrived = max(float(t[0]), float(t[last]) - half_turn)
+        arrived = float(t[int(np.searchsorted(t, t[last] - half_turn))])  # the sample there (or after)
     return DriveFit(tail, final, arrived)
 
 
