@@ -224,11 +224,6 @@ def board_set(fault: str, spec: str) -> frozenset[str]:
     return frozenset(names)
 
 
-def garbage_boards(spec: str) -> frozenset[str]:
-    """The boards of a serial-garbage spec."""
-    return board_set("serial_garbage", spec)
-
-
 @dataclass(frozen=True)
 class GroundTruth:
     """True plant values at one instant; ``positions``, ``velocities`` in GROUND_TRUTH_NAMES order."""
@@ -336,8 +331,8 @@ class SimRig:
             raise ValueError(
                 f"brownout: only firmware boards have a brown-out detector; emulated: {emulated}"
             )
-        old = garbage_boards(self.faults.serial_garbage)
-        new = garbage_boards(faults.serial_garbage)
+        old = board_set("serial_garbage", self.faults.serial_garbage)
+        new = board_set("serial_garbage", faults.serial_garbage)
         for name in old - new:
             self.boards[name].clear_faults()
         for name in new - old:
