@@ -18,8 +18,6 @@ from airdamper_rig.estimation.settle import (
     PlantModel,
     fit_drive_tail,
     mode_inflation,
-    revolution_mean_hz,
-    speed_spread_hz,
 )
 from airdamper_rig.estimation.sinefit import Decay, Modulation, fit_sine, refine_frequency
 from airdamper_rig.estimation.sweep_plan import (
@@ -133,33 +131,6 @@ def test_drive_tail_fit_and_its_phase() -> None:
     wobbly = 2.5 + 0.01 * np.sin(2 * math.pi * t) * np.exp(-t)  # not one exponential: wait it out
     odd = fit_drive_tail(t, wobbly, 0.0, 5e-4, 2.5)
     assert odd.tail is None and 1.0 < odd.arrived_s < 2.0
-
-
-def test_an_encoder_speed_arrives_on_the_mean_of_each_turn() -> None:
-    """A firmware board's speed ripples once per turn (the base's weight) and reads an edge stamped late now
-    and then; an ideal drive's does not. The arrival test looks at each turn's mean speed, where both
-    cancel, and dates the arrival half a turn back (the mean lags by that)."""
-    rng = np.random.default_rng(5)
-    t = np.arange(0.0, 3.0, 0.01)
-    f_cam = 2.5
-    approach = f_cam + 0.2 * np.exp(-np.clip(t - 0.1, 0.0, None) / 0.05)
-    ripple = 2.5e-3 * np.sin(2 * math.pi * f_cam * t + 0.3) + 1e-3 * np.sin(4 * math.pi * f_cam * t)
-    noisy = approach + ripple + 2e-4 * rng.standard_normal(t.size)
-    noisy[rng.choice(np.arange(60, t.size), 5, replace=False)] -= 0.008  # late-stamped edges
-    means = revolution_mean_hz(t, noisy, f_cam)
-    assert np.max(np.abs(means[t > 1.0] - f_cam)) < 5e-4  # the ripple and the outliers average out
-    assert revolution_mean_hz(t, np.full_like(t, 2.5), f_cam) == pytest.approx(np.full_like(t, 2.5))
-    floor = 5e-4  # 0.02 of a 1 % step at 2.5 Hz: the pipeline's
-    median = float(np.median(noisy[-25:]))  # the last 0.25 s: it sits at the ripple's phase
-    fit = fit_drive_tail(t, noisy, 0.1, floor, median, turn_hz=float(means[-1]))
-    assert fit.arrived_s < 0.7  # a 50 ms approach: over long before (the raw samples never stay within 5e-4)
-    assert np.max(np.abs(noisy[t > 1.0] - f_cam)) > 5 * floor
-    assert abs(median - f_cam) > floor  # against the median alone it would never arrive
-    assert fit_drive_tail(t, noisy, 0.1, floor, median).arrived_s == t[-1]
-    smooth = fit_drive_tail(t, approach, 0.1, floor, f_cam)  # an ideal drive: where the exponential crosses
-    assert smooth.arrived_s == pytest.approx(0.1 + 0.05 * math.log(0.2 / floor), abs=0.25 / f_cam + 0.02)
-    spread = speed_spread_hz(noisy[t > 1.0])
-    assert 1.5e-3 < spread < 3.5e-3 and speed_spread_hz(np.array([2.5, 2.6])) == 0.0
 
 
 def test_modulated_and_decaying_fits_recover_the_steady_sine_exactly() -> None:

@@ -30,10 +30,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from airdamper_rig.estimation.cam_track import cam_arrival, centred_means, quantum_hz
 from airdamper_rig.estimation.sinefit import Decay, Modulation
 from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.poles import FreeResponse, frf_polynomials, settle_time_s, step_free_response
+from airdamper_rig.model.poles import (
+    FreeResponse,
+    frf_polynomials,
+    settle_time_s,
+    step_free_response,
+    trajectory_free_response,
+)
 
 INFLATION_GRID = 2000  # samples of the continuous Gram matrix in :func:`mode_inflation`
 
@@ -41,6 +48,7 @@ DRIVE_ORDERS = 4  # orders of dtheta in the drive model and the bias bound (dthe
 MODEL_TRUST = 0.1  # the modelled drive response is taken to be right to this fraction of its effect
 MIN_TAIL_SAMPLES = 5
 MAX_TAIL_RATE_PER_S = 200.0  # a faster cam approach than this is a step (nothing left to fit)
+MAX_REFERENCE_PHASE_RAD = 1e50  # a drive tail's phase traced back to the step is capped here (no overflow)
 
 
 @dataclass(frozen=True)
@@ -69,6 +77,20 @@ class PlantModel:
         """H at the complex frequency s [rad/s]."""
         s = s_rad_s / self.natural_frequency_rad_s
         return complex(np.polyval(self.num, s) / np.polyval(self.den, s))
+
+    def slopes(self, frequency_hz: float) -> tuple[float, float]:
+        """d|H|/df [1/Hz] and d arg(H)/df [rad/Hz] at ``frequency_hz`` (central differences)."""
+        step = 1e-4 * frequency_hz
+        high, low = (self.response(2j * math.pi * (frequency_hz + d)) for d in (step, -step))
+        return (abs(high) - abs(low)) / (2 * step), float(np.angle(high / low)) / (2 * step)
+
+    def approach(self, t_s: np.ndarray, frequency_hz: np.ndarray) -> FreeResponse:
+        """Free response left at ``t_s[-1]`` by the excitation frequency having followed ``frequency_hz``
+        (steady before ``t_s[0]``, held between samples; all > 0)."""
+        w1_hz = self.natural_frequency_rad_s / (2.0 * math.pi)
+        return trajectory_free_response(
+            self.num, self.den, self.natural_frequency_rad_s, t_s, np.asarray(frequency_hz) / w1_hz
+        )
 
     def step(self, from_hz: float, to_hz: float) -> FreeResponse:
         """Free response of a phase-continuous step from ``from_hz`` (<= 0: from rest) to ``to_hz``."""
@@ -100,98 +122,93 @@ class DriveTail:
 @dataclass(frozen=True)
 class DriveFit:
     """What the cam samples since the step say about the approach: the fitted tail (None when it is over,
-    or does not look like one exponential), the final frequency, and from when on the speed (each turn's
-    mean) is within the noise of it (the approach is over there, whatever its shape)."""
+    or does not look like one exponential), the final frequency, from when on the period means stay at it
+    (the approach is over there, whatever its shape; NaN: not yet), and the speed's noise per sample."""
 
     tail: DriveTail | None
     final_hz: float
     arrived_s: float
+    noise_hz: float = 0.0
+    unsettled: str = ""  # why the approach is not over yet (cam_track.CamArrival.unsettled)
 
 
 TAIL_RATES_PER_S = np.geomspace(0.2, MAX_TAIL_RATE_PER_S, 80)  # the exponential fit's rate grid [1/s]
-
-
-def revolution_mean_hz(t_s: np.ndarray, frequency_hz: np.ndarray, revolution_hz: float) -> np.ndarray:
-    """Each cam sample's trailing mean over one revolution (1 / ``revolution_hz``) [Hz]: the mean speed of
-    the turn that ends there. An encoder's speed (the firmware board's) ripples once per turn with the base's
-    weight and now and then reads an edge stamped late; over a whole turn both average out, a slow approach
-    does not (it lags by half a turn)."""
-    t, f = np.asarray(t_s, dtype=float), np.asarray(frequency_hz, dtype=float)
-    if f.size == 0 or not revolution_hz > 0.0:
-        return f
-    sums = np.concatenate(([0.0], np.cumsum(f)))
-    first = np.searchsorted(t, t - 1.0 / revolution_hz, side="right")
-    first = np.minimum(first, np.arange(f.size))  # at least the sample itself
-    return np.asarray((sums[1:] - sums[first]) / (np.arange(1, f.size + 1) - first))
-
-
-def speed_spread_hz(frequency_hz: np.ndarray) -> float:
-    """Robust spread of cam samples about their median [Hz, one sigma: 1.4826 MAD]; 0 for fewer than 3."""
-    f = np.asarray(frequency_hz, dtype=float)
-    if f.size < 3:
-        return 0.0
-    return float(1.4826 * np.median(np.abs(f - np.median(f))))
+WHITENESS_SIGMA = 4.0  # residual variance over difference variance beyond 1 + this * sqrt(5 / n): not one
 
 
 def fit_drive_tail(
-    t_s: np.ndarray,
-    frequency_hz: np.ndarray,
-    t_from_s: float,
-    noise_hz: float,
-    recent_hz: float,
-    turn_hz: float | None = None,
+    t_s: np.ndarray, frequency_hz: np.ndarray, t_from_s: float, floor_hz: float, recent_hz: float
 ) -> DriveFit:
-    """Fit f(t) = f_final + d exp(-r (t - t0)) to the cam samples from ``t_from_s`` on, starting where the
-    observed approach is half done (a ramp before that is not exponential): least squares in f_final and d
-    for each r of a grid, then the best r refined on its neighbours. ``recent_hz`` is the latest median
-    speed (where the approach seems to end), ``turn_hz`` the mean speed over the last turn (default: the
-    median; an encoder's speed ripples once per turn, and a short median sits at the ripple's phase). The
-    tail is None when the approach is within ``noise_hz`` of its end (nothing left to model) or the fit
-    leaves more than half the noise (not one exponential: an overshooting or stepping speed loop, or a
-    rippling speed); ``arrived_s`` then says from when on it is over: from when each turn's mean speed stays
-    within ``noise_hz`` of the fitted final speed, or, without a good fit, of ``turn_hz``."""
+    """Fit f(t) = f_final + d exp(-r (t - t0)) + ripple (the cam frequency and twice it) to the cam samples
+    from ``t_from_s`` on, starting where the observed approach is half done (a ramp before that is not
+    exponential): least squares in the linear terms for each r of a grid, then the best r refined on its
+    neighbours. ``recent_hz`` is the latest speed (where the approach seems to end); ``floor_hz`` the
+    smallest frequency tolerance of the arrival (:func:`cam_track.cam_arrival`).
+
+    The tail is kept when the fit leaves white residuals (their variance over that of their differences
+    within the noise of 1: an exponential describes the approach as well as the noise lets one tell) or
+    residuals within half of ``floor_hz`` rms (a smooth speed that one exponential follows that closely),
+    and its amplitude is above ``floor_hz``; otherwise ``arrived_s`` says from when on the approach is
+    over."""
     keep = t_s >= t_from_s
     t, f = t_s[keep], frequency_hz[keep]
     if t.size < MIN_TAIL_SAMPLES:
-        return DriveFit(None, recent_hz, float(t[0]) if t.size else t_from_s)
-    gap = np.abs(f - recent_hz)
-    half = int(np.flatnonzero(gap <= 0.5 * gap.max())[0]) if gap.max() > noise_hz else 0
-    fit_t, fit_f = t[half:], f[half:]
-    tau = fit_t - fit_t[0]
+        return DriveFit(None, recent_hz, math.nan)
+    arrival = cam_arrival(t, f, recent_hz, floor_hz)
+    smooth = centred_means(t, f, 1.0 / recent_hz)
+    gap = np.abs(smooth - recent_hz)
+    spread = float(gap.max() - gap.min())
+    half = int(np.flatnonzero(gap <= gap.min() + 0.5 * spread)[0]) if spread > floor_hz else 0
+    waited = DriveFit(None, arrival.final_hz, arrival.arrived_s, arrival.noise_hz, arrival.unsettled)
+    fit = _best_exponential(t[half:], f[half:], recent_hz, 0.5 * floor_hz)
+    if fit is None:
+        return waited
+    tail, final, noise = fit
+    if abs(tail.delta_hz) <= floor_hz:  # nothing left to model
+        return waited
+    return DriveFit(tail, final, arrival.arrived_s, noise)
 
-    def solve(rate: float) -> tuple[float, float, float]:
-        basis = np.column_stack([np.ones_like(tau), np.exp(-rate * tau)])
-        coef, *_ = np.linalg.lstsq(basis, fit_f, rcond=None)
-        resid = fit_f - basis @ coef
-        return float(resid @ resid), float(coef[0]), float(coef[1])
 
-    tail: DriveTail | None = None
-    final = recent_hz
-    good = False
-    if fit_t.size >= MIN_TAIL_SAMPLES:
-        fits = [solve(r) for r in TAIL_RATES_PER_S]
-        i = int(np.argmin([x[0] for x in fits]))
-        lo, hi = TAIL_RATES_PER_S[max(i - 1, 0)], TAIL_RATES_PER_S[min(i + 1, TAIL_RATES_PER_S.size - 1)]
-        (rss, f_end, delta), rate = min(
-            ((solve(r), r) for r in np.geomspace(lo, hi, 21)), key=lambda x: x[0][0]
-        )
-        good = math.sqrt(rss / fit_t.size) <= 0.5 * noise_hz and rate < MAX_TAIL_RATE_PER_S
-        if good:
-            final = f_end
-            if abs(delta) > noise_hz:
-                tail = DriveTail(float(fit_t[0]), delta, float(rate))
-    # on the mean speed of each turn (the speed's ripple and outliers cancel over it): the first sample after
-    # the last one off the final frequency, less half a turn (the mean lags by that); still off at the end:
-    # not arrived yet
-    reference = final if good or turn_hz is None else turn_hz
-    off = np.flatnonzero(np.abs(revolution_mean_hz(t, f, recent_hz) - reference) > noise_hz)
-    if not off.size:
-        arrived = float(t[0])
-    else:
-        last = min(int(off[-1]) + 1, t.size - 1)
-        half_turn = 0.5 / recent_hz if recent_hz > 0.0 and last > int(off[-1]) else 0.0
-        arrived = float(t[int(np.searchsorted(t, t[last] - half_turn))])  # the sample there (or after)
-    return DriveFit(tail, final, arrived)
+def _best_exponential(
+    t: np.ndarray, f: np.ndarray, recent_hz: float, close_hz: float
+) -> tuple[DriveTail, float, float] | None:
+    """(tail, f_final, noise per sample) of the best fit, or None when its residuals are neither white nor
+    within ``close_hz`` rms (not one exponential), its rate is at the grid's limit (a step), or the samples
+    are too few."""
+    if t.size < MIN_TAIL_SAMPLES + 6:  # 1, exp and ripple at f and 2 f
+        return None
+    tau = t - t[0]
+    ones = np.ones((tau.size, 1))
+    # ripple columns only over a whole period at least (shorter, they would mimic the exponential)
+    fixed = np.column_stack([ones, _ripple_basis(tau, recent_hz)]) if tau[-1] * recent_hz >= 1.0 else ones
+    q, _ = np.linalg.qr(fixed)
+    f_left = f - q @ (q.T @ f)
+
+    def rss(rates: np.ndarray) -> np.ndarray:
+        """Residual sum of squares with exp(-r tau) beside the fixed columns, for each r (projections)."""
+        e = np.exp(-np.outer(tau, rates))
+        e_left = e - q @ (q.T @ e)
+        norm = np.einsum("ij,ij->j", e_left, e_left)
+        return np.asarray(float(f_left @ f_left) - (f_left @ e_left) ** 2 / np.maximum(norm, 1e-300))
+
+    i = int(np.argmin(rss(TAIL_RATES_PER_S)))
+    lo, hi = TAIL_RATES_PER_S[max(i - 1, 0)], TAIL_RATES_PER_S[min(i + 1, TAIL_RATES_PER_S.size - 1)]
+    refined = np.geomspace(lo, hi, 21)
+    rate = float(refined[int(np.argmin(rss(refined)))])
+    basis = np.column_stack([fixed[:, :1], np.exp(-rate * tau), fixed[:, 1:]])
+    coef, *_ = np.linalg.lstsq(basis, f, rcond=None)
+    resid = f - basis @ coef
+    noise_var = max(float(np.mean(np.diff(resid) ** 2) / 2.0), quantum_hz(f) ** 2 / 12.0)
+    misfit = float(np.mean(resid**2))
+    white = misfit <= noise_var * (1.0 + WHITENESS_SIGMA * math.sqrt(5.0 / t.size))
+    if not (white or misfit <= close_hz**2) or rate >= MAX_TAIL_RATE_PER_S:
+        return None
+    return DriveTail(float(t[0]), float(coef[1]), rate), float(coef[0]), math.sqrt(noise_var)
+
+
+def _ripple_basis(tau: np.ndarray, frequency_hz: float) -> np.ndarray:
+    w = 2.0 * math.pi * frequency_hz * tau
+    return np.column_stack([np.cos(w), np.sin(w), np.cos(2 * w), np.sin(2 * w)])
 
 
 def mode_inflation(pole_rad_s: complex, frequency_hz: float, window_s: float) -> float:
@@ -249,7 +266,11 @@ class DwellTransient:
     def _drive_modes(self, scale: float) -> tuple[list[complex], list[float]]:
         if self.tail is None:
             return [], []
-        theta = float(abs(self.tail.phase_rad(self.t_step_s)))
+        # the tail's phase traced back to the step (a fast tail that starts late is huge there: capped, as
+        # only its decay to the window start matters)
+        back = self.tail.rate_per_s * (self.tail.t0_s - self.t_step_s)
+        theta = 2.0 * math.pi * abs(self.tail.delta_hz) / self.tail.rate_per_s * math.exp(min(back, 115.0))
+        theta = min(theta, MAX_REFERENCE_PHASE_RAD)
         rho = self._ratios()
         poles, amps = [], []
         for n in range(1, DRIVE_ORDERS + 2):
