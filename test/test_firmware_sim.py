@@ -31,8 +31,10 @@ def test_firmware_board_names_and_the_conditioner_scale() -> None:
     assert parse_firmware_boards("") == ()
     assert parse_firmware_boards("lvdt") == ("lvdt_base", "lvdt_sprung")
     assert parse_firmware_boards(" lvdt_sprung ,lvdt_sprung") == ("lvdt_sprung",)
-    with pytest.raises(ValueError, match="cam_motor"):
-        parse_firmware_boards("lvdt_base,cam_motor")
+    assert parse_firmware_boards("pressure,lvdt_base,cam_motor") == ("cam_motor", "lvdt_base", "pressure")
+    assert parse_firmware_boards("all") == ("cam_motor", "lvdt_base", "lvdt_sprung", "pressure")
+    with pytest.raises(ValueError, match="cam_motor, lvdt_base"):
+        parse_firmware_boards("lvdt_base,valve")
     assert (
         conditioner_volts(0.0) == 2.5 and conditioner_volts(0.025) == 5.0 and conditioner_volts(-1.0) == 0.0
     )
@@ -41,7 +43,7 @@ def test_firmware_board_names_and_the_conditioner_scale() -> None:
     assert FIRMWARE_PARAMETERS.build(base, FIRMWARE_PARAMETERS.values_of(base)) == base
     assert FIRMWARE_PARAMETERS["firmware_boards"].read_only
     with pytest.raises(ValueError, match="lvdt_base, lvdt_sprung"):
-        FIRMWARE_PARAMETERS.build(base, {"firmware_boards": "pressure"})
+        FIRMWARE_PARAMETERS.build(base, {"firmware_boards": "pressur"})
 
 
 @pytest.mark.integration
@@ -95,3 +97,26 @@ def test_lvdt_firmware_in_lockstep_samples_the_plant_on_its_own_clock(tmp_path: 
             h.close()
     finally:
         rig.close()
+
+
+@pytest.mark.parametrize("verb", ["up", "sweep", "tune"])
+def test_firmware_needs_sim_and_brings_its_config(verb: str, tmp_path: Path, capsys) -> None:
+    import yaml
+
+    from airdamper_rig.bringup.graph import Graph, GraphError, default_params_files
+    from airdamper_rig.cli.main import main
+
+    extra = ["--criterion", "hinf"] if verb == "tune" else []
+    assert (
+        main([verb, "--firmware", "--out" if verb != "up" else "--run-dir", str(tmp_path / "run"), *extra])
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--firmware" in err[0] and "--sim" in err[0], err
+    files = default_params_files(sim=True, firmware=True)
+    assert [f.name for f in files] == ["rig.yaml", "sim.yaml", "sim_firmware.yaml"]
+    values = yaml.safe_load(files[-1].read_text())["sim_plant"]["ros__parameters"]
+    assert values == {"firmware_boards": "all"}
+    assert FIRMWARE_PARAMETERS.build(FirmwareBoardsConfig(), values).firmware_boards == "all"
+    with pytest.raises(GraphError, match="needs sim"):
+        Graph(tmp_path / "graph", sim=False, firmware=True)
