@@ -217,7 +217,7 @@ def time_to_cross(plant: Plant, inputs: PlantInputs, target_pa: float, rising: b
 def test_valve_fill_and_vent_times_in_physics_ranges(
     conductance_dm3_s_bar: float, fill_s: float, vent_s: float
 ) -> None:
-    """docs/physics.md: 1.9 L from 1 to 3 bar in 3-11 s, 6 to 1.5 bar in 14-55 s for C = 0.2 .. 0.05 dm^3/(s bar).
+    """physics.md: 1.9 L from 1 to 3 bar in 3-11 s, 6 to 1.5 bar in 14-55 s for C = 0.2 .. 0.05 dm^3/(s bar).
     Those are isothermal estimates; the plant's gas is adiabatic over seconds (tau 40 s), which fills and
     vents faster by up to n = 1.4. The fast path's times are the LSODA reference's to 0.1 ms."""
     c = conductance_dm3_s_bar * DM3_PER_S_BAR_IN_SI
