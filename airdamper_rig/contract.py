@@ -71,6 +71,7 @@ DAMPER_PRESSURE_SETPOINT = Topic("/damper/pressure_setpoint", FLUID_PRESSURE, Qo
 DAMPER_VALVE_COMMAND = Topic("/damper/valve_command", FLOAT64, Qos(10))
 DAMPER_ZETA_A = Topic("/damper/zeta_a", FLOAT64, Qos(10))
 DAMPER_K = Topic("/damper/k", FLOAT64, Qos(10))
+DAMPER_GAS_TEMPERATURE = Topic("/damper/gas_temperature", FLOAT64, Qos(10))  # tank gas [K], observed
 TRANSMISSIBILITY_POINT = Topic("/transmissibility/point", FLOAT64_MULTI_ARRAY, Qos(50))
 TRANSMISSIBILITY_CURVE = Topic("/transmissibility/curve", FLOAT64_MULTI_ARRAY, LATCHED_QOS)
 TRANSMISSIBILITY_DWELL = Topic("/transmissibility/dwell", STRING, Qos(50))  # one JSON DwellRecord per dwell
@@ -91,6 +92,7 @@ TOPICS: tuple[Topic, ...] = (
     DAMPER_VALVE_COMMAND,
     DAMPER_ZETA_A,
     DAMPER_K,
+    DAMPER_GAS_TEMPERATURE,
     TRANSMISSIBILITY_POINT,
     TRANSMISSIBILITY_CURVE,
     TRANSMISSIBILITY_DWELL,

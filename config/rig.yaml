@@ -46,10 +46,12 @@ pressure_controller:
     target_zeta_a: 0.33       # dynamic; -> 2 bar abs with the default geometry
     pressure_min_pa: 101325.0
     pressure_max_pa: 600000.0
-    kp: 1.5e-05               # valve command per Pa (dynamic, bumpless)
-    ki: 5.0e-08               # per Pa s
+    kp: 3.5e-06               # holding PID: valve command per Pa at the fill gain of 2 bar (dynamic, bumpless)
+    ki: 4.4e-07               # per Pa s
     kd: 0.0                   # s per Pa, on the filtered pressure
-    filter_cutoff_hz: 0.3     # 2nd-order low-pass before the PID (tank ripple at the excitation)
+    filter_cutoff_hz: 0.3     # 2nd-order low-pass before the holding PID (tank ripple at the excitation)
+    landing_time_s: 0.03      # a transfer lands on the setpoint with this time constant (>= 3x loop delay)
+    thermal_time_constant_s: 40.0   # prior of the tanks' heat exchange, until identified from the data
     pressure_timeout_s: 0.5   # no pressure frame this long (steady clock) -> valve closed, hold
     sample_rate_hz: 100.0
 

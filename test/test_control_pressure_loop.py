@@ -9,13 +9,12 @@ valve sticks. The true tank pressure is the plant state, never the reading.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pytest
 
-from airdamper_rig.control.pid import PidGains
-from airdamper_rig.control.pressure_loop import LoopState, PressureLoop
+from airdamper_rig.control.pressure_loop import LoopState, PressureControllerConfig, PressureLoop
 from airdamper_rig.control.pressure_safety import SafetyLimits, TankPressureBounds, ValveModel
 from airdamper_rig.model.damper import pressure_for_zeta_a
 from airdamper_rig.model.geometry import RigGeometry
@@ -24,11 +23,11 @@ from airdamper_rig.model.pneumatics import DM3_PER_S_BAR_IN_SI
 from airdamper_rig.model.sensors import PressureSensorConfig, PressureTransducer
 
 GEOM = RigGeometry()
-GAINS = PidGains(1.5e-5, 5e-8, 0.0)  # config/rig.yaml
 PERIOD_S = 0.01  # pressure board at 100 Hz
 TIMEOUT_S = 0.5  # pressure_timeout_s
 MAX_PA = 6.0e5
 LIMITS = SafetyLimits(pressure_max_pa=MAX_PA)
+CONFIG = replace(PressureControllerConfig.for_rig(GEOM), limits=LIMITS)  # the defaults (config/rig.yaml)
 ALLOWED_PA = 1.02 * MAX_PA  # the goal: never above pressure_max_pa + 2 %
 
 
@@ -54,7 +53,7 @@ class Rig:
         self.plant = Plant(config, self.p0_pa)
         self.plant.set_cam_speed(2 * math.pi * self.cam_hz)
         self.sensor = PressureTransducer(PressureSensorConfig(), np.random.default_rng(self.seed))
-        self.loop = PressureLoop(GAINS, 0.3, ValveModel.for_rig(GEOM), self.limits, self.setpoint_pa)
+        self.loop = PressureLoop(replace(CONFIG, limits=self.limits), self.setpoint_pa)
         self.applied = 0.0
         self._silent_since: float | None = None
 
@@ -250,7 +249,7 @@ def test_silence_holds_and_control_resumes_when_readings_return() -> None:
 
 
 def test_inactive_loop_commands_nothing_and_the_observer_knows_the_valve_is_closed() -> None:
-    loop = PressureLoop(GAINS, 0.3, ValveModel.for_rig(GEOM), LIMITS, TARGET_PA)
+    loop = PressureLoop(CONFIG, TARGET_PA)
     for k in range(200):
         assert loop.on_reading(k * PERIOD_S, 2.0e5 + 50.0 * (-1) ** k, actuate=False).valve_command == 0.0
     assert loop.faults == 0

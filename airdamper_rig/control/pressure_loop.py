@@ -1,9 +1,11 @@
-"""The damper pressure loop without ROS: low-pass filter + PID towards the setpoint, wrapped in the safety
-rules that decide what the valve may do (pure; time from the sample stamps, SI units).
+"""The damper pressure loop without ROS: valve-limited transfers to the setpoint and a PID that holds it
+(:mod:`.pressure_steps`), the tank gas temperature observer (:mod:`.gas_temperature`), and around them the
+safety rules that decide what the valve may do (pure; time from the sample stamps, SI units).
 
 States (``LoopState``):
 - ``waiting``: no trusted reading yet (valve closed).
-- ``control``: PID on the filtered pressure; filling stops while the observer's upper bound is at the limit.
+- ``control``: transfer or hold (``ValveDrive.mode``); filling stops while the safety observer's upper bound
+  is at the limit.
 - ``over_pressure``: a trusted reading above ``pressure_max_pa``: vent fully.
 - ``hold``: no reading for the timeout: valve closed until readings return.
 - ``fault``: latched. The transducer reads below the plausible minimum, is frozen, or reads what the valve
@@ -20,6 +22,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from airdamper_rig.control.filters import LowPassFilter
+from airdamper_rig.control.gas_temperature import THERMAL_PARAMETERS, GasTemperatureObserver, ThermalConfig
 from airdamper_rig.control.pid import Pid, PidGains
 from airdamper_rig.control.pressure_safety import (
     SAFETY_PARAMETERS,
@@ -29,11 +32,27 @@ from airdamper_rig.control.pressure_safety import (
     TankPressureBounds,
     ValveModel,
 )
+from airdamper_rig.control.pressure_steps import (
+    MODEL_REL_STD,
+    STEP_BAND,
+    LoopDelay,
+    PlantState,
+    PressureEstimate,
+    StepRecord,
+    StepTracker,
+    ValveDrive,
+)
+from airdamper_rig.control.valve_transfer import (
+    ConductanceScale,
+    full_opening_transfer,
+    pressure_rate_pa_s,
+)
 from airdamper_rig.model.damper import PressureTarget, plan_pressure_target
 from airdamper_rig.model.geometry import RigGeometry, check_positive
 from airdamper_rig.parameters import ParameterSpec, ParameterTable, ParameterValue
 
 MAX_GAP_S = 1.0  # a gap in the sample stamps longer than this restarts the filter and the PID history
+LEARN_OPENING = 0.1  # the valve teaches its conductance while open at least this far
 SETPOINT_BAND = 0.02  # within this fraction of the setpoint the fill budget refills
 
 
@@ -45,14 +64,23 @@ class PressureControllerConfig:
     valve: ValveModel
     pressure_min_pa: float = 101325.0
     target_zeta_a: float = 0.33
-    gains: PidGains = field(default_factory=lambda: PidGains(kp=1.5e-5, ki=5e-8, kd=0.0))
+    gains: PidGains = field(default_factory=lambda: PidGains(kp=3.5e-6, ki=4.4e-7, kd=0.0))
     filter_cutoff_hz: float = 0.3
+    landing_time_s: float = 0.03
+    estimate_time_s: float = 0.3
+    thermal: ThermalConfig = field(default_factory=ThermalConfig)
     pressure_timeout_s: float = 0.5
     sample_rate_hz: float = 100.0
     limits: SafetyLimits = field(default_factory=SafetyLimits)
 
     def __post_init__(self) -> None:
-        for name in ("filter_cutoff_hz", "pressure_timeout_s", "sample_rate_hz"):
+        for name in (
+            "filter_cutoff_hz",
+            "pressure_timeout_s",
+            "sample_rate_hz",
+            "landing_time_s",
+            "estimate_time_s",
+        ):
             check_positive(name, getattr(self, name))
 
     @classmethod
@@ -93,15 +121,42 @@ PRESSURE_CONTROLLER_PARAMETERS = (
                 "commanded air damping ratio zeta_a [-]; refused (with the pressure it needs and the "
                 "reachable interval) unless its pressure lies in [pressure_min_pa, pressure_max_pa]",
             ),
-            ParameterSpec("kp", "proportional gain [1/Pa]", 0.0, 1.0, fields=("gains.kp",)),
-            ParameterSpec("ki", "integral gain [1/(Pa s)]", 0.0, 1.0, fields=("gains.ki",)),
             ParameterSpec(
-                "kd", "derivative gain on the filtered pressure [s/Pa]", 0.0, 1.0, fields=("gains.kd",)
+                "kp",
+                "holding PID: proportional gain [1/Pa] at the reference plant gain (filling at 2 bar abs); "
+                "scaled by the plant gain at the pressure and direction",
+                0.0,
+                1.0,
+                fields=("gains.kp",),
+            ),
+            ParameterSpec(
+                "ki", "holding PID: integral gain [1/(Pa s)], scaled as kp", 0.0, 1.0, fields=("gains.ki",)
+            ),
+            ParameterSpec(
+                "kd",
+                "holding PID: derivative gain on the filtered pressure [s/Pa], scaled as kp",
+                0.0,
+                1.0,
+                fields=("gains.kd",),
             ),
             ParameterSpec(
                 "filter_cutoff_hz",
-                "cutoff of the 2nd-order low-pass on the measured pressure [Hz] (well below the excitation)",
+                "cutoff of the 2nd-order low-pass on the measured pressure before the holding PID [Hz] (well "
+                "below the excitation)",
                 0.01,
+                10.0,
+            ),
+            ParameterSpec(
+                "landing_time_s",
+                "time constant of a transfer's landing on the setpoint [s] (at least 3x the loop delay)",
+                0.005,
+                10.0,
+            ),
+            ParameterSpec(
+                "estimate_time_s",
+                "time constant of the pressure estimate the transfer lands on, with the valve still [s] (a "
+                "transfer's own uncertainty makes it faster)",
+                0.001,
                 10.0,
             ),
             ParameterSpec(
@@ -116,9 +171,11 @@ PRESSURE_CONTROLLER_PARAMETERS = (
     )
     + VALVE_PARAMETERS.nested("valve")
     + SAFETY_PARAMETERS.without("pressure_max_pa").nested("limits")
+    + THERMAL_PARAMETERS.mapped(name=lambda n: f"thermal_{n}", fields=lambda path: (f"thermal.{path}",))
 )
-"""pressure_controller's parameters of :class:`PressureControllerConfig`; ``target_zeta_a``, the gains and
-the filter cutoff are dynamic; a target is refused by :func:`target_refusal`."""
+"""pressure_controller's parameters of :class:`PressureControllerConfig`; ``target_zeta_a``, the gains, the
+filter cutoff, the landing and estimate time constants are dynamic; a target is refused by
+:func:`target_refusal`."""
 
 
 class LoopState(Enum):
@@ -141,18 +198,18 @@ class PressureLoop:
     """See the module docstring. Feed :meth:`on_reading` per transducer sample, :meth:`on_silence` from a
     steady-clock watchdog; apply the returned valve command."""
 
-    def __init__(
-        self,
-        gains: PidGains,
-        filter_cutoff_hz: float,
-        valve: ValveModel,
-        limits: SafetyLimits,
-        setpoint_pa: float,
-    ) -> None:
-        self.pid = Pid(gains)
-        self.filter = LowPassFilter(filter_cutoff_hz)
-        self.bounds = TankPressureBounds(valve, limits)
-        self.limits = limits
+    def __init__(self, config: PressureControllerConfig, setpoint_pa: float) -> None:
+        self.config = config
+        self.valve = config.valve
+        self.limits = limits = config.limits
+        self.filter = LowPassFilter(config.filter_cutoff_hz)
+        self.estimate = PressureEstimate(config.estimate_time_s)
+        self.drive = ValveDrive(config.gains, config.landing_time_s, config.valve)
+        self.bounds = TankPressureBounds(config.valve, limits)
+        self.gas = GasTemperatureObserver(config.valve, config.thermal, limits.conductance_high_scale)
+        self.conductance = ConductanceScale(limits.conductance_low_scale, limits.conductance_high_scale)
+        self.delay = LoopDelay(2.0 / config.sample_rate_hz)
+        self.steps = StepTracker()
         self.setpoint_pa = setpoint_pa
         self.state = LoopState.WAITING
         self.valve_command = 0.0
@@ -166,33 +223,70 @@ class PressureLoop:
         self._held_command: float | None = None  # the command before a hold (the valve may have kept it)
         self._state_before_hold = LoopState.WAITING
         self._fill_valve_s = 0.0
+        self._settled: list[StepRecord] = []
 
-    @classmethod
-    def from_config(cls, config: PressureControllerConfig, setpoint_pa: float) -> PressureLoop:
-        return cls(config.gains, config.filter_cutoff_hz, config.valve, config.limits, setpoint_pa)
+    @property
+    def pid(self) -> Pid:
+        """The holding PID (in pressure-rate units: its output is the dp/dt asked for [Pa/s])."""
+        return self.drive.pid
 
     # ---- inputs -----------------------------------------------------------------------------------------
-    def retune(self, gains: PidGains, filter_cutoff_hz: float) -> None:
-        """New PID gains (bumpless) and filter cutoff while running."""
-        if gains != self.pid.gains:
-            self.pid.set_gains(gains)
-        self.filter.cutoff_hz = filter_cutoff_hz
+    def retune(self, config: PressureControllerConfig) -> None:
+        """The dynamic settings while running: PID gains (bumpless), filter cutoff, landing and estimate
+        time constants."""
+        self.drive.retune(config.gains)
+        self.drive.landing_time_s = config.landing_time_s
+        self.filter.cutoff_hz = config.filter_cutoff_hz
+        self.estimate.rest_time_s = config.estimate_time_s
 
     def set_setpoint(self, setpoint_pa: float) -> None:
+        """A new setpoint: a transfer starts, and a step record that says when it settled."""
+        moved = abs(setpoint_pa - self.setpoint_pa) > 0.5 * STEP_BAND * setpoint_pa
         self.setpoint_pa = setpoint_pa
         self._fill_valve_s = 0.0
+        if not moved:
+            return
+        self.drive.start_transfer()
+        self.steps.abandon()
+        start = self.estimate.value
+        if self.state is LoopState.CONTROL and math.isfinite(start) and self._last_stamp_s is not None:
+            self.steps.start(StepRecord(start, setpoint_pa, self._last_stamp_s, self.step_limit_s(start)))
 
-    def on_reading(self, stamp_s: float, reading_pa: float, actuate: bool = True) -> LoopStep:
+    def step_limit_s(self, from_pa: float) -> float:
+        """The valve-limited time [s] from ``from_pa`` to the setpoint: full opening at the learned
+        conductance, from the gas temperature now, with the heat exchange as identified."""
+        direction = 1.0 if self.setpoint_pa > from_pa else -1.0
+        return full_opening_transfer(
+            self.valve,
+            from_pa,
+            self.setpoint_pa,
+            scale=self.conductance.scale(direction),
+            gas_k=self.gas.temperature_k(from_pa),
+            relaxation_per_s=self.gas.relaxation.rate_per_s,
+        ).time_s
+
+    def take_settled_steps(self) -> list[StepRecord]:
+        """The steps that settled since the last call (to report them)."""
+        settled, self._settled = self._settled, []
+        return settled
+
+    def on_reading(
+        self, stamp_s: float, reading_pa: float, actuate: bool = True, applied: float | None = None
+    ) -> LoopStep:
         """One transducer reading at ``stamp_s`` [s]; ``actuate`` False while the node may not drive the
-        valve (the command is then 0 and the observer knows it)."""
+        valve (the command is then 0 and the observer knows it). ``applied``: the opening the board reports
+        applying (None if it does not), the valve's state since the previous reading."""
         if self.state is LoopState.HOLD:
             self.state = self._state_before_hold
-        dt = self._advance_time(stamp_s)
+        opening = self._opening_since_last(applied)
+        elapsed, dt = self._advance_time(stamp_s)
         self.last_reading_pa = reading_pa
         filtered = self.filter.update(reading_pa, dt)
         if self.state is not LoopState.FAULT:
             self._check(stamp_s, reading_pa, dt)
+            self._observe(stamp_s, reading_pa, elapsed, opening, applied)
         self.valve_command = self._decide(reading_pa, filtered, dt) if actuate else 0.0
+        self.delay.sent(stamp_s, self.valve_command)
         return LoopStep(self.valve_command, filtered)
 
     def on_silence(self, silent_s: float, timeout_s: float) -> float | None:
@@ -203,10 +297,12 @@ class PressureLoop:
         self._state_before_hold = self.state
         self.state = LoopState.HOLD
         self.valve_command = 0.0
+        self.steps.abandon()
         return 0.0
 
     def reset_fault(self) -> str:
-        """Clear a latched fault; '' on success, else why not. The next reading seeds the observer again."""
+        """Clear a latched fault; '' on success, else why not. The next reading seeds the observers again
+        (the gas assumed at the wall temperature)."""
         if self.state is not LoopState.FAULT and not self.fault_reason:
             return "no fault to reset"
         if not self.last_reading_pa >= self.limits.plausible_min_pa:
@@ -214,27 +310,111 @@ class PressureLoop:
         self.fault_reason = ""
         self.state = LoopState.WAITING
         self.bounds.clear()
+        self.gas.clear()
         self._frozen.reset()
         self._fill_valve_s = 0.0
-        self.pid.reset()
+        self.drive.reset()
         return ""
 
     # ---- internals --------------------------------------------------------------------------------------
-    def _advance_time(self, stamp_s: float) -> float:
-        """Seconds since the previous reading (0 after a gap), growing the observer over the real interval."""
+    def _opening_since_last(self, applied: float | None) -> float:
+        """The valve's opening since the previous reading: as the board reports it, else as commanded."""
+        if applied is not None and math.isfinite(applied):
+            return max(-1.0, min(1.0, applied))
+        return 0.0 if self._held_command is not None else self.valve_command
+
+    def _advance_time(self, stamp_s: float) -> tuple[float, float]:
+        """(seconds since the previous reading, the same or 0 after a gap), growing the safety observer over
+        the real interval."""
         last, self._last_stamp_s = self._last_stamp_s, stamp_s
         if last is None:
-            return 0.0
-        elapsed = stamp_s - last
+            return 0.0, 0.0
+        elapsed = max(stamp_s - last, 0.0)
         held = self._held_command
         commands = (self.valve_command,) if held is None else (held, 0.0)
-        self._moved_pa = self.bounds.predict(max(elapsed, 0.0), commands)
+        self._moved_pa = self.bounds.predict(elapsed, commands)
         self._held_command = None
-        if not 0.0 <= elapsed <= MAX_GAP_S:
+        if not elapsed <= MAX_GAP_S:
             self.filter.reset()
-            self.pid.reset(self.pid.integral)
-            return 0.0
-        return elapsed
+            self.estimate.reset(math.nan)
+            self.drive.reset()
+            return elapsed, 0.0
+        return elapsed, elapsed
+
+    def _observe(
+        self, stamp_s: float, reading_pa: float, elapsed_s: float, opening: float, applied: float | None
+    ) -> None:
+        """The fast estimate, the gas temperature, the valve's conductance and the loop delay, from a
+        trusted reading after ``elapsed_s`` [s] with the valve at ``opening``."""
+        if self.state is LoopState.FAULT or not self.bounds.seeded:
+            return
+        if applied is not None:
+            self.delay.applied(stamp_s, applied)
+        if not self.gas.seeded:
+            self.gas.seed(reading_pa)
+        before = self.estimate.value if math.isfinite(self.estimate.value) else reading_pa
+        scale = self.conductance.scale(opening)
+        middle = self._midpoint_pa(before, opening, scale, elapsed_s)
+        gas_k = self.gas.temperature_k(middle)
+        cooling = self.gas.cooling_rate_pa_s(middle)
+        valve_rate = pressure_rate_pa_s(self.valve, middle, opening, scale, gas_k)
+        model_std = MODEL_REL_STD + (self.conductance.std(opening) if opening != 0.0 else 0.0)
+        fast = self.estimate.update(elapsed_s, reading_pa, (valve_rate + cooling) * elapsed_s, model_std)
+        holding = self.filter.value if self.drive.mode == "hold" and self.state is LoopState.CONTROL else None
+        variance = self.estimate.variance
+        counted = self.gas.advance(
+            elapsed_s,
+            fast,
+            opening,
+            scale,
+            scale_std=self.conductance.std(opening),
+            pressure_std_pa=math.sqrt(variance) if math.isfinite(variance) else math.inf,
+            holding_pressure_pa=holding,
+        )
+        nominal = valve_rate / scale * elapsed_s
+        self._learn_conductance(elapsed_s, reading_pa, opening, nominal, middle, counted, scale)
+        settled = self.steps.update(stamp_s, fast) if self.state is LoopState.CONTROL else None
+        if settled is not None:
+            self._settled.append(settled)
+
+    def _midpoint_pa(self, before_pa: float, opening: float, scale: float, elapsed_s: float) -> float:
+        """The pressure half-way through the interval, as the model moves it (the flows of the interval are
+        taken there: second-order exact, as the plant's own integration)."""
+        gas_k = self.gas.temperature_k(before_pa)
+        rate = pressure_rate_pa_s(self.valve, before_pa, opening, scale, gas_k)
+        return before_pa + 0.5 * (rate + self.gas.cooling_rate_pa_s(before_pa)) * elapsed_s
+
+    def _learn_conductance(
+        self,
+        elapsed_s: float,
+        reading_pa: float,
+        opening: float,
+        nominal_pa: float,
+        middle_pa: float,
+        counted_kg: float,
+        scale: float,
+    ) -> None:
+        """Feed the conductance learner while the valve is well open (the nominal valve's pressure change
+        over the interval, a unit heat exchange's, the air counted at ``scale``); when a stretch ends, the
+        gas observer gets the air its count missed at the scale the stretch taught."""
+        if abs(opening) < LEARN_OPENING or self.state is not LoopState.CONTROL or elapsed_s > MAX_GAP_S:
+            self._close_stretch()
+            return
+        relaxation = self.gas.relaxation
+        heat = -self.gas.cooling_rate_pa_s(middle_pa) / relaxation.rate_per_s * elapsed_s  # p (T-T0)/T dt
+        missed = self.conductance.add(
+            1 if opening > 0.0 else -1,
+            reading_pa,
+            nominal_pa,
+            heat,
+            (relaxation.rate_per_s, relaxation.std_per_s),
+            counted_kg / scale,
+            counted_kg,
+        )
+        self.gas.add_mass(missed)
+
+    def _close_stretch(self) -> None:
+        self.gas.add_mass(self.conductance.close())
 
     def _check(self, stamp_s: float, reading_pa: float, dt: float) -> None:
         """Latch a fault when the reading cannot be trusted; else narrow the observer with it."""
@@ -280,7 +460,22 @@ class PressureLoop:
         self.state = LoopState.FAULT
         self.fault_reason = reason
         self.faults += 1
-        self.pid.reset()
+        self.drive.reset()
+        self._close_stretch()
+        self.steps.abandon()
+
+    def _plant_state(self, filtered_pa: float) -> PlantState:
+        fast = self.estimate.value if math.isfinite(self.estimate.value) else filtered_pa
+        variance = self.estimate.variance
+        return PlantState(
+            fast_pa=fast,
+            fast_std_pa=math.sqrt(variance) if math.isfinite(variance) else 0.0,
+            filtered_pa=filtered_pa,
+            gas_k=self.gas.temperature_k(fast),
+            cooling_pa_s=self.gas.cooling_rate_pa_s(fast),
+            fill_scale=self.conductance.scale(1.0),
+            vent_scale=self.conductance.scale(-1.0),
+        )
 
     def _decide(self, reading_pa: float, filtered_pa: float, dt: float) -> float:
         limit = self.limits.pressure_max_pa
@@ -293,13 +488,17 @@ class PressureLoop:
             if self.state is not LoopState.OVER_PRESSURE:
                 self.over_pressure_events += 1
             self.state = LoopState.OVER_PRESSURE
-            self.pid.reset()
+            self.drive.reset()
             return -1.0
         if self.state is not LoopState.CONTROL:
-            self.pid.reset(self.pid.integral)
+            self.drive.start_transfer()
             self.state = LoopState.CONTROL
-        command = self.pid.update(self.setpoint_pa, filtered_pa, dt)
+        state = self._plant_state(filtered_pa)
+        was_transfer = self.drive.mode == "transfer"
+        command, _ = self.drive.command(self.setpoint_pa, state, dt, self.delay.seconds, self.valve_command)
+        if was_transfer and self.drive.mode == "hold":
+            self.filter.reset(state.fast_pa)  # the hold starts from the estimate, not from a lagging filter
         if command > 0.0 and not self.bounds.fill_allowed():
-            self.pid.reset(min(self.pid.integral, 0.0))
+            self.drive.pid.reset(min(self.drive.pid.integral, 0.0))
             return 0.0
         return command

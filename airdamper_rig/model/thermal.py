@@ -10,6 +10,11 @@ at T, so over a cycle dp/dt = n R T_in m / V with T_in between T0 and T, and the
 k_t = k (1 + T / T0) / 2 while the cylinder spring (K_c = Nt k, chambers at T0) and the dashpot stay.
 Measured on the plant ODE (zeta_a 0.30 after a fill from 2.0 to 2.41 bar, tank gas 3 % warm at first):
 -0.08 to -0.12 % in Mt1 at lambda 0.5-0.9, within the noise of what this predicts.
+
+The pressure controller reports the damper as it acts: k and zeta_a at the observed gas temperature
+(:func:`warm_operating_point`), so a point measured while the gas relaxes carries its own operating point;
+the theory at it is :func:`operating_point_frf`, with the spring factor c that the reported k and the
+pressure imply (k over k at T0 for that pressure).
 """
 
 from __future__ import annotations
@@ -33,6 +38,34 @@ def fill_temperature_ratio(pressure_from_pa: float, pressure_to_pa: float, polyt
     return float((p2 / p1) ** ((n - 1.0) / n))
 
 
+def warm_spring_factor(temperature_ratio: float) -> float:
+    """c = (1 + T / T0) / 2: the warm tank's spring over the same tank at T0 (module docstring)."""
+    return 0.5 * (1.0 + float(check_positive("temperature_ratio", temperature_ratio)))
+
+
+def warm_operating_point(k: float, zeta_a: float, temperature_ratio: float) -> tuple[float, float]:
+    """(k, zeta_a) of the damper with its tank gas at ``temperature_ratio`` T / T0, from their values at T0:
+    the tank spring scaled by c, the dashpot unchanged (zeta_a = c_a / (2 sqrt(k_a m1)))."""
+    c = warm_spring_factor(temperature_ratio)
+    return c * k, zeta_a / math.sqrt(c)
+
+
+def operating_point_frf(
+    frequency_ratio: float | np.ndarray,
+    k: float,
+    zeta_a: float,
+    zeta1: float,
+    tank_volume_ratio: float,
+    spring_factor: float = 1.0,
+) -> np.ndarray:
+    """X1/U of the three-element model at an operating point reported as (k, zeta_a) of the damper as it
+    acts (the tank spring at its gas temperature, ``spring_factor`` c over the same tank at T0): the
+    cylinder spring Nt k_a stays at T0, so its ratio to the reported k is Nt / c. With c = 1 this is
+    ``frf_three_element``."""
+    c = float(check_positive("spring_factor", spring_factor))
+    return frf_three_element(frequency_ratio, k, zeta_a, zeta1, tank_volume_ratio / c)
+
+
 def warm_tank_frf(
     frequency_ratio: float | np.ndarray,
     k: float,
@@ -43,9 +76,10 @@ def warm_tank_frf(
 ) -> np.ndarray:
     """X1/U of the three-element model with the tank gas at ``temperature_ratio`` T / T0: the tank spring
     scaled by (1 + T/T0) / 2, the cylinder spring and the dashpot unchanged."""
-    c = 0.5 * (1.0 + float(check_positive("temperature_ratio", temperature_ratio)))
     # k' = c k, Nt' = Nt / c (K_c = Nt k), zeta_a' = zeta_a / sqrt(c) (alpha = 2 sqrt(k) zeta_a)
-    return frf_three_element(frequency_ratio, c * k, zeta_a / math.sqrt(c), zeta1, tank_volume_ratio / c)
+    warm_k, warm_zeta_a = warm_operating_point(k, zeta_a, temperature_ratio)
+    c = warm_spring_factor(temperature_ratio)
+    return operating_point_frf(frequency_ratio, warm_k, warm_zeta_a, zeta1, tank_volume_ratio, c)
 
 
 def temperature_sensitivity(

@@ -1,6 +1,8 @@
 """pressure_controller: target_zeta_a -> pressure setpoint (model inversion) -> the pressure loop
-(control/pressure_loop.py: filter, PID and the transducer-independent safety rules) -> valve command to the
-pressure board. Every safety decision lives in the loop; this node wires it to ROS and reports it."""
+(control/pressure_loop.py: valve-limited transfers, the holding PID, the tank gas temperature observer and the
+transducer-independent safety rules) -> valve command to the pressure board. Every decision lives in the loop;
+this node wires it to ROS and reports it: the damper's k and zeta_a at the observed gas temperature, and each
+pressure step's time beside its valve-limited time."""
 
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from airdamper_rig.control.pressure_loop import (
 from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.devices.protocol import Command, DeviceFrame, PressureSample, SetRate, SetValve
 from airdamper_rig.model.damper import PressureScaling
+from airdamper_rig.model.thermal import warm_operating_point
 from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import DeclaredParameters, declare_rig_geometry, spin
 from airdamper_rig.nodes.serialized import PatchedMessage
@@ -41,7 +44,7 @@ class PressureController(BoardNode):
             on_change=self._on_change,
         )
         self.plan = self.config.plan(self.geometry)
-        self.loop = PressureLoop.from_config(self.config, self.plan.pressure_pa)
+        self.loop = PressureLoop(self.config, self.plan.pressure_pa)
         self._last_stamp_s: float | None = None
         self._last_frame_steady = time.monotonic()
         self._reported_state = self.loop.state
@@ -51,9 +54,12 @@ class PressureController(BoardNode):
         self.pub_valve = self.create_publisher(Float64, "/damper/valve_command", 10)
         self.pub_zeta = self.create_publisher(Float64, "/damper/zeta_a", 10)
         self.pub_k = self.create_publisher(Float64, "/damper/k", 10)
+        self.pub_gas = self.create_publisher(Float64, "/damper/gas_temperature", 10)
         # one message per topic kept serialized, patched per frame: no message conversion per sample
         self._pressure_msgs = [PatchedMessage(FluidPressure(), ["fluid_pressure"]) for _ in range(3)]
-        self._zeta_msg, self._k_msg, self._valve_msg = (PatchedMessage(Float64(), ["data"]) for _ in range(3))
+        self._zeta_msg, self._k_msg, self._valve_msg, self._gas_msg = (
+            PatchedMessage(Float64(), ["data"]) for _ in range(4)
+        )
         self._scaling = PressureScaling.of(self.geometry)
         self.create_service(Trigger, "~/reset_fault", self._reset_fault_service)
         self.create_timer(0.1, self._watchdog, clock=self._steady)
@@ -72,10 +78,14 @@ class PressureController(BoardNode):
             return
         self._last_frame_steady = time.monotonic()
         self._last_stamp_s = stamp_s
-        step = self.loop.on_reading(stamp_s, frame.pressure_pa, actuate=self.active)
+        step = self.loop.on_reading(
+            stamp_s, frame.pressure_pa, actuate=self.active, applied=frame.valve_command
+        )
         if self.active:
             self._command(step.valve_command)
         self._log_transition()
+        for settled in self.loop.take_settled_steps():
+            self.get_logger().info(settled.describe())
         self._publish(stamp_s, frame.pressure_pa, step.filtered_pa)
 
     def _command(self, valve: float) -> None:
@@ -84,14 +94,18 @@ class PressureController(BoardNode):
         self._valve_msg.publish_if_heard(self.pub_valve, None, valve)
 
     def _publish(self, stamp_s: float, measured_pa: float, filtered_pa: float) -> None:
-        """The frame's six state topics, each only while someone listens (the recorder, a sweep, a view)."""
+        """The frame's seven state topics, each only while someone listens (the recorder, a sweep, a view):
+        k and zeta_a of the damper as it acts, at the filtered pressure and the observed gas temperature."""
         values = (measured_pa, filtered_pa, self.plan.pressure_pa)
         publishers = (self.pub_pressure, self.pub_filtered, self.pub_setpoint)
         for msg, publisher, value in zip(self._pressure_msgs, publishers, values, strict=True):
             msg.publish_if_heard(publisher, stamp_s, value)
         pressure = max(filtered_pa, 1.0)
-        self._zeta_msg.publish_if_heard(self.pub_zeta, None, self._scaling.zeta_a(pressure))
-        self._k_msg.publish_if_heard(self.pub_k, None, self._scaling.k(pressure))
+        ratio = self.loop.gas.temperature_ratio(pressure)
+        k, zeta_a = warm_operating_point(self._scaling.k(pressure), self._scaling.zeta_a(pressure), ratio)
+        self._zeta_msg.publish_if_heard(self.pub_zeta, None, zeta_a)
+        self._k_msg.publish_if_heard(self.pub_k, None, k)
+        self._gas_msg.publish_if_heard(self.pub_gas, None, ratio * self.loop.valve.temperature_k)
 
     def _silent_s(self) -> float:
         """Seconds without a pressure frame: steady clock, or plant time when that runs faster (sim)."""
@@ -135,10 +149,13 @@ class PressureController(BoardNode):
 
     def on_health(self, stats: DriverStats, level: str, message: str) -> tuple[str, str]:
         loop = self.loop
+        relaxation = loop.gas.relaxation
+        step = loop.steps.last
         self.diagnostics.set(
             level,
             message,
             state=loop.state.value,
+            mode=loop.drive.mode,
             setpoint_pa=self.plan.pressure_pa,
             target_zeta_a=self.plan.zeta_a,
             target_k=self.plan.k,
@@ -150,6 +167,14 @@ class PressureController(BoardNode):
             faults=loop.faults,
             fault_reason=loop.fault_reason,
             integral=loop.pid.integral,
+            gas_temperature_k=loop.gas.temperature_k(),
+            thermal_time_constant_s=relaxation.time_constant_s,
+            thermal_time_constant_std_s=relaxation.time_constant_std_s,
+            fill_conductance_scale=loop.conductance.scale(1.0),
+            vent_conductance_scale=loop.conductance.scale(-1.0),
+            loop_delay_s=loop.delay.seconds,
+            last_step_settled_s=step.settled_s if step else math.nan,
+            last_step_limit_s=step.limit_s if step else math.nan,
         )
         alarm = self._loop_alarm()
         if alarm is not None:
@@ -204,7 +229,7 @@ class PressureController(BoardNode):
                 f"target_zeta_a {self.plan.zeta_a:.4g} -> setpoint {self.plan.pressure_pa:.6g} Pa abs "
                 f"(k = {self.plan.k:.4g})"
             )
-        self.loop.retune(config.gains, config.filter_cutoff_hz)
+        self.loop.retune(config)
 
 
 def main(args: list[str] | None = None) -> int:
