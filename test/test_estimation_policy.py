@@ -1,5 +1,5 @@
 """Pure tests of the dwell policy: poles and settle prediction, the drive and decay models of the
-transient-aware fit, dwell records, the thermal wait and the sweep's stepping logic (no ROS, fast)."""
+transient-aware fit, dwell records, and the sweep's stepping logic (no ROS, fast)."""
 
 from __future__ import annotations
 
@@ -22,15 +22,17 @@ from airdamper_rig.estimation.settle import (
 from airdamper_rig.estimation.sinefit import Decay, Modulation, fit_sine, refine_frequency
 from airdamper_rig.estimation.sweep_plan import (
     NodeStarts,
+    PressureChange,
     accepts_point,
+    first_point_timing,
     matches,
     missing_reasons,
     parse_lambdas,
+    physical_mt1,
     plant_time_per_point,
     pressure_settled,
     select_points,
     target_rel_std_for,
-    thermal_wait,
     timing_text,
 )
 from airdamper_rig.estimation.synthetic import Drive, frequency_trajectory
@@ -211,17 +213,6 @@ def test_warm_tank_is_a_stiffer_tank_spring() -> None:
     assert relaxation_time_s(0.001, 0.04, 1e-4, 40.0) == 0.0
 
 
-def test_thermal_wait_after_a_pressure_change_only() -> None:
-    lams = [0.5, 0.9, 1.2]
-    none = thermal_wait(GEOMETRY, 2.0e5, 2.0e5, lams)
-    assert none.wait_s == 0.0
-    change = thermal_wait(GEOMETRY, 2.0e5, 2.41e5, lams)
-    assert change.temperature_excess == pytest.approx(0.051, abs=1e-3)
-    assert 60.0 < change.wait_s < 200.0 and "tank gas" in change.describe()
-    assert thermal_wait(GEOMETRY, 2.0e5, 2.41e5, lams, time_constant_s=0.0).wait_s == 0.0
-    assert thermal_wait(GEOMETRY, math.nan, 2.41e5, lams).wait_s == 0.0
-
-
 def _dwell(f: float, point: bool, reason: str, t: float = 0.0) -> DwellRecord:
     nan = math.nan
     return DwellRecord(f, f / 2.478, t, t + 5.0, 1.5, 1.0, nan, nan, point, point, nan, nan, reason)
@@ -266,9 +257,46 @@ def test_sweep_plan_matches_points_and_explains_the_missing() -> None:
     assert timing_text([done, dwells[0]]).endswith("3.00 s; physical limit (settle from the poles + "
                                                    "minimum window): 2.50 s; ratio 1.20")  # fmt: skip
     assert timing_text(dwells) == ""
-    samples = [(t, 2.0e5 + (500.0 if t < 1.0 else 0.0)) for t in np.arange(0.0, 3.5, 0.01)]
+    samples = [(t, 2.0e5 + (1000.0 if t < 1.0 else 0.0)) for t in np.arange(0.0, 3.5, 0.01)]
     assert pressure_settled(samples, 2.0e5, 2.0, 1e-3)
     assert not pressure_settled(samples, 2.0e5, 3.0, 1e-3) and not pressure_settled([], 2.0e5, 2.0, 1e-3)
+
+
+def test_a_pressure_has_landed_when_both_halves_of_the_window_sit_on_the_setpoint() -> None:
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 2.0, 0.01)
+    noisy = [(ti, 1.1e5 + 250.0 * rng.standard_normal()) for ti in t]  # 250 Pa is half of a 0.5 % band
+    assert pressure_settled(noisy, 1.1e5, 0.5, 5e-3)
+    ramp = [(ti, 1.1e5 * (1.0 - 0.018 * (2.0 - ti))) for ti in t]  # still on its way: the first half is off
+    assert not pressure_settled(ramp, 1.1e5, 0.5, 5e-3)
+    assert not pressure_settled(noisy[-20:], 1.1e5, 0.5, 5e-3)  # 0.2 s do not span the window
+
+
+def test_the_way_to_the_first_point_is_reported_beside_its_physical_limit() -> None:
+    change = PressureChange(2.0e5, 2.41e5, changed_s=10.0, landed_s=11.2, valve_limited_s=0.48)
+    assert "landed" in change.describe() and change.landing_s == pytest.approx(1.2)
+    first = DwellRecord(**{**_dwell(1.24, True, "point converged").__dict__, "t_start_s": 11.8,
+                           "settle_predicted_s": 1.6, "min_window_s": 2.1, "window_end_s": 15.9})  # fmt: skip
+    timing = first_point_timing(change, first)
+    assert timing["first_point_s"] == pytest.approx(5.9)
+    assert timing["first_point_limit_s"] == pytest.approx(0.48 + 3.7)
+    assert timing["ratio"] == pytest.approx(5.9 / 4.18) and timing["cam_arrival_s"] == pytest.approx(0.6)
+    assert math.isnan(first_point_timing(change, None)["ratio"])
+
+
+def test_physical_theory_at_a_warm_operating_point() -> None:
+    """A row that reports the damper as it acted (k, zeta_a at the gas temperature) gets the warm-tank
+    theory; a row at the wall temperature the plain three-element model."""
+    lam = np.array([0.6, 1.0, 1.4])
+    warm = warm_tank_frf(lam, K, ZETA_A, Z1, NT, 1.08)
+    c = 0.5 * (1.0 + 1.08)
+    for i, lam_i in enumerate(lam):
+        row = {"lambda": lam_i, "k": c * K, "zeta_a": ZETA_A / math.sqrt(c), "pressure_pa": 2.0e5}
+        assert physical_mt1(row, GEOMETRY) == pytest.approx(abs(warm[i]), rel=1e-12)
+        cold = {"lambda": lam_i, "k": K, "zeta_a": ZETA_A, "pressure_pa": 2.0e5}
+        assert physical_mt1(cold, GEOMETRY) == pytest.approx(
+            abs(frf.frf_three_element(lam_i, K, ZETA_A, Z1, NT))
+        )
 
 
 def test_a_node_start_is_a_new_endpoint_of_a_measuring_node_seen_before() -> None:

@@ -107,19 +107,3 @@ def test_tune_refuses_bad_arguments_with_one_line(tmp_path, args: list[str], mes
     assert proc.returncode == 2
     assert message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "t" / "logs").exists()  # no graph was started
-
-
-def test_thermal_state_follows_the_holding_valve_down_to_its_noise() -> None:
-    from airdamper_rig.cli.tune import thermal_state
-
-    rng = np.random.default_rng(1)
-    t = np.arange(0.0, 200.0, 0.01)
-    cooling = 0.0133 * np.exp(-t / 55.0) + 3e-4 * rng.standard_normal(t.size)  # a fill, then the gas cools
-    samples = list(zip((t + 1000.0).tolist(), cooling.tolist(), strict=True))
-    assert thermal_state(samples, 1000.0, 1009.0, 5.0) is None  # both windows not yet full
-    early = thermal_state(samples, 1000.0, 1020.0, 5.0)
-    late = thermal_state(samples, 1000.0, 1150.0, 5.0)
-    assert early == pytest.approx(np.exp(-12.5 / 55.0), rel=0.05)
-    assert late == pytest.approx(np.exp(-142.5 / 55.0), rel=0.2) and late < 0.1
-    steady = list(zip((t + 1000.0).tolist(), (3e-4 * rng.standard_normal(t.size)).tolist(), strict=True))
-    assert thermal_state(steady, 1000.0, 1010.0, 5.0) == 0.0  # nothing to wait for at a steady setting

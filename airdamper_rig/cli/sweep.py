@@ -1,10 +1,12 @@
 """`airdamper sweep`: the paper's experiment in one command.
 
-Sets target_zeta_a, waits for the damper pressure (and after a change, the tank gas temperature) to settle,
-steps the cam through the lambda list, moving on the moment the estimator's point for a step arrives,
-records a bag of the run, and writes curve.csv, dwells.csv (every dwell, with the reason when it gave no
-point), curve.png, params.yaml and a summary (peak and lambda at peak against theory at the measured
-operating point) into the run folder. The stepping logic is ROS-free: airdamper_rig.estimation.sweep_plan.
+Sets target_zeta_a, waits for the damper pressure to land (not for the tank gas a fill warmed: the pressure
+controller observes it and reports the damper's k and zeta_a as it acts), steps the cam through the lambda
+list, moving on the moment the estimator's point for a step arrives, records a bag of the run, and writes
+curve.csv, dwells.csv (every dwell, with the reason when it gave no point), curve.png, params.yaml,
+timing.json (the pressure change and the way to the first point beside their physical limits) and a summary
+(peak and lambda at peak against theory at the measured operating point) into the run folder. The stepping
+logic is ROS-free: airdamper_rig.estimation.sweep_plan.
 """
 
 from __future__ import annotations
@@ -28,9 +30,12 @@ from airdamper_rig import contract
 from airdamper_rig.estimation.dwell import DwellRecord
 from airdamper_rig.estimation.sweep_plan import (
     DEFAULT_LAMBDAS,
-    TANK_TIME_CONSTANT_S,
+    LANDED_BAND,
+    LANDED_WINDOW_S,
     NodeStarts,
+    PressureChange,
     accepts_point,
+    first_point_timing,
     matches,
     missing_reasons,
     parse_lambdas,
@@ -38,7 +43,6 @@ from airdamper_rig.estimation.sweep_plan import (
     select_points,
     summary_text,
     target_rel_std_for,
-    thermal_wait,
     timing_text,
 )
 
@@ -131,13 +135,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=180.0,
         help="wall seconds to wait for the damper pressure to settle",
     )
-    parser.add_argument(
-        "--tank-time-constant",
-        type=float,
-        default=TANK_TIME_CONSTANT_S,
-        help="thermal time constant of the tanks [s]: after a pressure change the sweep waits until the "
-        f"tank gas is back near the wall temperature (default {TANK_TIME_CONSTANT_S:g}; 0: no wait)",
-    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -148,8 +145,6 @@ def run(args: argparse.Namespace) -> int:
         lambdas = parse_lambdas(args.lambdas)
         if not (math.isfinite(args.zeta_a) and args.zeta_a > 0):
             raise ValueError(f"--zeta-a must be finite and > 0, got {args.zeta_a}")
-        if not (math.isfinite(args.tank_time_constant) and args.tank_time_constant >= 0):
-            raise ValueError(f"--tank-time-constant must be finite and >= 0, got {args.tank_time_constant}")
         if args.max_error is not None:
             try:
                 args.target_rel_std = target_rel_std_for(args.max_error, len(lambdas))
@@ -276,6 +271,8 @@ class Sweep:
         self.graph: Any = graph
         self._owns_graph = graph is None
         self.restarts: list[str] = []  # measuring nodes that restarted mid-point (each point re-measured)
+        self.change: PressureChange | None = None
+        self._controller: dict[str, Any] = {}  # the pressure controller's parameters
 
     def execute(self) -> int:
         from airdamper_rig.rosclient import RosClient
@@ -369,8 +366,8 @@ class Sweep:
     def _geometry(self, client: Any) -> Any:
         from airdamper_rig.model.geometry import RigGeometry
 
-        values = client.dump_parameters("/pressure_controller", timeout_s=30.0)
-        return RigGeometry.from_mapping(values)
+        self._controller = client.dump_parameters("/pressure_controller", timeout_s=30.0)
+        return RigGeometry.from_mapping(self._controller)
 
     def _measure(self, client: Any, geometry: Any) -> int:
         from airdamper_rig.model.damper import pressure_for_zeta_a
@@ -383,16 +380,21 @@ class Sweep:
             if reasons[0]:
                 raise ValueError(f"target_rel_std = {self.args.target_rel_std} refused: {reasons[0]}")
         pressure_before = self._pressure_before(progress)
+        changed_s = self.observer.last_stamp_s()
         setpoint = float(pressure_for_zeta_a(geometry, self.args.zeta_a))
         self.observer.expect_setpoint(setpoint)
         reasons = client.set_parameters("/pressure_controller", {"target_zeta_a": float(self.args.zeta_a)})
         if reasons[0]:
             raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused: {reasons[0]}")
         self._wait_pressure(progress)
-        wait = thermal_wait(geometry, pressure_before, setpoint, self.lambdas, self.args.tank_time_constant)
-        if wait.wait_s > 0:
-            print(f"\n{wait.describe()}", file=sys.stderr)
-            self._wait_plant_time(progress, wait.wait_s)
+        self.change = PressureChange(
+            pressure_before,
+            setpoint,
+            changed_s,
+            self.observer.last_stamp_s(),
+            self._valve_limited_s(geometry, pressure_before, setpoint),
+        )
+        print(f"\n{self.change.describe()}", file=sys.stderr)
         missing = 0
         for lam in self.lambdas:
             frequency_hz = float(geometry.frequency_hz(lam))
@@ -465,9 +467,27 @@ class Sweep:
             time.sleep(0.1)
         return self.observer.pressure[-1][1] if self.observer.pressure else math.nan
 
+    def _valve_limited_s(self, geometry: Any, from_pa: float, to_pa: float) -> float:
+        """The full-opening time of the controller's valve model from ``from_pa`` to ``to_pa`` [s] (0 for no
+        change, NaN when the start is unknown)."""
+        from airdamper_rig.control.pressure_loop import (
+            PRESSURE_CONTROLLER_PARAMETERS,
+            PressureControllerConfig,
+        )
+        from airdamper_rig.control.valve_transfer import full_opening_transfer
+
+        if not math.isfinite(from_pa):
+            return math.nan
+        if abs(to_pa - from_pa) <= LANDED_BAND * to_pa:
+            return 0.0
+        config = PRESSURE_CONTROLLER_PARAMETERS.build(
+            PressureControllerConfig.for_rig(geometry), self._controller
+        )
+        return full_opening_transfer(config.valve, from_pa, to_pa).time_s
+
     def _wait_pressure(self, progress: Progress) -> None:
         deadline = time.monotonic() + self.args.settle_timeout
-        while not self.observer.pressure_settled(window_s=2.0, rel_tol=0.01):
+        while not self.observer.pressure_settled(window_s=LANDED_WINDOW_S, rel_tol=LANDED_BAND):
             self._check_graph()
             if time.monotonic() > deadline:
                 raise TimeoutError(
@@ -476,17 +496,6 @@ class Sweep:
                 )
             progress.update(f"pressure {self._last_pressure():.4g} Pa -> {self.observer.setpoint_pa:.4g} Pa")
             time.sleep(0.2)
-
-    def _wait_plant_time(self, progress: Progress, wait_s: float) -> None:
-        """Let ``wait_s`` of plant time pass (pressure stamps: sim or hardware time)."""
-        until = self.observer.last_stamp_s() + wait_s
-        deadline = time.monotonic() + wait_s * 10.0 + 60.0
-        while not self.observer.last_stamp_s() >= until:
-            self._check_graph()
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"plant time did not advance {wait_s:.0f} s (no pressure samples?)")
-            progress.update(f"tank gas relaxing: {until - self.observer.last_stamp_s():.0f} s")
-            time.sleep(0.5)
 
     def _last_pressure(self) -> float:
         return self.observer.pressure[-1][1] if self.observer.pressure else math.nan
@@ -578,6 +587,23 @@ class Sweep:
             time.sleep(0.1)
 
     # -- outputs -------------------------------------------------------------------------------------------
+    def _write_timing(self, geometry: Any) -> None:
+        """timing.json: the pressure change and the way from it to the first point (sweep_plan)."""
+        import json
+
+        if self.change is None:
+            return
+        first_hz = float(geometry.frequency_hz(self.lambdas[0]))
+        first = next((d for d in self.observer.dwells if d.point and matches(d.frequency_hz, first_hz)), None)
+        timing = first_point_timing(self.change, first)
+        (self.out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
+        if math.isfinite(timing["first_point_s"]):
+            print(
+                f"first point {timing['first_point_s']:.2f} s after the target change; physical limit "
+                f"(valve-limited step + the point's settle and minimum window) "
+                f"{timing['first_point_limit_s']:.2f} s; ratio {timing['ratio']:.2f}"
+            )
+
     def _write_params(self, client: Any) -> None:
         import yaml
 
@@ -600,6 +626,7 @@ class Sweep:
         points = [TransmissibilityPoint.from_row(r) for r in rows]
         write_curve_csv(points, self.out / "curve.csv")
         write_dwells_csv(self.observer.dwells, self.out / "dwells.csv")
+        self._write_timing(geometry)
         plot_curve(
             points, geometry, self.out / "curve.png", title=f"Sweep at target zeta_a = {self.args.zeta_a:g}"
         )

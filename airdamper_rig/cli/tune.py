@@ -19,13 +19,9 @@ import time
 from pathlib import Path
 from typing import Any, cast
 
-import numpy as np
-
 from airdamper_rig.cli import sweep
 
 DEFAULT_IDENTIFY_PA = (2.0e5, 3.5e5)
-THERMAL_WINDOW_S = 5.0
-"""Wall seconds over which the holding valve command is averaged to follow the tanks' thermal transient."""
 
 
 IDENTIFICATION_REL_STD = 3e-4  # mt1_std/mt1 per point: fit goals of issue 12 (0.03 % curves)
@@ -76,15 +72,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         ("--settle-timeout", 180.0, "wall seconds to wait for the damper pressure to settle"),
     ):
         parser.add_argument(option, type=float, default=default, help=text)
-    parser.add_argument(
-        "--thermal-fraction", type=float, default=0.1,
-        help="before each sweep, after the pressure settled, wait until the valve command holding it has "
-        "decayed to this fraction of its first value: the gas a fill heated (or a vent cooled) has come back "
-        "to the wall temperature (default 0.1; 1 = do not wait)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--thermal-timeout", type=float, default=300.0, help="longest such wait [wall s]; then measure anyway"
-    )
     parser.add_argument("--no-record", action="store_true", help="do not record bags of the sweeps")
 
 
@@ -94,8 +81,6 @@ def run(args: argparse.Namespace) -> int:
         lambdas = sweep.parse_lambdas(args.lambdas)
         if args.verify_points < 1 or not (math.isfinite(args.verify_span) and 0 < args.verify_span < 0.5):
             raise ValueError("--verify-points must be >= 1 and --verify-span in (0, 0.5)")
-        if not (0 < args.thermal_fraction <= 1 and args.thermal_timeout >= 0):
-            raise ValueError("--thermal-fraction must be in (0, 1] and --thermal-timeout >= 0")
     except ValueError as exc:
         print(f"airdamper tune: {exc}", file=sys.stderr)
         return 2
@@ -135,6 +120,14 @@ class Tune:
     ) -> None:
         self.args, self.pressures, self.lambdas, self.out = args, pressures, lambdas, out
         self.graph: Any = None
+        self.phases: dict[str, float] = {}  # phase -> wall seconds, in order
+        self._phase_start = time.monotonic()
+
+    def _phase(self, name: str) -> None:
+        """The phase that just ended took the wall time since the previous one."""
+        now = time.monotonic()
+        self.phases[name] = round(now - self._phase_start, 2)
+        self._phase_start = now
 
     def execute(self) -> int:
         try:
@@ -142,6 +135,7 @@ class Tune:
                 self.graph = sweep.start_sim_graph(
                     self.out, self.args.params, self.args.real_time_factor, self.args.up_timeout
                 )
+                self._phase("graph start")
             return self._tune()
         except PlanError as exc:
             print(f"airdamper tune: {exc}", file=sys.stderr)
@@ -163,6 +157,7 @@ class Tune:
         from airdamper_rig.model.identification import IdentificationError, check_experiment, fit_curves
 
         nominal, window, max_hz = self._controller()
+        self._phase("controller parameters")
         outside = [p for p in self.pressures if not window[0] <= p <= window[1]]
         if outside:
             raise PlanError(
@@ -177,16 +172,17 @@ class Tune:
             )  # fmt: skip
         except IdentificationError as exc:
             raise PlanError(f"this experiment cannot identify the rig: {exc}") from exc
-        folders = [
-            self._sweep(p, self.lambdas, f"identify-{i + 1}", nominal, window)
-            for i, p in enumerate(self.pressures)
-        ]
+        folders = []
+        for i, p in enumerate(self.pressures):
+            folders.append(self._sweep(p, self.lambdas, f"identify-{i + 1}", nominal, window))
+            self._phase(f"identify-{i + 1} sweep")
         try:
             curves = load_curves([f / "curve.csv" for f in folders], nominal)
             result = fit_curves(curves, nominal, model=self.args.model, free=free)
         except IdentificationError as exc:
             raise TuneError(f"identification failed: {exc}") from exc
         write_fit(result, self.out)
+        self._phase("fit")
         plan = tuning.plan_tuning(
             result.geometry, nominal, *window, curves[0].operating_pressure_pa,
             criterion=self.args.criterion, model=self.args.model,
@@ -199,11 +195,15 @@ class Tune:
         folder = self._sweep(
             plan.chosen.pressure_pa, verify_lambdas, "verify", nominal, window, plan.commanded_zeta_a
         )
+        self._phase("verify sweep")
         tuned = load_curves([folder / "curve.csv"], nominal)[0] if (folder / "curve.csv").is_file() else None
         summary = tune_summary(result, plan, curves[0], tuned, folders, folder)
-        (self.out / "tune.json").write_text(json.dumps(summary, indent=2) + "\n")
         self._plot(result, plan, curves[0], tuned)
+        self._phase("outputs")
+        summary["phases"] = phase_summary(self.phases, [*folders, folder])
+        (self.out / "tune.json").write_text(json.dumps(summary, indent=2) + "\n")
         print(_summary_text(summary))
+        print(_phases_text(summary["phases"]))
         print(f"run folder: {self.out}")
         return 0 if tuned is not None else 1
 
@@ -231,7 +231,6 @@ class Tune:
         from airdamper_rig.model.tuning import commanded_zeta_a
 
         target = commanded_zeta_a(nominal, pressure_pa, *window) if zeta_a is None else zeta_a
-        self._settle_thermally(name, target, nominal)
         folder = self.out / name
         folder.mkdir(parents=True, exist_ok=True)  # sweep.run() would; Sweep itself expects the folder
         argv = [
@@ -254,57 +253,6 @@ class Tune:
             raise TuneError(f"{name}: the sweep gave no curve (exit {status}; see {folder})")
         return folder
 
-    def _settle_thermally(self, name: str, target_zeta_a: float, nominal: Any) -> None:
-        """Command the sweep's setting, wait for the pressure to settle, then for the gas to reach the wall
-        temperature: a fill heats the tank gas (a vent cools it) and the controller's holding valve command
-        decays with the tanks' thermal time constant (20-60 s, PHYSICS.md). Measured warm, the tank spring is
-        stiffer by about half the relative excess temperature, which biases the fit."""
-        from sensor_msgs.msg import FluidPressure
-        from std_msgs.msg import Float64
-
-        from airdamper_rig.model.damper import pressure_for_zeta_a
-        from airdamper_rig.rosclient import RosClient
-
-        if self.args.thermal_fraction >= 1.0:
-            return
-        observer = sweep.SweepObserver()
-        valve: list[tuple[float, float]] = []
-        with RosClient("airdamper_tune_settle") as client:
-            client.subscribe_polled("/damper/pressure", FluidPressure, observer.on_pressure)
-            client.subscribe_polled("/damper/pressure_setpoint", FluidPressure, observer.on_setpoint)
-            client.subscribe(
-                "/damper/valve_command", Float64, lambda m: valve.append((time.monotonic(), m.data))
-            )
-            observer.expect_setpoint(float(pressure_for_zeta_a(nominal, target_zeta_a)))
-            reason = client.set_parameters("/pressure_controller", {"target_zeta_a": target_zeta_a})[0]
-            if reason:
-                raise TuneError(f"{name}: target_zeta_a = {target_zeta_a:.6g} refused: {reason}")
-            deadline = time.monotonic() + self.args.settle_timeout
-            while not observer.pressure_settled(window_s=2.0, rel_tol=0.01):
-                if time.monotonic() > deadline:
-                    raise TuneError(
-                        f"{name}: the pressure did not settle in {self.args.settle_timeout:.0f} s"
-                    )
-                time.sleep(0.5)
-            settled = time.monotonic()
-            progress, reported = sweep.Progress(1), settled
-            while True:
-                time.sleep(1.0)
-                state = thermal_state(valve, settled, time.monotonic(), THERMAL_WINDOW_S)
-                if state is not None and state <= self.args.thermal_fraction:
-                    return
-                waited = time.monotonic() - settled
-                if waited > self.args.thermal_timeout:
-                    print(f"{name}: gas still not at wall temperature after {waited:.0f} s; measuring anyway",
-                          file=sys.stderr)  # fmt: skip
-                    return
-                if state is not None and (progress.tty or time.monotonic() - reported >= 15.0):
-                    reported = time.monotonic()
-                    progress.update(
-                        f"{name}: gas to wall temperature: holding valve at {100 * state:.0f} % of its first "
-                        f"value ({waited:.0f} s)"
-                    )
-
     def _plot(self, result: Any, plan: Any, start: Any, tuned: Any) -> None:
         from airdamper_rig.model import tuning
         from airdamper_rig.report.identification_figures import plot_tune
@@ -313,24 +261,6 @@ class Tune:
             result.geometry, plan.pressure_min_pa, plan.pressure_max_pa, plan.model
         )
         plot_tune(plan, result.geometry, landscape, start, tuned, self.out / "tune.png")
-
-
-def thermal_state(
-    valve: list[tuple[float, float]], settled_s: float, now_s: float, window_s: float
-) -> float | None:
-    """|mean valve command| of the last window over that of the first window after ``settled_s`` (samples
-    (t [s], command)). 0 when the last window's mean is indistinguishable from zero: within
-    3 std / sqrt(window [s]) of its samples (about one independent sample per second behind the controller's
-    0.3 Hz pressure filter). None until both windows are full (the second starts where the first ends)."""
-    if now_s - settled_s < 2.0 * window_s:
-        return None
-    first = np.array([v for t, v in valve if settled_s <= t < settled_s + window_s])
-    last = np.array([v for t, v in valve if now_s - window_s <= t <= now_s])
-    if first.size < 2 or last.size < 2:
-        return None
-    if abs(last.mean()) <= 3.0 * last.std() / math.sqrt(window_s) or first.mean() == 0.0:
-        return 0.0
-    return float(abs(last.mean() / first.mean()))
 
 
 def tune_summary(
@@ -378,6 +308,43 @@ def tune_summary(
         },
         "runs": {"identify": [str(p) for p in identify], "verify": str(verify)},
     }
+
+
+def phase_summary(wall_s: dict[str, float], sweeps: list[Path]) -> dict[str, Any]:
+    """tune.json's "phases": wall seconds per phase, and per sweep (its timing.json) the plant seconds from
+    its target change to the pressure landing and to its first point, and of the whole sweep (to its last
+    point's window end)."""
+    import csv
+
+    per_sweep: dict[str, dict[str, float]] = {}
+    for folder in sweeps:
+        entry: dict[str, float] = {}
+        timing = folder / "timing.json"
+        if timing.is_file():
+            data = json.loads(timing.read_text())
+            entry = {k: data[k] for k in ("pressure_landed_s", "valve_limited_s", "first_point_s", "ratio")}
+        curve = folder / "curve.csv"
+        if curve.is_file() and timing.is_file():
+            with open(curve) as f:
+                ends = [float(r["t_end_s"]) for r in csv.DictReader(f)]
+            starts = json.loads(timing.read_text()).get("changed_s", math.nan)
+            entry["sweep_s"] = max(ends) - starts if ends else math.nan
+        per_sweep[folder.name] = entry
+    return {"wall_s": wall_s, "wall_total_s": round(sum(wall_s.values()), 2), "sweeps_plant_s": per_sweep}
+
+
+def _phases_text(phases: dict[str, Any]) -> str:
+    lines = [f"wall time {phases['wall_total_s']:.1f} s:"]
+    lines += [f"  {name:24s} {seconds:7.1f} s" for name, seconds in phases["wall_s"].items()]
+    for name, entry in phases["sweeps_plant_s"].items():
+        if entry:
+            lines.append(
+                f"  {name}: pressure landed {entry['pressure_landed_s']:.2f} s after its target change "
+                f"(valve-limited {entry['valve_limited_s']:.2f} s), first point at "
+                f"{entry['first_point_s']:.2f} s (ratio to its limit {entry['ratio']:.2f}), sweep "
+                f"{entry.get('sweep_s', math.nan):.1f} s of plant time"
+            )
+    return "\n".join(lines)
 
 
 def _plan_text(result: Any, plan: Any) -> str:

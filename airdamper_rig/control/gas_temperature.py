@@ -15,7 +15,8 @@ transmissibility point needs the gas temperature as well as the pressure.
 - **Envelope.** Counting drifts when the valve model is off (a leak, a wrong conductance), so the estimate is
   kept within what physics allows (the count is projected onto it while the loop holds): |T / T0 - 1| can
   grow only by what the most the valve can have moved (at its highest conductance) does to gas without
-  heat exchange, and shrinks at least as fast as the slowest wall exchange (``time_constant_max_s``). Long
+  heat exchange, and shrinks at least as fast as the slowest wall exchange (``time_constant_max_s``, a
+  bound the configuration gives: a count that is off would also skew the identified time constant). Long
   after a step the envelope, and with it the estimate, is back at T0.
 - **Heat exchange identified.** The pressure moves as the valve and the heat exchange make it:
   dp/dt = dp/dt(valve) - lambda p (T - T0) / T. Per second the observer has one block of (valve pressure
@@ -42,6 +43,8 @@ from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
 _R = GAS_CONSTANT_AIR_J_PER_KG_K
 BLOCK_S = 1.0  # identification block [s]
+ENVELOPE_BLOCK_S = 1.0  # the envelope grows by the net adiabatic change of each second ...
+ENVELOPE_PROMPT = 1e-3  # ... or at once when that reaches this
 REST_OPENING = 0.05  # an opening at least this wide ends the rest the observer was seeded in
 MIN_EXCESS = 3e-3  # |T / T0 - 1| below this says too little about the heat exchange to identify it
 MIN_BLOCKS = 2  # blocks before the identified value may replace the prior ...
@@ -124,6 +127,7 @@ class GasTemperatureObserver:
         self._pressure_pa = math.nan
         self._chamber_reference_pa = math.nan  # the chambers held p V_c / (R T0) at this pressure
         self._at_rest = False  # seeded at T0 and the valve has not moved air since
+        self._pending_change = self._pending_s = 0.0  # the envelope's growth not yet added
         self._fit = _BlockFit(self.config)
 
     @property
@@ -235,7 +239,8 @@ class GasTemperatureObserver:
         return pressure_pa * v.tank_volume_m3 / (_R * self._tank_mass_kg(pressure_pa)) / v.temperature_k - 1.0
 
     def _excess_within_envelope(self, pressure_pa: float) -> float:
-        return max(-self.envelope, min(self.envelope, self._counted_excess(pressure_pa)))
+        bound = self.envelope + abs(self._pending_change)
+        return max(-bound, min(bound, self._counted_excess(pressure_pa)))
 
     def _grow_envelope(self, dt_s: float, relative_mass: float, excess: float) -> None:
         """The bound on |T/T0 - 1| after a valve flow of ``relative_mass`` (dm / m_t) with no heat exchange,
@@ -245,15 +250,21 @@ class GasTemperatureObserver:
             change = (n - 1.0 - excess) * relative_mass
         else:  # gas out at T: m dT = (n - 1) T dm
             change = (n - 1.0) * (1.0 + excess) * relative_mass
-        slowest = 1.0 / max(self.config.time_constant_max_s, self._fit.upper_time_constant_s())
-        self.envelope = self.envelope * math.exp(-slowest * dt_s) + abs(change)
+        self.envelope *= math.exp(-dt_s / self.config.time_constant_max_s)
+        # the flows of a second are summed with their signs: a hold's small fills and vents undo each other
+        # (to first order in the excess), a transfer's add up
+        self._pending_change += change
+        self._pending_s += dt_s
+        if self._pending_s >= ENVELOPE_BLOCK_S or abs(self._pending_change) >= ENVELOPE_PROMPT:
+            self.envelope += abs(self._pending_change)
+            self._pending_change = self._pending_s = 0.0
 
     def _project_onto_envelope(self, pressure_pa: float) -> None:
         """Keep the counted mass consistent with the bounded temperature (counting errors do not persist).
         Only while holding, at the low-noise pressure: in a transfer the fast pressure estimate's own error
         would move the count."""
         counted = self._counted_excess(pressure_pa)
-        bounded = max(-self.envelope, min(self.envelope, counted))
+        bounded = self._excess_within_envelope(pressure_pa)
         if bounded != counted:
             self.mass_kg = self._air_mass_kg(pressure_pa, 1.0 + bounded)
 
@@ -317,11 +328,3 @@ class _BlockFit:
         if not (rate > 0.0 and std <= MAX_REL_STD * rate):  # not seen well enough (or a leak): the prior
             return Relaxation(prior, math.inf, self._count)
         return Relaxation(rate, std, self._count)
-
-    def upper_time_constant_s(self) -> float:
-        """The identified time constant's upper 95 % end (0 before identification)."""
-        fit = self.result()
-        if not math.isfinite(fit.std_per_s):
-            return 0.0
-        low_rate = fit.rate_per_s - 2.0 * fit.std_per_s
-        return math.inf if low_rate <= 0.0 else 1.0 / low_rate

@@ -279,7 +279,7 @@ class PressureLoop:
         if self.state is LoopState.HOLD:
             self.state = self._state_before_hold
         opening = self._opening_since_last(applied)
-        elapsed, dt = self._advance_time(stamp_s)
+        elapsed, dt = self._advance_time(stamp_s, applied)
         self.last_reading_pa = reading_pa
         filtered = self.filter.update(reading_pa, dt)
         if self.state is not LoopState.FAULT:
@@ -323,16 +323,14 @@ class PressureLoop:
             return max(-1.0, min(1.0, applied))
         return 0.0 if self._held_command is not None else self.valve_command
 
-    def _advance_time(self, stamp_s: float) -> tuple[float, float]:
+    def _advance_time(self, stamp_s: float, applied: float | None) -> tuple[float, float]:
         """(seconds since the previous reading, the same or 0 after a gap), growing the safety observer over
         the real interval."""
         last, self._last_stamp_s = self._last_stamp_s, stamp_s
         if last is None:
             return 0.0, 0.0
         elapsed = max(stamp_s - last, 0.0)
-        held = self._held_command
-        commands = (self.valve_command,) if held is None else (held, 0.0)
-        self._moved_pa = self.bounds.predict(elapsed, commands)
+        self._moved_pa = self.bounds.predict(elapsed, self._commands_in_effect(last, applied))
         self._held_command = None
         if not elapsed <= MAX_GAP_S:
             self.filter.reset()
@@ -340,6 +338,19 @@ class PressureLoop:
             self.drive.reset()
             return elapsed, 0.0
         return elapsed, elapsed
+
+    def _commands_in_effect(self, last_s: float, applied: float | None) -> tuple[float, ...]:
+        """Every opening the valve may have applied since the reading at ``last_s``: the command sent then,
+        those sent within the loop delay before it (the board applies a command that late), what the board
+        reports it applied (a host or simulator stall can hold an older command longer); closed too, after
+        a hold. The safety observer grows its interval by all of them."""
+        window = self.delay.seconds + 1.0 / self.config.sample_rate_hz
+        commands = (*self.delay.recent_commands(last_s - window), self.valve_command)
+        if applied is not None and math.isfinite(applied):
+            commands = (*commands, max(-1.0, min(1.0, applied)))
+        if self._held_command is not None:
+            commands = (*commands, self._held_command, 0.0)
+        return tuple(dict.fromkeys(commands))
 
     def _observe(
         self, stamp_s: float, reading_pa: float, elapsed_s: float, opening: float, applied: float | None

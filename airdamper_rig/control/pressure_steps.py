@@ -110,6 +110,10 @@ class LoopDelay:
     def seconds(self) -> float:
         return max(self._measured) if self._measured else self.default_s
 
+    def recent_commands(self, since_s: float) -> tuple[float, ...]:
+        """The distinct commands sent at or after ``since_s`` [s] (the valve may still apply any of them)."""
+        return tuple(dict.fromkeys(c for t, c, _ in self._sent if t >= since_s))
+
     def sent(self, stamp_s: float, command: float) -> None:
         last = self._sent[-1][1] if self._sent else math.nan
         self._sent.append((stamp_s, command, not abs(command - last) < DISTINCT_COMMAND))

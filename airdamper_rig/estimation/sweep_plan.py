@@ -1,12 +1,14 @@
-"""The sweep's stepping logic, without ROS: which frequencies, when the pressure (and the tank gas) has
-settled, which point belongs to which step, what to tell the user. ``airdamper sweep`` wires it to the graph.
+"""The sweep's stepping logic, without ROS: which frequencies, when the pressure has landed, which point
+belongs to which step, what to tell the user. ``airdamper sweep`` wires it to the graph.
 
 The sweep moves to the next frequency the moment the estimator's point for the current one arrives; the cam
 ramps fast (cam_motor ``ramp_hz_per_s``, 5 Hz/s), so a step is over in well under a cycle and the estimator's
 settle prediction (poles of the model at the operating point, the measured cam approach) decides when the
-window starts. After a pressure change the sweep also waits until the tank gas is back near the wall
-temperature (:mod:`airdamper_rig.model.thermal`): a warm tank is a stiffer spring, and the theory at the
-operating point assumes the wall temperature.
+window starts. After a pressure change the sweep waits only until the pressure has landed: it does not wait
+for the tank gas a fill warmed (or a vent cooled) to come back to the wall temperature. The pressure
+controller observes that gas and reports k and zeta_a of the damper as it acts, so each point carries the
+operating point of its own window, and the theory is evaluated there (:func:`physical_mt1`,
+:func:`airdamper_rig.model.thermal.operating_point_frf`).
 """
 
 from __future__ import annotations
@@ -23,15 +25,15 @@ from airdamper_rig.contract import GRAPH_NODE_NAMES
 from airdamper_rig.estimation.curve import TransmissibilityPoint
 from airdamper_rig.estimation.dwell import DwellRecord
 from airdamper_rig.model import frf
-from airdamper_rig.model.damper import damper_properties
+from airdamper_rig.model.damper import k_at_pressure
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.thermal import fill_temperature_ratio, relaxation_time_s, temperature_sensitivity
+from airdamper_rig.model.thermal import operating_point_frf
 
 # lambda = w / w1: 0.5 .. 2.0, denser near resonance
 DEFAULT_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.4, 1.6, 1.8, 2.0)
 MATCH_REL = 0.02  # a point belongs to a step when its frequency is within this of the commanded one
-THERMAL_TOLERANCE_REL = 2e-4  # Mt1 error the warm tank may still cause when the sweep starts measuring
-TANK_TIME_CONSTANT_S = 40.0  # thermal time constant of the tanks (PHYSICS.md: 20-60 s; the sim plant's)
+LANDED_WINDOW_S = 0.5  # the pressure has landed when this much of it sits within ...
+LANDED_BAND = 5e-3  # ... this fraction of the setpoint (the pressure loop's step band)
 
 
 def parse_lambdas(text: str) -> list[float]:
@@ -113,55 +115,90 @@ def matches(frequency_hz: float, commanded_hz: float) -> bool:
 def pressure_settled(
     samples: Sequence[tuple[float, float]], setpoint_pa: float, window_s: float, rel_tol: float
 ) -> bool:
-    """All (stamp [s], pressure [Pa]) samples of the last ``window_s`` (stamp time) are within ``rel_tol``
-    of the setpoint, and the samples span at least that window."""
+    """The (stamp [s], pressure [Pa]) samples span at least the last ``window_s`` (stamp time), and the
+    mean of each half of that window is within ``rel_tol`` of the setpoint (means: the transducer's noise
+    alone may be a large part of a tight band; two halves: a pressure still on its way fails)."""
     if not samples or not math.isfinite(setpoint_pa):
         return False
     newest = samples[-1][0]
     if newest - samples[0][0] < window_s:
         return False
-    return all(abs(p - setpoint_pa) <= rel_tol * setpoint_pa for t, p in samples if t >= newest - window_s)
+    middle = newest - 0.5 * window_s
+    halves = (
+        [p for t, p in samples if newest - window_s <= t < middle],
+        [p for t, p in samples if t >= middle],
+    )
+    return all(half and abs(sum(half) / len(half) - setpoint_pa) <= rel_tol * setpoint_pa for half in halves)
 
 
 @dataclass(frozen=True)
-class ThermalWait:
-    """How long to let the tank gas relax after a pressure change before measuring."""
+class PressureChange:
+    """A target change as the sweep saw it [Pa abs; s of stamp time], and the valve-limited time of its
+    pressure step (full opening, the nominal valve; inf: the valve cannot get there)."""
 
-    wait_s: float
-    temperature_excess: float  # |T/T0 - 1| right after the change (no heat exchange during it)
-    sensitivity: float  # largest |d ln Mt1 / d (T/T0)| over the swept lambdas
+    from_pa: float
+    to_pa: float
+    changed_s: float
+    landed_s: float
+    valve_limited_s: float
+
+    @property
+    def landing_s(self) -> float:
+        return self.landed_s - self.changed_s
 
     def describe(self) -> str:
         return (
-            f"tank gas up to {100 * self.temperature_excess:.1f} % off the wall temperature after the "
-            f"pressure change: {self.wait_s:.0f} s for it to move Mt1 by less than "
-            f"{100 * THERMAL_TOLERANCE_REL:.2g} %"
+            f"pressure {self.from_pa:.6g} -> {self.to_pa:.6g} Pa: landed (+-{100 * LANDED_BAND:g} % over "
+            f"{LANDED_WINDOW_S:g} s) {self.landing_s:.2f} s after the target change; valve-limited "
+            f"{self.valve_limited_s:.2f} s"
         )
 
 
-def thermal_wait(
-    geometry: RigGeometry,
-    pressure_from_pa: float,
-    pressure_to_pa: float,
-    lambdas: Sequence[float],
-    time_constant_s: float = TANK_TIME_CONSTANT_S,
-    tolerance_rel: float = THERMAL_TOLERANCE_REL,
-) -> ThermalWait:
-    """The wait after a change from ``pressure_from_pa`` to ``pressure_to_pa`` (0 s when it is too small
-    to matter, or ``time_constant_s`` is 0)."""
-    if not (math.isfinite(pressure_from_pa) and pressure_from_pa > 0):
-        pressure_from_pa = pressure_to_pa  # unknown start: nothing to wait for
-    excess = abs(fill_temperature_ratio(pressure_from_pa, pressure_to_pa, geometry.polytropic_index) - 1.0)
-    props = damper_properties(geometry, pressure_to_pa)
-    sens = temperature_sensitivity(
-        np.asarray(lambdas, dtype=float),
-        float(props.k),
-        float(props.zeta_a),
-        geometry.system_damping_ratio,
-        geometry.tank_volume_ratio,
+def first_point_timing(change: PressureChange, first: DwellRecord | None) -> dict[str, float]:
+    """What the way from a target change to the first point cost [s of stamp time], beside its physical
+    limit: the valve-limited pressure step plus the first point's own limit (settle from the poles and the
+    minimum window, from its frequency's arrival). ``cam_arrival_s``: from the landing (when the sweep
+    commands the first frequency) to that frequency's arrival, the cam's ramp and motor lag from rest. NaN
+    where the first dwell gave no point."""
+    out = {
+        "pressure_from_pa": change.from_pa,
+        "pressure_to_pa": change.to_pa,
+        "changed_s": change.changed_s,
+        "pressure_landed_s": change.landing_s,
+        "valve_limited_s": change.valve_limited_s,
+        "cam_arrival_s": math.nan,
+        "first_point_s": math.nan,
+        "first_point_limit_s": math.nan,
+        "ratio": math.nan,
+    }
+    if first is not None and first.point and math.isfinite(first.physical_limit_s):
+        out["cam_arrival_s"] = first.t_start_s - change.landed_s
+        out["first_point_s"] = first.window_end_s - change.changed_s
+        out["first_point_limit_s"] = change.valve_limited_s + first.physical_limit_s
+        out["ratio"] = out["first_point_s"] / out["first_point_limit_s"]
+    return out
+
+
+def physical_mt1(row: Mapping[str, float], geometry: RigGeometry) -> float:
+    """|X1/U| of the physical (three-element) model at the operating point a row reports: its k and zeta_a
+    are the damper's as it acted (the tank gas possibly warmer or colder than the wall), their ratio to the
+    wall-temperature k at its pressure is the spring factor (1 for rows without a pressure)."""
+    factor = 1.0
+    pressure = float(row.get("pressure_pa", math.nan))
+    if math.isfinite(pressure) and pressure > 0.0:
+        factor = float(row["k"]) / float(k_at_pressure(geometry, pressure))
+    return float(
+        np.abs(
+            operating_point_frf(
+                row["lambda"],
+                row["k"],
+                row["zeta_a"],
+                geometry.system_damping_ratio,
+                geometry.tank_volume_ratio,
+                factor,
+            )
+        )
     )
-    worst = float(np.max(np.abs(sens)))
-    return ThermalWait(relaxation_time_s(excess, worst, tolerance_rel, time_constant_s), excess, worst)
 
 
 def select_points(lambdas: Sequence[float], rows: Sequence[Mapping[str, float]]) -> list[Mapping[str, float]]:
@@ -226,14 +263,16 @@ def summary_text(points: Sequence[TransmissibilityPoint | Mapping[str, float]], 
         " lambda   Mt1 meas  +/- std    physical  error    paper",
     ]
     for r in rows:
-        phys = float(np.abs(frf.frf_three_element(r["lambda"], r["k"], r["zeta_a"], zeta1, nt)))
+        phys = physical_mt1(r, geometry)
         paper = float(np.abs(frf.frf_maxwell(r["lambda"], r["k"], r["zeta_a"], zeta1)))
         lines.append(
             f" {r['lambda']:6.3f}  {r['mt1']:8.4f}  {r['mt1_std']:8.1e}  {phys:8.4f}  "
             f"{100 * (r['mt1'] / phys - 1):+6.2f}%  {paper:7.4f}"
         )
     grid = np.linspace(0.3, 2.5, 4401)
-    phys_curve = np.abs(frf.frf_three_element(grid, k, zeta_a, zeta1, nt))
+    pressure = float(np.nanmean([r.get("pressure_pa", math.nan) for r in rows]))
+    factor = k / float(k_at_pressure(geometry, pressure)) if math.isfinite(pressure) and pressure > 0 else 1.0
+    phys_curve = np.abs(operating_point_frf(grid, k, zeta_a, zeta1, nt, factor))
     paper_curve = np.abs(frf.frf_maxwell(grid, k, zeta_a, zeta1))
     i = int(np.argmax(mt1))
     lines.append(f"peak measured: Mt1 = {mt1[i]:.4f} at lambda = {lam[i]:.3f} (of the swept points)")

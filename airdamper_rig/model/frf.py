@@ -48,7 +48,7 @@ def three_element_impedance(
     frequency_ratio: float | np.ndarray,
     k: float | np.ndarray,
     zeta_a: float | np.ndarray,
-    tank_volume_ratio: float,
+    tank_volume_ratio: float | np.ndarray,
 ) -> np.ndarray:
     """Z of the physical damper: cylinder spring (Nt k) in series with (tank spring k || dashpot)."""
     s = _s(frequency_ratio)
@@ -74,7 +74,7 @@ def frf_three_element(
     k: float | np.ndarray,
     zeta_a: float | np.ndarray,
     zeta1: float,
-    tank_volume_ratio: float,
+    tank_volume_ratio: float | np.ndarray,
 ) -> np.ndarray:
     """X1/U with the physically correct three-element air damper."""
     z = three_element_impedance(frequency_ratio, k, zeta_a, tank_volume_ratio)
@@ -119,7 +119,7 @@ def frf_model(
     k: float | np.ndarray,
     zeta_a: float | np.ndarray,
     zeta1: float,
-    tank_volume_ratio: float | None = None,
+    tank_volume_ratio: float | np.ndarray | None = None,
 ) -> np.ndarray:
     """X1/U by model name: "case1" (no damper), "paper" (Maxwell), "physical" (three-element, needs Nt)."""
     if model == "case1":

@@ -73,6 +73,12 @@ class MeasuredCurve:
     pressure_pa: np.ndarray  # operating pressure of each row [Pa abs]
     frequency_std_hz: np.ndarray
     label: str = ""
+    spring_factor: np.ndarray | None = None  # per row: tank spring over that at T0 (None: all 1)
+
+    @property
+    def spring_factors(self) -> np.ndarray:
+        """(1 + T / T0) / 2 of each row's tank gas (model/thermal.py), 1 where the gas was at T0."""
+        return np.ones(self.frequency_hz.shape) if self.spring_factor is None else self.spring_factor
 
     @property
     def size(self) -> int:
@@ -96,6 +102,9 @@ def curve_from_rows(
     Usable: finite frequency > 0, mt1 > 0, mt1_std > 0 and phase. phase_std_deg defaults to mt1_std / mt1 in
     radians (circular ratio noise, as the estimator's sine fits give). The pressure of a row is
     ``pressure_pa`` when given, else its pressure_pa column, else the pressure the row's nominal k implies.
+    A row with both pressure_pa and k measured the damper as it acted, its tank gas possibly warmer or colder
+    than the wall (the pressure controller's observer): k over the nominal k at that pressure is the row's
+    spring factor (fit with the nominal geometry the controller used).
     """
     kept: list[tuple[float, ...]] = []
     for row in rows:
@@ -109,10 +118,11 @@ def curve_from_rows(
             phase_std = math.degrees(std / mt1)
         p = pressure_pa if pressure_pa is not None else _row_pressure(row, geometry)
         f_std = float(row.get("frequency_std_hz", 0.0))
-        kept.append((f, mt1, phase, std, phase_std, p, f_std if math.isfinite(f_std) else 0.0))
+        factor = 1.0 if pressure_pa is not None else _row_spring_factor(row, geometry)
+        kept.append((f, mt1, phase, std, phase_std, p, f_std if math.isfinite(f_std) else 0.0, factor))
     kept.sort()
-    c = np.array(kept, dtype=float).reshape(-1, 7).T
-    curve = MeasuredCurve(c[0], c[1], c[2], c[3], c[4], c[5], c[6], label=label)
+    c = np.array(kept, dtype=float).reshape(-1, 8).T
+    curve = MeasuredCurve(c[0], c[1], c[2], c[3], c[4], c[5], c[6], label=label, spring_factor=c[7])
     missing = ~np.isfinite(curve.pressure_pa) | (curve.pressure_pa <= 0)
     if curve.size and np.any(missing):
         raise IdentificationError(
@@ -134,6 +144,18 @@ def _row_pressure(row: Mapping[str, float], geometry: RigGeometry) -> float:
     if _positive(k):
         return k * geometry.spring_rate_n_per_m / _tank_spring_per_pa(geometry)
     return math.nan
+
+
+WARM_FACTOR_RANGE = (0.8, 1.5)  # a spring factor outside this (T/T0 0.6-2.0) is another geometry's k: 1
+
+
+def _row_spring_factor(row: Mapping[str, float], geometry: RigGeometry) -> float:
+    p, k = float(row.get("pressure_pa", math.nan)), float(row.get("k", math.nan))
+    if not (_positive(p) and _positive(k)):
+        return 1.0
+    factor = k * geometry.spring_rate_n_per_m / (_tank_spring_per_pa(geometry) * p)
+    low, high = WARM_FACTOR_RANGE
+    return factor if low <= factor <= high else 1.0
 
 
 def _tank_spring_per_pa(geometry: RigGeometry) -> float:
@@ -350,6 +372,7 @@ class _Problem:
     fixed: dict[str, float]  # nominal values of the fixed parameters, start values of the free ones
     f: np.ndarray
     p: np.ndarray
+    factor: np.ndarray
     mt1: np.ndarray
     phase_rad: np.ndarray
     mt1_var: np.ndarray
@@ -372,20 +395,22 @@ class _Problem:
     def _k1(self, v: Mapping[str, float]) -> float:
         return self.geometry.sprung_mass_kg * (2.0 * math.pi * v["natural_frequency_hz"]) ** 2
 
-    def frf_at(self, x: np.ndarray, f: np.ndarray, p: np.ndarray) -> np.ndarray:
+    def frf_at(self, x: np.ndarray, f: np.ndarray, p: np.ndarray, factor: np.ndarray) -> np.ndarray:
+        """The model at frequencies ``f``, pressures ``p`` and tank spring factors ``factor`` (a warm tank
+        acts as the same tank at p x factor, its cylinder spring staying at p: Nt / factor)."""
         v = self.values(x)
-        ratio = p / self.reference_pressure_pa
+        ratio = p * factor / self.reference_pressure_pa
         return frf.frf_model(
             self.model,
             f / v["natural_frequency_hz"],
             v["k"] * ratio,
             v["zeta_a"] / np.sqrt(ratio),
             v["system_damping_ratio"],
-            self.geometry.tank_volume_ratio,
+            self.geometry.tank_volume_ratio / factor,
         )
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        h = self.frf_at(x, self.f, self.p)
+        h = self.frf_at(x, self.f, self.p, self.factor)
         phase_error = np.angle(h * np.exp(-1j * self.phase_rad))  # model - data, wrapped
         return np.concatenate([(np.abs(h) - self.mt1) / self.sigma_mt1, phase_error / self.sigma_phase])
 
@@ -397,7 +422,8 @@ class _Problem:
         if not np.any(self.f_var > 0):
             return
         df = 1e-6 * self.f
-        hi, lo = self.frf_at(x, self.f + df, self.p), self.frf_at(x, self.f - df, self.p)
+        hi = self.frf_at(x, self.f + df, self.p, self.factor)
+        lo = self.frf_at(x, self.f - df, self.p, self.factor)
         dmag = (np.abs(hi) - np.abs(lo)) / (2 * df)
         dphase = np.angle(hi * np.conj(lo)) / (2 * df)
         self.sigma_mt1 = np.sqrt(self.mt1_var + dmag**2 * self.f_var)
@@ -527,6 +553,7 @@ def _problem(
         fixed=start,
         f=stack["frequency_hz"],
         p=stack["pressure_pa"],
+        factor=np.concatenate([c.spring_factors for c in curves]),
         mt1=stack["mt1"],
         phase_rad=np.radians(stack["phase_deg"]),
         mt1_var=stack["mt1_std"] ** 2,
@@ -650,7 +677,7 @@ def _result(problem: _Problem, curves: Sequence[MeasuredCurve], x: np.ndarray, j
                 pressure_pa=curve.operating_pressure_pa,
                 k=estimate(_scaled("k", ratio), float(props.k)),
                 zeta_a=estimate(_scaled("zeta_a", 1.0 / math.sqrt(ratio)), float(props.zeta_a)),
-                frf=problem.frf_at(x, curve.frequency_hz, curve.pressure_pa),
+                frf=problem.frf_at(x, curve.frequency_hz, curve.pressure_pa, curve.spring_factors),
                 mt1_residual=-residuals[rows],
                 phase_residual=-residuals[n_rows + rows.start : n_rows + rows.stop],
             )

@@ -55,6 +55,8 @@ class PressureRig:
         self.transducer = PressureTransducer(self.sensor, np.random.default_rng(self.seed))
         self._pending: deque[float] = deque([0.0] * self.delay_samples)
         self.applied = 0.0
+        self.rows = np.empty((0, 11))
+        self.last_reading_pa = math.nan
 
     @property
     def period_s(self) -> float:
@@ -69,13 +71,18 @@ class PressureRig:
             self.step()
         return self
 
-    def step(self) -> Sample:
-        """One sample period: the valve applies the command due now, the plant moves, the loop reads."""
+    def step(self, sample_times_s: np.ndarray | None = None) -> Sample:
+        """One sample period: the valve applies the command due now, the plant moves, the loop reads. The
+        plant states at ``sample_times_s`` (within the period, sorted) are kept in ``rows``."""
         self.applied = self._pending.popleft()
         inputs = PlantInputs(cam_speed_command_rad_s=2.0 * math.pi * self.cam_hz, valve_command=self.applied)
         self.t_s += self.period_s
-        (row,) = self.model.advance(self.t_s, inputs, [self.t_s])
+        inside = np.asarray([] if sample_times_s is None else sample_times_s, dtype=float)
+        times = np.append(np.clip(inside, self.model.t_s, self.t_s), self.t_s)
+        states = self.model.advance(self.t_s, inputs, times)
+        self.rows, row = states[:-1], states[-1]
         reading = self.transducer.measure(row[PT1])
+        self.last_reading_pa = math.nan if reading is None else reading
         if reading is None:
             self._pending.append(0.0 if self.loop.on_silence(math.inf, 0.0) is not None else self.applied)
         else:
@@ -93,3 +100,7 @@ class PressureRig:
 
     def cam_speed_rad_s(self) -> float:
         return float(self.model.state[OMEGA])
+
+    def gas_temperature_ratio(self) -> float:
+        """T / T0 of the tank gas now (the truth)."""
+        return float(0.5 * (self.model.state[TT1] + self.model.state[TT2]) / self.plant.air_temperature_k)
