@@ -50,7 +50,7 @@ pressure_controller:
     ki: 4.4e-07               # per Pa s
     kd: 0.0                   # s per Pa, on the filtered pressure
     filter_cutoff_hz: 0.3     # 2nd-order low-pass before the holding PID (tank ripple at the excitation)
-    landing_time_s: 0.03      # a transfer lands on the setpoint with this time constant (>= 3x loop delay)
+    landing_time_s: 0.02      # a transfer lands on the setpoint with this time constant (>= 2x loop delay)
     thermal_time_constant_s: 40.0   # prior of the tanks' heat exchange, until identified from the data
     pressure_timeout_s: 0.5   # no pressure frame this long (steady clock) -> valve closed, hold
     sample_rate_hz: 100.0

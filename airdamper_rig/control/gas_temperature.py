@@ -45,7 +45,7 @@ _R = GAS_CONSTANT_AIR_J_PER_KG_K
 BLOCK_S = 1.0  # identification block [s]
 ENVELOPE_BLOCK_S = 1.0  # the envelope grows by the net adiabatic change of each second ...
 ENVELOPE_PROMPT = 1e-3  # ... or at once when that reaches this
-REST_OPENING = 0.05  # an opening at least this wide ends the rest the observer was seeded in
+REST_VALVE_S = 0.02  # this many valve-seconds (|opening| x time) end the rest the observer was seeded in
 MIN_EXCESS = 3e-3  # |T / T0 - 1| below this says too little about the heat exchange to identify it
 MIN_BLOCKS = 2  # blocks before the identified value may replace the prior ...
 MAX_REL_STD = 0.1  # ... once it is known this well
@@ -128,6 +128,7 @@ class GasTemperatureObserver:
         self._chamber_reference_pa = math.nan  # the chambers held p V_c / (R T0) at this pressure
         self._at_rest = False  # seeded at T0 and the valve has not moved air since
         self._pending_change = self._pending_s = 0.0  # the envelope's growth not yet added
+        self._rest_valve_s = 0.0  # valve-seconds since the seed
         self._fit = _BlockFit(self.config)
 
     @property
@@ -136,10 +137,11 @@ class GasTemperatureObserver:
 
     def seed(self, pressure_pa: float, temperature_ratio: float = 1.0) -> None:
         """Start from ``pressure_pa`` with the gas at ``temperature_ratio`` T / T0 (a rig at rest: 1, and
-        then until the valve first opens the air mass follows the pressure estimate as it improves)."""
+        then until the valve has moved air the air mass follows the pressure estimate as it improves)."""
         self._chamber_reference_pa = pressure_pa
         self.mass_kg = self._air_mass_kg(pressure_pa, temperature_ratio)
         self._at_rest = temperature_ratio == 1.0
+        self._rest_valve_s = 0.0
         self.envelope = abs(temperature_ratio - 1.0)
         self._pressure_pa = pressure_pa
 
@@ -195,7 +197,8 @@ class GasTemperatureObserver:
         self._grow_envelope(dt_s, most / tank_mass, gas_k / self.valve.temperature_k - 1.0)
         self.mass_kg += dm
         self._pressure_pa = pressure_pa
-        self._at_rest = self._at_rest and abs(command) < REST_OPENING
+        self._rest_valve_s += abs(command) * dt_s
+        self._at_rest = self._at_rest and self._rest_valve_s < REST_VALVE_S
         if self._at_rest:  # the gas is at T0 until the valve moves air: the mass from the best pressure yet
             self._chamber_reference_pa = pressure_pa
             self.mass_kg = self._air_mass_kg(holding_pressure_pa or pressure_pa, 1.0)

@@ -66,7 +66,7 @@ class PressureControllerConfig:
     target_zeta_a: float = 0.33
     gains: PidGains = field(default_factory=lambda: PidGains(kp=3.5e-6, ki=4.4e-7, kd=0.0))
     filter_cutoff_hz: float = 0.3
-    landing_time_s: float = 0.03
+    landing_time_s: float = 0.02
     estimate_time_s: float = 0.3
     thermal: ThermalConfig = field(default_factory=ThermalConfig)
     pressure_timeout_s: float = 0.5
@@ -148,7 +148,7 @@ PRESSURE_CONTROLLER_PARAMETERS = (
             ),
             ParameterSpec(
                 "landing_time_s",
-                "time constant of a transfer's landing on the setpoint [s] (at least 3x the loop delay)",
+                "time constant of a transfer's landing on the setpoint [s] (at least 2x the loop delay)",
                 0.005,
                 10.0,
             ),
@@ -486,6 +486,8 @@ class PressureLoop:
             cooling_pa_s=self.gas.cooling_rate_pa_s(fast),
             fill_scale=self.conductance.scale(1.0),
             vent_scale=self.conductance.scale(-1.0),
+            fill_scale_std=self.conductance.std(1.0),
+            vent_scale_std=self.conductance.std(-1.0),
         )
 
     def _decide(self, reading_pa: float, filtered_pa: float, dt: float) -> float:

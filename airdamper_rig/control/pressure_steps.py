@@ -8,10 +8,11 @@ stamps, SI units). :mod:`.pressure_loop` wraps it in the safety rules.
   the approach needs, u = (e / tau - cooling) / K(p, direction). K is the pressure rate of a full opening at
   this pressure, gas temperature and direction (a vent near atmospheric pressure is slow): the loop's gain
   follows the plant's. Far from the setpoint that is the full opening (the valve-limited transfer); within
-  K tau it lands on a first-order approach of time constant tau = max(``landing_time_s``, 3 x the loop delay),
+  K tau it lands on a first-order approach of time constant tau = max(``landing_time_s``, 2 x the loop delay),
   the error e taken where the pressure will be once the command acts (the delay measured from the board's
-  applied valve), and towards a point two estimate stds short of the setpoint (the transducer's noise
-  cannot tell the last few tens of pascals in a fraction of a second; the hold closes them without crossing).
+  applied valve), and towards a point two stds short of the setpoint: the estimate's std and that of what the
+  commands still on their way will do (the learned conductance's std). The transducer's noise cannot tell the
+  last few tens of pascals in a fraction of a second; the hold closes them without crossing.
 - **Hold**, once the estimate stayed within ``HOLD_BAND`` of the setpoint for 3 tau: a PID on the low-passed
   pressure (blind to the tank ripple at the excitation) whose gains ``kp``, ``ki``, ``kd`` are valve command
   per Pa at the reference plant gain (filling at 2 bar abs, nominal valve) and are scaled by the plant gain
@@ -33,12 +34,14 @@ from airdamper_rig.control.valve_transfer import plant_gain_pa_s
 
 REFERENCE_PRESSURE_PA = 2.0e5  # kp, ki, kd are per Pa at the fill gain here (nominal valve, wall temperature)
 HOLD_BAND = 1.5e-3  # relative error under which a transfer hands over to the hold
+HOLD_REFERENCE_S = 2.0  # the hold's reference moves from the landing to the setpoint with this time constant
 REENTER_BAND = 0.01  # relative error of the filtered pressure that starts a transfer again
 STEP_BAND = 5e-3  # a step is settled within this fraction of its setpoint ...
 STEP_CONFIRM_S = 1.0  # ... once it stayed there this long
 DELAY_MEMORY = 20  # the loop delay is the largest of this many recent measurements
 DISTINCT_COMMAND = 5e-3  # a command that differs this much from the previous one can be timed
 APPLIED_RESOLUTION = 1.5e-3  # the board reports the applied valve in permille
+LANDING_DELAYS = 2.0  # the landing's time constant is at least this many loop delays (the delay is predicted)
 SHORT_OF_SETPOINT = 2.0  # a transfer aims this many estimate stds short of the setpoint: the hold, on a
 # better-averaged pressure, closes the rest, so noise does not carry a landing past the setpoint
 MODEL_REL_STD = 0.02  # the valve's flow law is this uncertain (relative), its conductance aside
@@ -191,8 +194,10 @@ class PlantState:
     filtered_pa: float  # the low-passed reading
     gas_k: float  # tank gas temperature (observer)
     cooling_pa_s: float  # dp/dt the heat exchange gives now at constant mass
-    fill_scale: float  # learned conductance scales
+    fill_scale: float  # learned conductance scales ...
     vent_scale: float
+    fill_scale_std: float = 0.0  # ... and their stds (relative)
+    vent_scale_std: float = 0.0
 
 
 class ValveDrive:
@@ -209,6 +214,7 @@ class ValveDrive:
         self.mode = "transfer"
         self._near_s = 0.0
         self._direction = 0.0  # of the current transfer: +1 filling up to the setpoint, -1 venting down
+        self._gap_pa = 0.0  # the hold's reference is this far from the setpoint (decaying)
 
     def _rate_gains(self, gains: PidGains) -> PidGains:
         g = self.reference_gain_pa_s
@@ -228,7 +234,7 @@ class ValveDrive:
         self.pid.reset()
 
     def landing_time(self, delay_s: float) -> float:
-        return max(self.landing_time_s, 3.0 * delay_s)
+        return max(self.landing_time_s, LANDING_DELAYS * delay_s)
 
     def gain(self, state: PlantState, direction: float) -> float:
         """|dp/dt| of a full opening in ``direction`` here [Pa/s] (never 0: the valve's weakest)."""
@@ -254,27 +260,37 @@ class ValveDrive:
     ) -> tuple[float, float]:
         tau = self.landing_time(delay_s)
         if self._direction == 0.0:
+            nowhere = max(HOLD_BAND * setpoint_pa, SHORT_OF_SETPOINT * state.fast_std_pa)
+            if abs(setpoint_pa - state.fast_pa) <= nowhere:  # nothing the readings can tell to go: hold
+                self._enter_hold(setpoint_pa - state.fast_pa)
+                return self._hold(setpoint_pa, state, dt_s)
             self._direction = 1.0 if setpoint_pa > state.fast_pa else -1.0
-        aim = setpoint_pa - self._direction * SHORT_OF_SETPOINT * state.fast_std_pa
-        ahead = state.fast_pa + self.rate_of(state, last_command) * delay_s
+        coming = self.rate_of(state, last_command) * delay_s  # what the commands on their way still do
+        scale_std = state.fill_scale_std if last_command > 0.0 else state.vent_scale_std
+        unsure = math.hypot(state.fast_std_pa, scale_std * (coming - state.cooling_pa_s * delay_s))
+        aim = setpoint_pa - self._direction * SHORT_OF_SETPOINT * unsure
+        ahead = state.fast_pa + coming
         rate = (aim - ahead) / tau - state.cooling_pa_s
         near = abs(setpoint_pa - state.fast_pa) <= HOLD_BAND * setpoint_pa
         self._near_s = self._near_s + dt_s if near else 0.0
         command = self._open(state, rate)
         if self._near_s >= 3.0 * tau:
-            self._enter_hold()
+            self._enter_hold(setpoint_pa - state.fast_pa)
         return command, rate
 
-    def _enter_hold(self) -> None:
-        """The hold starts from the heat exchange's feedforward alone: the transfer's last correction is the
-        landing's, not a lasting offset."""
+    def _enter_hold(self, gap_pa: float) -> None:
+        """The hold starts from the heat exchange's feedforward alone (the transfer's last correction is the
+        landing's, not a lasting offset), its reference at the pressure now: it moves to the setpoint over
+        ``HOLD_REFERENCE_S``, so the PID closes the landing's short gap without crossing."""
         self.mode = "hold"
         self.pid.reset()
+        self._gap_pa = gap_pa
 
     def _hold(self, setpoint_pa: float, state: PlantState, dt_s: float) -> tuple[float, float]:
         self.pid.output_min = -self.gain(state, -1.0) + state.cooling_pa_s
         self.pid.output_max = self.gain(state, 1.0) + state.cooling_pa_s
-        rate = self.pid.update(setpoint_pa, state.filtered_pa, dt_s) - state.cooling_pa_s
+        self._gap_pa *= math.exp(-dt_s / HOLD_REFERENCE_S)
+        rate = self.pid.update(setpoint_pa - self._gap_pa, state.filtered_pa, dt_s) - state.cooling_pa_s
         return self._open(state, rate), rate
 
     def _open(self, state: PlantState, rate_pa_s: float) -> float:
