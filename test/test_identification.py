@@ -245,3 +245,54 @@ def test_curve_rows_keep_usable_points_and_find_the_pressure() -> None:
     assert curve_from_rows(rows, NOMINAL, pressure_pa=3e5).pressure_pa.tolist() == [3e5, 3e5]
     with pytest.raises(IdentificationError, match="without an operating pressure"):
         curve_from_rows([{k: v for k, v in rows[0].items() if k != "k"}], NOMINAL)
+
+
+def warm_rows(rig: RigGeometry, pressure_pa: float, temperature_ratios: np.ndarray) -> list[dict[str, float]]:
+    """The rows of a sweep measured while the tank gas relaxes (T/T0 per row): the true rig's warm-tank FRF,
+    and the k and zeta_a the pressure controller reports with the nominal geometry at that gas temperature."""
+    from airdamper_rig.model.thermal import warm_operating_point, warm_tank_frf
+
+    true = damper.damper_properties(rig, pressure_pa)
+    reported = damper.damper_properties(NOMINAL, pressure_pa)
+    rows = []
+    for f, ratio in zip(FREQUENCIES_HZ, temperature_ratios, strict=True):
+        lam = f / rig.natural_frequency_hz
+        h = complex(
+            warm_tank_frf(
+                lam, float(true.k), float(true.zeta_a), rig.system_damping_ratio, rig.tank_volume_ratio, ratio
+            )
+        )
+        k, zeta_a = warm_operating_point(float(reported.k), float(reported.zeta_a), float(ratio))
+        rows.append(
+            {"frequency_hz": float(f), "mt1": abs(h), "phase_deg": math.degrees(math.atan2(h.imag, h.real)),
+             "mt1_std": 3e-4 * abs(h), "pressure_pa": pressure_pa, "k": k, "zeta_a": zeta_a}
+        )  # fmt: skip
+    return rows
+
+
+def test_rows_measured_while_the_gas_relaxes_fit_the_true_rig_with_their_spring_factors() -> None:
+    """After 1.2 -> 3.5 bar the tank gas starts 20 % warm and relaxes during the sweep (tau 40 s, about 6 s
+    a point): each row's k over the nominal k at its pressure is its spring factor, and with it the fit gives
+    back the true rig as if the gas had been at the wall; without it the air spring comes out stiff."""
+    rig = RIGS["... and a 2.7 mm capillary"]
+    ratios = 1.0 + 0.2 * np.exp(-6.0 * np.arange(FREQUENCIES_HZ.size) / 40.0)
+    warm = curve_from_rows(warm_rows(rig, 3.5e5, ratios), NOMINAL)
+    assert warm.spring_factors == pytest.approx(0.5 * (1.0 + ratios), rel=1e-9)  # rows in frequency order
+    curves = [exact_curve(rig, 2e5), warm]
+    result = fit_curves(curves, NOMINAL)
+    assert result.chi2 < 1e-8
+    for parameter, value in truth(rig, 2e5).items():
+        assert result.parameters[parameter].value == pytest.approx(value, rel=1e-6), parameter
+    blind = MeasuredCurve(**{**warm.__dict__, "spring_factor": None})
+    wrong = fit_curves([curves[0], blind], NOMINAL)
+    assert wrong.chi2_per_dof > 10.0
+    assert abs(wrong.parameters["k"].value / truth(rig, 2e5)["k"] - 1.0) > 0.005
+
+
+def test_a_spring_factor_no_gas_temperature_explains_counts_as_one() -> None:
+    """k of another geometry (a row whose k is twice the nominal at its pressure) is not a warm tank."""
+    k = float(damper.k_at_pressure(NOMINAL, 2e5))
+    row = {"frequency_hz": 2.0, "mt1": 1.5, "phase_deg": -10.0, "mt1_std": 3e-4, "pressure_pa": 2e5}
+    assert curve_from_rows([{**row, "k": 1.1 * k}], NOMINAL).spring_factors.tolist() == pytest.approx([1.1])
+    assert curve_from_rows([{**row, "k": 2.0 * k}], NOMINAL).spring_factors.tolist() == [1.0]
+    assert curve_from_rows([row], NOMINAL).spring_factors.tolist() == [1.0]
