@@ -289,7 +289,7 @@ def graph_sweep(start_pa: float, target_pa: float, out: Path) -> dict[str, Any]:
     from airdamper_rig.estimation.curve import read_curve_csv
     from airdamper_rig.estimation.sweep_plan import physical_mt1
 
-    rows = [p.as_row() for p in read_curve_csv(out / "curve.csv")]
+    rows = read_curve_csv(out / "curve.csv")
     errors = [r["mt1"] / physical_mt1(r, DEFAULT_GEOMETRY) - 1.0 for r in rows]
     z = [(r["mt1"] - physical_mt1(r, DEFAULT_GEOMETRY)) / r["mt1_std"] for r in rows]
     result.update(
@@ -325,16 +325,27 @@ def demo_identify(out: Path) -> dict[str, Any]:
     return result
 
 
+def _guarded(section: Any, *args: Any) -> dict[str, Any]:
+    """A real-time section's result, or what went wrong in it (the other sections still run)."""
+    try:
+        return dict(section(*args))
+    except Exception as exc:  # reported in the results, not lost
+        return {"wall_time_s": math.nan, "exit_code": -1, "error": f"{type(exc).__name__}: {exc}"}
+
+
 # ---- the report -----------------------------------------------------------------------------------------
 def run() -> dict[str, Any]:
-    result: dict[str, Any] = {"steps": steps()}
-    result["step_stats"] = {name: _step_stats(rows) for name, rows in result["steps"].items()}
-    result["relaxation"] = relaxation()
+    """The real-time sections first (they depend on the graph and fail soonest), then the plant-time ones."""
+    result: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="bench_pressure_") as tmp:
         result["graph"] = {
-            name: graph_sweep(p0, p1, Path(tmp) / f"sweep{i}") for i, (name, p0, p1) in enumerate(GRAPH_RUNS)
+            name: _guarded(graph_sweep, p0, p1, Path(tmp) / f"sweep{i}")
+            for i, (name, p0, p1) in enumerate(GRAPH_RUNS)
         }
-        result["demo_identify"] = demo_identify(Path(tmp) / "tune")
+        result["demo_identify"] = _guarded(demo_identify, Path(tmp) / "tune")
+    result["steps"] = steps()
+    result["step_stats"] = {name: _step_stats(rows) for name, rows in result["steps"].items()}
+    result["relaxation"] = relaxation()
     result["markdown"] = markdown(result)
     return result
 
