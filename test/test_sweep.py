@@ -2,12 +2,15 @@
 
 Issue 5's acceptance: `airdamper sweep --sim --lambda 0.8,1.0,1.15,1.4 --zeta-a 0.30 --out DIR` lands within
 1% of the physical three-element theory at every point, at the operating point each row reports; issue 9's
-dwells.csv accounts for every dwell, and after the pressure change the sweep waits for the tank gas.
+dwells.csv accounts for every dwell; issue 27's sweep after the pressure change measures as soon as the
+pressure has landed (the tank gas still warm), and timing.json says what the way to the first point cost.
 """
 
 from __future__ import annotations
 
 import csv
+import json
+import math
 import os
 import signal
 import subprocess
@@ -16,11 +19,10 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from airdamper_rig.estimation.dwell import read_dwells_csv
-from airdamper_rig.model import frf
+from airdamper_rig.estimation.sweep_plan import physical_mt1
 from airdamper_rig.model.geometry import RigGeometry
 
 VENV_BIN = Path(sys.executable).parent
@@ -116,7 +118,7 @@ def test_sim_sweep_within_one_percent_of_physical_theory(ros_domain: int, tmp_pa
         timeout=840,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-6000:]
-    for name in ["curve.csv", "dwells.csv", "curve.png", "params.yaml"]:
+    for name in ["curve.csv", "dwells.csv", "curve.png", "params.yaml", "timing.json"]:
         assert (out / name).is_file(), name
     assert (out / "bag" / "metadata.yaml").is_file()
     check_curve(out / "curve.csv", points=4, zeta_a=0.30, rel=0.01)
@@ -126,21 +128,22 @@ def test_sim_sweep_within_one_percent_of_physical_theory(ros_domain: int, tmp_pa
         (d,) = [d for d in dwells if abs(d.lambda_ / lam - 1.0) < 0.02]
         assert d.point and d.reason == "point converged", d
         assert d.time_to_point_s < 2.0 * d.physical_limit_s, d  # the policy, not a fixed cycle count
-    assert "tank gas" in proc.stderr  # 0.33 -> 0.30: the sweep let the tanks cool back first
+    assert "landed" in proc.stderr and "tank gas" not in proc.stderr  # 0.33 -> 0.30: no thermal wait
+    timing = json.loads((out / "timing.json").read_text())
+    assert math.isfinite(timing["first_point_s"]) and timing["first_point_s"] <= 30.0, timing  # plant s
 
 
 def check_curve(curve_csv: Path, points: int, zeta_a: float, rel: float) -> None:
     """Every row at the commanded zeta_a (3 %) and within ``rel`` of the physical three-element theory at
-    the operating point (k, zeta_a) the row reports."""
+    the operating point (k, zeta_a, pressure: the tank gas possibly warm) the row reports."""
     with open(curve_csv) as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == points
     geom = RigGeometry()
     for row in rows:
-        lam, k, zeta = float(row["lambda"]), float(row["k"]), float(row["zeta_a"])
-        assert zeta == pytest.approx(zeta_a, rel=0.03)
-        theory = float(
-            np.abs(frf.frf_three_element(lam, k, zeta, geom.system_damping_ratio, geom.tank_volume_ratio))
+        assert float(row["zeta_a"]) == pytest.approx(zeta_a, rel=0.03)
+        theory = physical_mt1(
+            {name: float(row[name]) for name in ("lambda", "k", "zeta_a", "pressure_pa")}, geom
         )
         assert float(row["mt1"]) == pytest.approx(theory, rel=rel), row
 
