@@ -113,16 +113,12 @@ def test_steps_land_fast_and_flat_and_the_gas_temperature_is_observed(
     assert 2 not in rig.controller_levels(), rig.processes.log("pressure_controller")
     log = rig.processes.log("pressure_controller")
     assert log.count("pressure step") >= 3 and "valve-limited" in log, log
-    # the observed gas temperature against the plant's tanks, the last 5 s of the vent (gas 15-20 % cold)
-    t_end = rig.now_s()
-    tanks = [
-        (t, 0.5 * (a + b))
-        for (t, a), (_, b) in zip(
-            rig.truth_after(t_end - 5.0, "tank_1_temperature"),
-            rig.truth_after(t_end - 5.0, "tank_2_temperature"),
-            strict=True,
-        )
-    ]
-    assert tanks[-1][1] < 0.9 * WALL_K  # still far from the wall
-    assert abs(rig.gas[-1].data - tanks[-1][1]) < 1.0, (rig.gas[-1].data, tanks[-1][1])
+    # the observed gas temperature against the plant's tanks, at the end of the vent (gas 15-20 % cold)
+    last = rig.truth[-1]
+    names = list(last.name)
+    tanks_k = 0.5 * (
+        last.position[names.index("tank_1_temperature")] + last.position[names.index("tank_2_temperature")]
+    )
+    assert tanks_k < 0.9 * WALL_K  # still far from the wall
+    assert abs(rig.gas[-1].data - tanks_k) < 1.0, (rig.gas[-1].data, tanks_k)
     print(f"steps (settled s, overshoot, valve-limited s): {results}")
