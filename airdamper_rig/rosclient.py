@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from airdamper_rig.net.guard import refuse_off_profile
@@ -123,6 +123,18 @@ class RosClient:
                 raise TimeoutError("no answer from the graph in time")
             time.sleep(0.01)
         return future.result()
+
+    def wait_for_subscriber(self, node_name: str, topics: Sequence[str], timeout_s: float) -> None:
+        """Block until node ``node_name`` subscribes to every one of ``topics`` (as discovery sees it);
+        TimeoutError naming the first topic it is missing on otherwise."""
+        deadline = time.monotonic() + timeout_s
+        for topic in topics:
+            while not any(
+                info.node_name == node_name for info in self.node.get_subscriptions_info_by_topic(topic)
+            ):
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"{node_name} did not subscribe to {topic} within {timeout_s:g} s")
+                time.sleep(0.05)
 
     def wait_for_parameter_services(self, node_name: str, timeout_s: float) -> None:
         client = self.parameter_client(node_name)

@@ -189,6 +189,7 @@ def test_every_eligible_dwell_gives_its_point(outcomes: list[DwellOutcome]) -> N
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1500)  # whichever test comes first builds the 2000-dwell fixture
 def test_intervals_cover_and_no_point_is_taken_mid_transient(outcomes: list[DwellOutcome]) -> None:
     s = summarise(outcomes)
     assert 0.94 <= s.coverage_mt1 <= 0.96, s

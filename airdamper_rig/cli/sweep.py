@@ -47,6 +47,7 @@ from airdamper_rig.estimation.sweep_plan import (
 )
 
 __all__ = ["DEFAULT_LAMBDAS", "parse_lambdas", "summary_text"]
+RECORDER_START_TIMEOUT_S = 30.0  # the recorder process's start to its subscriptions, on a loaded machine [s]
 RECORDED_TOPICS = tuple(
     t.name
     for t in (
@@ -303,6 +304,7 @@ class Sweep:
                 geometry = self._geometry(client)
                 if not self.args.no_record:
                     self.recorder = self._start_recorder()
+                    self._wait_for_recorder(client)
                 try:
                     status = self._measure(client, geometry)
                     self._write_params(client)
@@ -350,6 +352,14 @@ class Sweep:
             return subprocess.Popen(
                 cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=recorder.environment()
             )
+
+    def _wait_for_recorder(self, client: Any) -> None:
+        """The cam starts only once the recorder listens on every recorded topic: the bag holds the whole
+        sweep (on a loaded machine the recorder can take seconds to start, and the first dwell was lost)."""
+        try:
+            client.wait_for_subscriber("sweep_recorder", RECORDED_TOPICS, RECORDER_START_TIMEOUT_S)
+        except TimeoutError as exc:
+            raise RuntimeError(f"bag recorder not ready: {exc} (see {self.out / 'recorder.log'})") from None
 
     def _stop_recorder(self) -> None:
         if self.recorder is None or self.recorder.poll() is not None:
