@@ -6,7 +6,8 @@ ROS level is mocked. Every test that touches ROS gets its own random ROS_DOMAIN_
 Lanes (docs/performance.md, "Test time"): `make test` runs three pytest-xdist workers with ``--dist
 loadgroup``. A test marked ``graph`` (it starts a whole sim graph: sim_plant and its nodes) joins one of
 GRAPH_LANES xdist groups (by its module), so at most two graphs run at once, each lane one test after the
-other; the pure tests and the small integration tests fill the rest. ``graph`` implies ``integration``.
+other; the pure tests and the small integration tests fill the rest. ``graph`` implies ``integration``. A
+module whose tests share a module-scoped fixture of its own is one xdist group too (built once).
 """
 
 from __future__ import annotations
@@ -168,16 +169,34 @@ def graph_lane(module: str) -> str:
     return f"graph-{lane}"
 
 
+def uses_own_module_fixture(item: pytest.Item) -> bool:
+    """Whether ``item`` uses a module-scoped fixture of its own module (a colcon build, a board in simavr,
+    2000 simulated dwells): its module's tests then share one xdist worker, so the fixture is built once,
+    not once per worker that draws one of them."""
+    module_id = item.nodeid.split("::")[0]
+    fixtureinfo = getattr(item, "_fixtureinfo", None)
+    if fixtureinfo is None:
+        return False
+    return any(
+        fixturedef.scope == "module" and fixturedef.baseid == module_id
+        for fixturedefs in fixtureinfo.name2fixturedefs.values()
+        for fixturedef in fixturedefs
+    )
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """``graph`` tests: also ``integration`` (before ``-m`` selects), in their lane, and first (the longest
     units start first; their order within a module is kept: module-scoped graphs rely on it)."""
     global _graphs_in_session
     for item in items:
+        module = item.module.__name__ if item.module else ""
         if item.get_closest_marker("graph") is not None:
             item.add_marker(pytest.mark.integration)
-            item.add_marker(pytest.mark.xdist_group(graph_lane(item.module.__name__ if item.module else "")))
+            item.add_marker(pytest.mark.xdist_group(graph_lane(module)))
             _graphs_in_session = True
+        elif uses_own_module_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(f"module-{module}"))
     items.sort(key=lambda item: item.get_closest_marker("graph") is None)
 
 
