@@ -24,6 +24,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.graph, pytest.mark.slow]
 BOARDS = {"cam_motor": "cam_motor", "lvdt_base": "lvdt_base", "lvdt_sprung": "lvdt_sprung"}
 BOARDS["pressure_controller"] = "pressure"
 RATE_HZ = 250.0  # the LVDT rate of rig.yaml
+REAL_TIME_FACTOR = 2.0  # every assertion is in plant time (stamps, sim-time loops): 36 s of plant in 18 s
 
 
 def overlay(tmp_path: Path) -> Path:
@@ -31,6 +32,7 @@ def overlay(tmp_path: Path) -> Path:
     devices = tmp_path / "devices"
     lines = ["sim_plant:", "  ros__parameters:", f"    device_dir: {devices}"]
     lines += [f"    lvdt_sample_rate_hz: {RATE_HZ}"]  # boards boot at the nodes' rate: samples at k / RATE_HZ
+    lines += [f"    real_time_factor: {REAL_TIME_FACTOR}"]
     for node, board in BOARDS.items():
         lines += [f"{node}:", "  ros__parameters:", f"    port: {devices / board}"]
     lines += ["    target_zeta_a: 0.33"]  # (pressure_controller, last section)
