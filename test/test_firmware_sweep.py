@@ -14,7 +14,6 @@ from test_firmware import built
 from test_sweep import check_curve
 
 VENV_BIN = Path(sys.executable).parent
-REAL_TIME_FACTOR = 2.0  # the boards run in lockstep with the plant, the check is in plant time: 2x faster
 
 
 @pytest.mark.integration
@@ -32,8 +31,7 @@ def test_sim_sweep_on_firmware_lvdt_boards_within_0_2_percent_of_theory(
     out = tmp_path / "run"
     proc = subprocess.run(
         [str(VENV_BIN / "airdamper"), "sweep", "--sim", "--lambda", "0.9,1.1,1.3", "--zeta-a", "0.33",
-         "--params", str(params), "--real-time-factor", str(REAL_TIME_FACTOR), "--no-record",
-         "--out", str(out)],
+         "--params", str(params), "--no-record", "--out", str(out)],
         capture_output=True, text=True, timeout=840,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-6000:]
