@@ -188,19 +188,24 @@ def uses_own_module_fixture(item: pytest.Item) -> bool:
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """``graph`` tests: also ``integration`` (before ``-m`` selects), in their lane, and first (the longest
     units start first; their order within a module is kept: module-scoped graphs rely on it)."""
-    global _graphs_in_session
     for item in items:
         module = item.module.__name__ if item.module else ""
         if item.get_closest_marker("graph") is not None:
             item.add_marker(pytest.mark.integration)
             item.add_marker(pytest.mark.xdist_group(graph_lane(module)))
-            _graphs_in_session = True
         elif uses_own_module_fixture(item):
             item.add_marker(pytest.mark.xdist_group(f"module-{module}"))
     items.sort(key=lambda item: item.get_closest_marker("graph") is None)
 
 
 _graphs_in_session = False  # set at collection (each xdist worker collects): only then are pure tests niced
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Whether a graph test is in the run, after ``-m`` deselected (`make unit` collects the graph modules
+    too: set at the marking above, its pure tests ran niced)."""
+    global _graphs_in_session
+    _graphs_in_session = any(item.get_closest_marker("graph") is not None for item in session.items)
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
