@@ -1,5 +1,5 @@
 """The graph's contract as plain data, importable without ROS: topic names, message types, QoS, column
-lists, diagnostic levels, DDS-isolation defaults and stamp conversions.
+lists, diagnostic levels and stamp conversions.
 
 Nodes, the CLI, bring-up, bag replay, the foreign client and the tests take every name from here; the nodes
 turn a :class:`Qos` into an rclpy profile (``nodes.common.qos_profile``). README "Topics" documents it.
@@ -8,8 +8,6 @@ turn a :class:`Qos` into an rclpy profile (``nodes.common.qos_profile``). README
 from __future__ import annotations
 
 import enum
-import os
-from collections.abc import MutableMapping
 from dataclasses import dataclass, replace
 from typing import Protocol
 
@@ -71,6 +69,7 @@ DAMPER_PRESSURE_SETPOINT = Topic("/damper/pressure_setpoint", FLUID_PRESSURE, Qo
 DAMPER_VALVE_COMMAND = Topic("/damper/valve_command", FLOAT64, Qos(10))
 DAMPER_ZETA_A = Topic("/damper/zeta_a", FLOAT64, Qos(10))
 DAMPER_K = Topic("/damper/k", FLOAT64, Qos(10))
+DAMPER_GAS_TEMPERATURE = Topic("/damper/gas_temperature", FLOAT64, Qos(10))  # tank gas [K], observed
 TRANSMISSIBILITY_POINT = Topic("/transmissibility/point", FLOAT64_MULTI_ARRAY, Qos(50))
 TRANSMISSIBILITY_CURVE = Topic("/transmissibility/curve", FLOAT64_MULTI_ARRAY, LATCHED_QOS)
 TRANSMISSIBILITY_DWELL = Topic("/transmissibility/dwell", STRING, Qos(50))  # one JSON DwellRecord per dwell
@@ -91,6 +90,7 @@ TOPICS: tuple[Topic, ...] = (
     DAMPER_VALVE_COMMAND,
     DAMPER_ZETA_A,
     DAMPER_K,
+    DAMPER_GAS_TEMPERATURE,
     TRANSMISSIBILITY_POINT,
     TRANSMISSIBILITY_CURVE,
     TRANSMISSIBILITY_DWELL,
@@ -183,22 +183,6 @@ _LEVEL_CODES = {Level.OK: 0, Level.WARN: 1, Level.ERROR: 2, Level.STALE: 3}
 DiagnosticValue = bool | int | float | str
 """A /diagnostics key/value's value (published as text)."""
 DIAGNOSTICS_PERIOD_S = 1.0
-
-
-# ---- DDS isolation ----------------------------------------------------------------------------------------
-def ensure_dds_isolation(environ: MutableMapping[str, str] | None = None, node: str | None = None) -> None:
-    """Default ROS_AUTOMATIC_DISCOVERY_RANGE to LOCALHOST (in ``environ``, else os.environ) unless set.
-
-    With AIRDAMPER_NET set, the secured TLS profile of airdamper_rig.net instead (``node``: the graph node
-    the environment is for); raises airdamper_rig.net.NetError when it cannot be set up.
-    """
-    env = os.environ if environ is None else environ
-    if env.get("AIRDAMPER_NET") or env.get("AIRDAMPER_PEERS"):
-        from airdamper_rig.net.env import apply_net_environment  # cryptography: import on use
-
-        apply_net_environment(env, node)
-        return
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
 # ---- stamps -----------------------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from airdamper_rig.model.frf import frf_maxwell, frf_three_element
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.plant import (
     INTEGRATORS,
+    N_STATES,
     OMEGA,
     PC1,
     PT2,
@@ -39,7 +40,7 @@ from airdamper_rig.model.sensors import (
 )
 
 GEOM = RigGeometry()
-# 2 x 0.95 L of tanks (PHYSICS.md "Realistic numbers": the valve times are quoted for 1.9 L)
+# 2 x 0.95 L of tanks (docs/physics.md "Physical model": the valve times are quoted for 1.9 L)
 GEOM_1900ML = GEOM.replace(tank_volume_ratio=0.95e-3 / GEOM.cylinder_volume_m3)
 
 
@@ -216,7 +217,7 @@ def time_to_cross(plant: Plant, inputs: PlantInputs, target_pa: float, rising: b
 def test_valve_fill_and_vent_times_in_physics_ranges(
     conductance_dm3_s_bar: float, fill_s: float, vent_s: float
 ) -> None:
-    """PHYSICS.md: 1.9 L from 1 to 3 bar in 3-11 s, 6 to 1.5 bar in 14-55 s for C = 0.2 .. 0.05 dm^3/(s bar).
+    """physics.md: 1.9 L from 1 to 3 bar in 3-11 s, 6 to 1.5 bar in 14-55 s for C = 0.2 .. 0.05 dm^3/(s bar).
     Those are isothermal estimates; the plant's gas is adiabatic over seconds (tau 40 s), which fills and
     vents faster by up to n = 1.4. The fast path's times are the LSODA reference's to 0.1 ms."""
     c = conductance_dm3_s_bar * DM3_PER_S_BAR_IN_SI
@@ -440,7 +441,7 @@ def test_advance_takes_any_sequence_of_sample_times_and_any_state_array() -> Non
     times = np.linspace(0.0, 0.1, 21)
     rows_a = a.advance(0.1, PlantInputs(cam_speed_command_rad_s=10.0), times[::2])
     rows_b = b.advance(0.1, PlantInputs(cam_speed_command_rad_s=10.0), tuple(times[::2]))
-    assert np.array_equal(rows_a, rows_b) and rows_a.shape == (11, 11)
+    assert np.array_equal(rows_a, rows_b) and rows_a.shape == (11, N_STATES)
     assert np.array_equal(a.state, b.state)
     with pytest.raises(ValueError, match="sample_times_s"):
         a.advance(0.2, PlantInputs(), [0.05])  # before the plant time
