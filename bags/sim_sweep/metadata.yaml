@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: "mcap"
   duration:
-    nanoseconds: 51313581366
+    nanoseconds: 53011398511
   starting_time:
-    nanoseconds_since_epoch: 4372660029
-  message_count: 46008
+    nanoseconds_since_epoch: 5357601489
+  message_count: 47222
   topics_with_message_count:
     - topic_metadata:
         name: "/cam/joint_state"
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
-      message_count: 5102
+      message_count: 5170
     - topic_metadata:
         name: "/damper/k"
         type: "std_msgs/msg/Float64"
@@ -50,7 +50,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a"
-      message_count: 5100
+      message_count: 5301
     - topic_metadata:
         name: "/damper/pressure"
         type: "sensor_msgs/msg/FluidPressure"
@@ -72,7 +72,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: "RIHS01_22dfb2b145a0bd5a31a1ac3882a1b32148b51d9b2f3bab250290d66f3595bc32"
-      message_count: 5100
+      message_count: 5296
     - topic_metadata:
         name: "/damper/zeta_a"
         type: "std_msgs/msg/Float64"
@@ -94,7 +94,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: "RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a"
-      message_count: 5099
+      message_count: 5293
     - topic_metadata:
         name: "/lvdt/base"
         type: "sensor_msgs/msg/JointState"
@@ -116,7 +116,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
-      message_count: 12830
+      message_count: 12911
     - topic_metadata:
         name: "/lvdt/sprung"
         type: "sensor_msgs/msg/JointState"
@@ -138,7 +138,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
-      message_count: 12743
+      message_count: 13217
     - topic_metadata:
         name: "/transmissibility/dwell"
         type: "std_msgs/msg/String"
@@ -190,9 +190,9 @@ rosbag2_bagfile_information:
   files:
     - path: "sim_sweep_0.mcap"
       starting_time:
-        nanoseconds_since_epoch: 4372660029
+        nanoseconds_since_epoch: 5357601489
       duration:
-        nanoseconds: 51313581366
-      message_count: 46008
+        nanoseconds: 53011398511
+      message_count: 47222
   custom_data: null
   ros_distro: "jazzy"
