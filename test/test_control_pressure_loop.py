@@ -257,6 +257,27 @@ def test_inactive_loop_commands_nothing_and_the_observer_knows_the_valve_is_clos
     assert loop.bounds.low_pa < 2.0e5 < loop.bounds.high_pa
 
 
+# ---- damper detached (paper case (i)) -------------------------------------------------------------------
+def test_detached_damper_never_opens_the_valve_whatever_the_setpoint_and_reattaching_resumes() -> None:
+    rig = Rig(5.0e5, p0_pa=2.0e5, cam_hz=2.4, seed=4)  # far below the setpoint: attached, it would fill
+    rig.loop.set_damper_attached(False)
+    rig.run(20.0)
+    assert rig.applied == 0.0 and rig.loop.state is LoopState.DETACHED
+    assert rig.loop.faults == 0, rig.loop.fault_reason
+    assert abs(rig.truth[-1] - 2.0e5) < 0.01 * 2.0e5  # nothing filled
+    rig.loop.set_damper_attached(True)
+    rig.run(40.0)
+    assert rig.loop.state is LoopState.CONTROL and rig.loop.faults == 0
+    assert abs(rig.truth[-1] - 5.0e5) < 0.02 * 5.0e5
+
+
+def test_detached_damper_above_the_limit_still_vents() -> None:
+    rig = Rig(2.0e5, p0_pa=1.05 * MAX_PA)
+    rig.loop.set_damper_attached(False)
+    rig.run(2.0)
+    assert rig.loop.over_pressure_events >= 1 and min(rig.truth) < MAX_PA
+
+
 # ---- the observer alone --------------------------------------------------------------------------------
 def test_observer_bounds_contain_the_plant_for_any_valve_within_the_model_range() -> None:
     for scale in (0.5, 1.0, 2.0):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from airdamper_rig.model.damper import damper_properties
-from airdamper_rig.model.frf import frf_maxwell, frf_three_element
+from airdamper_rig.model.frf import frf_case1, frf_maxwell, frf_three_element
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.plant import (
     INTEGRATORS,
@@ -108,6 +108,22 @@ def test_paper_plant_matches_maxwell_frf(lam: float, integrator: str) -> None:
     d = damper_properties(GEOM, 2.0e5)
     theory = frf_maxwell(lam, float(d.k), float(d.zeta_a), GEOM.system_damping_ratio)
     assert_frf_close(steady_state_frf("paper", lam, 2.0e5, integrator=integrator), complex(theory))
+
+
+@pytest.mark.parametrize("model", ["physical", "paper"])
+@pytest.mark.parametrize("lam", [0.6, 0.983, 1.3, 2.0])
+def test_detached_damper_leaves_the_case1_rig_whatever_the_pressure(model: str, lam: float) -> None:
+    """The paper's case (i): full stroke, warm tanks; the air system stays but no longer acts on the mass."""
+    cfg = PlantConfig(geometry=GEOM, model=model, thermal_time_constant_s=40.0, damper_attached=False)
+    theory = complex(frf_case1(lam, GEOM.system_damping_ratio))
+    for pressure_pa in (1.2e5, 4.5e5):
+        assert_frf_close(plant_steady_state_frf(cfg, lam, pressure_pa), theory)
+
+
+def test_detached_damper_keeps_the_air_system_its_valve_fills_the_tanks() -> None:
+    plant = Plant(PlantConfig(geometry=GEOM_1900ML, damper_attached=False), 1.0e5)
+    plant.advance(5.0, PlantInputs(valve_command=1.0))
+    assert float(plant.operating_pressure_pa()) > 1.5e5
 
 
 def chunked_run(integrator: str, pressure_pa: float = 6.0e5, seconds: float = 3.0, **config: object) -> tuple:

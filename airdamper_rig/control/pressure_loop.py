@@ -4,6 +4,9 @@ rules that decide what the valve may do (pure; time from the sample stamps, SI u
 States (``LoopState``):
 - ``waiting``: no trusted reading yet (valve closed).
 - ``control``: PID on the filtered pressure; filling stops while the observer's upper bound is at the limit.
+- ``detached``: the damper is unhooked from the sprung mass (``damper_attached`` False, the paper's case (i)):
+  nothing to control, the valve stays closed; the observer and the fault checks go on, and a reading above
+  ``pressure_max_pa`` still vents (``over_pressure``).
 - ``over_pressure``: a trusted reading above ``pressure_max_pa``: vent fully.
 - ``hold``: no reading for the timeout: valve closed until readings return.
 - ``fault``: latched. The transducer reads below the plausible minimum, is frozen, or reads what the valve
@@ -45,6 +48,7 @@ class PressureControllerConfig:
     valve: ValveModel
     pressure_min_pa: float = 101325.0
     target_zeta_a: float = 0.33
+    damper_attached: bool = True
     gains: PidGains = field(default_factory=lambda: PidGains(kp=1.5e-5, ki=5e-8, kd=0.0))
     filter_cutoff_hz: float = 0.3
     pressure_timeout_s: float = 0.5
@@ -54,6 +58,8 @@ class PressureControllerConfig:
     def __post_init__(self) -> None:
         for name in ("filter_cutoff_hz", "pressure_timeout_s", "sample_rate_hz"):
             check_positive(name, getattr(self, name))
+        if not isinstance(self.damper_attached, bool):
+            raise ValueError(f"damper_attached must be true or false, got {self.damper_attached!r}")
 
     @classmethod
     def for_rig(cls, geometry: RigGeometry) -> PressureControllerConfig:
@@ -93,6 +99,11 @@ PRESSURE_CONTROLLER_PARAMETERS = (
                 "commanded air damping ratio zeta_a [-]; refused (with the pressure it needs and the "
                 "reachable interval) unless its pressure lies in [pressure_min_pa, pressure_max_pa]",
             ),
+            ParameterSpec(
+                "damper_attached",
+                "the damper is hooked to the sprung mass; false (the rig without it, paper case (i)): no "
+                "pressure control, the valve stays closed (it vents only above pressure_max_pa)",
+            ),
             ParameterSpec("kp", "proportional gain [1/Pa]", 0.0, 1.0, fields=("gains.kp",)),
             ParameterSpec("ki", "integral gain [1/(Pa s)]", 0.0, 1.0, fields=("gains.ki",)),
             ParameterSpec(
@@ -124,6 +135,7 @@ the filter cutoff are dynamic; a target is refused by :func:`target_refusal`."""
 class LoopState(Enum):
     WAITING = "waiting"
     CONTROL = "control"
+    DETACHED = "detached"
     OVER_PRESSURE = "over_pressure"
     HOLD = "hold"
     FAULT = "fault"
@@ -154,6 +166,7 @@ class PressureLoop:
         self.bounds = TankPressureBounds(valve, limits)
         self.limits = limits
         self.setpoint_pa = setpoint_pa
+        self.damper_attached = True  # False: no control, valve closed (set_damper_attached)
         self.state = LoopState.WAITING
         self.valve_command = 0.0
         self.fault_reason = ""
@@ -169,7 +182,9 @@ class PressureLoop:
 
     @classmethod
     def from_config(cls, config: PressureControllerConfig, setpoint_pa: float) -> PressureLoop:
-        return cls(config.gains, config.filter_cutoff_hz, config.valve, config.limits, setpoint_pa)
+        loop = cls(config.gains, config.filter_cutoff_hz, config.valve, config.limits, setpoint_pa)
+        loop.set_damper_attached(config.damper_attached)
+        return loop
 
     # ---- inputs -----------------------------------------------------------------------------------------
     def retune(self, gains: PidGains, filter_cutoff_hz: float) -> None:
@@ -177,6 +192,10 @@ class PressureLoop:
         if gains != self.pid.gains:
             self.pid.set_gains(gains)
         self.filter.cutoff_hz = filter_cutoff_hz
+
+    def set_damper_attached(self, attached: bool) -> None:
+        """Detached: the valve stays closed from the next reading on (over-pressure still vents)."""
+        self.damper_attached = bool(attached)
 
     def set_setpoint(self, setpoint_pa: float) -> None:
         self.setpoint_pa = setpoint_pa
@@ -295,6 +314,10 @@ class PressureLoop:
             self.state = LoopState.OVER_PRESSURE
             self.pid.reset()
             return -1.0
+        if not self.damper_attached:
+            self.state = LoopState.DETACHED
+            self.pid.reset(0.0)
+            return 0.0
         if self.state is not LoopState.CONTROL:
             self.pid.reset(self.pid.integral)
             self.state = LoopState.CONTROL

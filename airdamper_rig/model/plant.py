@@ -12,6 +12,8 @@ whose ISO 6358 conductance is split equally between the two tank ports, and
 m1 x1'' = -k1 z - c1 z' - s (p_c1 - p_c2).
 ``paper``: the paper's Maxwell element (k_a(p) in series with c_a) on the mass; the air is one lumped volume
 (both chambers and tanks at one pressure, all four pressure states equal) that the valve fills and vents.
+``damper_attached`` False is the rig with the damper unhooked from the sprung mass (the paper's case (i)): the
+piston stays at mid-stroke, the damper exerts no force, and the air volumes, valve and tanks behave as before.
 Cam: speed follows the commanded speed with a first-order lag; base u = U sin(angle).
 
 Integration (``integrator``): ``dopri5`` (default) is an adaptive Dormand-Prince 5(4) scheme compiled with
@@ -132,6 +134,7 @@ class PlantConfig:
     thermal_time_constant_s: float = 40.0
     rtol: float = 1.0e-8
     integrator: str = "dopri5"  # INTEGRATORS: the fast path, or the LSODA reference
+    damper_attached: bool = True  # False: the damper unhooked from the sprung mass (paper case (i))
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -153,6 +156,8 @@ class PlantConfig:
             )
         if not 0.0 < self.rtol < 1.0e-2:
             raise ValueError(f"rtol must be in (0, 1e-2), got {self.rtol!r}")
+        if not isinstance(self.damper_attached, bool):
+            raise ValueError(f"damper_attached must be true or false, got {self.damper_attached!r}")
 
 
 PLANT_PARAMETERS = ParameterTable(
@@ -222,6 +227,9 @@ def _constants(cfg: PlantConfig) -> np.ndarray:
         cfg.motor_time_constant_s,
     )
     c[C_ECC], c[C_PAPER] = cfg.eccentricity_m, float(cfg.model == "paper")
+    if not cfg.damper_attached:  # unhooked: no piston motion, so no force on the mass and no stroke volume
+        c[C_S] = 0.0
+        c[C_KA_PER_P] = 0.0
     return c
 
 

@@ -25,6 +25,8 @@ from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import DeclaredParameters, declare_rig_geometry, spin
 from airdamper_rig.nodes.serialized import PatchedMessage
 
+DETACHED_MESSAGE = "damper detached: no pressure control, valve closed"
+
 
 class PressureController(BoardNode):
     def __init__(self, cli_args: list[str] | None = None) -> None:
@@ -90,8 +92,11 @@ class PressureController(BoardNode):
         for msg, publisher, value in zip(self._pressure_msgs, publishers, values, strict=True):
             msg.publish_if_heard(publisher, stamp_s, value)
         pressure = max(filtered_pa, 1.0)
-        self._zeta_msg.publish_if_heard(self.pub_zeta, None, self._scaling.zeta_a(pressure))
-        self._k_msg.publish_if_heard(self.pub_k, None, self._scaling.k(pressure))
+        zeta_a, k = self._scaling.zeta_a(pressure), self._scaling.k(pressure)
+        if not self.loop.damper_attached:  # no air element acts on the mass
+            zeta_a = k = 0.0
+        self._zeta_msg.publish_if_heard(self.pub_zeta, None, zeta_a)
+        self._k_msg.publish_if_heard(self.pub_k, None, k)
 
     def _silent_s(self) -> float:
         """Seconds without a pressure frame: steady clock, or plant time when that runs faster (sim)."""
@@ -121,6 +126,8 @@ class PressureController(BoardNode):
             log.error(f"no pressure frame for {self._silent_s():.2f} s: valve closed, holding")
         elif state is LoopState.OVER_PRESSURE:
             log.warn(f"pressure {self.loop.last_reading_pa:.6g} Pa above pressure_max_pa: venting")
+        elif state is LoopState.DETACHED:
+            log.info(DETACHED_MESSAGE)
         elif state is LoopState.CONTROL and previous is not LoopState.WAITING:
             log.info(f"pressure control resumed (was {previous.value})")
         alarm = self._loop_alarm()
@@ -139,6 +146,7 @@ class PressureController(BoardNode):
             level,
             message,
             state=loop.state.value,
+            damper_attached=loop.damper_attached,
             setpoint_pa=self.plan.pressure_pa,
             target_zeta_a=self.plan.zeta_a,
             target_k=self.plan.k,
@@ -156,6 +164,8 @@ class PressureController(BoardNode):
             return alarm
         if loop.state is LoopState.WAITING and level == "OK":
             return "WARN", "waiting for a plausible pressure reading"
+        if not loop.damper_attached and level == "OK":
+            return level, DETACHED_MESSAGE
         return level, message
 
     def _loop_alarm(self) -> tuple[str, str] | None:
@@ -203,6 +213,11 @@ class PressureController(BoardNode):
             self.get_logger().info(
                 f"target_zeta_a {self.plan.zeta_a:.4g} -> setpoint {self.plan.pressure_pa:.6g} Pa abs "
                 f"(k = {self.plan.k:.4g})"
+            )
+        if "damper_attached" in names:
+            self.loop.set_damper_attached(config.damper_attached)
+            self.get_logger().info(
+                "damper attached: pressure control on" if config.damper_attached else DETACHED_MESSAGE
             )
         self.loop.retune(config.gains, config.filter_cutoff_hz)
 

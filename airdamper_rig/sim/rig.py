@@ -123,6 +123,17 @@ SIM_PARAMETERS = (
     TRUE_GEOMETRY_PARAMETERS
     + PLANT_PARAMETERS.nested("plant")
     + ParameterTable(
+        [
+            ParameterSpec(
+                "plant.damper_attached",
+                "the damper's rod is hooked to the sprung mass (false: the rig without the damper, the "
+                "paper's case (i); the air system stays, its piston does not move)",
+                read_only=True,
+                fields=("plant.damper_attached",),
+            )
+        ]
+    )
+    + ParameterTable(
         ParameterSpec(name, description, minimum, maximum, read_only=True)
         for name, description, minimum, maximum in (
             ("initial_pressure_pa", "initial air pressure [Pa abs]", 1e4, 1e6),
