@@ -80,6 +80,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--zeta-a", type=float, default=0.33, help="commanded air damping ratio (default 0.33)"
     )
+    parser.add_argument(
+        "--no-damper",
+        action="store_true",
+        help="the rig without the air damper (the paper's case (i)): the pressure controller is told "
+        "(damper_attached false: no fill, valve closed), no pressure wait; --sim unhooks the sim plant's "
+        "damper (plant.damper_attached false); on hardware the operator confirms it is detached",
+    )
+    parser.add_argument(
+        "--yes",
+        action="store_true",
+        help="hardware: the operator has already (de)tached the damper as the sweep needs (no prompt)",
+    )
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/sweep-<timestamp>)")
     parser.add_argument(
         "--params",
@@ -168,6 +180,22 @@ def run(args: argparse.Namespace) -> int:
     return Sweep(args, lambdas, out.resolve()).execute()
 
 
+def confirm_damper(attached: bool, assume_yes: bool, stream: Any = sys.stdin) -> None:
+    """Hardware: the operator confirms the damper is attached/detached as the sweep needs (Enter), or has
+    done so with ``assume_yes``. ValueError when nobody can be asked (no terminal) or they decline."""
+    if assume_yes:
+        return
+    state = "HOOKED TO the sprung mass" if attached else "UNHOOKED from the sprung mass (case (i))"
+    if not (hasattr(stream, "isatty") and stream.isatty()):
+        raise ValueError(
+            f"this sweep needs the damper {state.lower()}: confirm with --yes (no terminal to ask on)"
+        )
+    print(f"The damper must be {state}. Press Enter when it is (Ctrl-C to stop): ", end="", file=sys.stderr)
+    sys.stderr.flush()
+    if stream.readline() == "":
+        raise ValueError("no confirmation that the damper is as the sweep needs (end of input)")
+
+
 def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
@@ -242,14 +270,22 @@ class Progress:
 
 
 def start_sim_graph(
-    out: Path, params_files: Sequence[Path], real_time_factor: float | None, up_timeout_s: float
+    out: Path,
+    params_files: Sequence[Path],
+    real_time_factor: float | None,
+    up_timeout_s: float,
+    damper_attached: bool = True,
 ) -> Any:
-    """Bring up the whole graph against the simulated plant (logs in out/logs) and wait until it is up."""
+    """Bring up the whole graph against the simulated plant (logs in out/logs) and wait until it is up;
+    ``damper_attached`` False unhooks the sim plant's damper and tells the pressure controller."""
     from airdamper_rig.bringup.graph import Graph
 
-    overrides: dict[str, dict[str, object]] = {}
+    overrides: dict[str, dict[str, object]] = {"sim_plant": {}}
     if real_time_factor is not None:
-        overrides["sim_plant"] = {"real_time_factor": float(real_time_factor)}
+        overrides["sim_plant"]["real_time_factor"] = float(real_time_factor)
+    if not damper_attached:
+        overrides["sim_plant"]["plant.damper_attached"] = False
+        overrides["pressure_controller"] = {"damper_attached": False}
     graph = Graph(out, sim=True, params_files=list(params_files), overrides=overrides)
     print(f"starting the simulated graph (logs in {out / 'logs'}) ...", file=sys.stderr)
     try:
@@ -276,6 +312,9 @@ class Sweep:
         self.graph: Any = graph
         self._owns_graph = graph is None
         self.restarts: list[str] = []  # measuring nodes that restarted mid-point (each point re-measured)
+        self.plant_start_s = math.nan  # plant time when the sweep began changing the rig [s]
+        self.rows: list[Any] = []  # the sweep's points (one per lambda), once written
+        self._controller_attached = True
 
     def execute(self) -> int:
         from airdamper_rig.rosclient import RosClient
@@ -284,7 +323,11 @@ class Sweep:
         try:
             if self.args.sim and self.graph is None:
                 self.graph = start_sim_graph(
-                    self.out, self.args.params, self.args.real_time_factor, self.args.up_timeout
+                    self.out,
+                    self.args.params,
+                    self.args.real_time_factor,
+                    self.args.up_timeout,
+                    damper_attached=not self.args.no_damper,
                 )
             with RosClient("airdamper_sweep") as client:
                 self._subscribe(client)
@@ -370,11 +413,26 @@ class Sweep:
         from airdamper_rig.model.geometry import RigGeometry
 
         values = client.dump_parameters("/pressure_controller", timeout_s=30.0)
+        self._controller_attached = bool(values.get("damper_attached", True))
         return RigGeometry.from_mapping(values)
 
-    def _measure(self, client: Any, geometry: Any) -> int:
-        from airdamper_rig.model.damper import pressure_for_zeta_a
+    def _set_damper(self, client: Any) -> None:
+        """Tell the pressure controller whether the damper is attached (as this sweep needs), after checking
+        the rig: the sim plant's read-only plant.damper_attached, or the operator on hardware."""
+        attached = not self.args.no_damper
+        if self.args.sim:
+            plant = client.dump_parameters("/sim_plant", timeout_s=30.0).get("plant.damper_attached", True)
+            if bool(plant) != attached:
+                raise ValueError(
+                    f"the sim plant's damper is {'attached' if plant else 'detached'} "
+                    f"(plant.damper_attached {str(plant).lower()}, read-only): this sweep needs it "
+                    f"{'attached' if attached else 'detached'}; start a graph with the other setting"
+                )
+        elif attached != self._controller_attached or not attached:
+            confirm_damper(attached, self.args.yes)
+        self._set_retrying(client, "/pressure_controller", "damper_attached", attached, "by the controller")
 
+    def _measure(self, client: Any, geometry: Any) -> int:
         progress = Progress(len(self.lambdas))
         if self.args.target_rel_std is not None:
             reasons = client.set_parameters(
@@ -383,16 +441,10 @@ class Sweep:
             if reasons[0]:
                 raise ValueError(f"target_rel_std = {self.args.target_rel_std} refused: {reasons[0]}")
         pressure_before = self._pressure_before(progress)
-        setpoint = float(pressure_for_zeta_a(geometry, self.args.zeta_a))
-        self.observer.expect_setpoint(setpoint)
-        reasons = client.set_parameters("/pressure_controller", {"target_zeta_a": float(self.args.zeta_a)})
-        if reasons[0]:
-            raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused: {reasons[0]}")
-        self._wait_pressure(progress)
-        wait = thermal_wait(geometry, pressure_before, setpoint, self.lambdas, self.args.tank_time_constant)
-        if wait.wait_s > 0:
-            print(f"\n{wait.describe()}", file=sys.stderr)
-            self._wait_plant_time(progress, wait.wait_s)
+        self.plant_start_s = self.observer.last_stamp_s()
+        self._set_damper(client)
+        if not self.args.no_damper:  # without the damper the pressure does not matter: nothing to wait for
+            self._set_pressure(client, geometry, pressure_before, progress)
         missing = 0
         for lam in self.lambdas:
             frequency_hz = float(geometry.frequency_hz(lam))
@@ -416,6 +468,21 @@ class Sweep:
                 file=sys.stderr,
             )
         return 1 if missing else 0
+
+    def _set_pressure(self, client: Any, geometry: Any, pressure_before: float, progress: Progress) -> None:
+        """Command target_zeta_a, wait for the pressure to settle, then for the tank gas to cool."""
+        from airdamper_rig.model.damper import pressure_for_zeta_a
+
+        setpoint = float(pressure_for_zeta_a(geometry, self.args.zeta_a))
+        self.observer.expect_setpoint(setpoint)
+        reasons = client.set_parameters("/pressure_controller", {"target_zeta_a": float(self.args.zeta_a)})
+        if reasons[0]:
+            raise ValueError(f"target_zeta_a = {self.args.zeta_a} refused: {reasons[0]}")
+        self._wait_pressure(progress)
+        wait = thermal_wait(geometry, pressure_before, setpoint, self.lambdas, self.args.tank_time_constant)
+        if wait.wait_s > 0:
+            print(f"\n{wait.describe()}", file=sys.stderr)
+            self._wait_plant_time(progress, wait.wait_s)
 
     @staticmethod
     def _stop_cam(client: Any) -> None:
@@ -539,17 +606,20 @@ class Sweep:
             file=sys.stderr,
         )
         after = "after a restart"
-        self._set_retrying(client, "/pressure_controller", "target_zeta_a", self.args.zeta_a, after)
+        if self.args.no_damper:
+            self._set_retrying(client, "/pressure_controller", "damper_attached", False, after)
+        else:
+            self._set_retrying(client, "/pressure_controller", "target_zeta_a", self.args.zeta_a, after)
         if self.args.target_rel_std is not None and "transmissibility_estimator" in restarted:
             estimator = "/transmissibility_estimator"
             self._set_retrying(client, estimator, "target_rel_std", self.args.target_rel_std, after)
-        if {"sim_plant", "pressure_controller"} & set(restarted):
+        if {"sim_plant", "pressure_controller"} & set(restarted) and not self.args.no_damper:
             self.observer.expect_setpoint(self.observer.expected_setpoint_pa)
             self._wait_pressure(Progress(1))
         self._set_retrying(client, "/cam_motor", "excitation_hz", frequency_hz, after)
 
     def _set_retrying(
-        self, client: Any, node: str, name: str, value: float, when: str, total_s: float = 60.0
+        self, client: Any, node: str, name: str, value: float | bool, when: str, total_s: float = 60.0
     ) -> None:
         """Set one parameter on a node that may die or restart meanwhile: a request in flight when the
         process dies, or sent to a dead process's service before discovery drops it, is never answered, so
@@ -557,7 +627,8 @@ class Sweep:
         deadline = time.monotonic() + total_s
         while True:
             try:
-                reasons = client.set_parameters(node, {name: float(value)}, timeout_s=5.0)
+                typed = value if isinstance(value, bool) else float(value)
+                reasons = client.set_parameters(node, {name: typed}, timeout_s=5.0)
                 break
             except TimeoutError:
                 self._check_graph()
@@ -594,15 +665,24 @@ class Sweep:
     def _write_outputs(self, geometry: Any) -> None:
         from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
         from airdamper_rig.estimation.dwell import write_dwells_csv
+        from airdamper_rig.estimation.frf_files import run_id_lines, write_frf_csv, write_frf_uff
         from airdamper_rig.estimation.plot import plot_curve
 
         rows = select_points(self.lambdas, self.observer.points)
         points = [TransmissibilityPoint.from_row(r) for r in rows]
+        self.rows = rows
         write_curve_csv(points, self.out / "curve.csv")
         write_dwells_csv(self.observer.dwells, self.out / "dwells.csv")
-        plot_curve(
-            points, geometry, self.out / "curve.png", title=f"Sweep at target zeta_a = {self.args.zeta_a:g}"
+        title = (
+            "Sweep without the damper (case (i))"
+            if self.args.no_damper
+            else f"Sweep at target zeta_a = {self.args.zeta_a:g}"
         )
+        plot_curve(points, geometry, self.out / "curve.png", title=title)
+        write_frf_csv(points, self.out / "frf.csv")
+        if len(points) >= 2:
+            lines = run_id_lines(title.lower(), geometry, rows, self.out.name)
+            write_frf_uff(points, self.out / "frf.uff", lines)
         print(summary_text(points, geometry))
         timing = timing_text(self.observer.dwells)
         if timing:

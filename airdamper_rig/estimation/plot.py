@@ -12,7 +12,7 @@ import numpy as np
 from airdamper_rig.estimation.curve import TransmissibilityPoint
 from airdamper_rig.estimation.sinefit import Z95
 from airdamper_rig.model.damper import k_at_pressure, zeta_a_at_pressure
-from airdamper_rig.model.frf import frf_maxwell, frf_three_element, magnitude_and_phase_deg
+from airdamper_rig.model.frf import frf_case1, frf_maxwell, frf_three_element, magnitude_and_phase_deg
 from airdamper_rig.model.geometry import RigGeometry
 
 
@@ -22,8 +22,11 @@ def _rows(points: Sequence[TransmissibilityPoint | Mapping[str, float]]) -> list
 
 def operating_point(rows: Sequence[Mapping[str, float]], geometry: RigGeometry) -> tuple[float, float] | None:
     """Median measured (k, zeta_a) over the rows; from the pressure via the design equations when k/zeta_a
-    were not received; None when neither is known."""
+    were not received; (0, 0) when every row says the damper was detached (k = zeta_a = 0); None when
+    neither is known."""
     ks, zs = [], []
+    if rows and all(float(r.get("k", math.nan)) == 0.0 == float(r.get("zeta_a", math.nan)) for r in rows):
+        return 0.0, 0.0
     for r in rows:
         k, z, p = (float(r.get(c, math.nan)) for c in ("k", "zeta_a", "pressure_pa"))
         if not (math.isfinite(k) and math.isfinite(z)) and math.isfinite(p) and p > 0:
@@ -34,6 +37,21 @@ def operating_point(rows: Sequence[Mapping[str, float]], geometry: RigGeometry) 
     if not ks:
         return None
     return float(np.median(ks)), float(np.median(zs))
+
+
+def _theories(
+    grid: np.ndarray, op: tuple[float, float], geometry: RigGeometry
+) -> list[tuple[np.ndarray, str, str]]:
+    """(FRF, line style, legend) of the theories to draw at operating point ``op``."""
+    k, z = op
+    z1, nt = geometry.system_damping_ratio, geometry.tank_volume_ratio
+    if k == 0.0 and z == 0.0:
+        return [(frf_case1(grid, z1), "-", "case 1: no damper (eq 14)")]
+    label = f"k = {k:.3g}, zeta_a = {z:.3g}"
+    return [
+        (frf_maxwell(grid, k, z, z1), "--", f"paper (Maxwell), {label}"),
+        (frf_three_element(grid, k, z, z1, nt), "-", f"physical (three-element), {label}"),
+    ]
 
 
 def plot_curve(
@@ -55,15 +73,9 @@ def plot_curve(
     grid = np.linspace(0.05, hi, 600)
     op = operating_point(rows, geometry)
     if op is not None:
-        k, z = op
-        z1, nt = geometry.system_damping_ratio, geometry.tank_volume_ratio
-        label = f"k = {k:.3g}, zeta_a = {z:.3g}"
-        for frf, style, name in (
-            (frf_maxwell(grid, k, z, z1), "--", "paper (Maxwell)"),
-            (frf_three_element(grid, k, z, z1, nt), "-", "physical (three-element)"),
-        ):
+        for frf, style, name in _theories(grid, op, geometry):
             mag, ph = magnitude_and_phase_deg(frf)
-            ax_mag.plot(grid, mag, style, label=f"{name}, {label}")
+            ax_mag.plot(grid, mag, style, label=name)
             ax_ph.plot(grid, ph, style)
     else:
         ax_mag.text(0.02, 0.95, "no operating point received: theory not drawn", transform=ax_mag.transAxes)

@@ -221,20 +221,25 @@ def summary_text(points: Sequence[TransmissibilityPoint | Mapping[str, float]], 
     k = float(np.nanmean([r["k"] for r in rows]))
     zeta_a = float(np.nanmean([r["zeta_a"] for r in rows]))
     zeta1, nt = geometry.system_damping_ratio, geometry.tank_volume_ratio
+    detached = k == 0.0 and zeta_a == 0.0
     lines = [
-        f"operating point (mean of the rows): k = {k:.4f}, zeta_a = {zeta_a:.4f}",
+        "operating point: damper detached (case 1, eq 14)"
+        if detached
+        else f"operating point (mean of the rows): k = {k:.4f}, zeta_a = {zeta_a:.4f}",
         " lambda   Mt1 meas  +/- std    physical  error    paper",
     ]
     for r in rows:
-        phys = float(np.abs(frf.frf_three_element(r["lambda"], r["k"], r["zeta_a"], zeta1, nt)))
-        paper = float(np.abs(frf.frf_maxwell(r["lambda"], r["k"], r["zeta_a"], zeta1)))
+        phys = float(np.abs(frf.frf_at_operating_point(r["lambda"], r["k"], r["zeta_a"], zeta1, nt)))
+        paper = float(
+            np.abs(frf.frf_at_operating_point(r["lambda"], r["k"], r["zeta_a"], zeta1, nt, "paper"))
+        )
         lines.append(
             f" {r['lambda']:6.3f}  {r['mt1']:8.4f}  {r['mt1_std']:8.1e}  {phys:8.4f}  "
             f"{100 * (r['mt1'] / phys - 1):+6.2f}%  {paper:7.4f}"
         )
     grid = np.linspace(0.3, 2.5, 4401)
-    phys_curve = np.abs(frf.frf_three_element(grid, k, zeta_a, zeta1, nt))
-    paper_curve = np.abs(frf.frf_maxwell(grid, k, zeta_a, zeta1))
+    phys_curve = np.abs(frf.frf_at_operating_point(grid, k, zeta_a, zeta1, nt))
+    paper_curve = np.abs(frf.frf_at_operating_point(grid, k, zeta_a, zeta1, nt, "paper"))
     i = int(np.argmax(mt1))
     lines.append(f"peak measured: Mt1 = {mt1[i]:.4f} at lambda = {lam[i]:.3f} (of the swept points)")
     lines.append(

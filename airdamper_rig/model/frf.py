@@ -133,6 +133,21 @@ def frf_model(
     raise ValueError(f"model must be one of {MODELS}, got {model!r}")
 
 
+def frf_at_operating_point(
+    frequency_ratio: float | np.ndarray,
+    k: float,
+    zeta_a: float,
+    zeta1: float,
+    tank_volume_ratio: float,
+    model: str = "physical",
+) -> np.ndarray:
+    """X1/U at a measured operating point (k, zeta_a): the damper's ``model`` ("physical" or "paper"), or
+    case 1 (eq 14) when k = zeta_a = 0, which marks a rig without the damper (``damper_attached`` false)."""
+    if k == 0.0 and zeta_a == 0.0:
+        return frf_case1(frequency_ratio, zeta1)
+    return frf_model(model, frequency_ratio, k, zeta_a, zeta1, tank_volume_ratio)
+
+
 def magnitude_and_phase_deg(frf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """|H| and phase of H in degrees (sprung mass relative to base; negative = lagging)."""
     return np.abs(frf), np.degrees(np.angle(frf))
