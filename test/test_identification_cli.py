@@ -108,3 +108,49 @@ def test_bad_input_gets_one_line_and_exit_2(tmp_path: Path, case: str, message: 
     assert proc.stdout == ""
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("airdamper fit: ") and message in lines[0], proc.stderr
+
+
+def test_fit_on_the_uff_file_gives_the_parameters_of_curve_csv(tmp_path: Path) -> None:
+    from airdamper_rig.estimation.curve import read_curve_csv
+    from airdamper_rig.estimation.frf_files import write_frf_uff
+
+    results = []
+    for i, pressure in enumerate((1.5e5, 3.5e5)):  # two pressures: all four parameters free
+        curve = write_curve(tmp_path / f"curve{i}.csv", pressure, seed=10 + i)
+        write_frf_uff(read_curve_csv(curve), tmp_path / f"frf{i}.uff", ["X1/U"])
+    for kind in ("curve{}.csv", "frf{}.uff"):
+        proc = fit(*(str(tmp_path / kind.format(i)) for i in range(2)), "--json")
+        assert proc.returncode == 0, proc.stderr
+        results.append(json.loads(proc.stdout))
+    csv_fit, uff_fit = results
+    for name in ("natural_frequency_hz", "system_damping_ratio", "k", "zeta_a"):
+        for key in ("value", "std"):
+            assert uff_fit[name][key] == pytest.approx(csv_fit[name][key], rel=1e-7), (name, key)
+    assert uff_fit["chi2"] == pytest.approx(csv_fit["chi2"], rel=1e-6)
+
+
+def test_fit_on_an_analysers_uff_without_stds_takes_the_uncertainty_from_the_scatter(tmp_path: Path) -> None:
+    """An FRF from elsewhere: dataset 58 only (no companions), so equal relative weights; pyuff writes it
+    in ASCII, as most analysers do."""
+    import pyuff
+
+    datasets = []
+    for seed in (4, 5):  # two measurements of the same FRF: one file, two datasets
+        curve = synthetic_curve(RIG, 2e5, FREQUENCIES_HZ, np.random.default_rng(seed), mt1_rel_std=2e-3)
+        h = curve.mt1 * np.exp(1j * np.radians(curve.phase_deg))
+        datasets.append(pyuff.prepare_58(
+            func_type=4, rsp_node=2, rsp_dir=3, ref_node=1, ref_dir=3, data=h, x=curve.frequency_hz,
+            id1=f"analyser FRF {seed}", rsp_ent_name="mass", ref_ent_name="base", abscissa_spacing=0,
+            abscissa_spec_data_type=18, ordinate_spec_data_type=8, orddenom_spec_data_type=8,
+        ))  # fmt: skip
+    path = tmp_path / "analyser.uff"
+    pyuff.UFF(str(path)).write_sets(datasets, mode="add")
+    proc = fit(str(path), "--pressure-pa", "2e5", "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["chi2_per_dof"] == pytest.approx(1.0, rel=1e-6)
+    for name, value in truth(RIG, 2e5).items():
+        if result[name]["free"]:
+            assert abs(result[name]["value"] - value) < 4 * result[name]["std"], name
+    missing = fit(str(path), "--json")  # no pressure anywhere: one line that says so
+    assert missing.returncode == 2 and "give the pressure" in missing.stderr

@@ -28,7 +28,14 @@ LABELS = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("curves", nargs="+", type=Path, metavar="CURVE.csv", help="measured curve(s)")
+    parser.add_argument(
+        "curves",
+        nargs="+",
+        type=Path,
+        metavar="CURVE.csv|FRF.uff",
+        help="measured curve(s): curve.csv, or UFF 58 files (frf.uff, or an FRF measured elsewhere: without "
+        "stds its points get equal relative weights and the uncertainties come from the scatter)",
+    )
     parser.add_argument(
         "--params",
         type=Path,
@@ -52,13 +59,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from airdamper_rig.model.identification import IdentificationError, fit_curves
+    from airdamper_rig.model.identification import IdentificationError, fit_curves, fit_curves_from_scatter
 
     try:
         geometry = _nominal_geometry(args.params)
-        curves = load_curves(args.curves, geometry, args.pressure_pa)
+        curves, with_stds = load_curves_and_stds(args.curves, geometry, args.pressure_pa)
         free = None if args.free is None else [n.strip() for n in args.free.split(",") if n.strip()]
-        result = fit_curves(curves, geometry, model=args.model, free=free)
+        fit = fit_curves if with_stds else fit_curves_from_scatter
+        result = fit(curves, geometry, model=args.model, free=free)
     except (IdentificationError, ValueError, OSError) as exc:
         print(f"airdamper fit: {_one_line(exc)}", file=sys.stderr)
         return 2
@@ -90,13 +98,37 @@ def _nominal_geometry(params: Path | None) -> RigGeometry:
 def load_curves(
     paths: list[Path], geometry: RigGeometry, pressure_pa: float | None = None
 ) -> list[MeasuredCurve]:
-    """Read curve.csv files into MeasuredCurves (labelled by file name)."""
-    from airdamper_rig.estimation.curve import read_curve_csv
-    from airdamper_rig.model.identification import curve_from_rows
+    """Read curve.csv (or UFF 58) files into MeasuredCurves (labelled by file name)."""
+    return load_curves_and_stds(paths, geometry, pressure_pa)[0]
 
-    return [
-        curve_from_rows(read_curve_csv(p), geometry, label=_label(p), pressure_pa=pressure_pa) for p in paths
-    ]
+
+def load_curves_and_stds(
+    paths: list[Path], geometry: RigGeometry, pressure_pa: float | None = None
+) -> tuple[list[MeasuredCurve], bool]:
+    """MeasuredCurves from curve.csv and UFF 58 files (each FRF of a UFF file one curve), and whether they
+    came with stds (ours do; an analyser's FRF usually not). ValueError when some do and some do not."""
+    from airdamper_rig.estimation.curve import read_curve_csv
+    from airdamper_rig.estimation.frf_files import read_frf_uff
+    from airdamper_rig.model.identification import ASSUMED_REL_STD, curve_from_rows
+
+    tables: list[tuple[list[dict[str, float]], str]] = []
+    for path in paths:
+        if path.suffix.lower() == ".uff":
+            frfs = read_frf_uff(path)
+            tables += [
+                (f.rows, _label(path) + (f"#{i + 1}" if len(frfs) > 1 else "")) for i, f in enumerate(frfs)
+            ]
+        else:
+            tables.append((read_curve_csv(path), _label(path)))
+    has_stds = [all("mt1_std" in row for row in rows) for rows, _ in tables]
+    if any(has_stds) and not all(has_stds):
+        bare = [label for (_, label), ok in zip(tables, has_stds, strict=True) if not ok]
+        raise ValueError(f"{', '.join(bare)} carry no stds while the other curves do: fit them separately")
+    for rows, _ in tables:
+        for row in rows:
+            row.setdefault("mt1_std", ASSUMED_REL_STD * row["mt1"])
+    curves = [curve_from_rows(rows, geometry, label=label, pressure_pa=pressure_pa) for rows, label in tables]
+    return curves, all(has_stds)
 
 
 def _label(path: Path) -> str:

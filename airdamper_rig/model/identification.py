@@ -433,6 +433,29 @@ def fit_curves(
     return _result(problem, curves, x, jac)
 
 
+ASSUMED_REL_STD = 0.01
+"""Relative std given to the points of a curve that came without stds (another analyser's FRF): only their
+equal relative weight matters, ``fit_curves_from_scatter`` takes the scale from the residuals."""
+
+
+def fit_curves_from_scatter(
+    curves: Sequence[MeasuredCurve],
+    geometry: RigGeometry = DEFAULT_GEOMETRY,
+    *,
+    model: str = "physical",
+    free: Sequence[str] | None = None,
+) -> FitResult:
+    """``fit_curves`` for curves without per-point stds: equal relative weights (ASSUMED_REL_STD), then the
+    stds scaled so that chi2/dof = 1 and fitted again (same parameters, uncertainties from the scatter)."""
+    first = fit_curves(curves, geometry, model=model, free=free)
+    scale = math.sqrt(first.chi2_per_dof) if first.chi2_per_dof > 0 else 1.0
+    scaled = [
+        dataclasses.replace(c, mt1_std=c.mt1_std * scale, phase_std_deg=c.phase_std_deg * scale)
+        for c in curves
+    ]
+    return fit_curves(scaled, geometry, model=model, free=free)
+
+
 def check_experiment(
     frequencies_hz: Sequence[float] | np.ndarray,
     pressures_pa: Sequence[float],
