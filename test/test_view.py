@@ -393,3 +393,33 @@ def test_view_refuses_bad_arguments_in_one_line() -> None:
     for args, word in ((["--port", "70000"], "--port"), (["--window", "nan"], "--window")):
         proc = subprocess.run([airdamper, "view", *args], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and word in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+# ---- the Foxglove WebSocket subprotocol (issue 31) ------------------------------------------------------
+def _handshake(port: int, offered: str) -> str:
+    import socket
+
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as sock:
+        sock.sendall(
+            (
+                f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+                f"Sec-WebSocket-Protocol: {offered}\r\n\r\n"
+            ).encode()
+        )
+        return sock.recv(4096).split(b"\r\n", 1)[0].decode()
+
+
+def test_foxglove_sdk_server_takes_only_the_sdk_subprotocol_name_as_docs_view_md_says() -> None:
+    """foxglove-sdk's handshake has one compile-time name (rust/foxglove/src/websocket/handshake.rs) and
+    start_server no option for another: a client offering only foxglove.websocket.v1 gets HTTP 400, one
+    offering both names connects. When an SDK release changes this, this test says so (docs/view.md)."""
+    import foxglove
+
+    server = foxglove.start_server(port=0)
+    try:
+        assert _handshake(server.port, "foxglove.sdk.v1").startswith("HTTP/1.1 101")
+        assert _handshake(server.port, "foxglove.websocket.v1").startswith("HTTP/1.1 400")
+        assert _handshake(server.port, "foxglove.websocket.v1, foxglove.sdk.v1").startswith("HTTP/1.1 101")
+    finally:
+        server.stop()

@@ -27,6 +27,14 @@ VERBS: dict[str, tuple[str, str]] = {
         "airdamper_rig.cli.sweep",
         "the experiment: set zeta_a, step lambda, measure Mt1, write the curve",
     ),
+    "campaign": (
+        "airdamper_rig.cli.campaign",
+        "a family of sweeps from a YAML file on one graph (the paper's three experiments: paper.yaml)",
+    ),
+    "compare": (
+        "airdamper_rig.cli.compare",
+        "compare curves of run folders: differences with combined std and z, an overlay figure",
+    ),
     "fit": ("airdamper_rig.cli.fit", "identify the rig (f1, zeta1, k, zeta_a) from measured curve(s)"),
     "tune": (
         "airdamper_rig.cli.tune",
