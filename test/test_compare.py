@@ -10,7 +10,11 @@ three-element air damper written out in SI, measured at lambdas that each run re
 from __future__ import annotations
 
 import itertools
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -115,3 +119,36 @@ def test_sidak_threshold_and_bad_input() -> None:
         Curve.from_rows("x", [{"lambda": 1.0, "mt1": 2.0, "mt1_std": 1e-3}, {"lambda": math.nan}])
     with pytest.raises(ValueError, match="at least two curves"):
         compare_all([Curve.from_rows("a", run(np.random.default_rng(0), K1))])
+
+
+def write_run(folder: Path, rows: list[dict]) -> Path:
+    """A run folder as `airdamper sweep` leaves it (curve.csv only: the geometry is then the default)."""
+    from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
+
+    defaults = dict.fromkeys(("phase_deg", "phase_std_deg", "thd_base", "thd_sprung"), 0.0)
+    defaults |= dict.fromkeys(("mt1_ci95_low", "mt1_ci95_high", "snr_base_db", "snr_sprung_db"), math.nan)
+    defaults |= {"n_base": 500.0, "n_sprung": 500.0, "t_start_s": 0.0, "t_end_s": 1.0, "pressure_pa": 2e5}
+    points = [
+        TransmissibilityPoint.from_row({**defaults, **r, "frequency_hz": r["lambda"] * 2.478}) for r in rows
+    ]
+    write_curve_csv(points, folder / "curve.csv")
+    return folder
+
+
+def test_compare_command_reports_sentences_json_and_a_figure(tmp_path: Path) -> None:
+    airdamper = str(Path(sys.executable).parent / "airdamper")
+    a = write_run(tmp_path / "before", run(np.random.default_rng(11), K1))
+    b = write_run(tmp_path / "after", run(np.random.default_rng(12), 1.01 * K1))
+    proc = subprocess.run(
+        [airdamper, "compare", str(a), str(b / "curve.csv"), "--out", str(tmp_path / "c.png"), "--json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    (comparison,) = json.loads(proc.stdout)["comparisons"]
+    assert (comparison["reference"], comparison["other"]) == ("before", "after")
+    assert comparison["significant_count"] > 0 and "z = " in comparison["sentences"][0]
+    assert (tmp_path / "c.png").is_file()
+    bad = subprocess.run(
+        [airdamper, "compare", str(a), str(tmp_path / "none")], capture_output=True, text=True, timeout=60
+    )
+    assert bad.returncode == 2 and "no such file" in bad.stderr and "Traceback" not in bad.stderr

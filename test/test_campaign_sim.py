@@ -1,0 +1,107 @@
+"""Issue 31 end to end: `airdamper campaign config/campaigns/paper.yaml --sim`, interrupted after its first
+sweep and resumed, on the whole graph against the simulated plant at a higher real-time factor (every
+assertion is in plant time or on the measurement). The no-damper sweep's bag shows the valve never opened."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from airdamper_rig.bag.cdr import decode_float64
+from airdamper_rig.bag.reader import open_bag
+from airdamper_rig.estimation.frf_files import read_frf_uff
+
+VENV_BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[1]
+RTF = "3"  # the graph keeps up at 3-5x on the shared 2-core machine (docs/performance.md)
+
+
+def campaign(out: Path, *extra: str) -> list[str]:
+    return [
+        str(VENV_BIN / "airdamper"), "campaign", str(REPO / "config/campaigns/paper.yaml"), "--sim",
+        "--real-time-factor", RTF, "--out", str(out), *extra,
+    ]  # fmt: skip
+
+
+def valve_commands(bag: Path) -> np.ndarray:
+    with open_bag(bag) as reader:
+        return decode_float64([raw for _, _, raw in reader.messages(["/damper/valve_command"])])
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.timeout(1500)
+def test_paper_campaign_interrupted_and_resumed_gives_the_paper_table(
+    ros_domain: int, tmp_path: Path
+) -> None:
+    out = tmp_path / "paper"
+    first = subprocess.Popen(campaign(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(first.stderr.readline, "")), daemon=True)
+    reader.start()
+    state = out / "campaign.json"
+    deadline = time.monotonic() + 900
+    while time.monotonic() < deadline and first.poll() is None:  # until the first sweep is recorded
+        if state.is_file() and json.loads(state.read_text())["finished"]:
+            break
+        time.sleep(0.5)
+    assert first.poll() is None, "".join(lines)[-4000:]
+    first.send_signal(signal.SIGTERM)  # stops like Ctrl-C: the finished sweep stays
+    first.wait(timeout=120)
+    reader.join(10)
+    assert first.returncode == 130, "".join(lines)[-4000:]
+    finished = json.loads(state.read_text())["finished"]
+    assert list(finished) == ["case (i): no damper"]
+    kept = (out / "01-case-i-no-damper" / "curve.csv").read_bytes()
+
+    proc = subprocess.run(campaign(out), capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-6000:]
+    assert (out / "01-case-i-no-damper" / "curve.csv").read_bytes() == kept  # resumed, not re-measured
+    assert "rig 1 " not in proc.stderr and "rig 2 " in proc.stderr and "rig 3 " in proc.stderr
+
+    summary = json.loads((out / "campaign_summary.json").read_text())
+    assert summary["plant_time_s"] <= 240.0, summary["sweeps"]  # the goal: <= 4 min of plant time
+    with (out / "campaign.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 51 and (out / "campaign.png").is_file()
+    errors = np.array([float(r["error_rel"]) for r in rows])
+    rel_std = np.array([float(r["mt1_std"]) / float(r["mt1"]) for r in rows])
+    assert np.all(np.abs(errors) < 4.0 * rel_std + 5e-4), np.max(np.abs(errors) / rel_std)
+    assert np.mean(np.abs(errors) <= 2e-3) >= 0.9, np.sort(np.abs(errors))[-6:]
+
+    table = {(r["table"], r["quantity"]): r for r in summary["paper_table"]}
+    peak = table[(4, "peak Mt1")]
+    assert abs(peak["measured"] / peak["physical_theory"] - 1.0) < 5e-3  # no damper: within 0.5 % of case 1
+    assert (peak["paper_theory"], peak["paper_experiment"]) == (3.798, 3.70)
+    assert table[(5, "peak Mt1")]["paper_model"] == pytest.approx(3.079, abs=1e-3)
+    for key in ((5, "peak Mt1"), (6, "peak Mt1"), (6, "Mt1 at lambda = 1")):
+        r = table[key]
+        assert abs(r["measured"] / r["physical_theory"] - 1.0) < 4 * r["measured_std"] / r["measured"] + 5e-4
+    text = proc.stdout
+    assert (
+        "paper theory" in text
+        and "physical" in text
+        and "measured" in text
+        and "where the paper is wrong" in text
+    )
+
+    # case (i): the controller was told, the valve never opened
+    no_damper = out / "01-case-i-no-damper"
+    commands = valve_commands(no_damper / "bag")
+    assert commands.size > 1000 and np.all(commands == 0.0)
+    for folder in ("01-case-i-no-damper", "02-case-ii-k-0-2-zeta-a-0-2", "03-case-iii-k-0-4-zeta-a-0-33"):
+        (frf,) = read_frf_uff(out / folder / "frf.uff")
+        assert len(frf.rows) == 17 and "mt1_std" in frf.companions
+        assert (out / folder / "frf.csv").is_file()
+
+    again = subprocess.run(campaign(out), capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "starting the simulated graph" not in again.stderr  # nothing left to do
