@@ -183,3 +183,21 @@ def test_a_node_killed_mid_point_gets_that_point_measured_again(ros_domain: int,
     assert "cam_motor restarted at 2.231 Hz" in stderr, stderr[-4000:]
     assert "each of those points was measured again" in stderr
     check_curve(out / "curve.csv", points=2, zeta_a=0.33, rel=0.01)
+
+
+def test_hardware_no_damper_sweep_needs_the_operator_or_yes() -> None:
+    import io
+
+    from airdamper_rig.cli.sweep import confirm_damper
+
+    confirm_damper(False, assume_yes=True)  # --yes: the operator did it beforehand
+    with pytest.raises(ValueError, match=r"unhooked from the sprung mass.*--yes"):
+        confirm_damper(False, assume_yes=False, stream=io.StringIO("\n"))  # no terminal to ask on
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    confirm_damper(False, assume_yes=False, stream=Terminal("\n"))  # Enter: confirmed
+    with pytest.raises(ValueError, match="no confirmation"):
+        confirm_damper(True, assume_yes=False, stream=Terminal(""))  # end of input
