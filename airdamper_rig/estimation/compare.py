@@ -9,7 +9,8 @@ Each difference has its combined std (independent runs: the variances add) and a
 
 Quantities compared: Mt1 at each common lambda, the peak Mt1 and the lambda of the peak. The peak of a curve
 is the maximum of its template-interpolated Mt1 over its swept range (a peak at the range's edge is not
-resolved and not compared); its std comes from a Monte Carlo over the points' stds (fixed seed).
+resolved and not compared, nor one that every draw puts at the same lambda); its std comes from a Monte
+Carlo over the points' stds (fixed seed).
 
 A difference is significant when its |z| exceeds the Sidak threshold that keeps the family-wise false-alarm
 rate of all the tests of one pair at ``FAMILY_ALPHA`` (1 %): 3.46 for 17 points and the two peak tests.
@@ -26,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from airdamper_rig.model.damper import damper_properties
 from airdamper_rig.model.frf import frf_at_operating_point
 from airdamper_rig.model.geometry import DEFAULT_GEOMETRY, RigGeometry
 
@@ -70,21 +72,22 @@ class Curve:
         if len(kept) < 2:
             raise ValueError(f"{label}: fewer than two usable points (lambda, mt1, mt1_std > 0)")
         lam, mt1, std = (np.array(c) for c in zip(*kept, strict=True))
+        k, zeta_a = _operating_point(rows, geometry)
         curve = cls(
-            label, lam, mt1, std, _median(rows, "k"), _median(rows, "zeta_a"),
-            geometry.system_damping_ratio, geometry.tank_volume_ratio,
-        )  # fmt: skip
+            label, lam, mt1, std, k, zeta_a, geometry.system_damping_ratio, geometry.tank_volume_ratio
+        )
         return dataclasses.replace(curve, scale=curve.fit_scale())
 
     def template(self, lam: np.ndarray, scale: float | None = None) -> np.ndarray:
-        """The smooth shape the interpolation works on: |theory| at the curve's operating point, on the
-        frequency axis stretched by ``scale`` (default: the fitted one); 1 without an operating point."""
+        """The smooth shape the interpolation works on: |theory| at the curve's operating point (without one:
+        the rig without the damper, still a resonance), on the frequency axis stretched by ``scale``
+        (default: the fitted one)."""
         usable = math.isfinite(self.k) and math.isfinite(self.zeta_a)
-        if usable and ((self.k > 0 and self.zeta_a > 0) or self.k == 0 == self.zeta_a):
-            stretched = np.asarray(lam) / (self.scale if scale is None else scale)
-            h = frf_at_operating_point(stretched, self.k, self.zeta_a, self.zeta1, self.tank_volume_ratio)
-            return np.asarray(np.abs(h))
-        return np.ones_like(lam)
+        known = usable and ((self.k > 0 and self.zeta_a > 0) or self.k == 0 == self.zeta_a)
+        k, zeta_a = (self.k, self.zeta_a) if known else (0.0, 0.0)
+        stretched = np.asarray(lam) / (self.scale if scale is None else scale)
+        h = frf_at_operating_point(stretched, k, zeta_a, self.zeta1, self.tank_volume_ratio)
+        return np.asarray(np.abs(h))
 
     def fit_scale(self) -> float:
         """The frequency scale that makes the template's shape closest to the points' (weighted least
@@ -130,6 +133,16 @@ def _median(rows: Sequence[Mapping[str, float]], column: str) -> float:
     return float(np.median(finite)) if finite else math.nan
 
 
+def _operating_point(rows: Sequence[Mapping[str, float]], geometry: RigGeometry) -> tuple[float, float]:
+    """Median (k, zeta_a) of the rows; from the median pressure when the rows have none; NaN if neither."""
+    k, zeta_a = _median(rows, "k"), _median(rows, "zeta_a")
+    pressure = _median(rows, "pressure_pa")
+    if not (math.isfinite(k) and math.isfinite(zeta_a)) and math.isfinite(pressure) and pressure > 0:
+        props = damper_properties(geometry, pressure)
+        return float(props.k), float(props.zeta_a)
+    return k, zeta_a
+
+
 @dataclass(frozen=True)
 class Peak:
     """A curve's peak: Mt1 and lambda with their stds; ``resolved`` False when it lies at the range's edge."""
@@ -153,13 +166,14 @@ def peak_of(curve: Curve, draws: int = PEAK_DRAWS, seed: int = 0) -> Peak:
     grid = np.linspace(curve.lam[0], curve.lam[-1], GRID_POINTS)
     best = int(np.argmax(interpolated(grid, r)))
     margin = EDGE_FRACTION * (grid[-1] - grid[0])
-    resolved = grid[0] + margin < grid[best] < grid[-1] - margin
+    resolved = bool(grid[0] + margin < grid[best] < grid[-1] - margin)
     i = int(np.searchsorted(curve.lam, grid[best]))
     local = np.linspace(curve.lam[max(i - 2, 0)], curve.lam[min(i + 1, curve.lam.size - 1)], LOCAL_POINTS)
     noise = np.random.default_rng(seed).standard_normal((draws, curve.lam.size))
     drawn = interpolated(local, r + noise * curve.mt1_std / t_points)
     at = np.argmax(drawn, axis=1)
     value = interpolated(grid[best : best + 1], r)
+    resolved = resolved and float(np.std(local[at])) > local[1] - local[0]  # a peak pinned to one lambda
     return Peak(
         float(value[0]),
         float(np.std(drawn[np.arange(draws), at])),
