@@ -152,3 +152,17 @@ def test_compare_command_reports_sentences_json_and_a_figure(tmp_path: Path) -> 
         [airdamper, "compare", str(a), str(tmp_path / "none")], capture_output=True, text=True, timeout=60
     )
     assert bad.returncode == 2 and "no such file" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_rows_without_k_and_zeta_a_take_the_operating_point_from_the_pressure() -> None:
+    """As bags replayed offline give them: the template still has the resonance, the peak its scatter."""
+    bare = []
+    for seed in (21, 22):
+        rows = run(np.random.default_rng(seed), K1)
+        bare.append(
+            [{k: v for k, v in r.items() if k not in ("k", "zeta_a")} | {"pressure_pa": 2e5} for r in rows]
+        )
+    a, b = (Curve.from_rows(n, rows) for n, rows in zip("ab", bare, strict=True))
+    assert a.k == pytest.approx(K_RATIO, rel=0.01)
+    result = compare(a, b)
+    assert result.reference_peak.lam_std > 1e-4 and not result.significant
