@@ -199,5 +199,5 @@ def test_hardware_no_damper_sweep_needs_the_operator_or_yes() -> None:
             return True
 
     confirm_damper(False, assume_yes=False, stream=Terminal("\n"))  # Enter: confirmed
-    with pytest.raises(ValueError, match="no confirmation"):
+    with pytest.raises(ValueError, match="hooked to the sprung mass: no confirmation"):
         confirm_damper(True, assume_yes=False, stream=Terminal(""))  # end of input

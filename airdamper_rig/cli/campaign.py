@@ -134,7 +134,7 @@ class CampaignRun:
     def _check_rig(self, spec: SweepSpec) -> None:
         """Hardware: the running graph's geometry must be the one the sweep's parameter files give; the
         operator is asked to change the rig (and restart the graph with them) until it is."""
-        from airdamper_rig.cli.sweep import confirm_damper
+        from airdamper_rig.cli.sweep import ask_operator
 
         expected = expected_geometry(spec.params)
         while True:
@@ -148,10 +148,9 @@ class CampaignRun:
                 f"{spec.label}: the running graph's rig differs ({', '.join(differing)}); set the rig up for "
                 f"it and restart the graph with `{where}`"
             )
-            if self.args.yes:
+            if self.args.yes:  # nobody to change the rig
                 raise ValueError(message)
-            print(message, file=sys.stderr)
-            confirm_damper(not spec.no_damper, False)
+            ask_operator(message, assume_yes=False)
 
     @staticmethod
     def _geometry_differences(expected: Any) -> list[str]:

@@ -183,17 +183,20 @@ def run(args: argparse.Namespace) -> int:
 def confirm_damper(attached: bool, assume_yes: bool, stream: Any = sys.stdin) -> None:
     """Hardware: the operator confirms the damper is attached/detached as the sweep needs (Enter), or has
     done so with ``assume_yes``. ValueError when nobody can be asked (no terminal) or they decline."""
+    state = "hooked to the sprung mass" if attached else "unhooked from the sprung mass (case (i))"
+    ask_operator(f"this sweep needs the damper {state}", assume_yes, stream)
+
+
+def ask_operator(request: str, assume_yes: bool, stream: Any = sys.stdin) -> None:
+    """Wait for the operator to do ``request`` and press Enter (skipped with ``assume_yes``); ValueError
+    when there is no terminal to ask on or the input ends."""
     if assume_yes:
         return
-    state = "HOOKED TO the sprung mass" if attached else "UNHOOKED from the sprung mass (case (i))"
     if not (hasattr(stream, "isatty") and stream.isatty()):
-        raise ValueError(
-            f"this sweep needs the damper {state.lower()}: confirm with --yes (no terminal to ask on)"
-        )
-    print(f"The damper must be {state}. Press Enter when it is (Ctrl-C to stop): ", end="", file=sys.stderr)
-    sys.stderr.flush()
+        raise ValueError(f"{request}: confirm with --yes (no terminal to ask on)")
+    print(f"{request}. Press Enter when it is done (Ctrl-C to stop): ", end="", file=sys.stderr, flush=True)
     if stream.readline() == "":
-        raise ValueError("no confirmation that the damper is as the sweep needs (end of input)")
+        raise ValueError(f"{request}: no confirmation (end of input)")
 
 
 def _interrupt(signum: int, frame: Any) -> None:
