@@ -181,24 +181,24 @@ def paper_table_text(results: Sequence[SweepResult]) -> str:
     notes = {d.id: d for d in discrepancies.known_discrepancies()}
     order: list[str] = []
     header = (
-        f"{'table':5} {'quantity':18} {'paper theory':>12} {'paper model':>11} {'paper exp.':>10} "
+        f"{'table':5} {'quantity':18} {'paper theory':>13} {'paper model':>11} {'paper exp.':>10} "
         f"{'physical':>9} {'measured':>20}"
     )
     lines = [
         "The paper's Tables 4-6 (printed) beside the paper's own model evaluated correctly, this project's",
-        "physical theory at the measured operating point, and the measurement (sim: the physical plant):",
+        "physical theory at the measured operating point and the measurement ([n]: where the paper errs):",
         header,
     ]
     for row in rows:
-        mark = ""
+        printed = _cell(row.paper_theory)
         if row.flag:
             if row.flag not in order:
                 order.append(row.flag)
-            mark = f" [{order.index(row.flag) + 1}]"
+            printed += f" [{order.index(row.flag) + 1}]"
+        measured = f"{row.measured:.4f} +/- {row.measured_std:.1e}"
         lines.append(
-            f"{row.table:5d} {row.quantity:18} {_cell(row.paper_theory, 12)}{mark:5}"
-            f"{_cell(row.paper_model, 10)} {_cell(row.paper_experiment, 10)} {_cell(row.physical_theory, 9)} "
-            f"{row.measured:9.4f} +/- {row.measured_std:.1e}"
+            f"{row.table:5d} {row.quantity:18} {printed:>13} {_cell(row.paper_model):>11} "
+            f"{_cell(row.paper_experiment):>10} {_cell(row.physical_theory):>9} {measured:>20}"
         )
     lines.append("where the paper is wrong:")
     for i, key in enumerate(order, start=1):
@@ -207,8 +207,8 @@ def paper_table_text(results: Sequence[SweepResult]) -> str:
     return "\n".join(lines)
 
 
-def _cell(value: float, width: int) -> str:
-    return f"{'-':>{width}}" if not math.isfinite(value) else f"{value:{width}.4g}"
+def _cell(value: float) -> str:
+    return "-" if not math.isfinite(value) else f"{value:.4g}"
 
 
 def paper_table_data(results: Sequence[SweepResult]) -> list[dict[str, Any]]:

@@ -8,3 +8,6 @@
   ros__parameters:
     tank_volume_ratio: 120.0
     pipe_length_m: 1.291
+pressure_controller:
+  ros__parameters:
+    target_zeta_a: 0.2   # the start-up target must be reachable on this rig (0.33 would need 0.74 bar)
