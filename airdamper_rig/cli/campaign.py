@@ -242,7 +242,10 @@ class CampaignRun:
         from airdamper_rig.report.campaign_figures import plot_family
 
         write_campaign_csv(results, self.out / "campaign.csv")
-        plot_family(results, self.out / "campaign.png", title=self.campaign.description or self.campaign.name)
+        title = (
+            f"campaign {self.campaign.name}: each sweep against the physical theory at its operating point"
+        )
+        plot_family(results, self.out / "campaign.png", title=title)
         summary = {
             "campaign": self.campaign.name,
             "sweeps": {r.spec.label: self.state.finished[r.spec.label] for r in results},
