@@ -39,6 +39,8 @@ GRID_POINTS = 2001  # over the swept range, for the peak
 LOCAL_POINTS = 401  # around the peak, for its std
 SCALE_RANGE = (0.8, 1.25)
 """Frequency scales of the template that fit_scale searches."""
+COVER_SLACK_REL = 0.005
+"""A lambda this close outside a curve's range still counts as inside it."""
 EDGE_FRACTION = 0.002
 """A peak within this fraction of the swept range from its edge is not resolved."""
 
@@ -123,8 +125,10 @@ class Curve:
         return value, std
 
     def covers(self, lam: np.ndarray) -> np.ndarray:
-        """Which of ``lam`` lie inside the swept range (1e-9 relative slack)."""
-        return np.asarray((lam >= self.lam[0] * (1 - 1e-9)) & (lam <= self.lam[-1] * (1 + 1e-9)))
+        """Which of ``lam`` lie inside the swept range, give or take COVER_SLACK_REL (two sweeps of the same
+        lambdas realise them a little differently; the ratio extrapolates that far linearly)."""
+        low, high = self.lam[0] * (1 - COVER_SLACK_REL), self.lam[-1] * (1 + COVER_SLACK_REL)
+        return np.asarray((lam >= low) & (lam <= high))
 
 
 def _median(rows: Sequence[Mapping[str, float]], column: str) -> float:
