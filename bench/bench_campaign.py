@@ -22,15 +22,32 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _campaign(out: Path, extra: list[str]) -> dict[str, Any]:
+def _campaign_file(tmp: Path, max_error: float | None) -> Path:
+    """paper.yaml as it is, or with every sweep asked for ``max_error`` (parameter files made absolute)."""
+    import yaml
+
+    source = REPO / "config/campaigns/paper.yaml"
+    if max_error is None:
+        return source
+    doc = yaml.safe_load(source.read_text())
+    doc["max_error"] = max_error
+    for sweep in doc["sweeps"]:
+        if "params" in sweep:
+            sweep["params"] = str(source.parent / sweep["params"])
+    path = tmp / f"paper_max_error_{max_error:g}.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def _campaign(out: Path, file: Path) -> dict[str, Any]:
     env = dict(
         os.environ,
         ROS_DOMAIN_ID=str(random.SystemRandom().randint(1, 101)),
         ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
     )
     cmd = [
-        str(Path(sys.executable).parent / "airdamper"), "campaign", str(REPO / "config/campaigns/paper.yaml"),
-        "--sim", "--no-record", "--out", str(out), *extra,
+        str(Path(sys.executable).parent / "airdamper"), "campaign", str(file), "--sim", "--no-record",
+        "--out", str(out),
     ]  # fmt: skip
     start = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600)
@@ -67,28 +84,40 @@ def _campaign(out: Path, extra: list[str]) -> dict[str, Any]:
     return result
 
 
+RUNS = (("paper.yaml as it is (the default precision)", None), ("every sweep with max_error 2e-3", 2e-3))
+
+
 def run() -> dict[str, Any]:
+    results = []
     with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp:
-        result = _campaign(Path(tmp) / "paper", [])
-    if "plant_time_s" not in result:
-        return {"run": result, "markdown": f"campaign failed (exit {result['exit_code']})"}
+        for i, (name, max_error) in enumerate(RUNS):
+            file = _campaign_file(Path(tmp), max_error)
+            results.append({"run": name, **_campaign(Path(tmp) / f"run{i}", file)})
     lines = [
-        "| sweep | points | plant time [s] | wall time [s] | max error vs physical theory |",
-        "|---|---|---|---|---|",
+        "| run | sweep | points | plant time [s] | wall time [s] | max error vs physical theory |",
+        "|---|---|---|---|---|---|",
     ]
-    for label, s in result["sweeps"].items():
+    for r in results:
+        if "plant_time_s" not in r:
+            lines.append(f"| {r['run']} | failed (exit {r['exit_code']}) | | | | |")
+            continue
+        for label, sw in r["sweeps"].items():
+            lines.append(
+                f"| {r['run']} | {label} | {sw['points']} | {sw['plant_time_s']:.1f} | {sw['wall_s']:.0f} | "
+                f"{100 * sw['max_abs_error']:.3f} % |"
+            )
         lines.append(
-            f"| {label} | {s['points']} | {s['plant_time_s']:.1f} | {s['wall_s']:.0f} | "
-            f"{100 * s['max_abs_error']:.3f} % |"
+            f"| {r['run']} | **campaign** | {r['points']} | **{r['plant_time_s']:.1f}** (goal <= 240) | "
+            f"{r['wall_time_s']:.0f} (3 graph start-ups) | {100 * r['max_abs_error']:.3f} % (goal 0.2 %) |"
+        )
+        lines.append(
+            f"| {r['run']} | no-damper peak vs case-1 theory | | | | {100 * r['case1_peak_error']:+.3f} % "
+            "(goal 0.5 %) |"
         )
     lines.append(
-        f"| **campaign** | {result['points']} | **{result['plant_time_s']:.1f}** (goal <= 240) | "
-        f"{result['wall_time_s']:.0f} (3 graph start-ups included) | {100 * result['max_abs_error']:.3f} % |"
+        "\nPlant time of a sweep runs from its first pressure sample (before any pressure change) to its "
+        "last "
+        "point's window end, so the pressure and thermal waits are in it; the graphs' start-up is not. "
+        "Real-time factor 1, no bags."
     )
-    lines.append(
-        f"\nNo-damper peak against the case-1 theory: {100 * result['case1_peak_error']:+.3f} % "
-        "(goal 0.5 %). "
-        "Plant time of a sweep runs from its first pressure sample (before any pressure change) to its last "
-        "point's window end, so the pressure and thermal waits are in it; the graphs' start-up is not."
-    )
-    return {"run": result, "markdown": "\n".join(lines)}
+    return {"runs": results, "markdown": "\n".join(lines)}
