@@ -39,6 +39,18 @@ def valve_commands(bag: Path) -> np.ndarray:
         return decode_float64([raw for _, _, raw in reader.messages(["/damper/valve_command"])])
 
 
+def controller_messages(bag: Path) -> set[str]:
+    """The pressure controller's /diagnostics messages recorded in ``bag``."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    with open_bag(bag) as reader:
+        arrays = [
+            deserialize_message(raw, DiagnosticArray) for _, _, raw in reader.messages(["/diagnostics"])
+        ]
+    return {s.message for a in arrays for s in a.status if "pressure_controller" in s.name}
+
+
 @pytest.mark.integration
 @pytest.mark.slow
 @pytest.mark.timeout(1500)
@@ -103,6 +115,7 @@ def test_paper_campaign_interrupted_and_resumed_gives_the_paper_table(
     no_damper = out / "01-case-i-no-damper"
     commands = valve_commands(no_damper / "bag")
     assert commands.size > 1000 and np.all(commands == 0.0)
+    assert "damper detached: no pressure control, valve closed" in controller_messages(no_damper / "bag")
     for folder in FOLDERS:
         (frf,) = read_frf_uff(out / folder / "frf.uff")
         assert len(frf.rows) == 17 and "mt1_std" in frf.companions
