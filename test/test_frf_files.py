@@ -1,11 +1,13 @@
 """Issue 31 item 4: frf.uff (UFF 58b) and frf.csv beside curve.csv; the UFF round-trips through pyuff and
-loads in SDyPy's EMA tools; damaged files give one line naming the file."""
+loads in SDyPy's EMA tools and in a reader written from the format's record layout; damaged files give one
+line naming the file."""
 
 from __future__ import annotations
 
 import csv
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -91,6 +93,65 @@ def test_sdypy_ema_loads_the_frf(tmp_path: Path) -> None:
     assert np.max(np.abs(model.frf[0] / expected_frf(rows)[:kept] - 1.0)) < 1e-12
     assert np.array_equal(model.freq, [r["frequency_hz"] for r in rows][:kept])
     assert model.frf_form == "receptance"  # displacement over displacement
+
+
+def read_58b_by_the_format(data: bytes) -> list[dict[str, Any]]:
+    """A reader written from the I-DEAS dataset 58 / 58b record layout, not from pyuff: each dataset is
+    "    -1", the 58b line (I6,1A1,I6,I6,I12,I12,...: byte order, float format, ASCII lines, bytes), that many
+    ASCII records, exactly that many bytes of data, "    -1". It skips the binary block by the byte count,
+    as analysers do, so a wrong count misreads the rest of the file."""
+    sets, pos = [], 0
+    while pos < len(data):
+        assert data[pos : pos + 7] == b"    -1\n", f"no delimiter at byte {pos}"
+        end = data.index(b"\n", pos + 7)
+        line = data[pos + 7 : end].decode("ascii")
+        assert line[:6] == "    58" and line[6] == "b"
+        order, fp_format = int(line[7:13]), int(line[13:19])
+        n_lines, n_bytes = int(line[19:31]), int(line[31:43])
+        assert fp_format == 2 and n_lines == 11  # IEEE 754
+        records = []
+        for _ in range(n_lines):
+            start, end = end + 1, data.index(b"\n", end + 1)
+            records.append(data[start:end].decode("ascii"))
+        block = data[end + 1 : end + 1 + n_bytes]
+        pos = end + 1 + n_bytes
+        assert data[pos : pos + 7] == b"    -1\n", "the binary block is not the header's byte count long"
+        pos += 7
+        # record 6: 2(I5,I10),2(1X,10A1,I10,I4); record 7: 3I10,3E13.5; records 8-9: I10,3I5,2(1X,20A1)
+        function_type = int(records[5][0:5])
+        rsp_node, rsp_dir = int(records[5][41:51]), int(records[5][51:55])
+        ref_node, ref_dir = int(records[5][66:76]), int(records[5][76:80])
+        ordinate_type, n_points, even = int(records[6][0:10]), int(records[6][10:20]), int(records[6][20:30])
+        assert even == 0 and ordinate_type in (4, 6)  # uneven abscissa; real or complex double
+        values = np.frombuffer(block, dtype="<f8" if order == 1 else ">f8").reshape(n_points, -1)
+        frf = values[:, 1] + 1j * values[:, 2] if ordinate_type == 6 else values[:, 1]
+        sets.append(
+            {
+                "id1": records[0].strip(),
+                "function_type": function_type,
+                "response": (rsp_node, rsp_dir),
+                "reference": (ref_node, ref_dir),
+                "abscissa_type": int(records[7][0:10]),
+                "abscissa_units": records[7][47:67].strip(),
+                "ordinate_type": int(records[8][0:10]),
+                "x": values[:, 0],
+                "data": frf,
+            }
+        )
+    return sets
+
+
+def test_a_reader_that_follows_the_format_byte_counts_reads_every_dataset(tmp_path: Path) -> None:
+    rows = measured_rows(np.random.default_rng(11), 17)
+    write_frf_uff(rows, tmp_path / "frf.uff", ["X1/U by the format"])
+    frf, *companions = read_58b_by_the_format((tmp_path / "frf.uff").read_bytes())
+    assert (frf["function_type"], frf["response"], frf["reference"]) == (4, (2, 3), (1, 3))
+    assert (frf["abscissa_type"], frf["abscissa_units"], frf["ordinate_type"]) == (18, "Hz", 8)
+    assert np.array_equal(frf["x"], [r["frequency_hz"] for r in rows])
+    assert np.max(np.abs(frf["data"] / expected_frf(rows) - 1.0)) < 1e-12
+    assert [c["id1"] for c in companions] == [f"airdamper_rig: {c}" for c in COMPANIONS]
+    for name, companion in zip(COMPANIONS, companions, strict=True):
+        assert companion["function_type"] == 0 and np.array_equal(companion["data"], [r[name] for r in rows])
 
 
 def test_frf_csv_has_real_and_imaginary_parts(tmp_path: Path) -> None:

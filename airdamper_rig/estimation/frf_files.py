@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -114,9 +115,46 @@ def write_frf_uff(
     try:
         # mode "add" on a new file: pyuff's "overwrite" reopens the file for its binary block and truncates it
         pyuff.UFF(str(tmp)).write_sets(datasets, mode="add")
+        _set_58b_byte_counts(tmp, [_binary_bytes(d) for d in datasets])
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+_DELIMITER = b"    -1\n"
+# the 58b line: I6 (58), 1A1 (b), I6 byte order, I6 float format, I12 ASCII lines, I12 bytes, ...
+_58B_HEADER = re.compile(rb"    58b[ \d]{6}[ \d]{6}(?P<lines>[ \d]{12})(?P<bytes>[ \d]{12})")
+
+
+def _binary_bytes(dataset: Mapping[str, Any]) -> int:
+    """Bytes of a 58b dataset's binary record 12 as pyuff writes it (doubles; uneven abscissa: x, then the
+    value's real part, then its imaginary part when complex)."""
+    per_point = 1 + (2 if np.iscomplexobj(dataset["data"]) else 1)
+    return 8 * per_point * len(dataset["x"])
+
+
+def _set_58b_byte_counts(path: Path, byte_counts: Sequence[int]) -> None:
+    """Put the true size of each dataset's binary block into its 58b header (field 6, "number of bytes
+    following ASCII lines"), walking the file by the format's structure. pyuff 2.5.8 writes 8 bytes per point
+    there whatever the ordinate; its own reader ignores the field, readers that follow the format skip the
+    block by it. A file whose structure is not the expected one is an error (nothing is renamed)."""
+    data = bytearray(path.read_bytes())
+    pos = 0
+    for count in byte_counts:
+        header = _58B_HEADER.match(data, pos + len(_DELIMITER)) if data.startswith(_DELIMITER, pos) else None
+        if header is None or int(header["lines"]) != 11:
+            raise ValueError(f"{path}: pyuff wrote an unexpected 58b layout at byte {pos}")
+        data[header.start("bytes") : header.end("bytes")] = b"%12d" % count
+        block = header.end()
+        for _ in range(12):  # the rest of the header line, then the 11 ASCII records
+            block = data.index(b"\n", block) + 1
+        pos = block + count
+        if not data.startswith(_DELIMITER, pos):
+            raise ValueError(f"{path}: a 58b binary block is not {count} bytes long")
+        pos += len(_DELIMITER)
+    if pos != len(data):
+        raise ValueError(f"{path}: {len(data) - pos} bytes after the last dataset")
+    path.write_bytes(bytes(data))
 
 
 def _dataset(function_type: int, x: np.ndarray, data: np.ndarray, id_lines: Sequence[str]) -> dict[str, Any]:
