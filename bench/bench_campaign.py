@@ -12,6 +12,7 @@ import csv
 import json
 import os
 import random
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -20,21 +21,24 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
+FIGURE = REPO / "docs" / "figures" / "campaign_paper.png"  # the README's figure, from the first run
 
 
-def _campaign_file(tmp: Path, max_error: float | None) -> Path:
-    """paper.yaml as it is, or with every sweep asked for ``max_error`` (parameter files made absolute)."""
+def _campaign_file(tmp: Path, default_precision: bool) -> Path:
+    """paper.yaml as it is, or without its precision (every sweep at the estimator's default; parameter files
+    made absolute)."""
     import yaml
 
     source = REPO / "config/campaigns/paper.yaml"
-    if max_error is None:
+    if not default_precision:
         return source
     doc = yaml.safe_load(source.read_text())
-    doc["max_error"] = max_error
+    doc.pop("max_error", None)
+    doc.pop("target_rel_std", None)
     for sweep in doc["sweeps"]:
         if "params" in sweep:
             sweep["params"] = str(source.parent / sweep["params"])
-    path = tmp / f"paper_max_error_{max_error:g}.yaml"
+    path = tmp / "paper_default_precision.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
 
@@ -84,15 +88,20 @@ def _campaign(out: Path, file: Path) -> dict[str, Any]:
     return result
 
 
-RUNS = (("paper.yaml as it is (the default precision)", None), ("every sweep with max_error 2e-3", 2e-3))
+RUNS = (
+    ("paper.yaml as it is (max_error 2e-3)", False),
+    ("the estimator's default precision (paper.yaml without max_error)", True),
+)
 
 
 def run() -> dict[str, Any]:
     results = []
     with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp:
-        for i, (name, max_error) in enumerate(RUNS):
-            file = _campaign_file(Path(tmp), max_error)
+        for i, (name, default_precision) in enumerate(RUNS):
+            file = _campaign_file(Path(tmp), default_precision)
             results.append({"run": name, **_campaign(Path(tmp) / f"run{i}", file)})
+            if i == 0 and (Path(tmp) / "run0" / "campaign.png").is_file():
+                shutil.copyfile(Path(tmp) / "run0" / "campaign.png", FIGURE)
     lines = [
         "| run | sweep | points | plant time [s] | wall time [s] | max error vs physical theory |",
         "|---|---|---|---|---|---|",

@@ -43,6 +43,7 @@ def test_the_paper_campaign_is_three_sweeps_on_three_rigs() -> None:
     assert [len(seg) for seg in campaign.segments()] == [1, 1, 1]  # each case is another rig
     assert campaign.sweeps[0].no_damper and campaign.sweeps[2].zeta_a == 0.33
     assert campaign.sweeps[1].params[0].endswith("paper_case2.yaml")
+    assert all(s.max_error == 2e-3 and s.target_rel_std is None for s in campaign.sweeps)  # within 0.2 %
 
 
 def test_case_ii_geometry_gives_k_0_2_at_zeta_a_0_2_within_reach() -> None:

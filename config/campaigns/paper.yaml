@@ -6,9 +6,10 @@
 name: paper
 description: "Todkar's air-damped quarter car: case (i) without the damper, case (ii) k 0.2 zeta_a 0.2, case (iii) k 0.4 zeta_a 0.33"
 lambda: [0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.4, 1.6, 1.8, 2.0]
-# At the estimator's default precision the largest of the 51 errors is noise: 0.22-0.34 % in bench runs.
-# For every point within 0.2 % (95 % per sweep) uncomment this: 185 s of plant time instead of 170 s.
-# max_error: 2.0e-3
+# Every point within 0.2 % of the physical theory (95 % joint confidence per sweep), the issue's goal. At the
+# estimator's default precision (delete the line) the campaign is about 10 % shorter and its largest error
+# of the 51 is noise of 0.22-0.34 % (bench/results/RESULTS.md, campaign).
+max_error: 2.0e-3
 sweeps:
   - label: "case (i): no damper"
     no_damper: true
