@@ -112,7 +112,7 @@ def test_a_pressure_family_shares_one_graph_and_defaults_apply(tmp_path: Path) -
             {"label": "2.5 bar", "pressure_pa": 2.5e5, "lambda": [0.9, 1.1]},
             {"label": "bare", "no_damper": True},
             {"label": "big tank", "zeta_a": 0.3, "params": "tank.yaml"},
-            {"label": "big tank 2", "zeta_a": 0.25, "params": ["tank.yaml"]},
+            {"label": "big tank 2", "zeta_a": 0.25, "params": ["tank.yaml"], "max_error": 2e-3},
         ],
     }
     campaign = parse_campaign(doc, tmp_path / "family.yaml")
@@ -125,6 +125,8 @@ def test_a_pressure_family_shares_one_graph_and_defaults_apply(tmp_path: Path) -
     argv = sweep_argv(first, tmp_path / "x", 0.41, ["--sim"])
     assert argv[argv.index("--zeta-a") + 1] == "0.41" and "--target-rel-std" in argv and argv[-1] == "--sim"
     assert "--no-damper" in sweep_argv(campaign.sweeps[2], tmp_path, None)
+    last = campaign.sweeps[-1]  # a sweep's own precision replaces the file's default, not adds to it
+    assert (last.max_error, last.target_rel_std) == (2e-3, None)
 
 
 def test_resume_keeps_finished_sweeps_and_refuses_a_changed_plan(tmp_path: Path) -> None:

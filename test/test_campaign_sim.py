@@ -60,7 +60,9 @@ def test_paper_campaign_interrupted_and_resumed_gives_the_paper_table(
     out = tmp_path / "paper"
     first = subprocess.Popen(campaign(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(iter(first.stderr.readline, "")), daemon=True)
+    stderr = first.stderr
+    assert stderr is not None
+    reader = threading.Thread(target=lambda: lines.extend(iter(stderr.readline, "")), daemon=True)
     reader.start()
     state = out / "campaign.json"
     deadline = time.monotonic() + 900
@@ -123,3 +125,41 @@ def test_paper_campaign_interrupted_and_resumed_gives_the_paper_table(
 
     again = subprocess.run(campaign(out), capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "starting the simulated graph" not in again.stderr  # nothing left to do
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_a_pressure_family_runs_on_one_graph_with_the_pressure_change_between(
+    ros_domain: int, tmp_path: Path
+) -> None:
+    """Two sweeps on one rig (a zeta_a, then an absolute pressure below it: the valve vents between them)
+    share one graph; each sweep's points are at its own operating point and match the theory there."""
+    import yaml
+
+    family = {
+        "name": "family",
+        "lambda": [0.9, 1.2],
+        "sweeps": [{"label": "zeta_a 0.30", "zeta_a": 0.30}, {"label": "1.8 bar", "pressure_pa": 1.8e5}],
+    }
+    file = tmp_path / "family.yaml"
+    file.write_text(yaml.safe_dump(family))
+    out = tmp_path / "family"
+    cmd = [
+        str(VENV_BIN / "airdamper"), "campaign", str(file), "--sim", "--real-time-factor", RTF, "--no-record",
+        "--out", str(out),
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=840)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-6000:]
+    assert proc.stderr.count("starting the simulated graph") == 1 and "rig 2 " not in proc.stderr
+    assert sorted(p.name for p in out.glob("graph-*")) == ["graph-1"]
+    with (out / "campaign.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    by_label = {label: [r for r in rows if r["label"] == label] for label in ("zeta_a 0.30", "1.8 bar")}
+    assert [len(v) for v in by_label.values()] == [2, 2]
+    assert all(abs(float(r["zeta_a"]) - 0.30) < 3e-3 for r in by_label["zeta_a 0.30"])
+    assert all(abs(float(r["pressure_pa"]) / 1.8e5 - 1.0) < 1e-2 for r in by_label["1.8 bar"])
+    for r in rows:
+        assert abs(float(r["error_rel"])) < 4.0 * float(r["mt1_std"]) / float(r["mt1"]) + 5e-4, r
+    summary = json.loads((out / "campaign_summary.json").read_text())
+    assert list(summary["sweeps"]) == ["zeta_a 0.30", "1.8 bar"]

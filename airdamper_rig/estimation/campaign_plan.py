@@ -120,7 +120,8 @@ def parse_campaign(doc: Any, path: Path) -> Campaign:
         raise CampaignError(f"{path}: 'sweeps' must be a non-empty list")
     defaults = {k: v for k, v in doc.items() if k in SWEEP_KEYS}
     specs = [
-        _spec(i, {**defaults, **_mapping(s, f"{path}: sweeps[{i}]")}, path) for i, s in enumerate(sweeps)
+        _spec(i, _with_defaults(defaults, _mapping(s, f"{path}: sweeps[{i}]")), path)
+        for i, s in enumerate(sweeps)
     ]
     labels = [s.label for s in specs]
     twice = sorted({label for label in labels if labels.count(label) > 1})
@@ -128,6 +129,17 @@ def parse_campaign(doc: Any, path: Path) -> Campaign:
         raise CampaignError(f"{path}: labels must be unique, repeated: {', '.join(twice)}")
     name = str(doc.get("name") or path.stem)
     return Campaign(name, str(doc.get("description") or ""), tuple(specs), str(path))
+
+
+PRECISION_KEYS = ("target_rel_std", "max_error")
+
+
+def _with_defaults(defaults: Mapping[str, Any], sweep: Mapping[str, Any]) -> dict[str, Any]:
+    """The sweep's keys over the file's defaults; a sweep that states a precision (either key) replaces the
+    default precision whole."""
+    if any(k in sweep for k in PRECISION_KEYS):
+        defaults = {k: v for k, v in defaults.items() if k not in PRECISION_KEYS}
+    return {**defaults, **sweep}
 
 
 def _mapping(value: Any, where: str) -> dict[str, Any]:
@@ -158,7 +170,7 @@ def _spec(index: int, raw: dict[str, Any], path: Path) -> SweepSpec:
     if "no_damper" in raw and not isinstance(raw["no_damper"], bool):
         raise CampaignError(f"{where}: no_damper must be true or false")
     lambdas = _lambdas(raw.get("lambda"), where)
-    precision = [k for k in ("target_rel_std", "max_error") if raw.get(k) is not None]
+    precision = [k for k in PRECISION_KEYS if raw.get(k) is not None]
     if len(precision) > 1:
         raise CampaignError(f"{where}: give target_rel_std or max_error, not both")
     paper_table = raw.get("paper_table")
