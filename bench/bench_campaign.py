@@ -126,7 +126,7 @@ def run() -> dict[str, Any]:
     lines.append(
         "\nPlant time of a sweep runs from its first pressure sample (before any pressure change) to its "
         "last "
-        "point's window end, so the pressure and thermal waits are in it; the graphs' start-up is not. "
+        "point's window end, so the pressure waits are in it; the graphs' start-up is not. "
         "Real-time factor 1, no bags."
     )
     return {"runs": results, "markdown": "\n".join(lines)}

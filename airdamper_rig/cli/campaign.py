@@ -1,6 +1,6 @@
 """`airdamper campaign FILE [--sim]`: the sweeps of a campaign file, one after another, into one run folder.
 
-Each sweep is an `airdamper sweep` (its pressure and thermal waits included) in a sub-folder; consecutive
+Each sweep is an `airdamper sweep` (its pressure wait included) in a sub-folder; consecutive
 sweeps on the same rig share one graph (--sim: a new graph for each rig; on the real rig the operator changes
 it when asked). campaign.json records each finished sweep, so running the same command again resumes an
 interrupted campaign. At the end: campaign.csv, campaign.png, campaign_summary.json, the family's summary

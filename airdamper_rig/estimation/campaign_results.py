@@ -16,8 +16,9 @@ from airdamper_rig.contract import CURVE_COLUMNS
 from airdamper_rig.estimation.campaign_plan import SweepSpec
 from airdamper_rig.estimation.compare import Curve, Peak, peak_of
 from airdamper_rig.estimation.curve import write_table_csv
+from airdamper_rig.estimation.sweep_plan import physical_frf, physical_mt1
 from airdamper_rig.model import discrepancies, optima
-from airdamper_rig.model.frf import frf_at_operating_point, frf_maxwell
+from airdamper_rig.model.frf import frf_maxwell
 from airdamper_rig.model.geometry import RigGeometry
 
 CAMPAIGN_COLUMNS = ("label", "sweep", "damper_attached", *CURVE_COLUMNS, "theory_mt1", "error_rel")
@@ -34,11 +35,12 @@ class SweepResult:
     geometry: RigGeometry
     plant_time_s: float = math.nan
 
-    def theory(self, lam: float | np.ndarray, k: float, zeta_a: float) -> np.ndarray:
-        """|X1/U| of the physical model (case 1 when k = zeta_a = 0) at ``lam``."""
-        g = self.geometry
-        h = frf_at_operating_point(lam, k, zeta_a, g.system_damping_ratio, g.tank_volume_ratio)
-        return np.asarray(np.abs(h))
+    def theory(
+        self, lam: float | np.ndarray, k: float, zeta_a: float, pressure_pa: float = math.nan
+    ) -> np.ndarray:
+        """|X1/U| of the physical model at ``lam`` (case 1 when k = zeta_a = 0), the spring factor from
+        ``pressure_pa`` [Pa abs] when given (sweep_plan.physical_frf)."""
+        return np.asarray(np.abs(physical_frf(lam, k, zeta_a, self.geometry, pressure_pa)))
 
     def operating_point(self) -> tuple[float, float]:
         """Median (k, zeta_a) of the rows; (0, 0) without the damper."""
@@ -51,9 +53,7 @@ class SweepResult:
 
     def errors(self) -> np.ndarray:
         """mt1 / theory - 1 of each row, at the row's own operating point."""
-        return np.array(
-            [r["mt1"] / float(self.theory(r["lambda"], r["k"], r["zeta_a"])) - 1.0 for r in self.rows]
-        )
+        return np.array([r["mt1"] / physical_mt1(r, self.geometry) - 1.0 for r in self.rows])
 
     def measured_peak(self) -> Peak:
         return peak_of(Curve.from_rows(self.spec.label, self.rows, self.geometry))
@@ -107,7 +107,7 @@ def family_text(results: Sequence[SweepResult]) -> str:
             f"{peak.mt1:8.4f} +/- {peak.mt1_std:.1e} at {peak.lam:.3f}  {r.plant_time_s:7.1f}"
         )
     total = sum(r.plant_time_s for r in results if math.isfinite(r.plant_time_s))
-    lines.append(f"plant time of the sweeps (pressure and thermal waits included): {total:.1f} s")
+    lines.append(f"plant time of the sweeps (pressure waits included): {total:.1f} s")
     return "\n".join(lines)
 
 
