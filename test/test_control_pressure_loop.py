@@ -270,6 +270,22 @@ def test_detached_damper_never_opens_the_valve_whatever_the_setpoint_and_reattac
     assert abs(rig.truth[-1] - 5.0e5) < 0.02 * 5.0e5
 
 
+def test_a_loop_configured_detached_keeps_the_valve_closed_from_the_first_frame_and_tracks_no_step() -> None:
+    """damper_attached false from the start (the node's parameter override, `sweep --no-damper --sim`)."""
+    rig = Rig(5.0e5, p0_pa=2.0e5, seed=7)
+    rig.loop = PressureLoop(replace(CONFIG, damper_attached=False), rig.setpoint_pa)
+    commands = []
+    for _ in range(round(5.0 / PERIOD_S)):
+        rig.step()
+        commands.append(rig.applied)
+    rig.loop.set_setpoint(4.0e5)  # a new target while detached: still nothing to do
+    for _ in range(round(5.0 / PERIOD_S)):
+        rig.step()
+        commands.append(rig.applied)
+    assert set(commands) == {0.0} and set(rig.states[1:]) == {LoopState.DETACHED}
+    assert rig.loop.steps.current is None and rig.loop.take_settled_steps() == []
+
+
 def test_detached_damper_above_the_limit_still_vents() -> None:
     rig = Rig(2.0e5, p0_pa=1.05 * MAX_PA)
     rig.loop.set_damper_attached(False)
