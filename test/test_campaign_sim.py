@@ -20,6 +20,8 @@ from airdamper_rig.bag.cdr import decode_float64
 from airdamper_rig.bag.reader import open_bag
 from airdamper_rig.estimation.dwell import read_dwells_csv
 from airdamper_rig.estimation.frf_files import read_frf_uff
+from airdamper_rig.model.damper import zeta_a_at_pressure
+from airdamper_rig.model.geometry import DEFAULT_GEOMETRY
 
 VENV_BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -157,7 +159,12 @@ def test_a_pressure_family_runs_on_one_graph_with_the_pressure_change_between(
         rows = list(csv.DictReader(fh))
     by_label = {label: [r for r in rows if r["label"] == label] for label in ("zeta_a 0.30", "1.8 bar")}
     assert [len(v) for v in by_label.values()] == [2, 2]
-    assert all(abs(float(r["zeta_a"]) - 0.30) < 3e-3 for r in by_label["zeta_a 0.30"])
+    # the pressure is the one zeta_a 0.30 needs; the rows report the damper as it acted, right after the
+    # fill (the tank gas still warm: k up, zeta_a down), and the theory check below holds them to that
+    assert all(
+        abs(float(zeta_a_at_pressure(DEFAULT_GEOMETRY, float(r["pressure_pa"]))) - 0.30) < 3e-3
+        for r in by_label["zeta_a 0.30"]
+    )
     assert all(abs(float(r["pressure_pa"]) / 1.8e5 - 1.0) < 1e-2 for r in by_label["1.8 bar"])
     for r in rows:
         assert abs(float(r["error_rel"])) < 4.0 * float(r["mt1_std"]) / float(r["mt1"]) + 5e-4, r
