@@ -6,6 +6,9 @@ States (``LoopState``):
 - ``waiting``: no trusted reading yet (valve closed).
 - ``control``: transfer or hold (``ValveDrive.mode``); filling stops while the safety observer's upper bound
   is at the limit.
+- ``detached``: the damper is unhooked from the sprung mass (``damper_attached`` False, the paper's case (i)):
+  nothing to control, the valve stays closed and no step is tracked; the observers and the fault checks go
+  on, and a reading above ``pressure_max_pa`` still vents (``over_pressure``).
 - ``over_pressure``: a trusted reading above ``pressure_max_pa``: vent fully.
 - ``hold``: no reading for the timeout: valve closed until readings return.
 - ``fault``: latched. The transducer reads below the plausible minimum, is frozen, or reads what the valve
@@ -64,6 +67,7 @@ class PressureControllerConfig:
     valve: ValveModel
     pressure_min_pa: float = 101325.0
     target_zeta_a: float = 0.33
+    damper_attached: bool = True
     gains: PidGains = field(default_factory=lambda: PidGains(kp=3.5e-6, ki=4.4e-7, kd=0.0))
     filter_cutoff_hz: float = 0.3
     landing_time_s: float = 0.02
@@ -82,6 +86,8 @@ class PressureControllerConfig:
             "estimate_time_s",
         ):
             check_positive(name, getattr(self, name))
+        if not isinstance(self.damper_attached, bool):
+            raise ValueError(f"damper_attached must be true or false, got {self.damper_attached!r}")
 
     @classmethod
     def for_rig(cls, geometry: RigGeometry) -> PressureControllerConfig:
@@ -120,6 +126,11 @@ PRESSURE_CONTROLLER_PARAMETERS = (
                 "target_zeta_a",
                 "commanded air damping ratio zeta_a [-]; refused (with the pressure it needs and the "
                 "reachable interval) unless its pressure lies in [pressure_min_pa, pressure_max_pa]",
+            ),
+            ParameterSpec(
+                "damper_attached",
+                "the damper is hooked to the sprung mass; false (the rig without it, paper case (i)): no "
+                "pressure control, the valve stays closed (it vents only above pressure_max_pa)",
             ),
             ParameterSpec(
                 "kp",
@@ -181,6 +192,7 @@ filter cutoff, the landing and estimate time constants are dynamic; a target is 
 class LoopState(Enum):
     WAITING = "waiting"
     CONTROL = "control"
+    DETACHED = "detached"
     OVER_PRESSURE = "over_pressure"
     HOLD = "hold"
     FAULT = "fault"
@@ -211,6 +223,7 @@ class PressureLoop:
         self.delay = LoopDelay(2.0 / config.sample_rate_hz)
         self.steps = StepTracker()
         self.setpoint_pa = setpoint_pa
+        self.damper_attached = config.damper_attached  # False: no control, valve closed
         self.state = LoopState.WAITING
         self.valve_command = 0.0
         self.fault_reason = ""
@@ -238,6 +251,13 @@ class PressureLoop:
         self.drive.landing_time_s = config.landing_time_s
         self.filter.cutoff_hz = config.filter_cutoff_hz
         self.estimate.rest_time_s = config.estimate_time_s
+
+    def set_damper_attached(self, attached: bool) -> None:
+        """Detached: the valve stays closed from the next reading on (over-pressure still vents) and a step
+        in progress is dropped; attached again: a transfer to the setpoint starts."""
+        self.damper_attached = bool(attached)
+        if not attached:
+            self.steps.abandon()
 
     def set_setpoint(self, setpoint_pa: float) -> None:
         """A new setpoint: a transfer starts, and a step record that says when it settled."""
@@ -503,6 +523,10 @@ class PressureLoop:
             self.state = LoopState.OVER_PRESSURE
             self.drive.reset()
             return -1.0
+        if not self.damper_attached:
+            self.state = LoopState.DETACHED
+            self.drive.reset()
+            return 0.0
         if self.state is not LoopState.CONTROL:
             self.drive.start_transfer()
             self.state = LoopState.CONTROL

@@ -179,26 +179,31 @@ def first_point_timing(change: PressureChange, first: DwellRecord | None) -> dic
     return out
 
 
-def physical_mt1(row: Mapping[str, float], geometry: RigGeometry) -> float:
-    """|X1/U| of the physical (three-element) model at the operating point a row reports: its k and zeta_a
-    are the damper's as it acted (the tank gas possibly warmer or colder than the wall), their ratio to the
-    wall-temperature k at its pressure is the spring factor (1 for rows without a pressure)."""
+def physical_frf(
+    frequency_ratio: float | np.ndarray,
+    k: float,
+    zeta_a: float,
+    geometry: RigGeometry,
+    pressure_pa: float = math.nan,
+) -> np.ndarray:
+    """X1/U of the physical (three-element) model at an operating point (k, zeta_a) of the damper as it
+    acted (the tank gas possibly warmer or colder than the wall) at ``pressure_pa`` [Pa abs]: k's ratio to
+    the wall-temperature k there is the spring factor (1 without a pressure). k = zeta_a = 0 marks the rig
+    without the damper: case 1 (eq 14)."""
+    zeta1 = geometry.system_damping_ratio
+    if k == 0.0 and zeta_a == 0.0:
+        return frf.frf_case1(frequency_ratio, zeta1)
     factor = 1.0
+    if math.isfinite(pressure_pa) and pressure_pa > 0.0:
+        factor = k / float(k_at_pressure(geometry, pressure_pa))
+    return operating_point_frf(frequency_ratio, k, zeta_a, zeta1, geometry.tank_volume_ratio, factor)
+
+
+def physical_mt1(row: Mapping[str, float], geometry: RigGeometry) -> float:
+    """|X1/U| of :func:`physical_frf` at the lambda and operating point a row reports (its pressure for the
+    spring factor, when it has one)."""
     pressure = float(row.get("pressure_pa", math.nan))
-    if math.isfinite(pressure) and pressure > 0.0:
-        factor = float(row["k"]) / float(k_at_pressure(geometry, pressure))
-    return float(
-        np.abs(
-            operating_point_frf(
-                row["lambda"],
-                row["k"],
-                row["zeta_a"],
-                geometry.system_damping_ratio,
-                geometry.tank_volume_ratio,
-                factor,
-            )
-        )
-    )
+    return float(np.abs(physical_frf(row["lambda"], row["k"], row["zeta_a"], geometry, pressure)))
 
 
 def select_points(lambdas: Sequence[float], rows: Sequence[Mapping[str, float]]) -> list[Mapping[str, float]]:
@@ -258,22 +263,26 @@ def summary_text(points: Sequence[TransmissibilityPoint | Mapping[str, float]], 
     k = float(np.nanmean([r["k"] for r in rows]))
     zeta_a = float(np.nanmean([r["zeta_a"] for r in rows]))
     zeta1, nt = geometry.system_damping_ratio, geometry.tank_volume_ratio
+    detached = k == 0.0 and zeta_a == 0.0
     lines = [
-        f"operating point (mean of the rows): k = {k:.4f}, zeta_a = {zeta_a:.4f}",
+        "operating point: damper detached (case 1, eq 14)"
+        if detached
+        else f"operating point (mean of the rows): k = {k:.4f}, zeta_a = {zeta_a:.4f}",
         " lambda   Mt1 meas  +/- std    physical  error    paper",
     ]
     for r in rows:
         phys = physical_mt1(r, geometry)
-        paper = float(np.abs(frf.frf_maxwell(r["lambda"], r["k"], r["zeta_a"], zeta1)))
+        paper = float(
+            np.abs(frf.frf_at_operating_point(r["lambda"], r["k"], r["zeta_a"], zeta1, nt, "paper"))
+        )
         lines.append(
             f" {r['lambda']:6.3f}  {r['mt1']:8.4f}  {r['mt1_std']:8.1e}  {phys:8.4f}  "
             f"{100 * (r['mt1'] / phys - 1):+6.2f}%  {paper:7.4f}"
         )
     grid = np.linspace(0.3, 2.5, 4401)
     pressure = float(np.nanmean([r.get("pressure_pa", math.nan) for r in rows]))
-    factor = k / float(k_at_pressure(geometry, pressure)) if math.isfinite(pressure) and pressure > 0 else 1.0
-    phys_curve = np.abs(operating_point_frf(grid, k, zeta_a, zeta1, nt, factor))
-    paper_curve = np.abs(frf.frf_maxwell(grid, k, zeta_a, zeta1))
+    phys_curve = np.abs(physical_frf(grid, k, zeta_a, geometry, pressure))
+    paper_curve = np.abs(frf.frf_at_operating_point(grid, k, zeta_a, zeta1, nt, "paper"))
     i = int(np.argmax(mt1))
     lines.append(f"peak measured: Mt1 = {mt1[i]:.4f} at lambda = {lam[i]:.3f} (of the swept points)")
     lines.append(

@@ -12,6 +12,8 @@ whose ISO 6358 conductance is split equally between the two tank ports, and
 m1 x1'' = -k1 z - c1 z' - s (p_c1 - p_c2).
 ``paper``: the paper's Maxwell element (k_a(p) in series with c_a) on the mass; the air is one lumped volume
 (both chambers and tanks at one pressure, all four pressure states equal) that the valve fills and vents.
+``damper_attached`` False is the rig with the damper unhooked from the sprung mass (the paper's case (i)): the
+piston stays at mid-stroke, the damper exerts no force, and the air volumes, valve and tanks behave as before.
 Cam: base u = U sin(angle). Its speed follows the commanded speed with a first-order lag (an ideal
 speed-controlled drive: the emulated board), or, when a board drives the H-bridge (``bridge_duty``: the cam
 motor firmware), the DC gearmotor of model/motor.py turns it against the load of the base (armature current
@@ -152,6 +154,7 @@ class PlantConfig:
     thermal_time_constant_s: float = 40.0
     rtol: float = 1.0e-8
     integrator: str = "dopri5"  # INTEGRATORS: the fast path, or the LSODA reference
+    damper_attached: bool = True  # False: the damper unhooked from the sprung mass (paper case (i))
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -173,6 +176,8 @@ class PlantConfig:
             )
         if not 0.0 < self.rtol < 1.0e-2:
             raise ValueError(f"rtol must be in (0, 1e-2), got {self.rtol!r}")
+        if not isinstance(self.damper_attached, bool):
+            raise ValueError(f"damper_attached must be true or false, got {self.damper_attached!r}")
 
 
 PLANT_PARAMETERS = (
@@ -257,6 +262,9 @@ def _constants(cfg: PlantConfig) -> np.ndarray:
     c[C_MOTOR_K], c[C_GEAR], c[C_GEAR_EFF] = m.torque_constant_nm_per_a, m.gear_ratio, m.gear_efficiency
     c[C_J_SHAFT], c[C_B_VISC] = m.shaft_inertia_kg_m2, m.viscous_friction_nm_s_per_rad
     c[C_T_COULOMB], c[C_BASE_MASS] = m.coulomb_friction_nm, m.base_mass_kg
+    if not cfg.damper_attached:  # unhooked: no piston motion, so no force on the mass and no stroke volume
+        c[C_S] = 0.0
+        c[C_KA_PER_P] = 0.0
     return c
 
 

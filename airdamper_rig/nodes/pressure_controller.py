@@ -28,6 +28,8 @@ from airdamper_rig.nodes.board_node import BoardNode
 from airdamper_rig.nodes.common import DeclaredParameters, declare_rig_geometry, spin
 from airdamper_rig.nodes.serialized import PatchedMessage
 
+DETACHED_MESSAGE = "damper detached: no pressure control, valve closed"
+
 
 class PressureController(BoardNode):
     def __init__(self, cli_args: list[str] | None = None) -> None:
@@ -103,6 +105,8 @@ class PressureController(BoardNode):
         pressure = max(filtered_pa, 1.0)
         ratio = self.loop.gas.temperature_ratio(pressure)
         k, zeta_a = warm_operating_point(self._scaling.k(pressure), self._scaling.zeta_a(pressure), ratio)
+        if not self.loop.damper_attached:  # no air element acts on the mass
+            zeta_a = k = 0.0
         self._zeta_msg.publish_if_heard(self.pub_zeta, None, zeta_a)
         self._k_msg.publish_if_heard(self.pub_k, None, k)
         self._gas_msg.publish_if_heard(self.pub_gas, None, ratio * self.loop.valve.temperature_k)
@@ -135,6 +139,8 @@ class PressureController(BoardNode):
             log.error(f"no pressure frame for {self._silent_s():.2f} s: valve closed, holding")
         elif state is LoopState.OVER_PRESSURE:
             log.warn(f"pressure {self.loop.last_reading_pa:.6g} Pa above pressure_max_pa: venting")
+        elif state is LoopState.DETACHED:
+            log.info(DETACHED_MESSAGE)
         elif state is LoopState.CONTROL and previous is not LoopState.WAITING:
             log.info(f"pressure control resumed (was {previous.value})")
         alarm = self._loop_alarm()
@@ -155,6 +161,7 @@ class PressureController(BoardNode):
             level,
             message,
             state=loop.state.value,
+            damper_attached=loop.damper_attached,
             mode=loop.drive.mode,
             setpoint_pa=self.plan.pressure_pa,
             target_zeta_a=self.plan.zeta_a,
@@ -181,6 +188,8 @@ class PressureController(BoardNode):
             return alarm
         if loop.state is LoopState.WAITING and level == "OK":
             return "WARN", "waiting for a plausible pressure reading"
+        if not loop.damper_attached and level == "OK":
+            return level, DETACHED_MESSAGE
         return level, message
 
     def _loop_alarm(self) -> tuple[str, str] | None:
@@ -228,6 +237,11 @@ class PressureController(BoardNode):
             self.get_logger().info(
                 f"target_zeta_a {self.plan.zeta_a:.4g} -> setpoint {self.plan.pressure_pa:.6g} Pa abs "
                 f"(k = {self.plan.k:.4g})"
+            )
+        if "damper_attached" in names:
+            self.loop.set_damper_attached(config.damper_attached)
+            self.get_logger().info(
+                "damper attached: pressure control on" if config.damper_attached else DETACHED_MESSAGE
             )
         self.loop.retune(config)
 
