@@ -2,7 +2,10 @@
  * solenoid valves by PWM (244 Hz) through low-side MOSFETs with gate pull-downs:
  *   D11 (PB3, OC2A)  fill valve            D3 (PD3, OC2B)  vent valve
  * VALVE -1..1 (-1 full vent, +1 full fill). Fail safe: both valves closed on STOP, host silence (1 s),
- * reset and brown-out (the pins are inputs under reset; the pull-downs keep the MOSFETs off). */
+ * reset and brown-out (the pins are inputs under reset; the pull-downs keep the MOSFETs off).
+ * PRS carries the raw 12-bit counts (0..4095 over 0..5 V), as LVD does: the transducer's calibration lives on
+ * the host (pressure_controller's pa_per_count and zero_pa; `airdamper calibrate pressure`), so calibrating
+ * never means re-flashing. */
 #include <avr/io.h>
 #include <avr/pgmspace.h>
 
@@ -10,19 +13,9 @@
 #include "board.h"
 #include "clock.h"
 
-#ifndef TRANSDUCER_ZERO_V
-#define TRANSDUCER_ZERO_V 0.5 /* output at 0 Pa abs [V] */
-#endif
-#ifndef TRANSDUCER_PA_PER_V
-#define TRANSDUCER_PA_PER_V 250000.0 /* 10 bar over 4 V */
-#endif
-/* p = counts12 x PA_PER_COUNT - ZERO: in 1/256 Pa per count, exact to 0.004 Pa */
-#define PA_PER_COUNT_Q8 ((uint32_t)(5.0 / 4096.0 * TRANSDUCER_PA_PER_V * 256.0 + 0.5))
-#define ZERO_PA ((int32_t)(TRANSDUCER_ZERO_V * TRANSDUCER_PA_PER_V + 0.5))
-
 const char board_kind[] PROGMEM = "pressure";
 const uint32_t board_boot_rate_uhz = 100000000UL;
-const uint8_t board_line_bytes = 40; /* $PRS,65535,4294967295,2000000,-1000*HH\r\n */
+const uint8_t board_line_bytes = 37; /* $PRS,65535,4294967295,4095,-1000*HH\r\n */
 
 static volatile int16_t valve_permille; /* the command being applied */
 
@@ -71,10 +64,7 @@ void board_sample_instant(uint16_t seq, uint64_t ticks, uint32_t rate_uhz) {
 }
 
 void board_burst_done(uint16_t seq, uint32_t t_us, uint16_t sum, uint8_t count) {
-    int32_t pa = (int32_t)(((uint32_t)adc_counts12(sum, count) * PA_PER_COUNT_Q8 + 128U) >> 8) - ZERO_PA;
-    if (pa < 0) pa = 0;
-    if (pa > 2000000L) pa = 2000000L;
-    sample_t sample = {seq, t_us, pa, valve_permille};
+    sample_t sample = {seq, t_us, (int32_t)adc_counts12(sum, count), valve_permille};
     sample_push(&sample);
 }
 

@@ -33,7 +33,7 @@ pressure = st.builds(
     PressureSample,
     seqs,
     times,
-    st.integers(0, 2_000_000).map(float),
+    st.integers(0, 4095),
     st.integers(-1000, 1000).map(lambda v: v * 1e-3),
 )
 device_frames = st.one_of(lvdt, pressure)
@@ -43,7 +43,7 @@ def test_round_trip_of_every_device_frame() -> None:
     frames = [
         LvdtSample(7, 123456, -2048),
         CamSample(65535, 2**32 - 1, 3.141593, -12.345),
-        PressureSample(0, 0, 200000.0, -0.25),
+        PressureSample(0, 0, 1065, -0.25),
         Identify("lvdt", "lvdt_base", "emu-1.0", 250.0),
         Ack("RATE"),
         Nak("SPEED", "unsupported by lvdt"),

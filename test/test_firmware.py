@@ -396,14 +396,15 @@ def test_pressure_board_measures_drives_the_valves_and_fails_safe(pressure) -> N
     board.command("TANK 200000")
     readings = avr_samples(link, PressureSample, 1.0)
     assert len(readings) > 80
-    # 2 bar abs plus the 300 Pa ripple; 12-bit steps of the 0-10 bar transducer are 305 Pa
-    assert np.mean([r.pressure_pa for r in readings]) == pytest.approx(2.0e5, abs=400)
+    # raw counts of the 0.5-4.5 V, 0-10 bar abs transducer on the 5 V 12-bit ADC (305 Pa per count): 2 bar abs
+    # plus the 300 Pa ripple
+    assert np.mean([r.counts * 5.0 / 4096 * 250e3 - 125e3 for r in readings]) == pytest.approx(2.0e5, abs=400)
     assert all(r.valve_command == 0.0 for r in readings)
     assert exchange(link, encode(SetValve(0.5))) == [Ack("VALVE")]
     out = board.outputs()
     assert out["fill"] == pytest.approx(128 / 255, abs=1e-4) and out["vent"] == 0.0  # OUT has 4 decimals
     readings = [f for f in link.collect(0.3, keepalive=SetValve(0.5)) if isinstance(f, PressureSample)]
-    assert readings[-1].valve_command == 0.5 and readings[-1].pressure_pa > 2.0e5  # filling
+    assert readings[-1].valve_command == 0.5 and readings[-1].counts > 1065  # filling: above 2 bar
     assert exchange(link, encode(SetValve(-0.25))) == [Ack("VALVE")]
     out = board.outputs()
     assert out["fill"] == 0.0 and out["vent"] == pytest.approx(64 / 255, abs=1e-4)

@@ -93,6 +93,11 @@ def run(rig: SimRig, seconds: float, hosts: list[Host], chunk_s: float = 0.01) -
     return truths, frames
 
 
+def pressure_pa(sample: PressureSample) -> float:
+    """The datasheet transfer of the sim's transducer: 0.5-4.5 V for 0-10 bar abs on a 5 V 12-bit ADC."""
+    return sample.counts * 5.0 / 4096 * 250e3 - 125e3
+
+
 def samples(frames: list[object], kind: type) -> list:
     return [f for f in frames if isinstance(f, kind)]
 
@@ -138,12 +143,12 @@ def test_valve_command_fills_and_pressure_board_reports_it(rig: SimRig, tmp_path
     board = host(tmp_path, "pressure")
     board.send(SetValve(1.0))
     truths, (frames,) = run(rig, 2.0, [board])
-    readings = samples(frames, PressureSample)
-    assert readings[0].pressure_pa == pytest.approx(2.0e5, abs=2000)
-    assert readings[-1].pressure_pa > 2.3e5
-    assert readings[-1].valve_command == 1.0
+    readings = [pressure_pa(s) for s in samples(frames, PressureSample)]
+    assert readings[0] == pytest.approx(2.0e5, abs=2000)
+    assert readings[-1] > 2.3e5
+    assert samples(frames, PressureSample)[-1].valve_command == 1.0
     assert truths[-1].positions[GROUND_TRUTH_NAMES.index("operating_pressure")] == pytest.approx(
-        readings[-1].pressure_pa, abs=3000
+        readings[-1], abs=3000
     )
     board.close()
 
@@ -235,7 +240,7 @@ def test_faults(rig: SimRig, tmp_path: Path) -> None:
     p_before = rig.operating_pressure_pa()
     _, (fb, fp, fc) = run(rig, 1.0, [base, pressure, cam])
     assert samples(fb, LvdtSample) == []
-    assert {s.pressure_pa for s in samples(fp, PressureSample)} == {0.0}
+    assert {s.counts for s in samples(fp, PressureSample)} == {round(0.5 / 5 * 4096)}  # 0 Pa abs: 0.5 V
     assert rig.operating_pressure_pa() > p_before
     assert abs(samples(fc, CamSample)[-1].speed_rad_s) < 0.01
     rig.set_faults(Faults(serial_garbage="lvdt_base"))
@@ -245,7 +250,7 @@ def test_faults(rig: SimRig, tmp_path: Path) -> None:
     rig.set_faults(Faults())
     pressure.send(SetValve(-1.0))
     _, (_, fp, fc) = run(rig, 1.0, [base, pressure, cam])
-    assert samples(fp, PressureSample)[-1].pressure_pa < p_before
+    assert pressure_pa(samples(fp, PressureSample)[-1]) < p_before
     assert samples(fc, CamSample)[-1].speed_rad_s > 1.0
     for h in (base, pressure, cam):
         h.close()

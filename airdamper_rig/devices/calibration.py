@@ -1,4 +1,5 @@
-"""LVDT calibration (ADC counts -> displacement [m]) and the channel an LVDT node publishes (parameters)."""
+"""Board calibrations (ADC counts -> SI) and the parameters that carry them: the LVDT channel an LVDT node
+publishes (counts -> displacement [m]) and the pressure transducer (counts -> pressure [Pa abs])."""
 
 from __future__ import annotations
 
@@ -62,3 +63,57 @@ LVDT_CHANNEL_PARAMETERS = ParameterTable(
         ParameterSpec("sample_rate_hz", "board sample rate [Hz], sent to the board", 1.0, MAX_LVDT_RATE_HZ),
     ]
 )
+
+
+TRANSDUCER_SPAN_PA_PER_V = 250000.0  # 0.5-4.5 V for 0-10 bar abs (firmware/pressure.c, docs/firmware.md)
+TRANSDUCER_ZERO_V = 0.5
+ADC_VOLTS_PER_COUNT = 5.0 / 4096.0  # 12-bit ADC, AVcc = 5 V reference
+PRESSURE_COUNTS_MAX = 4095
+
+
+@dataclass(frozen=True)
+class PressureCalibration:
+    """p [Pa abs] = pa_per_count * counts - zero_pa (counts: the pressure board's raw 12-bit ADC value).
+
+    The defaults are the datasheet transfer of the 0.5-4.5 V, 0-10 bar abs transducer on a 5 V ADC:
+    305.18 Pa per count, 0 Pa abs at 0.5 V (409.6 counts)."""
+
+    pa_per_count: float = ADC_VOLTS_PER_COUNT * TRANSDUCER_SPAN_PA_PER_V
+    zero_pa: float = TRANSDUCER_ZERO_V * TRANSDUCER_SPAN_PA_PER_V
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.pa_per_count) and self.pa_per_count > 0):
+            raise ValueError(f"pa_per_count must be finite and > 0, got {self.pa_per_count}")
+        if not math.isfinite(self.zero_pa):
+            raise ValueError(f"zero_pa must be finite, got {self.zero_pa}")
+
+    def to_pa(self, counts: float) -> float:
+        return self.pa_per_count * counts - self.zero_pa
+
+    def to_counts(self, pressure_pa: float) -> int:
+        """The ADC count a transducer with this transfer gives at ``pressure_pa`` (rounded, clamped to
+        0..4095; 0 for a non-finite pressure)."""
+        if not math.isfinite(pressure_pa):
+            return 0
+        return min(PRESSURE_COUNTS_MAX, max(0, round((pressure_pa + self.zero_pa) / self.pa_per_count)))
+
+
+PRESSURE_CALIBRATION_PARAMETERS = ParameterTable(
+    [
+        ParameterSpec(
+            "pa_per_count",
+            "transducer gain [Pa per ADC count] (p = pa_per_count * counts - zero_pa)",
+            1e-3,
+            1e5,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "zero_pa",
+            "transducer zero [Pa]: pa_per_count times the count at 0 Pa abs",
+            -1e7,
+            1e7,
+            read_only=True,
+        ),
+    ]
+)
+"""pressure_controller's transducer calibration (read-only: `airdamper calibrate pressure` writes them)."""

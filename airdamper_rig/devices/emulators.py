@@ -23,6 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from airdamper_rig.devices.calibration import PressureCalibration
 from airdamper_rig.devices.protocol import (
     COMMAND_TAGS,
     Ack,
@@ -414,20 +415,23 @@ class CamMotorBoard(BoardEmulator):
 
 
 class PressureBoard(BoardEmulator):
-    """Pressure transducer (0-10 bar abs) with the fill/vent valve driver."""
+    """Pressure transducer (0.5-4.5 V for 0-10 bar abs) on the board's 12-bit ADC, with the fill/vent valve
+    driver. It reports raw counts, as the firmware does; the host applies the calibration."""
 
     board_kind = "pressure"
     default_rate_hz = 100.0
+    transfer = PressureCalibration()  # the transducer's datasheet transfer (its errors: model/sensors.py)
 
     def __init__(self, name: str, **kwargs: Any) -> None:
         self.valve_command = 0.0
         super().__init__(name, **kwargs)
 
     def emit(self, t_s: float, pressure_pa: float) -> None:
-        """Send a transducer frame [Pa absolute] with the valve command being applied."""
-        p = min(2e6, max(0.0, pressure_pa)) if math.isfinite(pressure_pa) else 0.0
+        """Send a transducer frame for the pressure the transducer sees [Pa absolute] (as its ADC counts,
+        clamped to 0..4095) with the valve command being applied."""
+        counts = self.transfer.to_counts(pressure_pa)
         valve = self.valve_command
-        self._emit_sample(t_s, lambda seq, t_us: PressureSample(seq, t_us, p, valve))
+        self._emit_sample(t_s, lambda seq, t_us: PressureSample(seq, t_us, counts, valve))
 
     def _accepts(self, command: Command) -> bool:
         return super()._accepts(command) or isinstance(command, SetValve)

@@ -19,7 +19,7 @@ ERROR_KINDS = ("bad_checksum", "malformed", "overlong", "out_of_range")
 LVDT_COUNTS_RANGE = (-2048, 2047)
 ANGLE_URAD_MAX = 6_283_186
 SPEED_MRAD_S_MAX = 200_000
-PRESSURE_PA_MAX = 2_000_000
+PRESSURE_COUNTS_RANGE = (0, 4095)  # 12-bit unsigned ADC of the transducer's output over 0..5 V
 SAMPLE_RATE_RANGE_HZ = (0.1, 5000.0)
 CAM_SPEED_RANGE_HZ = (0.0, 20.0)
 PRINTABLE = bytes(range(32, 127))  # what a body may hold
@@ -48,11 +48,12 @@ class CamSample:
 
 @dataclass(frozen=True, slots=True)
 class PressureSample:
-    """Pressure transducer sample [Pa absolute] and the valve command the board is applying [-1, 1]."""
+    """Pressure transducer sample: raw 12-bit ADC counts (0..4095; the host applies the calibration,
+    devices.calibration.PressureCalibration) and the valve command the board is applying [-1, 1]."""
 
     seq: int
     device_time_us: int
-    pressure_pa: float
+    counts: int
     valve_command: float
 
 
@@ -160,8 +161,8 @@ def encode_body(frame: Frame) -> str:
         case CamSample(seq, t, angle, speed):
             angle_urad = round((angle % (2 * math.pi)) * 1e6)
             return f"CAM,{seq % SEQ_MODULUS},{t % DEVICE_TIME_MODULUS_US},{angle_urad},{round(speed * 1e3)}"
-        case PressureSample(seq, t, p, valve):
-            return f"PRS,{seq % SEQ_MODULUS},{t % DEVICE_TIME_MODULUS_US},{round(p)},{round(valve * 1e3)}"
+        case PressureSample(seq, t, counts, valve):
+            return f"PRS,{seq % SEQ_MODULUS},{t % DEVICE_TIME_MODULUS_US},{counts},{round(valve * 1e3)}"
         case Identify(board, name, fw, rate):
             return f"IDN,{_clean_text(board)},{_clean_text(name)},{_clean_text(fw)},{rate:.6g}"
         case Ack(cmd):
@@ -223,9 +224,7 @@ def _cam(f: list[str]) -> CamSample:
 
 
 def _prs(f: list[str]) -> PressureSample:
-    return PressureSample(
-        *_seq_time(f), float(_int(f[2], 0, PRESSURE_PA_MAX)), _int(f[3], -1000, 1000) * 1e-3
-    )
+    return PressureSample(*_seq_time(f), _int(f[2], *PRESSURE_COUNTS_RANGE), _int(f[3], -1000, 1000) * 1e-3)
 
 
 def _text(text: str) -> str:

@@ -1,6 +1,8 @@
 """pressure_controller: target_zeta_a -> pressure setpoint (model inversion) -> the pressure loop
 (control/pressure_loop.py: filter, PID and the transducer-independent safety rules) -> valve command to the
-pressure board. Every safety decision lives in the loop; this node wires it to ROS and reports it."""
+pressure board. The board reports raw ADC counts; the node applies the transducer calibration
+(``pa_per_count``, ``zero_pa``), and everything downstream, the safety rules included, sees the calibrated
+pressure. Every safety decision lives in the loop; this node wires it to ROS and reports it."""
 
 from __future__ import annotations
 
@@ -18,11 +20,12 @@ from airdamper_rig.control.pressure_loop import (
     PressureLoop,
     target_refusal,
 )
+from airdamper_rig.devices.calibration import PRESSURE_CALIBRATION_PARAMETERS, PressureCalibration
 from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.devices.protocol import Command, DeviceFrame, PressureSample, SetRate, SetValve
 from airdamper_rig.model.damper import PressureScaling
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import DeclaredParameters, declare_rig_geometry, spin
+from airdamper_rig.nodes.common import DeclaredParameters, declare_parameters, declare_rig_geometry, spin
 from airdamper_rig.nodes.serialized import PatchedMessage
 
 
@@ -40,6 +43,7 @@ class PressureController(BoardNode):
             check=lambda values: target_refusal(self.geometry, values),
             on_change=self._on_change,
         )
+        self.transducer = declare_parameters(self, PRESSURE_CALIBRATION_PARAMETERS, PressureCalibration())
         self.plan = self.config.plan(self.geometry)
         self.loop = PressureLoop.from_config(self.config, self.plan.pressure_pa)
         self._last_stamp_s: float | None = None
@@ -72,11 +76,12 @@ class PressureController(BoardNode):
             return
         self._last_frame_steady = time.monotonic()
         self._last_stamp_s = stamp_s
-        step = self.loop.on_reading(stamp_s, frame.pressure_pa, actuate=self.active)
+        pressure_pa = self.transducer.to_pa(frame.counts)
+        step = self.loop.on_reading(stamp_s, pressure_pa, actuate=self.active)
         if self.active:
             self._command(step.valve_command)
         self._log_transition()
-        self._publish(stamp_s, frame.pressure_pa, step.filtered_pa)
+        self._publish(stamp_s, pressure_pa, step.filtered_pa)
 
     def _command(self, valve: float) -> None:
         if self.driver is not None:

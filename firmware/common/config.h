@@ -26,7 +26,7 @@
 
 /* Link budget: the longest sample line of the board at BAUD (10 bits per byte, 8N1). A RATE above what the
  * link carries is NAKed; at 1 Mbaud every board's link carries more than RATE_MAX (LVD 32 B: 3125 lines/s,
- * CAM 42 B: 2380/s, PRS 40 B: 2500/s), at 115200 baud it does not (LVD: 360/s). */
+ * CAM 42 B: 2380/s, PRS 37 B: 2702/s), at 115200 baud it does not (LVD: 360/s). */
 #define LINK_MAX_RATE_UHZ(line_bytes) ((unsigned long long)(BAUD / 10UL / (line_bytes)) * 1000000ULL)
 
 /* ADC: AVcc = 5 V reference, prescaler 128 (125 kHz ADC clock: the datasheet's full-resolution range). */
