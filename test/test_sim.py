@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
+import os
 import shutil
 import tempfile
 import time
@@ -41,6 +42,7 @@ from airdamper_rig.sim.rig import (
     BOARD_NAMES,
     LVDT_DROPOUTS,
     Faults,
+    Fixtures,
     SimConfig,
     SimRig,
     open_boards,
@@ -108,6 +110,56 @@ def test_links_exist_and_vanish_on_close(tmp_path: Path) -> None:
     assert sorted(p.name for p in (tmp_path / "devices").iterdir()) == sorted(BOARD_NAMES)
     sim.close()
     assert list((tmp_path / "devices").iterdir()) == []
+
+
+def test_anonymous_ports_are_shuffled_by_the_seed_and_unnamed_boards_name_their_kind(tmp_path: Path) -> None:
+    kinds = {"cam_motor": "cam_motor", "lvdt_base": "lvdt", "lvdt_sprung": "lvdt", "pressure": "pressure"}
+    orders = set()
+    for seed in range(6):
+        config = SimConfig(seed=seed, anonymous_ports=True, named_boards=False)
+        devices = tmp_path / f"devices{seed}"
+        sim = SimRig(config, open_boards(config, devices))
+        try:
+            links = sorted(p.name for p in devices.iterdir())
+            assert links == ["ttyUSB0", "ttyUSB1", "ttyUSB2", "ttyUSB3"]
+            kind_order = []
+            for link in links:
+                h = Host(str(devices / link))
+                h.send(IdentifyQuery())
+                sim.service()
+                idn = [f for f in h.parser.feed(drain(h.serial, 0.2)) if type(f).__name__ == "Identify"]
+                h.close()
+                assert len(idn) == 1 and idn[0].name == idn[0].board  # no EEPROM name: the kind
+                kind_order.append(idn[0].board)
+            assert len({os.readlink(devices / link) for link in links}) == 4  # four distinct ptys
+            assert sorted(kind_order) == sorted(kinds.values())
+            orders.add(tuple(kind_order))
+        finally:
+            sim.close()
+    assert len(orders) > 1  # the order differs between seeds
+
+
+def test_fixtures_clamp_an_lvdt_core_and_put_the_transducer_on_a_reference(tmp_path: Path) -> None:
+    gain, offset = 1.031, -0.4e-3  # the sensor's own errors still apply to a clamped core
+    sensor = LvdtSensorConfig(noise_rms_m=0.0, nonlinearity_fs=0.0, gain=gain, offset_m=offset)
+    config = SimConfig(seed=1, lvdt_sprung=sensor)
+    sim = SimRig(config, open_boards(config, tmp_path / "devices"))
+    try:
+        sprung, pressure = host(tmp_path, "lvdt_sprung"), host(tmp_path, "pressure")
+        sim.set_fixtures(
+            Fixtures(lvdt_sprung_clamped=True, lvdt_sprung_m=12e-3, pressure_reference=True,
+                     pressure_reference_pa=350e3)
+        )  # fmt: skip
+        _, (fs, fp) = run(sim, 0.5, [sprung, pressure])
+        counts = [s.counts for s in samples(fs, LvdtSample)[-50:]]
+        assert set(counts) == {round((gain * 12e-3 + offset) / (50e-3 / 4096))}
+        readings = [pressure_pa(s) for s in samples(fp, PressureSample)[-30:]]
+        assert np.mean(readings) == pytest.approx(350e3, abs=200)  # 305 Pa counts, 250 Pa noise
+        sim.set_fixtures(Fixtures())
+        _, (fs, _) = run(sim, 0.5, [sprung, pressure])
+        assert abs(samples(fs, LvdtSample)[-1].counts) < 50  # back on the resting mass
+    finally:
+        sim.close()
 
 
 def test_lvdt_frames_follow_the_plant(rig: SimRig, tmp_path: Path) -> None:

@@ -106,6 +106,24 @@ def sim_device_parameters(device_dir: Path) -> dict[str, dict[str, Any]]:
     return params
 
 
+def parameters_set_in(params_files: Sequence[Path], names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Node -> {name: value} of the parameters among ``names`` that the params files set in a node's own
+    section (``node`` or ``/node``; later files win). Unreadable files are left to the nodes to report."""
+    found: dict[str, dict[str, Any]] = {}
+    for path in params_files:
+        try:
+            doc = yaml.safe_load(Path(path).read_text())
+        except (OSError, yaml.YAMLError):
+            continue
+        for key, section in (doc or {}).items() if isinstance(doc, dict) else ():
+            values = section.get("ros__parameters") if isinstance(section, dict) else None
+            if str(key) != "/**" and isinstance(values, dict):
+                chosen = {name: values[name] for name in names if name in values}
+                if chosen:
+                    found.setdefault(str(key).lstrip("/"), {}).update(chosen)
+    return found
+
+
 def merge_parameters(*layers: Mapping[str, Mapping[str, object]]) -> dict[str, dict[str, object]]:
     """Merge node -> {parameter: value} mappings; later layers win parameter by parameter."""
     merged: dict[str, dict[str, object]] = {}
@@ -208,7 +226,16 @@ class Graph:
         unknown = sorted(set(overrides) - {n.name for n in graph_nodes(sim, view)} - {"/**"})
         if unknown:
             raise GraphError(f"overrides name nodes not in the graph: {', '.join(unknown)}")
-        generated = merge_parameters(sim_device_parameters(self.devices_dir) if sim else {}, overrides)
+        # a port (or the sim's device_dir) that the user's params files set wins over the generated one: the
+        # ports file of `airdamper boards` maps the nodes onto a sim whose links are not named after boards
+        given = parameters_set_in(params_files, ("port", "device_dir"))
+        self._devices_dir = Path(given.get("sim_plant", {}).get("device_dir", self.run_dir / "devices"))
+        sim_ports = sim_device_parameters(self.devices_dir) if sim else {}
+        for node, values in given.items():
+            for name in values:
+                sim_ports.get(node, {}).pop(name, None)
+        self.ports = {n: str(v["port"]) for n, v in merge_parameters(sim_ports, given).items() if "port" in v}
+        generated = merge_parameters({n: v for n, v in sim_ports.items() if v}, overrides)
         self.params_files = [*default_params_files(sim), *(Path(p).resolve() for p in params_files)]
         if generated:
             self.params_files.append(write_params_file(generated, self.run_dir / "params" / "graph.yaml"))
@@ -250,7 +277,8 @@ class Graph:
 
     @property
     def devices_dir(self) -> Path:
-        return self.run_dir / "devices"
+        """Where sim_plant creates its board links: run_dir/devices unless a params file sets device_dir."""
+        return self._devices_dir
 
     @property
     def node_names(self) -> list[str]:
@@ -311,8 +339,9 @@ class Graph:
                 self.report(f"{node}: restoring run-time parameters {restored}")
 
     def _wait_for_devices(self, plant: ManagedProcess, timeout_s: float) -> None:
-        """Wait until sim_plant created every board link, so drivers open them on their first try."""
-        links = [self.devices_dir / board for board in SIM_BOARDS.values()]
+        """Wait until sim_plant created the board links the nodes' ports name, so drivers open them on their
+        first try."""
+        links = [Path(port) for node, port in self.ports.items() if node in SIM_BOARDS and "://" not in port]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and plant.alive():
             if all(os.path.exists(link) for link in links):

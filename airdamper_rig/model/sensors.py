@@ -1,6 +1,6 @@
 """Sensor physics applied before a sample reaches a board emulator (pure; randomness from a seeded Generator).
 
-LVDT: first-order bandwidth (exact discretisation for a piecewise-linear input), 0.25 % FS cubic
+LVDT: first-order bandwidth (exact discretisation for a piecewise-linear input), gain, 0.25 % FS cubic
 nonlinearity, offset, and the conditioner's noise, which comes out of the same bandwidth: samples closer
 than its correlation time 1 / (2 pi bandwidth) are correlated (an Ornstein-Uhlenbeck process, sampled
 exactly); the board then quantises to its 12-bit ADC.
@@ -53,13 +53,15 @@ class FirstOrderLowPass:
 
 @dataclass(frozen=True)
 class LvdtSensorConfig:
-    """LVDT and signal conditioning (SI). Nonlinearity: max deviation from the endpoint line / full scale."""
+    """LVDT and signal conditioning (SI). Nonlinearity: max deviation from the endpoint line / full scale.
+    ``gain``: the conditioner's output per metre of core travel over its nominal (the span trim's error)."""
 
     noise_rms_m: float = 7.0e-6  # at the conditioner's output (band-limited by bandwidth_hz)
     bandwidth_hz: float = 250.0
     nonlinearity_fs: float = 0.0025
     full_scale_m: float = 25.0e-3
     offset_m: float = 0.0
+    gain: float = 1.0
 
     def __post_init__(self) -> None:
         check_non_negative("noise_rms_m", self.noise_rms_m)
@@ -68,6 +70,7 @@ class LvdtSensorConfig:
         check_positive("full_scale_m", self.full_scale_m)
         if not math.isfinite(self.offset_m):
             raise ValueError(f"offset_m must be finite, got {self.offset_m!r}")
+        check_positive("gain", self.gain)
 
 
 LVDT_SENSOR_PARAMETERS = ParameterTable(
@@ -77,6 +80,7 @@ LVDT_SENSOR_PARAMETERS = ParameterTable(
         ("bandwidth_hz", "LVDT first-order bandwidth [Hz] (0 = ideal)", 0.0, 1e4),
         ("nonlinearity_fs", "LVDT nonlinearity [fraction of FS]", 0.0, 0.05),
         ("offset_m", "offset [m]", -0.025, 0.025),
+        ("gain", "gain: output per metre of core travel over nominal [-]", 0.5, 2.0),
     )
 )
 
@@ -93,7 +97,7 @@ class LvdtSensor:
 
     def measure(self, t_s: float, position_m: float) -> float:
         c = self.config
-        y = self._filter.step(t_s, position_m)
+        y = c.gain * self._filter.step(t_s, position_m)
         xi = max(-1.0, min(1.0, y / c.full_scale_m))
         y += c.nonlinearity_fs * c.full_scale_m * _CUBIC_PEAK * (xi * xi * xi - xi)
         return y + c.offset_m + self._noise(t_s)

@@ -31,8 +31,10 @@ from airdamper_rig.nodes.rclpy_adapter import RCLError
 from airdamper_rig.sim.firmware_boards import FIRMWARE_PARAMETERS, FirmwareBoardsConfig, open_sim_boards
 from airdamper_rig.sim.rig import (
     FAULT_PARAMETERS,
+    FIXTURE_PARAMETERS,
     SIM_PARAMETERS,
     Faults,
+    Fixtures,
     GroundTruth,
     SimConfig,
     SimRig,
@@ -54,10 +56,12 @@ class SimPlant(Node):
         self.run = DeclaredParameters(self, RUN_PARAMETERS, SimRunConfig(), on_change=self._on_run_change)
         # start-up faults are allowed; bad values stop here, before any pty is made
         self.faults = DeclaredParameters(self, FAULT_PARAMETERS, Faults(), on_change=self._on_faults)
+        self.fixtures = DeclaredParameters(self, FIXTURE_PARAMETERS, Fixtures(), on_change=self._on_fixtures)
         firmware = declare_parameters(self, FIRMWARE_PARAMETERS, FirmwareBoardsConfig())
         boards = self._open_boards(config, self.run.config.device_dir, firmware.firmware_boards)
         self.rig = SimRig(config, boards)
         self.rig.set_faults(self.faults.config)
+        self.rig.set_fixtures(self.fixtures.config)
         self.stepper = SimStepper(self.rig, self.run.config)
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK.name, qos_profile(CLOCK.qos))
         self.truth_pub = self.create_publisher(
@@ -92,6 +96,10 @@ class SimPlant(Node):
     def _on_faults(self, faults: Faults, names: set[str]) -> None:
         self.rig.set_faults(faults)
         self.get_logger().warning(f"faults now: {self.rig.faults}")
+
+    def _on_fixtures(self, fixtures: Fixtures, names: set[str]) -> None:
+        self.rig.set_fixtures(fixtures)
+        self.get_logger().info(f"fixtures now: {fixtures}")
 
     # ---- the loop -------------------------------------------------------------------------------------
     def _tick(self) -> None:

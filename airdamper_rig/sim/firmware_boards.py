@@ -24,7 +24,7 @@ import numpy as np
 from airdamper_rig.devices.emulators import BoardEmulator
 from airdamper_rig.devices.firmware import FirmwareBoard
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
-from airdamper_rig.sim.rig import SimConfig, open_boards
+from airdamper_rig.sim.rig import SimConfig, board_links, open_boards
 
 INPUT_GRID_HZ = 2000.0  # ADC input points per plant second (linear interpolation error < 5e-5 at 6 Hz)
 VOLTS_PER_METER = 100.0  # conditioner: 5 V over the 50 mm span, 2.5 V at the centre
@@ -88,11 +88,19 @@ class FirmwareLvdtBoard:
         seed: int = 1,
         clock_ppm: float = 0.0,
         grid_hz: float = INPUT_GRID_HZ,
+        eeprom_name: str | None = "",
     ) -> None:
+        """``eeprom_name``: the IDN name written to the board's EEPROM ('' = ``name``; None = none, so the
+        board names its kind)."""
         self.name = name
         self.sample_rate_hz = float(grid_hz)  # what the rig schedules: the input grid, not the board's rate
         self.firmware = FirmwareBoard(
-            "lvdt", link_path=link_path, lockstep=True, name=name, seed=seed, clock_ppm=clock_ppm
+            "lvdt",
+            link_path=link_path,
+            lockstep=True,
+            name=name if eeprom_name == "" else eeprom_name,
+            seed=seed,
+            clock_ppm=clock_ppm,
         )
         self.firmware.command("SIG 0 TABLE")
         self.backlog_lines = 0
@@ -175,6 +183,7 @@ def open_sim_boards(
     spec = firmware_boards if isinstance(firmware_boards, str) else ",".join(firmware_boards)
     names = parse_firmware_boards(spec)
     boards = open_boards(config, device_dir)
+    links = board_links(config)
     rng = np.random.default_rng([config.seed, 3])
     drift = config.lvdt_clock_drift_ppm
     try:
@@ -182,7 +191,8 @@ def open_sim_boards(
             boards[name].close()
             firmware_board = FirmwareLvdtBoard(
                 name,
-                link_path=None if device_dir is None else Path(device_dir) / name,
+                link_path=None if device_dir is None else Path(device_dir) / links[name],
+                eeprom_name=name if config.named_boards else None,
                 seed=config.seed * 16 + i + 1,
                 clock_ppm=float(rng.uniform(-drift, drift)),
             )

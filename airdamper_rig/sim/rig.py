@@ -29,7 +29,13 @@ from airdamper_rig.devices.emulators import (
 )
 from airdamper_rig.devices.protocol import DEVICE_TIME_MODULUS_US
 from airdamper_rig.model.damper import damper_properties
-from airdamper_rig.model.geometry import GEOMETRY_PARAMETERS, RigGeometry, check_non_negative, check_positive
+from airdamper_rig.model.geometry import (
+    ATMOSPHERIC_PRESSURE_PA,
+    GEOMETRY_PARAMETERS,
+    RigGeometry,
+    check_non_negative,
+    check_positive,
+)
 from airdamper_rig.model.plant import (
     ANGLE,
     OMEGA,
@@ -81,6 +87,8 @@ class SimConfig:
     pressure_sample_rate_hz: float = 100.0
     ground_truth_rate_hz: float = 100.0
     garbage_probability: float = 0.05
+    anonymous_ports: bool = False  # links ttyUSB0..3 in an order shuffled by the seed (USB enumeration)
+    named_boards: bool = True  # each board's IDN names its place (an EEPROM name); else it names its kind
     # plant time between two writes of an LVDT or cam board's frames; the pressure board, in the valve loop,
     # writes every step (docs/sim_plant.md, "Board writes")
     stream_write_period_s: float = 0.02
@@ -106,8 +114,11 @@ def in_later_period(t_s: float, last_s: float | None, period_s: float) -> bool:
     return math.floor((t_s + half_quantum) / period_s) > math.floor((last_s + half_quantum) / period_s)
 
 
-def _lvdt_offset(board: str) -> ParameterTable:
-    return LVDT_SENSOR_PARAMETERS.select("offset_m").nested(board).mapped(name=lambda n: f"{board}_{n}")
+PER_LVDT_SENSOR = ("offset_m", "gain")  # each LVDT's own; the other sensor parameters are shared
+
+
+def _lvdt_own(board: str) -> ParameterTable:
+    return LVDT_SENSOR_PARAMETERS.select(*PER_LVDT_SENSOR).nested(board).mapped(name=lambda n: f"{board}_{n}")
 
 
 TRUE_GEOMETRY_PARAMETERS = ParameterTable(
@@ -134,6 +145,20 @@ SIM_PARAMETERS = (
             ("ground_truth_rate_hz", "/sim/ground_truth per plant second", 1.0, 2000.0),
             ("garbage_probability", "garbage fault: chance per frame", 0.001, 1.0),
             (
+                "anonymous_ports",
+                "board links in device_dir named ttyUSB0..3 in an order the seed shuffles, as USB "
+                "enumeration presents them (false: named after the boards)",
+                None,
+                None,
+            ),
+            (
+                "named_boards",
+                "each board's IDN carries its place as its name (an EEPROM name: lvdt_base ...); false: its "
+                "kind, as a board without one",
+                None,
+                None,
+            ),
+            (
                 "stream_write_period_s",
                 "plant time between writes of the LVDT and cam boards' frames [s] (0: every step)",
                 0.0,
@@ -141,11 +166,11 @@ SIM_PARAMETERS = (
             ),
         )
     )
-    + LVDT_SENSOR_PARAMETERS.without("offset_m").mapped(
+    + LVDT_SENSOR_PARAMETERS.without(*PER_LVDT_SENSOR).mapped(
         name=lambda n: f"lvdt_{n}", fields=lambda path: (f"lvdt_base.{path}", f"lvdt_sprung.{path}")
     )
-    + _lvdt_offset("lvdt_base")
-    + _lvdt_offset("lvdt_sprung")
+    + _lvdt_own("lvdt_base")
+    + _lvdt_own("lvdt_sprung")
     + PRESSURE_SENSOR_PARAMETERS.mapped(
         name=lambda n: f"pressure_{n}", fields=lambda path: (f"pressure.{path}",)
     )
@@ -195,6 +220,54 @@ FAULT_PARAMETERS = ParameterTable(
 """sim_plant's fault parameters (``fault_<field of Faults>``), settable at run time."""
 
 
+@dataclass(frozen=True)
+class Fixtures:
+    """Calibration fixtures, what a lab does by hand (all off by default; settable at run time). A clamped
+    LVDT's core is held at a true position [m] (a gauge block; moving the sprung mass by hand is the same
+    for its LVDT); a transducer on its reference sees that pressure [Pa abs] instead of the tank's (a
+    pressure calibrator). The sensor errors (gain, offset, noise) still apply: they are what is calibrated."""
+
+    lvdt_base_clamped: bool = False
+    lvdt_base_m: float = 0.0
+    lvdt_sprung_clamped: bool = False
+    lvdt_sprung_m: float = 0.0
+    pressure_reference: bool = False
+    pressure_reference_pa: float = ATMOSPHERIC_PRESSURE_PA
+
+    def __post_init__(self) -> None:
+        for name in ("lvdt_base_m", "lvdt_sprung_m"):
+            if not abs(getattr(self, name)) <= 0.1:
+                raise ValueError(f"{name} must be within +/-0.1 m, got {getattr(self, name)!r}")
+        check_non_negative("pressure_reference_pa", self.pressure_reference_pa)
+
+    def clamp_m(self, board: str) -> float | None:
+        """The position [m] an LVDT board's core is held at, None when it follows the plant."""
+        return getattr(self, f"{board}_m") if getattr(self, f"{board}_clamped") else None
+
+
+FIXTURE_PARAMETERS = ParameterTable(
+    [
+        ParameterSpec("lvdt_base_clamped", "the base LVDT's core is held at fixture_lvdt_base_m"),
+        ParameterSpec("lvdt_base_m", "true position of the clamped base LVDT core [m]", -0.1, 0.1),
+        ParameterSpec("lvdt_sprung_clamped", "the sprung-mass LVDT's core is held at fixture_lvdt_sprung_m"),
+        ParameterSpec("lvdt_sprung_m", "true position of the clamped sprung-mass LVDT core [m]", -0.1, 0.1),
+        ParameterSpec("pressure_reference", "the transducer sees fixture_pressure_reference_pa, not tank 1"),
+        ParameterSpec("pressure_reference_pa", "the reference pressure [Pa abs]", 0.0, 2e6),
+    ]
+).mapped(name=lambda n: f"fixture_{n}")
+"""sim_plant's calibration fixtures (``fixture_<field of Fixtures>``), settable at run time: the sim's
+gauge blocks and pressure calibrator (`airdamper calibrate --sim` sets them; docs/commissioning.md)."""
+
+
+def board_links(config: SimConfig) -> dict[str, str]:
+    """Board -> the name of its link in device_dir: the board's own name, or with ``anonymous_ports``
+    ttyUSB0..3 in an order shuffled by the seed."""
+    if not config.anonymous_ports:
+        return {name: name for name in BOARD_NAMES}
+    order = np.random.default_rng([config.seed, 4]).permutation(len(BOARD_NAMES))
+    return {name: f"ttyUSB{int(i)}" for name, i in zip(BOARD_NAMES, order, strict=True)}
+
+
 def garbage_boards(spec: str) -> frozenset[str]:
     """Parse a serial-garbage spec ('', 'all' or comma-separated board names); raise naming a bad name."""
     names = {n.strip() for n in spec.split(",") if n.strip()}
@@ -216,12 +289,17 @@ class GroundTruth:
 
 
 def open_boards(config: SimConfig, device_dir: Path | None = None) -> dict[str, BoardEmulator]:
-    """Create the four boards (links ``<device_dir>/<board>`` when given); LVDT clocks drift per seed."""
+    """Create the four boards (links in ``device_dir`` when given: ``board_links``); LVDT clocks drift per
+    seed; without ``named_boards`` each board's IDN name is its kind."""
     rng = np.random.default_rng([config.seed, 1])
     drift = config.lvdt_clock_drift_ppm
+    links = board_links(config)
 
     def link(name: str) -> Path | None:
-        return None if device_dir is None else Path(device_dir) / name
+        return None if device_dir is None else Path(device_dir) / links[name]
+
+    def named(name: str, kind: str) -> str:
+        return name if config.named_boards else kind
 
     def lvdt_clock() -> DeviceClock:
         return DeviceClock(
@@ -235,7 +313,10 @@ def open_boards(config: SimConfig, device_dir: Path | None = None) -> dict[str, 
         )
         for name in ("lvdt_base", "lvdt_sprung"):
             boards[name] = LvdtBoard(
-                name, clock=lvdt_clock(), link_path=link(name), sample_rate_hz=config.lvdt_sample_rate_hz
+                named(name, "lvdt"),
+                clock=lvdt_clock(),
+                link_path=link(name),
+                sample_rate_hz=config.lvdt_sample_rate_hz,
             )
         boards["pressure"] = PressureBoard(
             "pressure", link_path=link("pressure"), sample_rate_hz=config.pressure_sample_rate_hz
@@ -274,6 +355,7 @@ class SimRig:
         self._truth_schedule = Schedule(config.ground_truth_rate_hz)
         self._quanta = 0
         self.faults = Faults()
+        self.fixtures = Fixtures()
         self.valve_opening = 0.0
         self.samples_emitted = dict.fromkeys(BOARD_NAMES, 0)
         self.ground_truth_wanted = True  # False: step() returns no GroundTruth (nobody would read it)
@@ -301,6 +383,9 @@ class SimRig:
             self.boards[name].inject_fault("garbage", probability=self.config.garbage_probability)
         self._pressure.set_failure(faults.pressure_sensor)
         self.faults = faults
+
+    def set_fixtures(self, fixtures: Fixtures) -> None:
+        self.fixtures = fixtures
 
     def update_faults(self, **changes: Any) -> None:
         self.set_faults(replace(self.faults, **changes))
@@ -388,13 +473,19 @@ class SimRig:
                 board.emit(t, angle % TWO_PI, omega)  # type: ignore[attr-defined]
                 emitted += 1
         elif name == "pressure":
-            for t, p in zip(times.tolist(), states[:, PT1].tolist(), strict=True):
+            pressures = states[:, PT1].tolist()
+            if self.fixtures.pressure_reference:
+                pressures = [self.fixtures.pressure_reference_pa] * len(pressures)
+            for t, p in zip(times.tolist(), pressures, strict=True):
                 reading = self._pressure.measure(p)
                 if reading is not None:
                     board.emit(t, reading)  # type: ignore[attr-defined]
                     emitted += 1
         else:
             positions = self.plant.base_position_m(states) if name == "lvdt_base" else states[:, X1]
+            clamp = self.fixtures.clamp_m(name)
+            if clamp is not None:
+                positions = np.full(times.shape, clamp)
             sensor = self._lvdt[name]
             silent = self.faults.lvdt_silent(name)
             for t, x in zip(times.tolist(), positions.tolist(), strict=True):
