@@ -341,7 +341,10 @@ class Graph:
     def _wait_for_devices(self, plant: ManagedProcess, timeout_s: float) -> None:
         """Wait until sim_plant created the board links the nodes' ports name, so drivers open them on their
         first try."""
-        links = [Path(port) for node, port in self.ports.items() if node in SIM_BOARDS and "://" not in port]
+        started = set(self.node_names)
+        links = [
+            Path(p) for node, p in self.ports.items() if node in started & set(SIM_BOARDS) and "://" not in p
+        ]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and plant.alive():
             if all(os.path.exists(link) for link in links):

@@ -246,10 +246,16 @@ def _replay(args: argparse.Namespace) -> int:
     f_n = (
         args.natural_frequency_hz if args.natural_frequency_hz is not None else geometry.natural_frequency_hz
     )
-    start = time.perf_counter()
+    from airdamper_rig.runfolder import utc_now, write_run_json
+
+    started, start = utc_now(), time.perf_counter()
     dwells: list[DwellRecord] = []
     points = replay_bag(args.bag, args.out, geometry, EstimatorConfig(natural_frequency_hz=f_n), dwells)
     elapsed = time.perf_counter() - start
+    write_run_json(
+        args.out, started=started, ended=utc_now(), params_files=[args.params] if args.params else [],
+        extra={"bag": str(Path(args.bag).resolve()), "points": len(points)},
+    )  # fmt: skip
     print(
         f"{len(points)} points from {len(dwells)} dwells in {elapsed:.2f} s -> {args.out / 'curve.csv'}, "
         f"{args.out / 'dwells.csv'}, {args.out / 'curve.png'}"

@@ -32,6 +32,8 @@ VERBS: dict[str, tuple[str, str]] = {
         "airdamper_rig.cli.tune",
         "identify the rig, choose and command the best pressure, verify it",
     ),
+    "boards": ("airdamper_rig.cli.boards", "find the serial boards, identify them, map the nodes onto them"),
+    "runs": ("airdamper_rig.cli.runs", "list the run folders with their key figures"),
 }
 
 

@@ -41,6 +41,7 @@ from airdamper_rig.estimation.sweep_plan import (
     thermal_wait,
     timing_text,
 )
+from airdamper_rig.runfolder import calibration_in_effect, utc_now, write_run_json
 
 __all__ = ["DEFAULT_LAMBDAS", "parse_lambdas", "summary_text"]
 RECORDED_TOPICS = tuple(
@@ -185,6 +186,7 @@ class SweepObserver:
     bad_dwell_messages: int = 0
     arrived: threading.Event = field(default_factory=threading.Event)
     starts: NodeStarts = field(default_factory=NodeStarts)
+    boards: dict[str, dict[str, str]] = field(default_factory=dict)  # node -> its board's IDN (diagnostics)
 
     def expect_setpoint(self, setpoint_pa: float) -> None:
         """From now on, settle only on this setpoint and on pressure samples received after this call."""
@@ -209,6 +211,14 @@ class SweepObserver:
         except ValueError:
             self.bad_dwell_messages += 1
         self.arrived.set()
+
+    def on_diagnostics(self, msg: Any) -> None:
+        """Keep each hardware node's board identity (the board_idn value of its status)."""
+        for status in msg.status:
+            idn = next((kv.value for kv in status.values if kv.key == "board_idn"), "")
+            if idn.count(",") == 2:
+                kind, name, firmware = idn.split(",")
+                self.boards[status.name.lstrip("/")] = {"kind": kind, "name": name, "firmware": firmware}
 
     def pressure_settled(self, window_s: float, rel_tol: float) -> bool:
         """True when all pressure samples of the last window_s (stamp time) are within rel_tol of setpoint."""
@@ -276,11 +286,15 @@ class Sweep:
         self.graph: Any = graph
         self._owns_graph = graph is None
         self.restarts: list[str] = []  # measuring nodes that restarted mid-point (each point re-measured)
+        self.parameters: dict[str, dict[str, object]] = {}  # every node's, dumped at the end
+        self.started = utc_now()
 
     def execute(self) -> int:
         from airdamper_rig.rosclient import RosClient
 
         geometry = None
+        status = 1
+        self._write_run_json(None)  # a run killed on the way still says what it was
         try:
             if self.args.sim and self.graph is None:
                 self.graph = start_sim_graph(
@@ -305,11 +319,26 @@ class Sweep:
             status = 130
         finally:
             self._stop_recorder()
+            self._write_run_json(status)
             if self.graph is not None and self._owns_graph:
                 self.graph.stop()
         if self.observer.points and geometry is not None:
             self._write_outputs(geometry)
         return status
+
+    def _write_run_json(self, status: int | None) -> None:
+        """run.json (runfolder.py): the params files the graph runs on (only the --params files when the
+        graph is not this sweep's), the calibration and the boards it heard of, the exit status."""
+        files = list(self.graph.params_files) if self.graph is not None else list(self.args.params)
+        write_run_json(
+            self.out,
+            started=self.started,
+            ended=None if status is None else utc_now(),
+            params_files=files,
+            calibration=calibration_in_effect(self.parameters),
+            boards=self.observer.boards,
+            extra={"exit_status": status, "points": len(self.observer.points)},
+        )
 
     # -- recorder ---------------------------------------------------------------------------------
     def _start_recorder(self) -> subprocess.Popen:
@@ -351,6 +380,7 @@ class Sweep:
 
     # -- measurement ---------------------------------------------------------------------------------------
     def _subscribe(self, client: Any) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import FluidPressure
         from std_msgs.msg import Float64MultiArray, String
@@ -365,6 +395,7 @@ class Sweep:
             contract.TRANSMISSIBILITY_POINT.name, Float64MultiArray, self.observer.on_point, reliable
         )
         client.subscribe(contract.TRANSMISSIBILITY_DWELL.name, String, self.observer.on_dwell, reliable)
+        client.subscribe(contract.DIAGNOSTICS.name, DiagnosticArray, self.observer.on_diagnostics)
 
     def _geometry(self, client: Any) -> Any:
         from airdamper_rig.model.geometry import RigGeometry
@@ -581,14 +612,14 @@ class Sweep:
     def _write_params(self, client: Any) -> None:
         import yaml
 
-        dump: dict[str, Any] = {}
         from airdamper_rig.bringup.graph import graph_nodes
 
         for name in [spec.name for spec in graph_nodes(sim=self.args.sim)]:
             try:
-                dump[name] = {"ros__parameters": client.dump_parameters(f"/{name}", timeout_s=5.0)}
+                self.parameters[name] = client.dump_parameters(f"/{name}", timeout_s=5.0)
             except TimeoutError:
                 continue
+        dump = {name: {"ros__parameters": values} for name, values in self.parameters.items()}
         (self.out / "params.yaml").write_text(yaml.safe_dump(dump, sort_keys=False))
 
     def _write_outputs(self, geometry: Any) -> None:

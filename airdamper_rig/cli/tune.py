@@ -22,6 +22,7 @@ from typing import Any, cast
 import numpy as np
 
 from airdamper_rig.cli import sweep
+from airdamper_rig.runfolder import calibration_in_effect, utc_now, write_run_json
 
 DEFAULT_IDENTIFY_PA = (2.0e5, 3.5e5)
 THERMAL_WINDOW_S = 5.0
@@ -135,8 +136,34 @@ class Tune:
     ) -> None:
         self.args, self.pressures, self.lambdas, self.out = args, pressures, lambdas, out
         self.graph: Any = None
+        self.started = utc_now()
+        self.last_sweep: Any = None  # the newest sweep.Sweep: the parameters and boards it saw
 
     def execute(self) -> int:
+        status = 1
+        self._write_run_json(None)
+        try:
+            status = self._execute()
+            return status
+        finally:
+            self._write_run_json(status)
+            if self.graph is not None:
+                self.graph.stop()
+
+    def _write_run_json(self, status: int | None) -> None:
+        files = list(self.graph.params_files) if self.graph is not None else list(self.args.params)
+        seen = self.last_sweep
+        write_run_json(
+            self.out,
+            started=self.started,
+            ended=None if status is None else utc_now(),
+            params_files=files,
+            calibration=calibration_in_effect(seen.parameters) if seen is not None else {},
+            boards=seen.observer.boards if seen is not None else {},
+            extra={"exit_status": status},
+        )
+
+    def _execute(self) -> int:
         try:
             if self.args.sim:
                 self.graph = sweep.start_sim_graph(
@@ -152,9 +179,6 @@ class Tune:
         except KeyboardInterrupt:
             print("\nairdamper tune: interrupted", file=sys.stderr)
             return 130
-        finally:
-            if self.graph is not None:
-                self.graph.stop()
 
     def _tune(self) -> int:
         from airdamper_rig.cli.fit import load_curves
@@ -247,7 +271,8 @@ class Tune:
             f"{name}: sweep at {pressure_pa:.6g} Pa (target_zeta_a {target:.6g} in nominal terms)",
             file=sys.stderr,
         )
-        status = sweep.Sweep(parser.parse_args(argv), lambdas, folder, graph=self.graph).execute()
+        self.last_sweep = sweep.Sweep(parser.parse_args(argv), lambdas, folder, graph=self.graph)
+        status = self.last_sweep.execute()
         if status == 130:
             raise KeyboardInterrupt
         if not (folder / "curve.csv").is_file() and name != "verify":

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from airdamper_rig.contract import DiagnosticValue, Level
 from airdamper_rig.devices.driver import MAX_READ_BATCH_S, DriverStats
+from airdamper_rig.devices.protocol import Identify
 from airdamper_rig.model.geometry import check_positive
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 
@@ -128,6 +129,11 @@ def link_health(
     return Level.OK, "streaming"
 
 
+def board_idn(identity: Identify) -> str:
+    """kind,name,firmware of a board's IDN: what run.json and a calibration record of the board."""
+    return f"{identity.board},{identity.name},{identity.firmware}"
+
+
 class LinkMonitor:
     """Health of one link from periodic stats snapshots: level, message and the diagnostic key/values."""
 
@@ -160,5 +166,6 @@ class LinkMonitor:
             "last_nak": stats.last_nak,
             "last_fault": stats.last_fault,
             "board": stats.identity.name if stats.identity else "",
+            "board_idn": board_idn(stats.identity) if stats.identity else "",
         }
         return level, message, values
