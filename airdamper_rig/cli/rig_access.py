@@ -254,3 +254,62 @@ class SimOperator(Operator):
     def release_reference(self) -> None:
         self.sim.set(fixture_pressure_reference=False)
         super().release_reference()
+
+
+HARDWARE_NODE_NAMES = ("cam_motor", "lvdt_base", "lvdt_sprung", "pressure_controller")
+
+
+def refuse_running_nodes(client: Any) -> None:
+    """AccessError when hardware nodes run in the domain: they own the boards (two hosts would both drive
+    the valve and the cam). Looks for DISCOVERY_S."""
+    deadline = time.monotonic() + DISCOVERY_S
+    while time.monotonic() < deadline:
+        names = {name for name, _ in client.node.get_node_names_and_namespaces()}
+        running = sorted(names & set(HARDWARE_NODE_NAMES))
+        if running:
+            raise AccessError(
+                f"{', '.join(running)} run in this ROS domain and own the boards: stop the graph first"
+            )
+        time.sleep(0.2)
+
+
+def params_in_effect(params_files: Sequence[Path], sim: SimRig | None = None) -> dict[str, dict[str, Any]]:
+    """Per hardware node, every parameter in effect: config/rig.yaml then the params files (later wins), a
+    node's own section over ``/**``; with --sim a port outside the sim's device_dir becomes its board link."""
+    import yaml
+
+    from airdamper_rig.bringup.ament import config_file
+    from airdamper_rig.bringup.graph import SIM_BOARDS
+
+    shared: dict[str, Any] = {}
+    own: dict[str, dict[str, Any]] = {node: {} for node in HARDWARE_NODE_NAMES}
+    for path in [config_file("rig.yaml"), *params_files]:
+        try:
+            doc = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise AccessError(f"cannot read the params file {path}: {exc}") from None
+        for key, section in doc.items() if isinstance(doc, dict) else ():
+            values = section.get("ros__parameters") if isinstance(section, dict) else None
+            if not isinstance(values, dict):
+                continue
+            name = str(key).lstrip("/")
+            if str(key) == "/**":
+                shared.update(_flat(values))
+            elif name in own:
+                own[name].update(_flat(values))
+    if sim is not None:  # the lab's ports (rig.yaml) are not the sim's: its named board links instead
+        for node, board in SIM_BOARDS.items():
+            if Path(str(own[node].get("port", ""))).parent != sim.device_dir:
+                own[node]["port"] = str(sim.device_dir / board)
+    return {node: {**shared, **values} for node, values in own.items()}
+
+
+def _flat(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{name}."))
+        else:
+            out[name] = value
+    return out

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from datetime import UTC
 
 from airdamper_rig.contract import MAX_LVDT_RATE_HZ
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
@@ -23,7 +24,7 @@ class LvdtCalibration:
         if not math.isfinite(self.offset_m):
             raise ValueError(f"offset_m must be finite, got {self.offset_m}")
 
-    def to_meters(self, counts: int) -> float:
+    def to_meters(self, counts: float) -> float:
         return self.meters_per_count * counts + self.offset_m
 
 
@@ -117,3 +118,86 @@ PRESSURE_CALIBRATION_PARAMETERS = ParameterTable(
     ]
 )
 """pressure_controller's transducer calibration (read-only: `airdamper calibrate pressure` writes them)."""
+
+
+DEFAULT_CALIBRATION_MAX_AGE_DAYS = 365.0
+SECONDS_PER_DAY = 86400.0
+
+
+@dataclass(frozen=True)
+class CalibrationRecord:
+    """Which calibration a node runs on: when it was made (UTC, ISO 8601; '' = the datasheet defaults), the
+    board (its IDN: kind,name,firmware) and the port it was made with; older than ``max_age_days`` is
+    stale. `airdamper calibrate` writes the first three with the fit."""
+
+    date: str = ""
+    board: str = ""
+    port: str = ""
+    max_age_days: float = DEFAULT_CALIBRATION_MAX_AGE_DAYS
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.max_age_days) and self.max_age_days > 0):
+            raise ValueError(f"calibration_max_age_days must be finite and > 0, got {self.max_age_days}")
+
+    def problem(self, board_idn: str, port: str, now_s: float) -> str:
+        """Why the calibration should not be trusted (WARN on /diagnostics), '' when it can be (or when
+        there is none: the defaults are no claim). ``board_idn`` '' while the board has not answered."""
+        if not self.date:
+            return ""
+        made_s = parse_utc(self.date)
+        if made_s is None:
+            return f"calibration date {self.date!r} is not a UTC ISO 8601 time"
+        age_days = (now_s - made_s) / SECONDS_PER_DAY
+        if age_days > self.max_age_days:
+            return (
+                f"calibration of {self.date[:10]} is {age_days:.0f} days old (more than "
+                f"calibration_max_age_days = {self.max_age_days:g}): calibrate again"
+            )
+        if self.board and board_idn and board_idn != self.board:
+            return f"calibration made for board {self.board}, this port has {board_idn}: calibrate this board"
+        if self.port and port != self.port:
+            return f"calibration made on {self.port}, the node runs on {port}: the right board?"
+        return ""
+
+
+def parse_utc(text: str) -> float | None:
+    """Seconds since the epoch of ``YYYY-MM-DDTHH:MM:SSZ`` (or with +00:00), None when unreadable."""
+    from datetime import datetime
+
+    try:
+        moment = datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except ValueError:
+        return None
+    if moment.tzinfo is None:
+        moment = moment.replace(tzinfo=UTC)
+    return moment.timestamp()
+
+
+CALIBRATION_RECORD_PARAMETERS = ParameterTable(
+    [
+        ParameterSpec(
+            "calibration.date",
+            "when the calibration in effect was made (UTC, ISO 8601; '' = the datasheet defaults)",
+            read_only=True,
+            fields=("date",),
+        ),
+        ParameterSpec(
+            "calibration.board",
+            "IDN (kind,name,firmware) of the board the calibration was made with",
+            read_only=True,
+            fields=("board",),
+        ),
+        ParameterSpec(
+            "calibration.port", "port the calibration was made on", read_only=True, fields=("port",)
+        ),
+        ParameterSpec(
+            "calibration_max_age_days",
+            "a calibration older than this is a WARN on /diagnostics [days]",
+            0.01,
+            36500.0,
+            read_only=True,
+            fields=("max_age_days",),
+        ),
+    ]
+)
+"""The calibration record a calibrated node declares (lvdt_publisher, pressure_controller)."""

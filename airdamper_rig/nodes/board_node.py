@@ -13,6 +13,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from airdamper_rig.contract import Level
+from airdamper_rig.devices.calibration import CalibrationRecord
 from airdamper_rig.devices.clock_mapping import ClockMapper, DeferredClockMapper, TickClock
 from airdamper_rig.devices.driver import BoardDriver, DriverStats
 from airdamper_rig.devices.link import BOARD_LINK_PARAMETERS, BoardLinkConfig, LinkMonitor
@@ -56,6 +57,7 @@ class BoardNode(LifecycleNode):
             raise ValueError(f"{self.get_name()}: parameter 'port' must name the board's serial device")
         self.active = False
         self.driver: BoardDriver | None = None
+        self.calibration_record: CalibrationRecord | None = None  # set by a node whose board is calibrated
         self.diagnostics = Diagnostics(self, hardware_id=f"{hardware_id}@{self.link.port}")
         self.frame_lock = threading.RLock()
         self._handler_failure: Exception | None = None  # raised on the executor by the next health check
@@ -205,4 +207,10 @@ class BoardNode(LifecycleNode):
             values["clock_references"] = self._tick_mapper.references_accepted
             values["clock_references_rejected"] = self._tick_mapper.references_rejected
         level, message = self.on_health(stats, link_level, link_message)
+        record = self.calibration_record
+        if record is not None:
+            values["calibration_date"] = record.date or "none (datasheet values)"
+            problem = record.problem(str(values.get("board_idn", "")), self.link.port, time.time())
+            if problem and Level(level) is Level.OK:
+                level, message = Level.WARN, problem
         self.diagnostics.set(level, message, active=self.active, **values)

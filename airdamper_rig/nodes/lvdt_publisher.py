@@ -6,10 +6,15 @@ from __future__ import annotations
 from sensor_msgs.msg import JointState
 
 from airdamper_rig.contract import LVDT_QOS, lvdt_joint_name, lvdt_topic_name
-from airdamper_rig.devices.calibration import LVDT_CHANNEL_PARAMETERS, LvdtChannelConfig
+from airdamper_rig.devices.calibration import (
+    CALIBRATION_RECORD_PARAMETERS,
+    LVDT_CHANNEL_PARAMETERS,
+    CalibrationRecord,
+    LvdtChannelConfig,
+)
 from airdamper_rig.devices.protocol import Command, DeviceFrame, LvdtSample, SetRate
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin
+from airdamper_rig.nodes.common import DeclaredParameters, declare_parameters, qos_profile, spin
 from airdamper_rig.nodes.serialized import PatchedMessage
 
 
@@ -20,6 +25,7 @@ class LvdtPublisher(BoardNode):
         base = LvdtChannelConfig(joint_name=lvdt_joint_name(name), topic=lvdt_topic_name(name))
         self.parameters = DeclaredParameters(self, LVDT_CHANNEL_PARAMETERS, base, on_change=self._on_change)
         self.channel = self.parameters.config
+        self.calibration_record = declare_parameters(self, CALIBRATION_RECORD_PARAMETERS, CalibrationRecord())
         self.publisher = self.create_publisher(JointState, self.channel.topic, qos_profile(LVDT_QOS))
         # kept serialized, stamp and position patched per sample: no message conversion on the 250 Hz path
         prototype = JointState(name=[self.channel.joint_name], position=[0.0])

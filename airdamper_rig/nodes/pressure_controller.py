@@ -20,7 +20,12 @@ from airdamper_rig.control.pressure_loop import (
     PressureLoop,
     target_refusal,
 )
-from airdamper_rig.devices.calibration import PRESSURE_CALIBRATION_PARAMETERS, PressureCalibration
+from airdamper_rig.devices.calibration import (
+    CALIBRATION_RECORD_PARAMETERS,
+    PRESSURE_CALIBRATION_PARAMETERS,
+    CalibrationRecord,
+    PressureCalibration,
+)
 from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.devices.protocol import Command, DeviceFrame, PressureSample, SetRate, SetValve
 from airdamper_rig.model.damper import PressureScaling
@@ -44,6 +49,7 @@ class PressureController(BoardNode):
             on_change=self._on_change,
         )
         self.transducer = declare_parameters(self, PRESSURE_CALIBRATION_PARAMETERS, PressureCalibration())
+        self.calibration_record = declare_parameters(self, CALIBRATION_RECORD_PARAMETERS, CalibrationRecord())
         self.plan = self.config.plan(self.geometry)
         self.loop = PressureLoop.from_config(self.config, self.plan.pressure_pa)
         self._last_stamp_s: float | None = None
