@@ -202,21 +202,42 @@ def test_frequency_uncertainty_widens_the_intervals() -> None:
     assert wide.parameters["system_damping_ratio"].std > 1.2 * sharp.parameters["system_damping_ratio"].std
 
 
-@pytest.mark.parametrize(
-    ("frequencies", "message"),
-    [
-        (FREQUENCIES_HZ[:4], "too few points: 4 usable"),
-        (FREQUENCIES_HZ[:9], "no resonance in range: Mt1 is largest at the highest frequency"),
-        (np.linspace(3.6, 5.5, 6), "no resonance in range: Mt1 is largest at the lowest frequency"),
-    ],
-)
-def test_bad_curves_get_one_clear_line(frequencies: np.ndarray, message: str) -> None:
+def test_too_few_points_get_one_clear_line() -> None:
     rig = RIGS["spring +56 %, zeta1 0.10"]
-    curve = synthetic_curve(rig, 2e5, frequencies, np.random.default_rng(0), label="run/curve.csv")
+    curve = synthetic_curve(rig, 2e5, FREQUENCIES_HZ[:4], np.random.default_rng(0), label="run/curve.csv")
     with pytest.raises(IdentificationError) as info:
         fit_curves([curve], NOMINAL)
-    assert str(info.value).startswith("run/curve.csv: " + message)
+    assert str(info.value).startswith("run/curve.csv: too few points: 4 usable")
     assert "\n" not in str(info.value)
+
+
+NARROW = NOMINAL.replace(**STIFF, pipe_diameter_m=1.6e-3)  # resonance at 7.4 Hz at 2 bar: above the cam
+
+
+@pytest.mark.parametrize(
+    ("rig", "frequencies", "rel_std"),
+    [
+        (RIGS["spring +56 %, zeta1 0.10"], FREQUENCIES_HZ[:9], 3e-4),  # below its 3.3 Hz resonance
+        (RIGS["spring +56 %, zeta1 0.10"], np.linspace(3.6, 5.5, 6), 3e-4),  # above it
+        (NARROW, np.geomspace(1.24, 6.0, 8), 2e-3),  # the coarse scan of `tune` on a rig beyond the cam
+    ],
+)
+def test_a_curve_without_its_peak_is_fitted_on_its_flank_with_honest_intervals(
+    rig: RigGeometry, frequencies: np.ndarray, rel_std: float
+) -> None:
+    rng = np.random.default_rng(21)
+    true = truth(rig, 2e5)
+    inside = dict.fromkeys(DEFAULT_FREE, 0)
+    trials = 120
+    for _ in range(trials):
+        curve = synthetic_curve(rig, 2e5, frequencies, rng, mt1_rel_std=rel_std, label="flank")
+        result = fit_curves([curve], NOMINAL)
+        for name in DEFAULT_FREE:
+            lo, hi = result.parameters[name].ci95
+            inside[name] += lo <= true[name] <= hi
+    for name, hits in inside.items():  # 95 %: 114 of 120 expected, 106 is 3 sigma low
+        assert hits >= 106, (name, hits)
+    assert any("no curve crosses its resonance" in line for line in result.findings())
 
 
 def test_bad_free_names_and_models_are_refused() -> None:

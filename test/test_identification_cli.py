@@ -81,7 +81,6 @@ def test_fit_report_says_the_rig_is_stiffer_than_nominal(tmp_path: Path) -> None
     ("case", "message"),
     [
         ("few", "too few points: 3 usable"),
-        ("below", "no resonance in range: Mt1 is largest at the highest frequency"),
         ("singular", "singular fit (at the start): the data cannot separate natural_frequency_hz"),
         ("free", "free parameters must be distinct names"),
         ("missing", "cannot read"),
@@ -93,8 +92,6 @@ def test_bad_input_gets_one_line_and_exit_2(tmp_path: Path, case: str, message: 
     args = [str(path)]
     if case == "few":
         write_curve(path, 2e5, FREQUENCIES_HZ[8:11])
-    elif case == "below":
-        write_curve(path, 2e5, FREQUENCIES_HZ[:9])
     elif case in ("singular", "free"):
         write_curve(path, 2e5)
         args += [

@@ -1,11 +1,14 @@
 """`airdamper tune --criterion hinf|lambda1`: the paper's job done on the real plant.
 
-Identification sweep(s) at the --identify-pa pressures (the first is the starting setting) -> joint fit of
-the identified rig -> the pressure in the controller's window that minimises the predicted peak (hinf) or
-Mt1 at lambda = 1 (lambda1) -> commanded through the pressure controller as the nominal-terms target_zeta_a
-whose inversion is that pressure -> a short verification sweep around the predicted peak -> tune.json and
-tune.png (plus fit.json, fit.png and one run folder per sweep) in the output folder. Every sweep is
-`airdamper sweep`'s (cli/sweep.py). On the real rig the controller is left at the tuned setting.
+Without --identify-pa and --lambda, tune first finds the rig (model/identification_plan.py): a coarse scan
+at the starting pressure up to the cam's limit, a preliminary fit, and identification pressures at which
+the resonance lies inside the cam's range, each swept around its resonance. With them, the identification
+sweeps are at the --identify-pa pressures over the --lambda list. Then: joint fit of the identified rig ->
+the pressure in the controller's window that minimises the predicted peak (hinf) or Mt1 at lambda = 1
+(lambda1) -> commanded through the pressure controller as the nominal-terms target_zeta_a whose inversion is
+that pressure -> a short verification sweep around the predicted peak -> tune.json and tune.png (plus
+fit.json, fit.png and one run folder per sweep) in the output folder. Every sweep is `airdamper sweep`'s
+(cli/sweep.py). On the real rig the controller is left at the tuned setting.
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ from airdamper_rig.cli import sweep
 from airdamper_rig.runfolder import calibration_in_effect, utc_now, write_run_json
 
 DEFAULT_IDENTIFY_PA = (2.0e5, 3.5e5)
+START_PA = DEFAULT_IDENTIFY_PA[0]  # the starting setting of an identification that finds the rig
+COARSE_REL_STD = 2e-3  # the estimator's fast default: a coarse scan only has to say where the response is
+MAX_SCANS = 4
 THERMAL_WINDOW_S = 5.0
 """Wall seconds over which the holding valve command is averaged to follow the tanks' thermal transient."""
 
@@ -46,13 +52,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/tune-<timestamp>)")
     parser.add_argument(
-        "--identify-pa", default=",".join(f"{p:g}" for p in DEFAULT_IDENTIFY_PA),
+        "--identify-pa", default=None,
         help="pressures [Pa abs] of the identification sweeps, comma-separated; the first is the starting "
-        "setting (default 200000,350000: a joint fit that frees k)",
+        "setting (default: found by a coarse scan; with only --lambda given 200000,350000)",
     )  # fmt: skip
     parser.add_argument(
-        "--lambda", dest="lambdas", default=",".join(str(v) for v in sweep.DEFAULT_LAMBDAS),
-        help="nominal frequency ratios of the identification sweeps (list or START:STOP:STEP)",
+        "--lambda", dest="lambdas", default=None,
+        help="nominal frequency ratios of the identification sweeps (list or START:STOP:STEP; default: "
+        "around the resonance the coarse scan finds; with only --identify-pa given the default sweep's)",
     )  # fmt: skip
     parser.add_argument("--model", choices=("physical", "paper"), default="physical", help="damper model")
     parser.add_argument("--free", help="free parameters of the fit (default: see `airdamper fit --help`)")
@@ -91,8 +98,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        pressures = _pressures(args.identify_pa)
-        lambdas = sweep.parse_lambdas(args.lambdas)
+        auto = args.identify_pa is None and args.lambdas is None
+        pressures = _pressures(args.identify_pa or ",".join(f"{p:g}" for p in DEFAULT_IDENTIFY_PA))
+        lambdas = sweep.parse_lambdas(args.lambdas or ",".join(str(v) for v in sweep.DEFAULT_LAMBDAS))
         if args.verify_points < 1 or not (math.isfinite(args.verify_span) and 0 < args.verify_span < 0.5):
             raise ValueError("--verify-points must be >= 1 and --verify-span in (0, 0.5)")
         if not (0 < args.thermal_fraction <= 1 and args.thermal_timeout >= 0):
@@ -107,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"airdamper tune: cannot create the run folder {out}: {exc.strerror}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, sweep._interrupt)
-    return Tune(args, pressures, lambdas, out).execute()
+    return Tune(args, [] if auto else pressures, [] if auto else lambdas, out).execute()
 
 
 def _pressures(text: str) -> list[float]:
@@ -129,7 +137,8 @@ class PlanError(TuneError):
 
 
 class Tune:
-    """One tuning run: graph (with --sim), identification sweeps, fit, plan, verification, outputs."""
+    """One tuning run: graph (with --sim), identification sweeps, fit, plan, verification, outputs.
+    Empty ``pressures`` and ``lambdas``: find the rig first (module docstring)."""
 
     def __init__(
         self, args: argparse.Namespace, pressures: list[float], lambdas: list[float], out: Path
@@ -138,6 +147,7 @@ class Tune:
         self.graph: Any = None
         self.started = utc_now()
         self.last_sweep: Any = None  # the newest sweep.Sweep: the parameters and boards it saw
+        self.finding: dict[str, Any] = {}  # how the rig was found (auto mode): scans and plan, for tune.json
 
     def execute(self) -> int:
         status = 1
@@ -184,26 +194,18 @@ class Tune:
         from airdamper_rig.cli.fit import load_curves
         from airdamper_rig.cli.fit import write_outputs as write_fit
         from airdamper_rig.model import tuning
-        from airdamper_rig.model.identification import IdentificationError, check_experiment, fit_curves
+        from airdamper_rig.model.identification import IdentificationError, fit_curves
 
         nominal, window, max_hz = self._controller()
-        outside = [p for p in self.pressures if not window[0] <= p <= window[1]]
-        if outside:
-            raise PlanError(
-                f"--identify-pa {', '.join(f'{p:.6g}' for p in outside)} Pa outside the controller's window "
-                f"[{window[0]:.6g}, {window[1]:.6g}] Pa abs"
-            )
         free = None if self.args.free is None else [n.strip() for n in self.args.free.split(",") if n.strip()]
-        try:  # refuse a plan whose free set the nominal rig's curves could not separate, before measuring
-            check_experiment(
-                [lam * nominal.natural_frequency_hz for lam in self.lambdas], self.pressures, nominal,
-                model=self.args.model, free=free,
-            )  # fmt: skip
-        except IdentificationError as exc:
-            raise PlanError(f"this experiment cannot identify the rig: {exc}") from exc
+        if self.pressures:
+            sweeps = self._given_experiment(nominal, window, free)
+            start = None
+        else:
+            sweeps, start = self._find_the_rig(nominal, window, max_hz)
         folders = [
-            self._sweep(p, self.lambdas, f"identify-{i + 1}", nominal, window)
-            for i, p in enumerate(self.pressures)
+            self._sweep(p, lambdas, f"identify-{i + 1}", nominal, window)
+            for i, (p, lambdas) in enumerate(sweeps)
         ]
         try:
             curves = load_curves([f / "curve.csv" for f in folders], nominal)
@@ -211,8 +213,9 @@ class Tune:
         except IdentificationError as exc:
             raise TuneError(f"identification failed: {exc}") from exc
         write_fit(result, self.out)
+        start = start or curves[0]
         plan = tuning.plan_tuning(
-            result.geometry, nominal, *window, curves[0].operating_pressure_pa,
+            result.geometry, nominal, *window, start.operating_pressure_pa,
             criterion=self.args.criterion, model=self.args.model,
         )  # fmt: skip
         print(_plan_text(result, plan), file=sys.stderr)
@@ -224,12 +227,79 @@ class Tune:
             plan.chosen.pressure_pa, verify_lambdas, "verify", nominal, window, plan.commanded_zeta_a
         )
         tuned = load_curves([folder / "curve.csv"], nominal)[0] if (folder / "curve.csv").is_file() else None
-        summary = tune_summary(result, plan, curves[0], tuned, folders, folder)
+        summary = tune_summary(result, plan, start, tuned, folders, folder)
+        if self.finding:
+            summary["identification"] = self.finding
         (self.out / "tune.json").write_text(json.dumps(summary, indent=2) + "\n")
-        self._plot(result, plan, curves[0], tuned)
+        self._plot(result, plan, start, tuned)
         print(_summary_text(summary))
         print(f"run folder: {self.out}")
         return 0 if tuned is not None else 1
+
+    def _given_experiment(
+        self, nominal: Any, window: tuple[float, float], free: list[str] | None
+    ) -> list[tuple[float, list[float]]]:
+        """The --identify-pa x --lambda sweeps, refused (PlanError) before measuring when they cannot work."""
+        from airdamper_rig.model.identification import IdentificationError, check_experiment
+
+        outside = [p for p in self.pressures if not window[0] <= p <= window[1]]
+        if outside:
+            raise PlanError(
+                f"--identify-pa {', '.join(f'{p:.6g}' for p in outside)} Pa outside the controller's window "
+                f"[{window[0]:.6g}, {window[1]:.6g}] Pa abs"
+            )
+        try:  # refuse a plan whose free set the nominal rig's curves could not separate, before measuring
+            check_experiment(
+                [lam * nominal.natural_frequency_hz for lam in self.lambdas], self.pressures, nominal,
+                model=self.args.model, free=free,
+            )  # fmt: skip
+        except IdentificationError as exc:
+            raise PlanError(f"this experiment cannot identify the rig: {exc}") from exc
+        return [(p, list(self.lambdas)) for p in self.pressures]
+
+    def _find_the_rig(
+        self, nominal: Any, window: tuple[float, float], max_hz: float
+    ) -> tuple[list[tuple[float, list[float]]], Any]:
+        """Coarse scans, preliminary fits and the identification plan (model/identification_plan.py): the
+        sweeps (pressure, nominal lambdas) and the first scan's curve (the starting setting's)."""
+        from airdamper_rig.cli.fit import load_curves
+        from airdamper_rig.model import identification_plan as planning
+        from airdamper_rig.model.identification import IdentificationError, fit_curves
+
+        f1 = nominal.natural_frequency_hz
+        top = max_hz * (1.0 - 1e-9) if math.isfinite(max_hz) else 2.0 * f1
+        band = (planning.COARSE_LOW_RATIO * f1, top)
+        coarse = [round(f / f1, 6) for f in planning.coarse_frequencies(*band)]
+        pressure = min(max(START_PA, window[0]), window[1])
+        scans: list[Any] = []
+        curves: list[Any] = []
+        for n in range(1, MAX_SCANS + 1):
+            folder = self._sweep(
+                pressure, coarse, f"scan-{n}", nominal, window, thermal=False, target_rel_std=COARSE_REL_STD
+            )
+            curves.append(load_curves([folder / "curve.csv"], nominal)[0])
+            scans.append(planning.locate_response(curves[-1]))
+            print(f"scan-{n}: {_scan_text(scans[-1])}", file=sys.stderr)
+            try:
+                preliminary = fit_curves(curves, nominal, model=self.args.model)
+            except IdentificationError as exc:
+                raise TuneError(f"the coarse scan cannot be fitted: {exc}") from exc
+            try:
+                plan = planning.plan_identification(
+                    preliminary.geometry, window, band, scans[0].pressure_pa, scans,
+                    model=self.args.model,
+                )  # fmt: skip
+            except planning.UnidentifiableRigError as exc:
+                raise TuneError(str(exc)) from exc
+            if isinstance(plan, planning.NextScan):
+                print(f"scan-{n + 1} at {plan.pressure_pa:.6g} Pa: {plan.reason}", file=sys.stderr)
+                pressure = plan.pressure_pa
+                continue
+            self.finding = _finding(scans, plan, band)
+            for i, sweep_plan in enumerate(plan):
+                print(f"identify-{i + 1}: {_sweep_plan_text(sweep_plan)}", file=sys.stderr)
+            return [(s.pressure_pa, [round(f / f1, 6) for f in s.frequencies_hz]) for s in plan], curves[0]
+        raise TuneError(f"no identification plan after {MAX_SCANS} coarse scans")
 
     def _controller(self) -> tuple[Any, tuple[float, float], float]:
         """Nominal geometry and pressure window of the pressure controller, the cam's frequency limit."""
@@ -250,20 +320,26 @@ class Tune:
         nominal: Any,
         window: tuple[float, float],
         zeta_a: float | None = None,
+        *,
+        thermal: bool = True,
+        target_rel_std: float | None = None,
     ) -> Path:
-        """One `airdamper sweep` at ``pressure_pa`` (as a nominal target_zeta_a) into out/<name>."""
+        """One `airdamper sweep` at ``pressure_pa`` (as a nominal target_zeta_a) into out/<name>; without
+        ``thermal`` no wait for the tank gas (a coarse scan only says where the response is)."""
         from airdamper_rig.model.tuning import commanded_zeta_a
 
         target = commanded_zeta_a(nominal, pressure_pa, *window) if zeta_a is None else zeta_a
-        self._settle_thermally(name, target, nominal)
+        if thermal:
+            self._settle_thermally(name, target, nominal)
         folder = self.out / name
         folder.mkdir(parents=True, exist_ok=True)  # sweep.run() would; Sweep itself expects the folder
         argv = [
             "--zeta-a", repr(target), "--out", str(folder), "--lambda", ",".join(repr(v) for v in lambdas),
             "--point-timeout", str(self.args.point_timeout),
             "--settle-timeout", str(self.args.settle_timeout),
-            "--target-rel-std", repr(self.args.target_rel_std),
+            "--target-rel-std", repr(target_rel_std or self.args.target_rel_std),
         ]  # fmt: skip
+        argv += [] if thermal else ["--tank-time-constant", "0"]
         argv += ["--sim"] * self.args.sim + ["--no-record"] * self.args.no_record
         parser = argparse.ArgumentParser()
         sweep.add_arguments(parser)
@@ -338,6 +414,44 @@ class Tune:
             result.geometry, plan.pressure_min_pa, plan.pressure_max_pa, plan.model
         )
         plot_tune(plan, result.geometry, landscape, start, tuned, self.out / "tune.png")
+
+
+def _scan_text(scan: Any) -> str:
+    where = {
+        "inside": "peaks at",
+        "above": "rises to the top of the band,",
+        "below": "falls from the bottom,",
+    }
+    return f"at {scan.pressure_pa:.6g} Pa Mt1 {where[scan.where]} {scan.frequency_hz:.4g} Hz"
+
+
+def _sweep_plan_text(plan: Any) -> str:
+    f = plan.frequencies_hz
+    where = "inside the cam's range" if plan.inside else "outside the cam's range: its flank"
+    return (
+        f"{plan.pressure_pa:.6g} Pa, resonance expected at {plan.predicted_peak_hz:.4g} Hz ({where}); "
+        f"{len(f)} points {f[0]:.4g}-{f[-1]:.4g} Hz"
+    )
+
+
+def _finding(scans: list[Any], plan: list[Any], band: tuple[float, float]) -> dict[str, Any]:
+    """tune.json's ``identification``: the coarse scans and the sweeps planned from them."""
+    return {
+        "mode": "found by coarse scans",
+        "band_hz": list(band),
+        "scans": [
+            {"pressure_pa": s.pressure_pa, "where": s.where, "frequency_hz": s.frequency_hz} for s in scans
+        ],
+        "sweeps": [
+            {
+                "pressure_pa": p.pressure_pa,
+                "predicted_peak_hz": p.predicted_peak_hz,
+                "inside": p.inside,
+                "frequencies_hz": list(p.frequencies_hz),
+            }
+            for p in plan
+        ],
+    }
 
 
 def thermal_state(

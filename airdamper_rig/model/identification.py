@@ -25,6 +25,7 @@ several pressures separate k from f1 (k_a scales with p), so joint fits free k a
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -58,7 +59,7 @@ SHIFT_MIN_REL = 0.01
 
 
 class IdentificationError(ValueError):
-    """The curves cannot be fitted (too few points, no resonance, a singular free set): one line."""
+    """The curves cannot be fitted (too few points, a singular free set, a runaway fit): one line."""
 
 
 @dataclass(frozen=True)
@@ -414,7 +415,9 @@ def fit_curves(
     """Identify the rig from one or more curves (jointly); ``geometry`` is the nominal rig.
 
     ``free`` defaults to DEFAULT_FREE, or JOINT_FREE when the curves' pressures span JOINT_PRESSURE_RATIO.
-    Raises IdentificationError (one line) for too few points, no resonance in range, or a singular free set.
+    A curve that does not cross its resonance is fitted too: its flank carries the model's parameters, with
+    wider (and honest) intervals. Raises IdentificationError (one line) for too few points or a singular
+    free set.
     """
     problem, x = _prepare(curves, geometry, model, free)
     x = _solve(problem, x)
@@ -444,7 +447,7 @@ def check_experiment(
     """Before measuring: refuse (IdentificationError) a planned experiment, one curve per pressure at these
     frequencies, whose free set the nominal rig's exact curves could not separate; return that free set."""
     curves = [model_curve(geometry, p, frequencies_hz, model=model) for p in pressures_pa]
-    problem, _ = _prepare(curves, geometry, model, free, need_resonance=False)
+    problem, _ = _prepare(curves, geometry, model, free)
     return problem.free
 
 
@@ -453,8 +456,6 @@ def _prepare(
     geometry: RigGeometry,
     model: str,
     free: Sequence[str] | None,
-    *,
-    need_resonance: bool = True,
 ) -> tuple[_Problem, np.ndarray]:
     """Check the input and the free set's identifiability at the start point; the problem and its start."""
     if model not in FIT_MODELS:
@@ -462,14 +463,32 @@ def _prepare(
     if not curves:
         raise IdentificationError("no curve to fit")
     for i, curve in enumerate(curves):
-        _check_curve(curve, curve.label or f"curve {i + 1}", need_resonance)
+        _check_curve(curve, curve.label or f"curve {i + 1}")
     names = default_free(curves) if free is None else check_free(free)
     problem = _problem(curves, geometry, model, names)
     if problem.f.size * 2 <= len(names):
         raise IdentificationError(f"too few points: {problem.f.size} for {len(names)} free parameters")
     x = np.log([problem.fixed[n] for n in names])
+    if not any(crosses_resonance(c) for c in curves):  # no peak to start f1 from: the best of a grid
+        x = _grid_start(problem, x)
     _refuse_singular(problem.jacobian(x), names, "at the start")
     return problem, x
+
+
+GRID_FACTORS = {"natural_frequency_hz": np.geomspace(0.5, 3.0, 15), "zeta_a": np.geomspace(0.2, 5.0, 9)}
+"""Start factors tried (all combinations) when no curve shows its resonance to start f1 from."""
+
+
+def _grid_start(problem: _Problem, x0: np.ndarray) -> np.ndarray:
+    """The start (log-parameters) of least cost over GRID_FACTORS of the free f1 and zeta_a."""
+    axes = [GRID_FACTORS.get(name, np.ones(1)) for name in problem.free]
+    best, best_cost = x0, math.inf
+    for factors in itertools.product(*axes):
+        x = x0 + np.log(np.array(factors))
+        cost = float(np.sum(problem.residuals(x) ** 2))
+        if cost < best_cost:
+            best, best_cost = x, cost
+    return best
 
 
 def default_free(curves: Sequence[MeasuredCurve]) -> tuple[str, ...]:
@@ -489,20 +508,18 @@ def check_free(free: Sequence[str]) -> tuple[str, ...]:
     return tuple(n for n in PARAMETERS if n in names)
 
 
-def _check_curve(curve: MeasuredCurve, label: str, need_resonance: bool = True) -> None:
+def _check_curve(curve: MeasuredCurve, label: str) -> None:
     if curve.size < MIN_POINTS:
         raise IdentificationError(
             f"{label}: too few points: {curve.size} usable (need at least {MIN_POINTS} with finite "
             "frequency_hz, mt1, phase_deg and mt1_std > 0)"
         )
+
+
+def crosses_resonance(curve: MeasuredCurve) -> bool:
+    """Whether a curve's largest Mt1 lies inside its band (not at its first or last frequency)."""
     i = int(np.argmax(curve.mt1))
-    if need_resonance and i in (0, curve.size - 1):
-        edge = "lowest" if i == 0 else "highest"
-        raise IdentificationError(
-            f"{label}: no resonance in range: Mt1 is largest at the {edge} frequency "
-            f"({curve.frequency_hz[i]:.4g} Hz of {curve.frequency_hz[0]:.4g}-"
-            f"{curve.frequency_hz[-1]:.4g} Hz); sweep across the peak"
-        )
+    return 0 < i < curve.size - 1
 
 
 def _problem(
@@ -510,8 +527,9 @@ def _problem(
 ) -> _Problem:
     p_ref = curves[0].operating_pressure_pa
     start = rig_parameters(geometry, p_ref)
-    if "natural_frequency_hz" in free:  # fixed parameters stay nominal
-        start["natural_frequency_hz"] *= _peak_frequency_ratio(curves[0], geometry, model)
+    crossing = [c for c in curves if crosses_resonance(c)]
+    if "natural_frequency_hz" in free and crossing:  # fixed parameters stay nominal
+        start["natural_frequency_hz"] *= _peak_frequency_ratio(crossing[0], geometry, model)
     if "system_damping_ratio" in free and start["system_damping_ratio"] <= 0.0:
         start["system_damping_ratio"] = 0.05  # log-parameter: start off zero
     stack = {
@@ -773,6 +791,15 @@ def _findings(result: FitResult) -> list[str]:
         lines.append(
             f"the air spring is {ratio.value:.4g} +/- {ratio.std:.2g} times the geometry's "
             f"(k_a = {imp['tank_spring_n_per_m'].value:.4g} N/m at {result.reference_pressure_pa:.6g} Pa)"
+        )
+    flanks = [
+        c.curve.label or f"{c.pressure_pa:.6g} Pa" for c in result.curves if not crosses_resonance(c.curve)
+    ]
+    every = len(flanks) == len(result.curves)
+    if flanks:
+        lines.append(
+            f"{'no curve crosses' if every else ', '.join(flanks) + ': does not cross'} its resonance: "
+            "fitted on the flank (Mt1 largest at a band edge), the intervals say what that pins down"
         )
     if result.covariance_scaled:
         lines.append(
