@@ -33,6 +33,10 @@ VERBS: dict[str, tuple[str, str]] = {
         "identify the rig, choose and command the best pressure, verify it",
     ),
     "boards": ("airdamper_rig.cli.boards", "find the serial boards, identify them, map the nodes onto them"),
+    "commission": (
+        "airdamper_rig.cli.commission",
+        "boards, check, calibrate, identify, tune, verify: commission the rig into one folder",
+    ),
     "check": ("airdamper_rig.cli.check", "the pre-flight check: boards, LVDTs, valve, cam, pressure"),
     "calibrate": ("airdamper_rig.cli.calibrate", "calibrate an LVDT or the pressure transducer, guided"),
     "runs": ("airdamper_rig.cli.runs", "list the run folders with their key figures"),

@@ -141,10 +141,17 @@ class Tune:
     Empty ``pressures`` and ``lambdas``: find the rig first (module docstring)."""
 
     def __init__(
-        self, args: argparse.Namespace, pressures: list[float], lambdas: list[float], out: Path
+        self,
+        args: argparse.Namespace,
+        pressures: list[float],
+        lambdas: list[float],
+        out: Path,
+        graph: Any = None,
     ) -> None:
+        """``graph``: a graph already up (`airdamper commission`'s), used and left running."""
         self.args, self.pressures, self.lambdas, self.out = args, pressures, lambdas, out
-        self.graph: Any = None
+        self.graph: Any = graph
+        self._owns_graph = graph is None
         self.started = utc_now()
         self.last_sweep: Any = None  # the newest sweep.Sweep: the parameters and boards it saw
         self.finding: dict[str, Any] = {}  # how the rig was found (auto mode): scans and plan, for tune.json
@@ -157,7 +164,7 @@ class Tune:
             return status
         finally:
             self._write_run_json(status)
-            if self.graph is not None:
+            if self.graph is not None and self._owns_graph:
                 self.graph.stop()
 
     def _write_run_json(self, status: int | None) -> None:
@@ -175,7 +182,7 @@ class Tune:
 
     def _execute(self) -> int:
         try:
-            if self.args.sim:
+            if self.args.sim and self.graph is None:
                 self.graph = sweep.start_sim_graph(
                     self.out, self.args.params, self.args.real_time_factor, self.args.up_timeout
                 )
