@@ -1,7 +1,8 @@
 """`airdamper commission --sim --yes` end to end, once (the sim at twice real time; every assertion is on
 plant-time results): a rig presented under shuffled anonymous pty names with unnamed LVDT boards, LVDT gain
 and offset errors of a few percent and a transducer offset of tens of kPa that only the sim knows, and a
-stiffer spring with a narrower capillary than nominal. The run must end with every node on the right board,
+stiffer spring with a narrower capillary than nominal (the symptom rig: it resonates above the cam at the
+starting pressure, so tune must find it). The run must end with every node on the right board,
 the calibration within 0.1 % / 20 um / 1 kPa of the truth, a tuned pressure whose true peak is within 1 % of
 the best reachable one, and a verification curve within 0.5 % of the truth; a rerun resumes (all done)."""
 
@@ -27,7 +28,9 @@ from airdamper_rig.model.tuning import predict
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 WINDOW = (101325.0, 600000.0)  # pressure_controller's pressure window (config/rig.yaml)
-PLANT = {"spring_rate_n_per_m": 1515.6, "system_damping_ratio": 0.10, "pipe_diameter_m": 0.0018}
+# issue 29's symptom rig (config/sim_narrow_capillary_rig.yaml): at the 2 bar start its resonance (7.4 Hz)
+# is above the cam's 6 Hz, so commission's `tune` (no --lambda, no --identify-pa) must find it first
+PLANT = {"spring_rate_n_per_m": 1515.6, "system_damping_ratio": 0.10, "pipe_diameter_m": 0.0016}
 LSB_M = 50e-3 / 4096
 
 
