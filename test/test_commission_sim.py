@@ -102,10 +102,11 @@ def test_commission_finds_calibrates_identifies_and_tunes_an_anonymous_rig(
     true_rig = RigGeometry().replace(**PLANT)
     best = optima.best_pressure(true_rig, *WINDOW, criterion="hinf")
     summary = json.loads((folder / "tune.json").read_text())
-    assert predict(true_rig, summary["pressure_pa"]).peak_mt1 <= 1.01 * best.peak_mt1, (
-        summary["pressure_pa"],
-        seed,
-    )
+    chosen = summary["pressure_pa"]
+    assert predict(true_rig, chosen).peak_mt1 <= 1.01 * best.peak_mt1, (chosen, best.pressure_pa, seed)
+    scans = summary["identification"]["scans"]
+    assert scans[0]["where"] == "above" and scans[0]["pressure_pa"] == pytest.approx(2e5, rel=0.01)
+    assert any(s["inside"] for s in summary["identification"]["sweeps"])
 
     # the verification curve within 0.5 % of the truth at its rows' measured pressures
     rows = read_curve_csv(folder / "tune" / "verify" / "curve.csv")
