@@ -100,7 +100,7 @@ def test_commission_finds_calibrates_identifies_and_tunes_an_anonymous_rig(
 
     # the tuned pressure's true peak within 1 % of the best reachable
     true_rig = RigGeometry().replace(**PLANT)
-    best = optima.best_pressure(true_rig, *WINDOW, criterion="hinf")
+    best = optima.best_pressure(true_rig, *WINDOW, criterion="hinf", model="physical")
     summary = json.loads((folder / "tune.json").read_text())
     chosen = summary["pressure_pa"]
     assert predict(true_rig, chosen).peak_mt1 <= 1.01 * best.peak_mt1, (chosen, best.pressure_pa, seed)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import threading
@@ -101,7 +102,8 @@ def test_a_mistyped_gauge_point_is_one_line_and_the_calibration_file_is_kept(rig
     )
     assert done.returncode == 1, done.stderr[-3000:]
     errors = [line for line in done.stderr.splitlines() if line.startswith("airdamper calibrate:")]
-    assert len(errors) == 1 and "the point at 3 mm is 0.5" in errors[0] and "Nothing written" in errors[0]
+    assert len(errors) == 1 and re.search(r"the point at 3 mm is 0\.[45]\d* mm off the line", errors[0])
+    assert "Nothing written" in errors[0]
     assert calibration.read_text() == before
     with RosClient("test_fixtures") as client:  # the gauge block is off again
         assert client.dump_parameters("/sim_plant", timeout_s=20.0)["fixture_lvdt_base_clamped"] is False

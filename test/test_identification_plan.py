@@ -63,7 +63,7 @@ def test_the_symptom_rig_is_found_above_the_cam_at_the_start_and_tuned() -> None
     inside = [s for s in plan if BAND[0] < peak_frequency_hz(NARROW, s.pressure_pa) < BAND[1]]
     assert inside and all(BAND[0] <= f <= BAND[1] for s in plan for f in s.frequencies_hz)
     assert max(s.pressure_pa for s in plan) / min(s.pressure_pa for s in plan) >= 1.3  # a joint fit
-    best = optima.best_pressure(NARROW, *WINDOW, criterion="hinf")
+    best = optima.best_pressure(NARROW, *WINDOW, criterion="hinf", model="physical")
     assert predict(NARROW, chosen).peak_mt1 <= 1.01 * best.peak_mt1
 
 
@@ -98,7 +98,7 @@ def test_rigs_from_wide_ranges_are_tuned_or_told_why_not() -> None:
             assert "\n" not in str(exc)
             refused += 1
             continue
-        best = optima.best_pressure(rig, *WINDOW, criterion="hinf")
+        best = optima.best_pressure(rig, *WINDOW, criterion="hinf", model="physical")
         assert predict(rig, chosen).peak_mt1 <= 1.01 * best.peak_mt1, rig
         tuned += 1
     assert tuned >= 10 and tuned + refused == 14, (tuned, refused)

@@ -63,7 +63,8 @@ class SimRig:
         if not self._running():
             self._start_plant(up_timeout_s)
         self.values = self.client.dump_parameters(f"/{SIM_NODE}", timeout_s=30.0)
-        self._wait_for_links(timeout_s=30.0)
+        if self.graph is not None:  # one just started: its boards come after its parameter services
+            self._wait_for_links(timeout_s=30.0)
         return self
 
     def _wait_for_links(self, timeout_s: float) -> None:
