@@ -65,6 +65,12 @@ def test_fit_json_and_out_folder(tmp_path: Path) -> None:
     assert (tmp_path / "fit" / "fit.png").stat().st_size > 10_000
 
 
+def test_a_curve_below_its_resonance_is_fitted_on_its_flank_and_says_so(tmp_path: Path) -> None:
+    proc = fit(str(write_curve(tmp_path / "flank.csv", 2e5, FREQUENCIES_HZ[:9])))
+    assert proc.returncode == 0, proc.stderr
+    assert "no curve crosses its resonance: fitted on the flank" in proc.stdout
+
+
 def test_fit_report_says_the_rig_is_stiffer_than_nominal(tmp_path: Path) -> None:
     proc = fit(str(write_curve(tmp_path / "a.csv", 2e5)), str(write_curve(tmp_path / "b.csv", 3.5e5, seed=2)))
     assert proc.returncode == 0, proc.stderr
