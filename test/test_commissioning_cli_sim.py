@@ -152,7 +152,7 @@ def test_a_garbage_port_and_a_missing_board_are_one_line_each(rig: Rig) -> None:
     finally:
         os.rename(hidden, rig.devices / "lvdt_base")
     assert done.returncode == 1
-    assert "lvdt_base, lvdt_sprung: only 1 lvdt board found" in done.stderr
+    assert "airdamper boards: lvdt_base: no lvdt board found" in done.stderr
     assert "not written" in done.stderr and ports.read_text() == before
 
 
@@ -180,3 +180,27 @@ def test_ctrl_c_in_the_valve_test_leaves_the_valve_closed(rig: Rig) -> None:
         client.subscribe("/sim/ground_truth", JointState, lambda m: seen.append(m.position[valve]))
         assert wait_until(lambda: len(seen) > 20, 20.0)
     assert seen[-1] == 0.0
+
+
+def test_ctrl_c_in_commission_marks_the_step_and_keeps_what_is_done(rig: Rig) -> None:
+    folder = rig.folder / "commission"
+    command = [str(VENV_BIN / "airdamper"), "commission", str(folder), "--sim", "--yes"]
+    proc = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+    )
+    try:
+        for line in proc.stdout:  # type: ignore[union-attr]
+            if line.startswith("PASS board    cam_motor rate"):  # the check is streaming
+                break
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, out
+    assert "interrupted in check" in out and "run the same command again to resume" in out
+    state = json.loads((folder / "commission.json").read_text())["steps"]
+    assert state["boards"]["status"] == "done" and state["check"]["status"] == "interrupted"
+    ports = yaml.safe_load((folder / "ports.yaml").read_text())
+    assert ports["lvdt_sprung"]["ros__parameters"]["port"] == str(rig.devices / "lvdt_sprung")
+    assert json.loads((folder / "run.json").read_text())["exit_status"] == 130

@@ -59,6 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from airdamper_rig.commissioning.session import SessionError
+
     sim: SimRig | None = None
     try:
         if args.sim:
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
             raise AccessError("--yes needs --sim: on the real rig a person moves the sprung mass")
         operator = SimOperator(sim, args.yes) if sim is not None else Operator()
         found = discover(operator, sim, args.timeout, args.params)
-    except AccessError as exc:
+    except (AccessError, SessionError) as exc:
         print(f"airdamper boards: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
