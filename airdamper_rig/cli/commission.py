@@ -129,7 +129,11 @@ class Commission:
         from airdamper_rig.commissioning.session import SessionError
 
         try:
-            if not all(self.state.done(s) for s in ("boards", "check", "calibrate")):
+            board_steps = ("boards", "check", "calibrate")
+            if all(self.state.done(s) for s in board_steps):
+                for step in board_steps:
+                    print(f"{step}: done in an earlier run", file=sys.stderr)
+            else:
                 self._on_the_boards()
             for step, action in (("tune", self._tune), ("verify", self._verify), ("report", self._report)):
                 if self.state.done(step):
