@@ -87,15 +87,17 @@ def test_commission_finds_calibrates_identifies_and_tunes_an_anonymous_rig(
 
     # the calibration within 0.1 % / 20 um of the LVDTs' truth and 1 kPa of the transducer's
     calibration = yaml.safe_load((folder / "calibration.yaml").read_text())
+    errors = {}
     for node in ("lvdt_base", "lvdt_sprung"):
         values = calibration[node]["ros__parameters"]
         slope = local_slope(hidden[f"{node}_gain"], hidden[f"{node}_offset_m"])
+        true_offset = -hidden[f"{node}_offset_m"] / slope
+        errors[f"{node} gain %"] = 100 * (values["meters_per_count"] / (LSB_M / slope) - 1)
+        errors[f"{node} offset um"] = 1e6 * (values["offset_m"] - true_offset)
         assert values["meters_per_count"] == pytest.approx(LSB_M / slope, rel=1e-3), (node, seed)
-        assert values["offset_m"] == pytest.approx(-hidden[f"{node}_offset_m"] / slope, abs=20e-6), (
-            node,
-            seed,
-        )
+        assert values["offset_m"] == pytest.approx(true_offset, abs=20e-6), (node, seed)
     zero = calibration["pressure_controller"]["ros__parameters"]["zero_pa"]
+    errors["zero Pa"] = zero - (125e3 + hidden["pressure_offset_pa"])
     assert zero == pytest.approx(125e3 + hidden["pressure_offset_pa"], abs=1000.0), seed
 
     # the tuned pressure's true peak within 1 % of the best reachable
@@ -103,6 +105,7 @@ def test_commission_finds_calibrates_identifies_and_tunes_an_anonymous_rig(
     best = optima.best_pressure(true_rig, *WINDOW, criterion="hinf", model="physical")
     summary = json.loads((folder / "tune.json").read_text())
     chosen = summary["pressure_pa"]
+    errors["tuned peak excess"] = predict(true_rig, chosen).peak_mt1 / best.peak_mt1 - 1
     assert predict(true_rig, chosen).peak_mt1 <= 1.01 * best.peak_mt1, (chosen, best.pressure_pa, seed)
     scans = summary["identification"]["scans"]
     assert scans[0]["where"] == "above" and scans[0]["pressure_pa"] == pytest.approx(2e5, rel=0.01)
@@ -113,7 +116,9 @@ def test_commission_finds_calibrates_identifies_and_tunes_an_anonymous_rig(
     assert len(rows) == 3
     for row in rows:
         true_mt1 = float(abs(rig_frf(true_rig, row["frequency_hz"], row["pressure_pa"])))
+        errors[f"verify {row['frequency_hz']:.3f} Hz %"] = 100 * (row["mt1"] / true_mt1 - 1)
         assert row["mt1"] == pytest.approx(true_mt1, rel=5e-3), (row, seed)
+    print(f"seed {seed}: " + ", ".join(f"{k} {v:+.3g}" for k, v in errors.items()))  # the record, with -s
 
     for name in ("boards.json", "check.json", "check-calibrated.json", "fit.json", "fit.png", "tune.png",
                  "tuned.yaml", "verify.json", "report.md", "run.json"):  # fmt: skip
@@ -122,7 +127,5 @@ def test_commission_finds_calibrates_identifies_and_tunes_an_anonymous_rig(
     assert "## Calibration" in report and "airdamper up --sim" in report and "tuned.yaml" in report
     assert json.loads((folder / "run.json").read_text())["boards"]["lvdt_sprung"]["kind"] == "lvdt"
 
-    again = subprocess.run(
-        command, capture_output=True, text=True, timeout=300
-    )  # resumes: nothing left to do
+    again = subprocess.run(command, capture_output=True, text=True, timeout=300)  # a rerun: nothing left
     assert again.returncode == 0 and again.stderr.count("done in an earlier run") == 6, again.stderr[-2000:]
