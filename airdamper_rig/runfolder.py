@@ -124,6 +124,18 @@ def calibration_in_effect(parameters: Mapping[str, Mapping[str, object]]) -> dic
     return found
 
 
+def board_identities(statuses: Sequence[Any]) -> dict[str, dict[str, str]]:
+    """Node -> its board's IDN ({kind, name, firmware}) from /diagnostics statuses (a DiagnosticArray's
+    ``status``): each hardware node reports its board's IDN as the ``board_idn`` value, once it answered."""
+    found = {}
+    for status in statuses:
+        idn = next((kv.value for kv in status.values if kv.key == "board_idn"), "")
+        if idn.count(",") == 2:
+            kind, name, firmware = idn.split(",")
+            found[status.name.lstrip("/")] = {"kind": kind, "name": name, "firmware": firmware}
+    return found
+
+
 def write_run_json(
     folder: Path,
     *,

@@ -397,6 +397,17 @@ def test_sigint_leaves_no_process_and_no_node(graph) -> None:
     assert code == 0, up.text()[-3000:]
     assert "stopping the graph" in up.text() and "stopped; logs in" in up.text()
     _assert_nothing_left(up, probe)
+    # run.json says what the graph was: its params files (copied), each node's port and board, the end
+    record = json.loads((up.run_dir / "run.json").read_text())
+    assert record["command"][1:3] == ["up", "--sim"] and record["ended"] and record["exit_status"] == 0
+    assert [Path(f["source"]).name for f in record["params_files"]][:3] == [
+        "rig.yaml",
+        "sim.yaml",
+        "faster.yaml",
+    ]
+    assert all((up.run_dir / f["copy"]).is_file() for f in record["params_files"])
+    sprung = record["boards"]["lvdt_sprung"]
+    assert sprung["port"] == str(up.run_dir / "devices" / "lvdt_sprung") and sprung["kind"] == "lvdt", sprung
 
 
 @pytest.mark.parametrize("mode", list(MODES))

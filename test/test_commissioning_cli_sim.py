@@ -16,10 +16,21 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import VENV_BIN, random_domain_id, release_domain_id, stop_process, wait_until
+from conftest import (
+    CONFIG,
+    VENV_BIN,
+    NodeProcesses,
+    diagnostic_level,
+    random_domain_id,
+    release_domain_id,
+    stop_process,
+    wait_until,
+)
+from diagnostic_msgs.msg import DiagnosticArray
 
 from airdamper_rig.contract import GROUND_TRUTH_NAMES
 from airdamper_rig.rosclient import RosClient
+from airdamper_rig.runfolder import utc_now
 
 pytestmark = pytest.mark.integration
 BOARDS = {"cam_motor": "cam_motor", "lvdt_base": "lvdt_base", "lvdt_sprung": "lvdt_sprung",
@@ -204,3 +215,43 @@ def test_ctrl_c_in_commission_marks_the_step_and_keeps_what_is_done(rig: Rig) ->
     ports = yaml.safe_load((folder / "ports.yaml").read_text())
     assert ports["lvdt_sprung"]["ros__parameters"]["port"] == str(rig.devices / "lvdt_sprung")
     assert json.loads((folder / "run.json").read_text())["exit_status"] == 130
+
+
+def test_a_stale_or_foreign_calibration_is_a_warn_on_diagnostics(rig: Rig) -> None:
+    """The LVDT nodes on the running sim, lvdt_base with a calibration made for another board, lvdt_sprung
+    with one older than calibration_max_age_days: each says so as a WARN on /diagnostics."""
+    sections = {
+        "lvdt_base": {"calibration.date": utc_now(), "calibration.board": "lvdt,lvdt_sprung,avr-1.0"},
+        "lvdt_sprung": {"calibration.date": "2020-01-01T00:00:00Z"},
+    }
+    params = rig.folder / "stale_calibration.yaml"
+    doc = {n: {"ros__parameters": {"port": str(rig.devices / n), **values}} for n, values in sections.items()}
+    params.write_text(yaml.safe_dump(doc))
+    nodes = NodeProcesses(rig.folder)
+    latest: dict[str, tuple[int, str, dict[str, str]]] = {}
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for s in msg.status:
+            latest[s.name.lstrip("/")] = (diagnostic_level(s), s.message, {v.key: v.value for v in s.values})
+
+    def warned() -> bool:  # WARN (1), for the calibration
+        return all(
+            n in latest and latest[n][0] == 1 and latest[n][1].startswith("calibration") for n in sections
+        )
+
+    try:
+        for node in sections:
+            nodes.start("lvdt_publisher", "--ros-args", "--params-file", str(CONFIG / "rig.yaml"),
+                        "--params-file", str(params), "-r", f"__node:={node}", name=node)  # fmt: skip
+        with RosClient("test_diagnostics") as client:
+            client.subscribe("/diagnostics", DiagnosticArray, on_diagnostics)
+            assert wait_until(warned, 60.0), (latest, nodes.dump_logs())
+    finally:
+        nodes.stop_all()
+    _, message, _ = latest["lvdt_base"]
+    assert message.startswith("calibration made for board lvdt,lvdt_sprung,avr-1.0, this port has lvdt,")
+    _, message, values = latest["lvdt_sprung"]
+    assert re.match(
+        r"calibration of 2020-01-01 is \d+ days old \(more than calibration_max_age_days = 365", message
+    )
+    assert values["calibration_date"] == "2020-01-01T00:00:00Z"

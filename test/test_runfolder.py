@@ -14,6 +14,7 @@ import pytest
 
 from airdamper_rig.cli.main import main
 from airdamper_rig.runfolder import (
+    board_identities,
     calibration_in_effect,
     find_runs,
     summarise_run,
@@ -77,6 +78,18 @@ def test_run_json_records_software_command_host_params_calibration_and_boards(
         }
     }
     assert doc["boards"]["lvdt_base"]["firmware"] == "avr-1.0"
+
+
+def test_board_identities_come_from_the_board_idn_of_each_status() -> None:
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    def status(name: str, idn: str) -> DiagnosticStatus:
+        return DiagnosticStatus(name=name, values=[KeyValue(key="rate_hz", value="250"),
+                                                   KeyValue(key="board_idn", value=idn)])  # fmt: skip
+
+    found = board_identities([status("/lvdt_base", "lvdt,lvdt_base,avr-1.0"), status("/cam_motor", ""),
+                              status("/pressure_controller", "garbage")])  # fmt: skip
+    assert found == {"lvdt_base": {"kind": "lvdt", "name": "lvdt_base", "firmware": "avr-1.0"}}
 
 
 def test_an_atomic_write_that_fails_leaves_the_old_file(

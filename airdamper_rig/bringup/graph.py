@@ -265,6 +265,7 @@ class Graph:
             )
         self._base_argv = {p.name: list(p.argv) for p in self.processes}
         self.parameters = ParameterMemory(self.node_names)
+        self.boards: dict[str, dict[str, str]] = {}  # node -> its board's IDN, as /diagnostics says it
         self._client: Any = None
         self.supervisor = Supervisor(
             self.processes, RestartPolicy(limit=restart_limit), self.report, before_restart=self._restore
@@ -314,11 +315,15 @@ class Graph:
         self.supervisor.start()
 
     def _watch_parameters(self) -> None:
-        """Remember every run-time parameter change of the graph's nodes (before any node starts)."""
+        """Remember every run-time parameter change of the graph's nodes (before any node starts) and each
+        hardware node's board IDN (for run.json)."""
+        from diagnostic_msgs.msg import DiagnosticArray
         from rcl_interfaces.msg import ParameterEvent
         from rclpy.qos import qos_profile_parameter_events
 
+        from airdamper_rig import contract
         from airdamper_rig.rosclient import RosClient
+        from airdamper_rig.runfolder import board_identities
 
         self._client = RosClient(f"airdamper_up_{os.getpid()}")
         self._client.subscribe(
@@ -326,6 +331,13 @@ class Graph:
             ParameterEvent,
             lambda event: self.parameters.record(event.node, changed_parameters(event)),
             qos_profile_parameter_events,
+        )
+        self._client.subscribe(
+            contract.DIAGNOSTICS.name,
+            DiagnosticArray,
+            lambda msg: self.boards.update(
+                {n: b for n, b in board_identities(msg.status).items() if n in self.node_names}
+            ),
         )
 
     def _restore(self, process: ManagedProcess) -> None:

@@ -41,7 +41,7 @@ from airdamper_rig.estimation.sweep_plan import (
     thermal_wait,
     timing_text,
 )
-from airdamper_rig.runfolder import calibration_in_effect, utc_now, write_run_json
+from airdamper_rig.runfolder import board_identities, calibration_in_effect, utc_now, write_run_json
 
 __all__ = ["DEFAULT_LAMBDAS", "parse_lambdas", "summary_text"]
 RECORDED_TOPICS = tuple(
@@ -214,11 +214,7 @@ class SweepObserver:
 
     def on_diagnostics(self, msg: Any) -> None:
         """Keep each hardware node's board identity (the board_idn value of its status)."""
-        for status in msg.status:
-            idn = next((kv.value for kv in status.values if kv.key == "board_idn"), "")
-            if idn.count(",") == 2:
-                kind, name, firmware = idn.split(",")
-                self.boards[status.name.lstrip("/")] = {"kind": kind, "name": name, "firmware": firmware}
+        self.boards.update(board_identities(msg.status))
 
     def pressure_settled(self, window_s: float, rel_tol: float) -> bool:
         """True when all pressure samples of the last window_s (stamp time) are within rel_tol of setpoint."""

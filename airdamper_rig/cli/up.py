@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from airdamper_rig.cli.net import add_net_arguments, apply_net_arguments
+from airdamper_rig.runfolder import utc_now
 
 if TYPE_CHECKING:
     from airdamper_rig.bringup.graph import Graph
@@ -106,7 +107,31 @@ def run(args: argparse.Namespace) -> int:
     except (GraphError, ExecutableNotFoundError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return _supervise(graph, stop, args.timeout)
+    started = utc_now()
+    write_graph_run_json(graph, started)  # a killed graph still says what it was
+    status = _supervise(graph, stop, args.timeout)
+    write_graph_run_json(graph, started, ended=utc_now(), status=status)
+    return status
+
+
+def write_graph_run_json(
+    graph: Graph, started: str, ended: str | None = None, status: int | None = None
+) -> None:
+    """run.json in the graph's run folder (runfolder.py): its params files (copied), the calibration they
+    set, each node's port and the IDN of the board its node heard, the exit status."""
+    from airdamper_rig.bringup.graph import parameters_set_in
+    from airdamper_rig.runfolder import CALIBRATION_KEYS, write_run_json
+
+    boards = {node: {"port": port, **graph.boards.get(node, {})} for node, port in graph.ports.items()}
+    write_run_json(
+        graph.run_dir,
+        started=started,
+        ended=ended,
+        params_files=graph.params_files,
+        calibration=parameters_set_in(graph.params_files, CALIBRATION_KEYS),
+        boards=boards,
+        extra={"exit_status": status, "nodes": graph.node_names},
+    )
 
 
 def _supervise(graph: Graph, stop: threading.Event, timeout_s: float) -> int:
