@@ -41,14 +41,20 @@ lint: venv
 	$(VENV)/bin/mypy  # mypy.ini: strict on the pure layers
 
 # pytest exits 5 when it collects no test: make treats that as a failure, as it should.
-test: sysdeps lint
-	$(VENV)/bin/pytest
+# Three xdist workers: the `graph` tests in two lanes (xdist groups, one graph at a time each), everything
+# else on any worker (docs/performance.md, "Test time"). PYTEST_WORKERS=0 runs the suite in one process.
+PYTEST_WORKERS ?= 3
+PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadgroup)
 
+test: sysdeps lint
+	$(VENV)/bin/pytest $(PARALLEL)
+
+# the inner loop: the pure layers only (no ROS process), under a minute
 unit: venv sysdeps
-	$(VENV)/bin/pytest -m "not integration"
+	$(VENV)/bin/pytest $(PARALLEL) -m "not integration"
 
 integration: venv sysdeps
-	$(VENV)/bin/pytest -m integration
+	$(VENV)/bin/pytest $(PARALLEL) -m integration
 
 demo: venv
 	$(VENV)/bin/airdamper demo
@@ -66,6 +72,10 @@ bench: venv
 colcon: venv
 	rm -rf build/colcon install/colcon log/colcon
 	$(VENV)/bin/colcon --log-base log/colcon build --base-paths . --build-base build/colcon --install-base install/colcon
+	# the plant's numba code compiled once into the install (as make venv does), not at sim_plant's first start
+	PYTHONPATH="$$(ls -d install/colcon/airdamper_rig/lib/python3*/site-packages \
+	  install/colcon/airdamper_rig/local/lib/python3*/dist-packages 2>/dev/null | head -1)" \
+	  $(PY) -c "import airdamper_rig.model.plant"
 
 clean:
 	rm -rf build install log .pytest_cache .ruff_cache runs firmware/build
