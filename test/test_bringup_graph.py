@@ -27,10 +27,12 @@ import numpy as np
 import pytest
 import yaml
 from conftest import CONFIG, VENV_BIN, RosProbe, random_domain_id, release_domain_id, stop_process, wait_until
+from diagnostic_msgs.msg import DiagnosticArray
 
 from airdamper_rig.bringup.graph import graph_nodes
 from airdamper_rig.model.damper import plan_pressure_target
 from airdamper_rig.model.geometry import RigGeometry
+from airdamper_rig.runfolder import board_identities
 
 pytestmark = [pytest.mark.integration, pytest.mark.graph, pytest.mark.slow]
 SIM_NODES = graph_nodes(sim=True)
@@ -392,6 +394,10 @@ def fresh_view(domain: int, seconds: float = 5.0) -> set[str]:
 def test_sigint_leaves_no_process_and_no_node(graph) -> None:
     up, probe = graph
     assert up.proc.poll() is None
+    heard = probe.collect("/diagnostics", DiagnosticArray)  # the boards have answered (for run.json)
+    assert wait_until(
+        lambda: "lvdt_sprung" in board_identities([s for m in list(heard) for s in m.status]), 30
+    )
     assert len(our_processes(up)) >= up.node_processes, our_processes(up)  # the check below can see them
     code = stop_up(up, signal.SIGINT)
     assert code == 0, up.text()[-3000:]

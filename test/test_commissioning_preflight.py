@@ -132,6 +132,8 @@ def test_a_healthy_rig_passes_and_leaves_the_valve_closed_and_the_cam_stopped(tm
         ("wrong_port", {("board", "lvdt_base"), ("board", "pressure_controller")}),
         ("dead_lvdt", {("lvdt", "lvdt_sprung")}),
         ("transducer_offset", {("pressure", "vented")}),
+        # reading below the atmosphere: the observer cannot explain it either, but the zero is the fault
+        ("transducer_offset_low", {("pressure", "vented")}),
         ("valve_stuck", {("valve", "fill pulse")}),
         ("motor_stall", {("cam", "speed")}),
     ],
@@ -140,8 +142,9 @@ def test_each_injected_fault_fails_the_check_naming_its_part(
     tmp_path: Path, fault: str, expected: set[tuple[str, str]]
 ) -> None:
     config = SimConfig(seed=3)
-    if fault == "transducer_offset":
-        config = replace(config, pressure=PressureSensorConfig(offset_pa=25e3))
+    if fault.startswith("transducer_offset"):
+        offset_pa = -25e3 if fault.endswith("low") else 25e3
+        config = replace(config, pressure=PressureSensorConfig(offset_pa=offset_pa))
     rig_test = rig_under_test(tmp_path)
     if fault == "wrong_port":  # two boards swapped in the ports file
         ports = dict(rig_test.ports)

@@ -304,10 +304,11 @@ class Preflight:
         self.vented_pa = vented
         pulse = self._fill_pulse(node)
         vents = self._vent_back(node, vented, pulse)
-        self._judge_vented(vented, valve_works=pulse.level == "PASS" and vents)
-        self._observer(self.session.samples(node, mark))
+        zero = self._judge_vented(vented, valve_works=pulse.level == "PASS" and vents)
+        self._observer(self.session.samples(node, mark), zero_off=zero == "FAIL")
 
-    def _judge_vented(self, vented: float, valve_works: bool) -> None:
+    def _judge_vented(self, vented: float, valve_works: bool) -> str:
+        """The vented reading's check; returns its level."""
         spec = self.spec
         offset = vented - self.rig.barometer_pa
         text = (
@@ -315,11 +316,12 @@ class Preflight:
             f"{self.rig.barometer_pa / 1e3:.2f} kPa (tolerance {spec.vented_fail_pa / 1e3:g} kPa)"
         )
         if not valve_works:
-            self._add("pressure", "vented", "WARN", f"not judged: the valve did not work ({text})")
-            return
+            return self._add(
+                "pressure", "vented", "WARN", f"not judged: the valve did not work ({text})"
+            ).level
         level = _level(abs(offset), spec.vented_warn_pa, spec.vented_fail_pa)
         advice = ": calibrate the transducer (airdamper calibrate pressure)" if level != "PASS" else ""
-        self._add("pressure", "vented", level, text + advice, offset_pa=offset)
+        return self._add("pressure", "vented", level, text + advice, offset_pa=offset).level
 
     def _wait_steady(self, node: str, max_s: float = 60.0) -> float:
         """Mean pressure [Pa] of the first 1 s that differs from the one before by < 100 Pa (at most
@@ -401,8 +403,10 @@ class Preflight:
         )
         return False
 
-    def _observer(self, samples: Sequence[Any]) -> None:
-        """Replay the valve tests through the safety observer: every reading must be explained."""
+    def _observer(self, samples: Sequence[Any], zero_off: bool) -> None:
+        """Replay the valve tests through the safety observer: every reading must be explained. With the
+        transducer's zero off (the vented check FAILed) a reading below the atmosphere cannot be explained
+        by any tank, so unexplained readings are then a WARN, not judged: calibrate and check again."""
         readings = [s for s in samples if isinstance(s, PressureSample)]
         if len(readings) < 2:
             return
@@ -422,14 +426,16 @@ class Preflight:
                 bounds.seed(p)
         if unexplained:
             at, p, lo, hi = unexplained[0]
-            self._add(
-                "pressure",
-                "safety observer",
-                "FAIL",
+            what = (
                 f"{len(unexplained)} readings the valve and tank cannot explain, first {p / 1e3:.1f} kPa "
-                f"outside [{lo / 1e3:.1f}, {hi / 1e3:.1f}] kPa at {at:.2f} s: transducer, valve or supply",
-                unexplained=len(unexplained),
+                f"outside [{lo / 1e3:.1f}, {hi / 1e3:.1f}] kPa at {at:.2f} s"
             )
+            if zero_off:
+                text = f"not judged while the transducer's zero is off ({what}): calibrate, then check again"
+                self._add("pressure", "safety observer", "WARN", text, unexplained=len(unexplained))
+            else:
+                text = f"{what}: transducer, valve or supply"
+                self._add("pressure", "safety observer", "FAIL", text, unexplained=len(unexplained))
         else:
             self._add(
                 "pressure",
