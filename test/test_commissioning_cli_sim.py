@@ -242,6 +242,7 @@ def test_a_stale_or_foreign_calibration_is_a_warn_on_diagnostics(rig: Rig) -> No
     try:
         for node in sections:
             nodes.start("lvdt_publisher", "--ros-args", "--params-file", str(CONFIG / "rig.yaml"),
+                        "--params-file", str(CONFIG / "sim.yaml"),  # sim time: the plant runs at 2x
                         "--params-file", str(params), "-r", f"__node:={node}", name=node)  # fmt: skip
         with RosClient("test_diagnostics") as client:
             client.subscribe("/diagnostics", DiagnosticArray, on_diagnostics)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 SIM_NODE = "sim_plant"
-DISCOVERY_S = 3.0  # how long to look for a sim_plant already running in the domain
+DISCOVERY_S = 10.0  # how long to look for a sim_plant running in the domain (3 s missed it at load 15)
 
 
 class AccessError(RuntimeError):
