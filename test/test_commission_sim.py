@@ -9,6 +9,7 @@ the best reachable one, and a verification curve within 0.5 % of the truth; a re
 from __future__ import annotations
 
 import json
+import os
 import random
 import re
 import subprocess
@@ -62,7 +63,7 @@ def local_slope(gain: float, offset_m: float) -> float:
 def test_commission_finds_calibrates_identifies_and_tunes_an_anonymous_rig(
     ros_domain: int, tmp_path: Path
 ) -> None:
-    seed = random.SystemRandom().randrange(1, 10_000)
+    seed = int(os.environ.get("AIRDAMPER_COMMISSION_SEED") or random.SystemRandom().randrange(1, 10_000))
     hidden = truths(seed)
     truth_file = tmp_path / "truth.yaml"
     sim = {"anonymous_ports": True, "named_boards": False, "seed": seed, **hidden, "plant": PLANT}
