@@ -27,10 +27,12 @@ import numpy as np
 import pytest
 import yaml
 from conftest import CONFIG, VENV_BIN, RosProbe, random_domain_id, release_domain_id, stop_process, wait_until
+from diagnostic_msgs.msg import DiagnosticArray
 
 from airdamper_rig.bringup.graph import graph_nodes
 from airdamper_rig.model.damper import plan_pressure_target
 from airdamper_rig.model.geometry import RigGeometry
+from airdamper_rig.runfolder import board_identities
 
 pytestmark = [pytest.mark.integration, pytest.mark.graph, pytest.mark.slow]
 SIM_NODES = graph_nodes(sim=True)
@@ -392,11 +394,26 @@ def fresh_view(domain: int, seconds: float = 5.0) -> set[str]:
 def test_sigint_leaves_no_process_and_no_node(graph) -> None:
     up, probe = graph
     assert up.proc.poll() is None
+    heard = probe.collect("/diagnostics", DiagnosticArray)  # the boards have answered (for run.json)
+    assert wait_until(
+        lambda: "lvdt_sprung" in board_identities([s for m in list(heard) for s in m.status]), 30
+    )
     assert len(our_processes(up)) >= up.node_processes, our_processes(up)  # the check below can see them
     code = stop_up(up, signal.SIGINT)
     assert code == 0, up.text()[-3000:]
     assert "stopping the graph" in up.text() and "stopped; logs in" in up.text()
     _assert_nothing_left(up, probe)
+    # run.json says what the graph was: its params files (copied), each node's port and board, the end
+    record = json.loads((up.run_dir / "run.json").read_text())
+    assert record["command"][1:3] == ["up", "--sim"] and record["ended"] and record["exit_status"] == 0
+    assert [Path(f["source"]).name for f in record["params_files"]][:3] == [
+        "rig.yaml",
+        "sim.yaml",
+        "faster.yaml",
+    ]
+    assert all((up.run_dir / f["copy"]).is_file() for f in record["params_files"])
+    sprung = record["boards"]["lvdt_sprung"]
+    assert sprung["port"] == str(up.run_dir / "devices" / "lvdt_sprung") and sprung["kind"] == "lvdt", sprung
 
 
 @pytest.mark.parametrize("mode", list(MODES))

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from test_firmware import built
 
+from airdamper_rig.devices.calibration import PressureCalibration
 from airdamper_rig.devices.protocol import (
     Ack,
     CamSample,
@@ -34,6 +35,12 @@ from airdamper_rig.sim.rig import GroundTruth, SimConfig, SimRig
 pytestmark = pytest.mark.integration
 COUNTS_PER_REV = 400
 WATCHDOG_S = (1.0, 1.04)  # firmware/common/main.c: 1 s, checked at every 32.8 ms timer wrap
+DATASHEET = PressureCalibration()  # the transducer's transfer the sim's boards have (the board sends counts)
+
+
+def pressure_pa(sample: PressureSample) -> float:
+    """The sample's pressure [Pa abs] through the datasheet transfer."""
+    return DATASHEET.to_pa(sample.counts)
 
 
 class HostRig:
@@ -195,7 +202,7 @@ def test_the_pressure_firmware_reads_the_plant_tank_and_drives_its_valve(pressur
     assert len(readings) == 50
     _, tank = rig.truth_of("tank_1_pressure", after_s=0.5)
     # the transducer's 250 Pa noise, ADC quantisation (305 Pa per 12-bit count) and transition noise
-    assert np.mean([r.pressure_pa for r in readings]) == pytest.approx(np.mean(tank), abs=300.0)
+    assert np.mean([pressure_pa(r) for r in readings]) == pytest.approx(np.mean(tank), abs=300.0)
     assert all(r.valve_command == 0.0 for r in readings)
     rig.send("pressure", SetValve(0.5))
     rig.run(1.0)
@@ -247,14 +254,14 @@ def test_stop_brownout_and_a_failed_transducer_act_on_the_simulated_tank(pressur
         rig.run(1.0)
         got = rig.samples("pressure", PressureSample)[before + 5 :]
         if failure == "zero":
-            assert got and max(r.pressure_pa for r in got) < 1e3
+            assert got and max(pressure_pa(r) for r in got) < 1e3
         elif failure == "stuck":  # a frozen output still dithers by the ADC's own noise: a count or two
-            assert got and np.ptp([r.pressure_pa for r in got]) <= 4 * 305.2
+            assert got and np.ptp([pressure_pa(r) for r in got]) <= 4 * 305.2
         else:
             assert not got
         rig.rig.update_faults(pressure_sensor="")
     rig.run(0.5)
-    assert rig.samples("pressure", PressureSample)[-1].pressure_pa > 1e5  # the cut line is whole again
+    assert pressure_pa(rig.samples("pressure", PressureSample)[-1]) > 1e5  # the cut line is whole again
     with pytest.raises(ValueError, match="emulated"):
         rig.rig.update_faults(brownout="lvdt_base")
 

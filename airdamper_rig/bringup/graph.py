@@ -108,6 +108,24 @@ def sim_device_parameters(device_dir: Path) -> dict[str, dict[str, Any]]:
     return params
 
 
+def parameters_set_in(params_files: Sequence[Path], names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Node -> {name: value} of the parameters among ``names`` that the params files set in a node's own
+    section (``node`` or ``/node``; later files win). Unreadable files are left to the nodes to report."""
+    found: dict[str, dict[str, Any]] = {}
+    for path in params_files:
+        try:
+            doc = yaml.safe_load(Path(path).read_text())
+        except (OSError, yaml.YAMLError):
+            continue
+        for key, section in (doc or {}).items() if isinstance(doc, dict) else ():
+            values = section.get("ros__parameters") if isinstance(section, dict) else None
+            if str(key) != "/**" and isinstance(values, dict):
+                chosen = {name: values[name] for name in names if name in values}
+                if chosen:
+                    found.setdefault(str(key).lstrip("/"), {}).update(chosen)
+    return found
+
+
 def merge_parameters(*layers: Mapping[str, Mapping[str, object]]) -> dict[str, dict[str, object]]:
     """Merge node -> {parameter: value} mappings; later layers win parameter by parameter."""
     merged: dict[str, dict[str, object]] = {}
@@ -213,7 +231,16 @@ class Graph:
         unknown = sorted(set(overrides) - {n.name for n in graph_nodes(sim, view)} - {"/**"})
         if unknown:
             raise GraphError(f"overrides name nodes not in the graph: {', '.join(unknown)}")
-        generated = merge_parameters(sim_device_parameters(self.devices_dir) if sim else {}, overrides)
+        # a port (or the sim's device_dir) that the user's params files set wins over the generated one: the
+        # ports file of `airdamper boards` maps the nodes onto a sim whose links are not named after boards
+        given = parameters_set_in(params_files, ("port", "device_dir"))
+        self._devices_dir = Path(given.get("sim_plant", {}).get("device_dir", self.run_dir / "devices"))
+        sim_ports = sim_device_parameters(self.devices_dir) if sim else {}
+        for node, values in given.items():
+            for name in values:
+                sim_ports.get(node, {}).pop(name, None)
+        self.ports = {n: str(v["port"]) for n, v in merge_parameters(sim_ports, given).items() if "port" in v}
+        generated = merge_parameters({n: v for n, v in sim_ports.items() if v}, overrides)
         self.params_files = [
             *default_params_files(sim, firmware),
             *(Path(p).resolve() for p in params_files),
@@ -246,6 +273,7 @@ class Graph:
             )
         self._base_argv = {p.name: list(p.argv) for p in self.processes}
         self.parameters = ParameterMemory(self.node_names)
+        self.boards: dict[str, dict[str, str]] = {}  # node -> its board's IDN, as /diagnostics says it
         self._client: Any = None
         self.supervisor = Supervisor(
             self.processes, RestartPolicy(limit=restart_limit), self.report, before_restart=self._restore
@@ -258,7 +286,8 @@ class Graph:
 
     @property
     def devices_dir(self) -> Path:
-        return self.run_dir / "devices"
+        """Where sim_plant creates its board links: run_dir/devices unless a params file sets device_dir."""
+        return self._devices_dir
 
     @property
     def node_names(self) -> list[str]:
@@ -294,11 +323,15 @@ class Graph:
         self.supervisor.start()
 
     def _watch_parameters(self) -> None:
-        """Remember every run-time parameter change of the graph's nodes (before any node starts)."""
+        """Remember every run-time parameter change of the graph's nodes (before any node starts) and each
+        hardware node's board IDN (for run.json)."""
+        from diagnostic_msgs.msg import DiagnosticArray
         from rcl_interfaces.msg import ParameterEvent
         from rclpy.qos import qos_profile_parameter_events
 
+        from airdamper_rig import contract
         from airdamper_rig.rosclient import RosClient
+        from airdamper_rig.runfolder import board_identities
 
         self._client = RosClient(f"airdamper_up_{os.getpid()}")
         self._client.subscribe(
@@ -306,6 +339,13 @@ class Graph:
             ParameterEvent,
             lambda event: self.parameters.record(event.node, changed_parameters(event)),
             qos_profile_parameter_events,
+        )
+        self._client.subscribe(
+            contract.DIAGNOSTICS.name,
+            DiagnosticArray,
+            lambda msg: self.boards.update(
+                {n: b for n, b in board_identities(msg.status).items() if n in self.node_names}
+            ),
         )
 
     def _restore(self, process: ManagedProcess) -> None:

@@ -1,8 +1,10 @@
 """pressure_controller: target_zeta_a -> pressure setpoint (model inversion) -> the pressure loop
 (control/pressure_loop.py: valve-limited transfers, the holding PID, the tank gas temperature observer and the
-transducer-independent safety rules) -> valve command to the pressure board. Every decision lives in the loop;
-this node wires it to ROS and reports it: the damper's k and zeta_a at the observed gas temperature, and each
-pressure step's time beside its valve-limited time."""
+transducer-independent safety rules) -> valve command to the pressure board. The board reports raw ADC counts;
+the node applies the transducer calibration (``pa_per_count``, ``zero_pa``), and everything downstream, the
+safety rules included, sees the calibrated pressure. Every decision lives in the loop; this node wires it to
+ROS and reports it: the damper's k and zeta_a at the observed gas temperature, and each pressure step's time
+beside its valve-limited time."""
 
 from __future__ import annotations
 
@@ -20,12 +22,18 @@ from airdamper_rig.control.pressure_loop import (
     PressureLoop,
     target_refusal,
 )
+from airdamper_rig.devices.calibration import (
+    CALIBRATION_RECORD_PARAMETERS,
+    PRESSURE_CALIBRATION_PARAMETERS,
+    CalibrationRecord,
+    PressureCalibration,
+)
 from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.devices.protocol import Command, DeviceFrame, PressureSample, SetRate, SetValve
 from airdamper_rig.model.damper import PressureScaling
 from airdamper_rig.model.thermal import warm_operating_point
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import DeclaredParameters, declare_rig_geometry, spin
+from airdamper_rig.nodes.common import DeclaredParameters, declare_parameters, declare_rig_geometry, spin
 from airdamper_rig.nodes.serialized import PatchedMessage
 
 DETACHED_MESSAGE = "damper detached: no pressure control, valve closed"
@@ -45,6 +53,8 @@ class PressureController(BoardNode):
             check=lambda values: target_refusal(self.geometry, values),
             on_change=self._on_change,
         )
+        self.transducer = declare_parameters(self, PRESSURE_CALIBRATION_PARAMETERS, PressureCalibration())
+        self.calibration_record = declare_parameters(self, CALIBRATION_RECORD_PARAMETERS, CalibrationRecord())
         self.plan = self.config.plan(self.geometry)
         self.loop = PressureLoop(self.config, self.plan.pressure_pa)
         self._last_stamp_s: float | None = None
@@ -80,15 +90,14 @@ class PressureController(BoardNode):
             return
         self._last_frame_steady = time.monotonic()
         self._last_stamp_s = stamp_s
-        step = self.loop.on_reading(
-            stamp_s, frame.pressure_pa, actuate=self.active, applied=frame.valve_command
-        )
+        pressure_pa = self.transducer.to_pa(frame.counts)
+        step = self.loop.on_reading(stamp_s, pressure_pa, actuate=self.active, applied=frame.valve_command)
         if self.active:
             self._command(step.valve_command)
         self._log_transition()
         for settled in self.loop.take_settled_steps():
             self.get_logger().info(settled.describe())
-        self._publish(stamp_s, frame.pressure_pa, step.filtered_pa)
+        self._publish(stamp_s, pressure_pa, step.filtered_pa)
 
     def _command(self, valve: float) -> None:
         if self.driver is not None:

@@ -33,7 +33,7 @@ from airdamper_rig.devices.firmware import FirmwareBoard, parse_fields
 from airdamper_rig.model.plant import ANGLE, OMEGA
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 from airdamper_rig.sim.boards import SimBoard
-from airdamper_rig.sim.rig import BOARD_NAMES, SimConfig, open_boards
+from airdamper_rig.sim.rig import BOARD_NAMES, SimConfig, board_links, open_boards
 
 LVDT_GRID_HZ = 2000.0  # ADC input points per plant second (linear interpolation error < 5e-5 at 6 Hz)
 PRESSURE_GRID_HZ = 1000.0  # transducer points: a 16-conversion burst (1.7 ms) spans two or three
@@ -111,10 +111,25 @@ def unwrap_angle(angle_rad: float, previous_rad: float, predicted_step_rad: floa
 class _LockstepHarness:
     """One image in a lockstep harness: its runs (``RUN`` ... ``DONE``), faults and supply."""
 
-    def __init__(self, kind: str, name: str, link_path: str | Path | None, seed: int, clock_ppm: float):
+    def __init__(
+        self,
+        kind: str,
+        name: str,
+        link_path: str | Path | None,
+        seed: int,
+        clock_ppm: float,
+        eeprom_name: str | None = "",
+    ):
+        """``eeprom_name``: the IDN name written to the board's EEPROM ('' = ``name``; None = none, so the
+        board names its kind)."""
         self.name = name
         self.firmware = FirmwareBoard(
-            kind, link_path=link_path, lockstep=True, name=name, seed=seed, clock_ppm=clock_ppm
+            kind,
+            link_path=link_path,
+            lockstep=True,
+            name=name if eeprom_name == "" else eeprom_name,
+            seed=seed,
+            clock_ppm=clock_ppm,
         )
         self.buffer_output = False  # nothing to hold: the harness writes the firmware's UART bytes
         self.backlog_lines = 0
@@ -195,8 +210,9 @@ class FirmwareLvdtBoard(_LockstepHarness):
         seed: int = 1,
         clock_ppm: float = 0.0,
         grid_hz: float = LVDT_GRID_HZ,
+        eeprom_name: str | None = "",
     ) -> None:
-        super().__init__("lvdt", name, link_path, seed, clock_ppm)
+        super().__init__("lvdt", name, link_path, seed, clock_ppm, eeprom_name)
         self.sample_rate_hz = float(grid_hz)  # what the rig schedules: the input grid, not the board's rate
         self.firmware.command("SIG 0 TABLE")
         self._pending: list[tuple[float, float]] = []
@@ -234,9 +250,15 @@ class FirmwareCamBoard(_LockstepHarness):
     lockstep_period_s = CAM_LOCKSTEP_S
 
     def __init__(
-        self, name: str, *, link_path: str | Path | None = None, seed: int = 1, clock_ppm: float = 0.0
+        self,
+        name: str,
+        *,
+        link_path: str | Path | None = None,
+        seed: int = 1,
+        clock_ppm: float = 0.0,
+        eeprom_name: str | None = "",
     ) -> None:
-        super().__init__("cam_motor", name, link_path, seed, clock_ppm)
+        super().__init__("cam_motor", name, link_path, seed, clock_ppm, eeprom_name)
         self.sample_rate_hz = CAM_PATH_HZ
         self.commanded_speed_hz = 0.0  # the firmware's speed loop drives the bridge instead
         self._lines: list[str] = []
@@ -285,8 +307,9 @@ class FirmwarePressureBoard(_LockstepHarness):
         link_path: str | Path | None = None,
         seed: int = 1,
         clock_ppm: float = 0.0,
+        eeprom_name: str | None = "",
     ) -> None:
-        super().__init__("pressure", name, link_path, seed, clock_ppm)
+        super().__init__("pressure", name, link_path, seed, clock_ppm, eeprom_name)
         self.sample_rate_hz = PRESSURE_GRID_HZ
         self.full_scale_pa = full_scale_pa
         self.firmware.command("SIG 0 TABLE")
@@ -321,16 +344,26 @@ class FirmwarePressureBoard(_LockstepHarness):
 
 
 def _firmware_board(
-    name: str, config: SimConfig, link_path: Path | None, seed: int, clock_ppm: float
+    name: str, config: SimConfig, link_path: Path | None, seed: int, clock_ppm: float, eeprom_name: str | None
 ) -> SimBoard:
+    """``eeprom_name``: as :class:`_LockstepHarness`'s (None: an unnamed board)."""
     if name == "cam_motor":
-        return FirmwareCamBoard(name, link_path=link_path, seed=seed, clock_ppm=clock_ppm)
+        return FirmwareCamBoard(
+            name, link_path=link_path, seed=seed, clock_ppm=clock_ppm, eeprom_name=eeprom_name
+        )
     if name == "pressure":
         full_scale = config.pressure.full_scale_pa
         return FirmwarePressureBoard(
-            name, full_scale_pa=full_scale, link_path=link_path, seed=seed, clock_ppm=clock_ppm
+            name,
+            full_scale_pa=full_scale,
+            link_path=link_path,
+            seed=seed,
+            clock_ppm=clock_ppm,
+            eeprom_name=eeprom_name,
         )
-    return FirmwareLvdtBoard(name, link_path=link_path, seed=seed, clock_ppm=clock_ppm)
+    return FirmwareLvdtBoard(
+        name, link_path=link_path, seed=seed, clock_ppm=clock_ppm, eeprom_name=eeprom_name
+    )
 
 
 def open_sim_boards(
@@ -340,14 +373,18 @@ def open_sim_boards(
     firmware board's crystal is off by a drift drawn in +/- ``config.lvdt_clock_drift_ppm`` (per seed)."""
     names = parse_firmware_boards(firmware_boards)
     boards = open_boards(config, device_dir)
+    links = board_links(config)
     rng = np.random.default_rng([config.seed, 3])
     drift = config.lvdt_clock_drift_ppm
     try:
         for i, name in enumerate(names):
             boards[name].close()
-            link = None if device_dir is None else Path(device_dir) / name
+            link = None if device_dir is None else Path(device_dir) / links[name]
             clock_ppm = float(rng.uniform(-drift, drift))
-            boards[name] = _firmware_board(name, config, link, config.seed * 16 + i + 1, clock_ppm)
+            eeprom_name = name if config.named_boards else None
+            boards[name] = _firmware_board(
+                name, config, link, config.seed * 16 + i + 1, clock_ppm, eeprom_name
+            )
     except Exception:
         for board in boards.values():
             board.close()
