@@ -41,9 +41,9 @@ lint: venv
 	$(VENV)/bin/mypy  # mypy.ini: strict on the pure layers
 
 # pytest exits 5 when it collects no test: make treats that as a failure, as it should.
-# Three xdist workers: the `graph` tests in two lanes (xdist groups, one graph at a time each), everything
+# Two xdist workers (three saturated the 2-core machine: pressure loops missed frames): the `graph` tests in two lanes (xdist groups, one graph at a time each), everything
 # else on any worker (docs/performance.md, "Test time"). PYTEST_WORKERS=0 runs the suite in one process.
-PYTEST_WORKERS ?= 3
+PYTEST_WORKERS ?= 2
 PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadgroup)
 
 test: sysdeps lint
