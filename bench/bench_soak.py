@@ -195,20 +195,26 @@ def run() -> dict[str, Any]:
 def _markdown(r: dict[str, Any]) -> str:
     plant = r["plant_window_s"][1] - r["plant_window_s"][0]
     rows = [
-        f"| process | RSS first -> last [MB] | growth after {r['warmup_s']:.0f} s warm-up [MB/h] |",
-        "|---|---:|---:|",
+        f"| process | RSS first -> last [MB] | growth after {r['warmup_s']:.0f} s warm-up [MB per hour of "
+        "wall time] | [MB per hour of plant time] |",
+        "|---|---:|---:|---:|",
     ]
     for name, growth in r["rss_growth_mb_per_h"].items():
         first, last = r["rss_mb_first_last"][name]
-        rows.append(f"| {name} | {first:.1f} -> {last:.1f} | {growth:+.2f} |")
+        per_plant_h = growth / r["real_time_factor"]
+        rows.append(f"| {name} | {first:.1f} -> {last:.1f} | {growth:+.2f} | {per_plant_h:+.2f} |")
     load = r["load_average"]
     lost = ", ".join(
         f"{n}: {r['samples_received'][n]} of {r['samples_emitted'][n]} received "
         f"(driver gaps {r['lost_in_driver'][n]})"
         for n in LVDT_TOPICS
     )
+    command = (
+        f"`BENCH_SOAK_S={r['soak_s']:g} BENCH_SOAK_RTF={r['real_time_factor']:g} "
+        f"BENCH_SOAK_WARMUP_S={r['warmup_s']:g} make bench ARGS=soak`"
+    )
     return "\n".join(rows) + (
-        f"\n\n{r['soak_s']:.0f} s of wall time at real-time factor {r['real_time_factor']:g} "
+        f"\n\n{command}: {r['soak_s']:.0f} s of wall time at real-time factor {r['real_time_factor']:g} "
         f"({plant:.0f} s of plant time), the cam at lambda = 1, zeta_a 0.33. "
         f"LVDT samples: {lost}; largest stamp step "
         + ", ".join(f"{n} {v * 1e3:.1f} ms" for n, v in r["largest_stamp_step_s"].items())

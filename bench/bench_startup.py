@@ -4,8 +4,10 @@ Each hardware node (``lvdt_publisher`` as lvdt_base, ``cam_motor``, ``pressure_c
 REPEATS times as a real process against its board emulator on a pty (played from this process as in
 bench_node_cpu). A probe subscribed before the exec waits for the node's first sample topic; the time from
 the exec to the probe's receipt of the first message is the start-up (import, rclpy init, parameters,
-lifecycle configure + activate, the board's first frame, DDS discovery of the probe). Peak RSS is the
-process's VmHWM, read after the first message and SETTLE_S of publishing.
+lifecycle configure + activate, the board's first frame, DDS discovery of the probe). Beside it, the time
+until the probe's graph first lists the node's publisher (``discovered_s``: SPDP and SEDP done on the
+probe's side), which tells discovery from the node's own start. Peak RSS is the process's VmHWM, read after
+the first message and SETTLE_S of publishing.
 
 Then `airdamper up --sim` (REPEATS_UP times): from the command to every node streaming (a message on
 /clock, both LVDT topics, /cam/joint_state, /damper/pressure and the estimator's /diagnostics), and each
@@ -21,6 +23,7 @@ import statistics
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -50,14 +53,24 @@ def _interrupt(proc: subprocess.Popen[bytes]) -> int | None:
     return proc.returncode
 
 
-def _wait_first(received: list[Any], proc: subprocess.Popen[bytes], what: str, log: Path) -> float:
-    """Block until ``received`` has a message; its monotonic receipt time."""
+def _wait_first(
+    received: list[Any],
+    proc: subprocess.Popen[bytes],
+    what: str,
+    log: Path,
+    discovered: Callable[[], bool] | None = None,
+) -> tuple[float, float | None]:
+    """Block until ``received`` has a message: its monotonic receipt time, and the monotonic time at which
+    ``discovered()`` first held (polled meanwhile; None without it, or when it never held)."""
     deadline = time.monotonic() + TIMEOUT_S
+    seen: float | None = None
     while not received:
         if proc.poll() is not None or time.monotonic() > deadline:
             raise RuntimeError(f"{what}: no first message (exit {proc.poll()}); log {log}")
+        if seen is None and discovered is not None and discovered():
+            seen = time.monotonic()
         time.sleep(0.002)
-    return float(received[0])
+    return float(received[0]), seen
 
 
 def _hardware_nodes(probe: Any, d: Path) -> dict[str, dict[str, Any]]:
@@ -98,7 +111,8 @@ def _hardware_nodes(probe: Any, d: Path) -> dict[str, dict[str, Any]]:
                 str(params),
                 *args,
             ]
-            starts, peaks, codes = [], [], []
+            starts, discovered, peaks, codes = [], [], [], []
+            topic = nodes[name][2]
             for i in range(REPEATS):
                 log = d / f"{name}-{i}.log"
                 arrivals[name].clear()
@@ -108,7 +122,11 @@ def _hardware_nodes(probe: Any, d: Path) -> dict[str, dict[str, Any]]:
                         argv, stdout=out, stderr=subprocess.STDOUT, env=resolved.environment()
                     )
                 try:
-                    starts.append(_wait_first(arrivals[name], proc, name, log) - t0)
+                    first, seen = _wait_first(
+                        arrivals[name], proc, name, log, lambda t=topic: probe.node.count_publishers(t) > 0
+                    )
+                    starts.append(first - t0)
+                    discovered.append(None if seen is None else seen - t0)
                     time.sleep(SETTLE_S)
                     peaks.append(peak_rss_mb(proc.pid))
                 finally:
@@ -117,6 +135,7 @@ def _hardware_nodes(probe: Any, d: Path) -> dict[str, dict[str, Any]]:
                 "start_s": starts,
                 "start_median_s": statistics.median(starts),
                 "start_max_s": max(starts),
+                "discovered_s": discovered,
                 "peak_rss_mb": peaks,
                 "peak_rss_max_mb": max(peaks),
                 "exit_codes": codes,
@@ -169,7 +188,7 @@ def _up(probe: Any, d: Path) -> dict[str, Any]:
             )
         try:
             firsts = {
-                topic: _wait_first(received, proc, f"up: {topic}", log) - t0
+                topic: _wait_first(received, proc, f"up: {topic}", log)[0] - t0
                 for topic, received in streams.items()
             }
             time.sleep(SETTLE_S)
@@ -207,12 +226,14 @@ def _graph_peaks(up_pid: int) -> dict[str, float]:
 def _markdown(nodes: dict[str, dict[str, Any]], up: dict[str, Any]) -> str:
     rows = [
         f"| hardware node (emulated board) | exec -> first sample, median / max of {REPEATS} [s] "
-        "| peak RSS, max [MB] | exit codes |",
-        "|---|---:|---:|---|",
+        "| exec -> the probe discovered its publisher, median [s] | peak RSS, max [MB] | exit codes |",
+        "|---|---:|---:|---:|---|",
     ]
     for name, r in nodes.items():
+        seen = [s for s in r["discovered_s"] if s is not None]
         rows.append(
-            f"| {name} | {r['start_median_s']:.2f} / {r['start_max_s']:.2f} | {r['peak_rss_max_mb']:.0f} "
+            f"| {name} | {r['start_median_s']:.2f} / {r['start_max_s']:.2f} "
+            f"| {f'{statistics.median(seen):.2f}' if seen else '-'} | {r['peak_rss_max_mb']:.0f} "
             f"| {', '.join(str(c) for c in r['exit_codes'])} |"
         )
     peaks = up["runs"][-1]["peak_rss_mb"]
