@@ -29,7 +29,7 @@ setup(
         (f"share/{PACKAGE}/config/campaigns", glob("config/campaigns/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
-    package_data={"airdamper_rig.view": ["static/*"]},
+    package_data={"airdamper_rig.view": ["static/*"], "airdamper_rig.net": ["fastdds_discovery.xml"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="airdamper_rig developers",

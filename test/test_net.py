@@ -22,7 +22,7 @@ from airdamper_rig.net import NetError
 from airdamper_rig.net import guard as net_guard
 from airdamper_rig.net.check import ListenerMissingError, _address, process_sockets, verify_process
 from airdamper_rig.net.env import DEFAULT_PORT, NODE_PORT_SLOTS, apply_net_environment, net_config
-from airdamper_rig.net.isolation import ensure_dds_isolation
+from airdamper_rig.net.isolation import DISCOVERY_PROFILE, ensure_dds_isolation
 from airdamper_rig.net.pki import HostIdentity, PkiError, check_identity, create_ca, issue_host
 from airdamper_rig.net.profile import openssl_conf, profile_xml
 
@@ -200,7 +200,33 @@ def test_bad_network_settings_fail_closed(lab: Path, env: dict[str, str], messag
 def test_plain_dds_stays_localhost_by_default() -> None:
     env: dict[str, str] = {}
     ensure_dds_isolation(env)
-    assert env == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    assert env == {
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "FASTRTPS_DEFAULT_PROFILES_FILE": str(DISCOVERY_PROFILE),
+    }
+
+
+def test_the_discovery_profile_announces_every_half_second_and_yields_to_a_users_profile() -> None:
+    """Fast DDS's defaults but the SPDP announcement period (3 s -> 0.5 s); a profile file the user set, or
+    another RMW, is left alone; a secured graph gets its own profile instead."""
+    root = ET.parse(DISCOVERY_PROFILE).getroot()
+    ns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    participant = root.find("f:profiles/f:participant", ns)
+    assert participant is not None and participant.get("is_default_profile") == "true"
+    announcement = participant.find("f:rtps/f:builtin/f:discovery_config/f:leaseAnnouncement", ns)
+    assert announcement is not None
+    period_s = (
+        int(announcement.findtext("f:sec", "", ns)) + int(announcement.findtext("f:nanosec", "", ns)) * 1e-9
+    )
+    assert period_s == 0.5
+    # nothing else: participant, rtps, builtin, discovery_config, leaseAnnouncement, sec, nanosec
+    assert len(list(participant.iter())) == 7
+    mine = {"FASTRTPS_DEFAULT_PROFILES_FILE": "/etc/my_profile.xml"}
+    ensure_dds_isolation(mine)
+    assert mine["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/my_profile.xml"
+    cyclone = {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}
+    ensure_dds_isolation(cyclone)
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in cyclone
 
 
 def test_cli_ca_issue_and_refusals(tmp_path: Path) -> None:

@@ -160,7 +160,7 @@ def test_dds_isolation_default_keeps_a_users_choice() -> None:
 
     env: dict[str, str] = {}
     ensure_dds_isolation(env)
-    assert env == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
     ensure_dds_isolation(env)
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
