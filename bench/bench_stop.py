@@ -49,8 +49,11 @@ def run() -> dict[str, Any]:
     state_runs: Counter[str] = Counter()
     state_clean: Counter[str] = Counter()
     failures: list[str] = []
-    for case in cases:
+    seen: Counter[str] = Counter()
+    for case in reversed(cases):  # pytest-rerunfailures: each failed attempt is one more testcase, no failure
         name = case.get("name", "")
+        seen[name] += 1
+        rerun = seen[name] > 1  # an attempt before the last one of this test: it failed
         state = STATES.get(name.split("[", 1)[0], name)
         ids = re.search(r"\[(.*)\]", name)
         parts = ids.group(1).split("-") if ids else []  # mode, signal, repeat[, side]
@@ -59,7 +62,9 @@ def run() -> dict[str, Any]:
         state_runs[state] += 1
         problem = case.find("failure")
         problem = problem if problem is not None else case.find("error")
-        if problem is not None:
+        if rerun:
+            failures.append(f"{name}: failed and was rerun (conftest's flaky marker; see pytest_tail)")
+        elif problem is not None:
             message = problem.get("message", "")
             failures.append(f"{name}: {message.splitlines()[0][:300] if message else ''}")
         else:
