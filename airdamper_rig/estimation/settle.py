@@ -25,6 +25,7 @@ The settle time is when the leftover bias, averaged over the window, falls below
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -215,21 +216,30 @@ def mode_inflation(pole_rad_s: complex, frequency_hz: float, window_s: float) ->
     """Variance inflation of the fundamental's amplitude when a free damped sinusoid at ``pole_rad_s``
     (two columns, starting at the window start) is fitted beside it over ``window_s`` (continuous-time
     Gram matrix of cos, sin, 1, t and the two mode columns; the larger of the cos and sin inflations)."""
-    tau = np.linspace(0.0, window_s, INFLATION_GRID)
-    w = 2.0 * math.pi * frequency_hz
+    tau, base, without = _plain_gram(frequency_hz, window_s)
     envelope = np.exp(pole_rad_s.real * tau)
-    centred = tau - 0.5 * window_s
-    base = [np.cos(w * centred), np.sin(w * centred), np.ones_like(tau), centred]
     full = np.array(
         [*base, envelope * np.cos(pole_rad_s.imag * tau), envelope * np.sin(pole_rad_s.imag * tau)]
     )
-    plain = np.array(base)
+    with_modes = np.linalg.inv(full @ full.T)
     out = 1.0
     for i in (0, 1):
-        with_modes = np.linalg.inv(full @ full.T)[i, i]
-        without = np.linalg.inv(plain @ plain.T)[i, i]
-        out = max(out, float(with_modes / without))
+        out = max(out, float(with_modes[i, i] / without[i]))
     return out
+
+
+@functools.lru_cache(maxsize=256)
+def _plain_gram(frequency_hz: float, window_s: float) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+    """What :func:`mode_inflation` needs of the window without the mode: its time grid [s], the rows cos,
+    sin, 1, t, and the diagonal (cos, sin) of their Gram matrix's inverse. The same for every pole of a
+    dwell, so computed once (the planner asks for each mode and for each window it tries)."""
+    tau = np.linspace(0.0, window_s, INFLATION_GRID)
+    w = 2.0 * math.pi * frequency_hz
+    centred = tau - 0.5 * window_s
+    base = np.array([np.cos(w * centred), np.sin(w * centred), np.ones_like(tau), centred])
+    inverse = np.linalg.inv(base @ base.T)
+    tau.flags.writeable = base.flags.writeable = False  # shared by the cache
+    return tau, base, (float(inverse[0, 0]), float(inverse[1, 1]))
 
 
 @dataclass(frozen=True)
@@ -253,8 +263,10 @@ class DwellTransient:
     free: FreeResponse | None
     tail: DriveTail | None
 
+    @functools.cached_property
     def _ratios(self) -> list[complex]:
-        """rho_n = H(j w - n r) / H(j w) for n = 0..DRIVE_ORDERS (all 1 without a model)."""
+        """rho_n = H(j w - n r) / H(j w) for n = 0..DRIVE_ORDERS (all 1 without a model); worked out once
+        per transient (each settle time the planner tries needs them)."""
         if self.tail is None:
             return []
         if self.plant is None:
@@ -271,7 +283,7 @@ class DwellTransient:
         back = self.tail.rate_per_s * (self.tail.t0_s - self.t_step_s)
         theta = 2.0 * math.pi * abs(self.tail.delta_hz) / self.tail.rate_per_s * math.exp(min(back, 115.0))
         theta = min(theta, MAX_REFERENCE_PHASE_RAD)
-        rho = self._ratios()
+        rho = self._ratios
         poles, amps = [], []
         for n in range(1, DRIVE_ORDERS + 2):
             # without a model, the response to order n may differ from H(j w) by its own size
@@ -336,7 +348,7 @@ class DwellTransient:
         response to it; (None, None) without a drive tail."""
         if self.tail is None:
             return None, None
-        tail, rho = self.tail, self._ratios()
+        tail, rho = self.tail, self._ratios
 
         def gain(t_s: np.ndarray) -> np.ndarray:
             j_theta = 1j * tail.phase_rad(t_s)

@@ -18,9 +18,11 @@ the leftover transient puts on a sine fit over a window falls below a tolerance.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from airdamper_rig.model.geometry import check_non_negative, check_positive
 
@@ -34,23 +36,31 @@ def frf_polynomials(
     """(N, D): coefficients, highest power first, of X1/U = N(s)/D(s) in the dimensionless s = j lambda."""
     z1 = float(check_non_negative("zeta1", zeta1))
     if model == "case1":
-        e, f = np.poly1d([1.0]), np.poly1d([0.0])
+        e, f = _poly([1.0]), _poly([0.0])
     else:
         k_ = float(check_positive("k", k))
         alpha = 2.0 * math.sqrt(k_) * float(check_positive("zeta_a", zeta_a))
         if model == "paper":
-            e, f = np.poly1d([alpha, k_]), np.poly1d([alpha * k_, 0.0])
+            e, f = _poly([alpha, k_]), _poly([alpha * k_, 0.0])
         elif model == "physical":
             if tank_volume_ratio is None:
                 raise ValueError("tank_volume_ratio is required for model 'physical'")
             kc = float(check_positive("tank_volume_ratio", tank_volume_ratio)) * k_
-            e, f = np.poly1d([alpha, kc + k_]), np.poly1d([kc * alpha, kc * k_])
+            e, f = _poly([alpha, kc + k_]), _poly([kc * alpha, kc * k_])
         else:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
-    support = np.poly1d([2.0 * z1, 1.0])
-    num = support * e + f
-    den = (support + np.poly1d([1.0, 0.0, 0.0])) * e + f
-    return np.atleast_1d(num.coeffs).astype(float), np.atleast_1d(den.coeffs).astype(float)
+    support = _poly([2.0 * z1, 1.0])
+    num = _poly(np.polyadd(np.convolve(support, e), f))
+    den = _poly(np.polyadd(np.convolve(np.polyadd(support, [1.0, 0.0, 0.0]), e), f))
+    return num, den
+
+
+def _poly(coefficients: ArrayLike) -> np.ndarray:
+    """Polynomial coefficients (highest power first) as float, leading zeros dropped ([0.0] for none): what
+    np.poly1d keeps, without its cost (the estimator builds these at every evaluation)."""
+    c = np.atleast_1d(np.asarray(coefficients, dtype=float))
+    nonzero = np.flatnonzero(c)
+    return c[nonzero[0] :] if nonzero.size else np.zeros(1)
 
 
 def poles_rad_s(
@@ -188,11 +198,7 @@ def window_bias_factor(decay_rate_per_s: float, window_s: float) -> float:
 def leftover_bias(free: FreeResponse, elapsed_s: float, window_s: float) -> float:
     """Upper bound of the relative bias a sine fit over [elapsed, elapsed + window] after the step takes
     from the leftover free response: sum of each mode's envelope averaged over the window."""
-    total = 0.0
-    for pole, amp in zip(free.poles_rad_s, free.amplitude_rel, strict=True):
-        rate = -float(pole.real)
-        total += float(amp) * math.exp(-rate * max(elapsed_s, 0.0)) * window_bias_factor(rate, window_s)
-    return total
+    return _bias_at(free, window_s)(elapsed_s)
 
 
 def settle_time_s(free: FreeResponse, tolerance_rel: float, window_s: float = 0.0) -> float:
@@ -201,13 +207,32 @@ def settle_time_s(free: FreeResponse, tolerance_rel: float, window_s: float = 0.
     tol = float(check_positive("tolerance_rel", tolerance_rel))
     if np.any(free.poles_rad_s.real >= 0.0) and np.any(free.amplitude_rel > 0.0):
         return math.inf
-    if leftover_bias(free, 0.0, window_s) <= tol:
+    bias = _bias_at(free, window_s)
+    if bias(0.0) <= tol:
         return 0.0
     hi = 1.0
-    while leftover_bias(free, hi, window_s) > tol:
+    while bias(hi) > tol:
         hi *= 2.0
     lo = 0.0
     for _ in range(50):  # bisection to ~1e-15 of hi
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if leftover_bias(free, mid, window_s) > tol else (lo, mid)
+        lo, hi = (mid, hi) if bias(mid) > tol else (lo, mid)
     return hi
+
+
+def _bias_at(free: FreeResponse, window_s: float) -> Callable[[float], float]:
+    """:func:`leftover_bias` of ``free`` over ``window_s`` as a function of the elapsed time, with each
+    mode's amplitude, rate and window factor worked out once (the same sum, term by term, as it)."""
+    modes = [
+        (float(amp), -float(pole.real), window_bias_factor(-float(pole.real), window_s))
+        for pole, amp in zip(free.poles_rad_s, free.amplitude_rel, strict=True)
+    ]
+
+    def bias(elapsed_s: float) -> float:
+        elapsed = max(elapsed_s, 0.0)
+        total = 0.0
+        for amp, rate, factor in modes:
+            total += amp * math.exp(-rate * elapsed) * factor
+        return total
+
+    return bias
