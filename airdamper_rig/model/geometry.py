@@ -23,7 +23,7 @@ DEFAULT_AIR_TEMPERATURE_K = 293.15
 def check_finite(name: str, value: Any) -> np.ndarray:
     """Return ``value`` as a float array; raise ValueError naming ``name`` if any element is NaN/inf."""
     arr = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # the method, not np.all: this runs per model evaluation
         raise ValueError(f"{name} must be finite, got {value!r}")
     return arr
 
@@ -31,7 +31,7 @@ def check_finite(name: str, value: Any) -> np.ndarray:
 def check_positive(name: str, value: Any) -> np.ndarray:
     """Return ``value`` as a float array; raise ValueError naming ``name`` unless every element is > 0."""
     arr = check_finite(name, value)
-    if np.any(arr <= 0.0):
+    if (arr <= 0.0).any():
         raise ValueError(f"{name} must be > 0, got {value!r}")
     return arr
 
@@ -39,7 +39,7 @@ def check_positive(name: str, value: Any) -> np.ndarray:
 def check_non_negative(name: str, value: Any) -> np.ndarray:
     """Return ``value`` as a float array; raise ValueError naming ``name`` unless every element is >= 0."""
     arr = check_finite(name, value)
-    if np.any(arr < 0.0):
+    if (arr < 0.0).any():
         raise ValueError(f"{name} must be >= 0, got {value!r}")
     return arr
 
