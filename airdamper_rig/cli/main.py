@@ -51,14 +51,18 @@ VERBS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every verb (``verb`` None), or one that knows the arguments of ``verb`` only: each verb's
+    module is imported to add its arguments, and importing all of them cost every command about 0.3 s of
+    CPU (the others still appear in ``--help`` and as choices, from VERBS)."""
     parser = argparse.ArgumentParser(prog="airdamper", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
-    for verb, (module_name, help_text) in VERBS.items():
-        module = importlib.import_module(module_name)
-        verb_parser = sub.add_parser(verb, help=help_text, description=help_text)
-        module.add_arguments(verb_parser)
-        verb_parser.set_defaults(_run=module.run)
+    for name, (module_name, help_text) in VERBS.items():
+        verb_parser = sub.add_parser(name, help=help_text, description=help_text)
+        if verb is None or name == verb:
+            module = importlib.import_module(module_name)
+            module.add_arguments(verb_parser)
+            verb_parser.set_defaults(_run=module.run)
     return parser
 
 
@@ -72,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             from airdamper_rig.cli import run as run_verb
 
             return run_verb.main(argv[1:])
-        args = build_parser().parse_args(argv)
+        args = build_parser(argv[0] if argv[:1] and argv[0] in VERBS else "").parse_args(argv)
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         return 130
