@@ -49,9 +49,10 @@ PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist load
 test: sysdeps lint
 	$(VENV)/bin/pytest $(PARALLEL)
 
-# the inner loop: the pure layers only (no ROS process), under a minute
+# the inner loop: the pure layers only (no ROS process), without the long ones (`slow`: test/unit_lane.py,
+# every one of them runs in `make test`), under a minute
 unit: venv sysdeps
-	$(VENV)/bin/pytest $(PARALLEL) -m "not integration"
+	$(VENV)/bin/pytest $(PARALLEL) -m "not integration and not slow"
 
 integration: venv sysdeps
 	$(VENV)/bin/pytest $(PARALLEL) -m integration

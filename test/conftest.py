@@ -27,6 +27,7 @@ from typing import Any
 
 import pytest
 from suite_summary import pytest_runtest_logreport, pytest_sessionstart, pytest_terminal_summary
+from unit_lane import mark_long_tests
 
 from airdamper_rig.devices.emulators import BoardEmulator
 from airdamper_rig.rosclient import RosClient
@@ -187,7 +188,9 @@ def uses_own_module_fixture(item: pytest.Item) -> bool:
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """``graph`` tests: also ``integration`` (before ``-m`` selects), in their lane, and first (the longest
-    units start first; their order within a module is kept: module-scoped graphs rely on it)."""
+    units start first; their order within a module is kept: module-scoped graphs rely on it). The long pure
+    tests: ``slow``, left out of `make unit` (test/unit_lane.py)."""
+    mark_long_tests(items)
     for item in items:
         module = item.module.__name__ if item.module else ""
         if item.get_closest_marker("graph") is not None:
