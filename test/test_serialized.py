@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import FluidPressure, JointState
@@ -29,6 +29,7 @@ def stamped(msg, t_s: float):
     return msg
 
 
+@settings(deadline=None)  # a wall-clock deadline: a loaded machine missed it on the first call
 @given(stamps, values)
 def test_an_lvdt_joint_state_is_patched_exactly(t_s: float, position: float) -> None:
     patched = PatchedMessage(JointState(name=["lvdt_base"], position=[0.0]), ["position[0]"])
@@ -36,6 +37,7 @@ def test_an_lvdt_joint_state_is_patched_exactly(t_s: float, position: float) -> 
     assert same_message(patched.fill(t_s, position), expected)
 
 
+@settings(deadline=None)  # a wall-clock deadline: a loaded machine missed it on the first call
 @given(stamps, values, values)
 def test_a_cam_joint_state_is_patched_exactly(t_s: float, angle: float, speed: float) -> None:
     prototype = JointState(name=["cam"], position=[0.0], velocity=[0.0])
@@ -44,6 +46,7 @@ def test_a_cam_joint_state_is_patched_exactly(t_s: float, angle: float, speed: f
     assert same_message(patched.fill(t_s, angle, speed), expected)
 
 
+@settings(deadline=None)  # a wall-clock deadline: a loaded machine missed it on the first call
 @given(stamps, values)
 def test_a_fluid_pressure_and_a_float64_are_patched_exactly(t_s: float, value: float) -> None:
     pressure = PatchedMessage(FluidPressure(), ["fluid_pressure"])
