@@ -43,6 +43,13 @@ def _campaign_file(tmp: Path, default_precision: bool) -> Path:
     return path
 
 
+def _z_score(row: dict[str, str]) -> float:
+    """A point's error against the physical theory in its own standard deviation (the project judges the
+    default-precision sweep's points so: each is noise-limited, within its stated uncertainty)."""
+    mt1 = float(row["mt1"])
+    return (mt1 - float(row["theory_mt1"])) / float(row["mt1_std"])
+
+
 def _campaign(out: Path, file: Path) -> dict[str, Any]:
     env = dict(
         os.environ,
@@ -69,17 +76,20 @@ def _campaign(out: Path, file: Path) -> dict[str, Any]:
     case1_peak = next(r for r in table if r["table"] == 4 and r["quantity"] == "peak Mt1")
     per_sweep = {}
     for label, record in summary["sweeps"].items():
-        errors = [abs(float(r["error_rel"])) for r in rows if r["label"] == label]
+        mine = [r for r in rows if r["label"] == label]
         per_sweep[label] = {
             "plant_time_s": record["plant_time_s"],
             "wall_s": record["wall_s"],
             "points": record["points"],
-            "max_abs_error": max(errors),
+            "max_abs_error": max(abs(float(r["error_rel"])) for r in mine),
+            "max_abs_z": max(abs(_z_score(r)) for r in mine),
         }
     result.update(
         plant_time_s=summary["plant_time_s"],
         points=len(rows),
         max_abs_error=max(abs(float(r["error_rel"])) for r in rows),
+        max_abs_z=max(abs(_z_score(r)) for r in rows),
+        rms_z=(sum(_z_score(r) ** 2 for r in rows) / len(rows)) ** 0.5,
         case1_peak_error=case1_peak["measured"] / case1_peak["physical_theory"] - 1.0,
         sweeps=per_sweep,
         table=table,
@@ -103,25 +113,26 @@ def run() -> dict[str, Any]:
             if i == 0 and (Path(tmp) / "run0" / "campaign.png").is_file():
                 shutil.copyfile(Path(tmp) / "run0" / "campaign.png", FIGURE)
     lines = [
-        "| run | sweep | points | plant time [s] | wall time [s] | max error vs physical theory |",
-        "|---|---|---|---|---|---|",
+        "| run | sweep | points | plant time [s] | wall time [s] | max error vs theory | max abs z |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in results:
         if "plant_time_s" not in r:
-            lines.append(f"| {r['run']} | failed (exit {r['exit_code']}) | | | | |")
+            lines.append(f"| {r['run']} | failed (exit {r['exit_code']}) | | | | | |")
             continue
         for label, sw in r["sweeps"].items():
             lines.append(
                 f"| {r['run']} | {label} | {sw['points']} | {sw['plant_time_s']:.1f} | {sw['wall_s']:.0f} | "
-                f"{100 * sw['max_abs_error']:.3f} % |"
+                f"{100 * sw['max_abs_error']:.3f} % | {sw['max_abs_z']:.2f} |"
             )
         lines.append(
             f"| {r['run']} | **campaign** | {r['points']} | **{r['plant_time_s']:.1f}** (goal <= 240) | "
-            f"{r['wall_time_s']:.0f} (3 graph start-ups) | {100 * r['max_abs_error']:.3f} % (goal 0.2 %) |"
+            f"{r['wall_time_s']:.0f} (3 graph start-ups) | {100 * r['max_abs_error']:.3f} % (goal 0.2 %) | "
+            f"{r['max_abs_z']:.2f} (rms {r['rms_z']:.2f}) |"
         )
         lines.append(
             f"| {r['run']} | no-damper peak vs case-1 theory | | | | {100 * r['case1_peak_error']:+.3f} % "
-            "(goal 0.5 %) |"
+            "(goal 0.5 %) | |"
         )
     lines.append(
         "\nPlant time of a sweep runs from its first pressure sample (before any pressure change) to its "

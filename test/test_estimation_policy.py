@@ -11,7 +11,7 @@ import pytest
 from scipy import signal
 
 from airdamper_rig.estimation.dwell import DwellRecord, missing_points_text, read_dwells_csv, write_dwells_csv
-from airdamper_rig.estimation.pipeline import EstimatorConfig
+from airdamper_rig.estimation.pipeline import EstimatorConfig, TransmissibilityPipeline
 from airdamper_rig.estimation.settle import (
     DriveTail,
     DwellTransient,
@@ -330,3 +330,26 @@ def test_the_precision_for_a_joint_error_bound_follows_sidak_over_the_points() -
     for bad in (0.0, -1e-3, 1.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="maximum error"):
             target_rel_std_for(bad, 17)
+
+
+def test_a_detached_damper_gives_the_case_1_model_whatever_the_tank_pressure() -> None:
+    """The controller reports k = zeta_a = 0 with the damper detached while the tank still holds its
+    pressure: the settle prediction and the frequency-error slopes must then use case 1 (eq 14), whose
+    peak is sharper than the damper's at that pressure (a sweep's points were 3-4.5 std off with it)."""
+    f1 = GEOMETRY.natural_frequency_hz
+    case1 = PlantModel.at(GEOMETRY, f1, 0.0, 0.0)
+    for lam in (0.5, 1.0, 1.05, 2.0):
+        assert case1.response(2j * math.pi * lam * f1) == pytest.approx(complex(frf.frf_case1(lam, Z1)))
+    pipeline = TransmissibilityPipeline(EstimatorConfig(natural_frequency_hz=f1), GEOMETRY)
+    for t in np.arange(0.0, 10.0, 0.1):
+        pipeline.add_operating_point(float(t), pressure_pa=2.0e5, zeta_a=0.0, k=0.0)
+    model = pipeline._plant_model(10.0)
+    assert model is not None
+    assert model.slopes(1.05 * f1) == pytest.approx(case1.slopes(1.05 * f1))
+    attached = PlantModel.at_pressure(GEOMETRY, f1, 2.0e5)
+    assert abs(case1.slopes(1.05 * f1)[0]) > 1.5 * abs(attached.slopes(1.05 * f1)[0])
+    pipeline.add_operating_point(10.5, pressure_pa=2.0e5, zeta_a=ZETA_A, k=K)  # reattached: the damper again
+    for t in np.arange(10.6, 20.0, 0.1):
+        pipeline.add_operating_point(float(t), pressure_pa=2.0e5, zeta_a=ZETA_A, k=K)
+    model = pipeline._plant_model(20.0)
+    assert model is not None and model.slopes(1.05 * f1) == pytest.approx(attached.slopes(1.05 * f1))

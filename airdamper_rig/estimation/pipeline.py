@@ -566,8 +566,9 @@ class TransmissibilityPipeline:
         return d
 
     def _plant_model(self, t: float) -> PlantModel | None:
-        """The physical model at the operating point before ``t`` (None: no geometry or no data): the
-        median pressure (stamped samples; else k and zeta_a) over OPERATING_POINT_SPAN_S ending
+        """The physical model at the operating point before ``t`` (None: no geometry or no data): case 1
+        while the controller reports k = zeta_a = 0 (damper detached), else the median pressure (stamped
+        samples; else k and zeta_a) over OPERATING_POINT_SPAN_S ending
         OPERATING_POINT_LAG_S before ``t``, so that live and replay use the same samples whatever their
         arrival order (the latest sample before that when the span holds none)."""
         if self.geometry is None or not self._ops:
@@ -577,13 +578,15 @@ class TransmissibilityPipeline:
         ops = ops[ops[:, 0] <= t1]
         recent = ops[:, 0] >= t1 - OPERATING_POINT_SPAN_S
         latest = {}
-        for col, name in ((1, "pressure"), (2, "zeta_a"), (3, "k")):
-            good = np.isfinite(ops[:, col]) & (ops[:, col] > 0)
+        for col, name in ((1, "pressure"), (2, "zeta_a"), (3, "k")):  # k = zeta_a = 0: no damper (case 1)
+            good = np.isfinite(ops[:, col]) & ((ops[:, col] > 0) | (col > 1) & (ops[:, col] == 0))
             if np.any(good & recent):
                 latest[name] = float(np.median(ops[good & recent, col]))
             else:
                 latest[name] = float(ops[good, col][-1]) if np.any(good) else math.nan
         f1 = self.config.natural_frequency_hz
+        if latest["k"] == 0.0 and latest["zeta_a"] == 0.0:  # detached: the tank's pressure acts on nothing
+            return PlantModel.at(self.geometry, f1, 0.0, 0.0)
         if math.isfinite(latest["pressure"]):
             return PlantModel.at_pressure(self.geometry, f1, latest["pressure"])
         if math.isfinite(latest["k"]) and math.isfinite(latest["zeta_a"]):

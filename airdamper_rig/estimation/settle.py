@@ -61,8 +61,10 @@ class PlantModel:
 
     @classmethod
     def at(cls, geometry: RigGeometry, natural_frequency_hz: float, k: float, zeta_a: float) -> PlantModel:
+        """At the operating point (k, zeta_a); k = zeta_a = 0 marks the rig without the damper (case 1)."""
+        model = "case1" if k == 0.0 and zeta_a == 0.0 else "physical"
         num, den = frf_polynomials(
-            "physical", k, zeta_a, geometry.system_damping_ratio, geometry.tank_volume_ratio
+            model, k, zeta_a, geometry.system_damping_ratio, geometry.tank_volume_ratio
         )
         return cls(num, den, 2.0 * math.pi * natural_frequency_hz)
 
