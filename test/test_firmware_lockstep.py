@@ -29,7 +29,12 @@ from airdamper_rig.devices.protocol_client import ProtocolClient
 from airdamper_rig.model.plant import ANGLE, N_STATES, OMEGA
 from airdamper_rig.model.sensors import PressureSensorConfig
 from airdamper_rig.sim.boards import LockstepBoard, SupplyBoard
-from airdamper_rig.sim.firmware_boards import FirmwareCamBoard, FirmwarePressureBoard, open_sim_boards
+from airdamper_rig.sim.firmware_boards import (
+    FirmwareCamBoard,
+    FirmwarePressureBoard,
+    HarnessOptions,
+    open_sim_boards,
+)
 from airdamper_rig.sim.rig import GroundTruth, SimConfig, SimRig
 
 pytestmark = pytest.mark.integration
@@ -110,7 +115,7 @@ def test_the_cam_encoder_counts_every_edge_of_a_shaft_path_and_times_them(tmp_pa
     in its interrupt, a few microseconds late when a UART interrupt runs: 4e-4 of a 10 ms window; now and
     then tens of microseconds, behind the timer's compare interrupt)."""
     built()
-    board = FirmwareCamBoard("cam_motor", link_path=tmp_path / "cam", seed=2, clock_ppm=-40.0)
+    board = FirmwareCamBoard("cam_motor", HarnessOptions(link_path=tmp_path / "cam", seed=2, clock_ppm=-40.0))
     host = ProtocolClient(str(tmp_path / "cam"))
     try:
         assert isinstance(board, LockstepBoard) and isinstance(board, SupplyBoard)

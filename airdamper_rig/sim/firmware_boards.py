@@ -108,28 +108,32 @@ def unwrap_angle(angle_rad: float, previous_rad: float, predicted_step_rad: floa
     return angle_rad + TWO_PI * round((predicted - angle_rad) / TWO_PI)
 
 
+@dataclass(frozen=True)
+class HarnessOptions:
+    """How one image's lockstep harness is started: ``link_path`` the host's end of its serial link (None: a
+    private one), ``seed`` of its noise, ``clock_ppm`` its crystal's error, ``eeprom_name`` the IDN name
+    written to its EEPROM ('' = the board's name; None = none, so the board names its kind)."""
+
+    link_path: str | Path | None = None
+    seed: int = 1
+    clock_ppm: float = 0.0
+    eeprom_name: str | None = ""
+
+
 class _LockstepHarness:
     """One image in a lockstep harness: its runs (``RUN`` ... ``DONE``), faults and supply."""
 
-    def __init__(
-        self,
-        kind: str,
-        name: str,
-        link_path: str | Path | None,
-        seed: int,
-        clock_ppm: float,
-        eeprom_name: str | None = "",
-    ):
-        """``eeprom_name``: the IDN name written to the board's EEPROM ('' = ``name``; None = none, so the
-        board names its kind)."""
+    board_kind = ""  # the image (devices/firmware.py FirmwareBoard kind)
+
+    def __init__(self, name: str, options: HarnessOptions = HarnessOptions()) -> None:
         self.name = name
         self.firmware = FirmwareBoard(
-            kind,
-            link_path=link_path,
+            self.board_kind,
+            link_path=options.link_path,
             lockstep=True,
-            name=name if eeprom_name == "" else eeprom_name,
-            seed=seed,
-            clock_ppm=clock_ppm,
+            name=name if options.eeprom_name == "" else options.eeprom_name,
+            seed=options.seed,
+            clock_ppm=options.clock_ppm,
         )
         self.buffer_output = False  # nothing to hold: the harness writes the firmware's UART bytes
         self.backlog_lines = 0
@@ -203,16 +207,9 @@ class FirmwareLvdtBoard(_LockstepHarness):
     board_kind = "lvdt"
 
     def __init__(
-        self,
-        name: str,
-        *,
-        link_path: str | Path | None = None,
-        seed: int = 1,
-        clock_ppm: float = 0.0,
-        grid_hz: float = LVDT_GRID_HZ,
-        eeprom_name: str | None = "",
+        self, name: str, options: HarnessOptions = HarnessOptions(), *, grid_hz: float = LVDT_GRID_HZ
     ) -> None:
-        super().__init__("lvdt", name, link_path, seed, clock_ppm, eeprom_name)
+        super().__init__(name, options)
         self.sample_rate_hz = float(grid_hz)  # what the rig schedules: the input grid, not the board's rate
         self.firmware.command("SIG 0 TABLE")
         self._pending: list[tuple[float, float]] = []
@@ -249,16 +246,8 @@ class FirmwareCamBoard(_LockstepHarness):
     board_kind = "cam_motor"
     lockstep_period_s = CAM_LOCKSTEP_S
 
-    def __init__(
-        self,
-        name: str,
-        *,
-        link_path: str | Path | None = None,
-        seed: int = 1,
-        clock_ppm: float = 0.0,
-        eeprom_name: str | None = "",
-    ) -> None:
-        super().__init__("cam_motor", name, link_path, seed, clock_ppm, eeprom_name)
+    def __init__(self, name: str, options: HarnessOptions = HarnessOptions()) -> None:
+        super().__init__(name, options)
         self.sample_rate_hz = CAM_PATH_HZ
         self.commanded_speed_hz = 0.0  # the firmware's speed loop drives the bridge instead
         self._lines: list[str] = []
@@ -300,16 +289,9 @@ class FirmwarePressureBoard(_LockstepHarness):
     lockstep_period_s = PRESSURE_LOCKSTEP_S
 
     def __init__(
-        self,
-        name: str,
-        *,
-        full_scale_pa: float,
-        link_path: str | Path | None = None,
-        seed: int = 1,
-        clock_ppm: float = 0.0,
-        eeprom_name: str | None = "",
+        self, name: str, options: HarnessOptions = HarnessOptions(), *, full_scale_pa: float
     ) -> None:
-        super().__init__("pressure", name, link_path, seed, clock_ppm, eeprom_name)
+        super().__init__(name, options)
         self.sample_rate_hz = PRESSURE_GRID_HZ
         self.full_scale_pa = full_scale_pa
         self.firmware.command("SIG 0 TABLE")
@@ -343,27 +325,13 @@ class FirmwarePressureBoard(_LockstepHarness):
         self.finish()
 
 
-def _firmware_board(
-    name: str, config: SimConfig, link_path: Path | None, seed: int, clock_ppm: float, eeprom_name: str | None
-) -> SimBoard:
-    """``eeprom_name``: as :class:`_LockstepHarness`'s (None: an unnamed board)."""
+def _firmware_board(name: str, config: SimConfig, options: HarnessOptions) -> SimBoard:
+    """The rig board ``name`` as its image in a lockstep harness."""
     if name == "cam_motor":
-        return FirmwareCamBoard(
-            name, link_path=link_path, seed=seed, clock_ppm=clock_ppm, eeprom_name=eeprom_name
-        )
+        return FirmwareCamBoard(name, options)
     if name == "pressure":
-        full_scale = config.pressure.full_scale_pa
-        return FirmwarePressureBoard(
-            name,
-            full_scale_pa=full_scale,
-            link_path=link_path,
-            seed=seed,
-            clock_ppm=clock_ppm,
-            eeprom_name=eeprom_name,
-        )
-    return FirmwareLvdtBoard(
-        name, link_path=link_path, seed=seed, clock_ppm=clock_ppm, eeprom_name=eeprom_name
-    )
+        return FirmwarePressureBoard(name, options, full_scale_pa=config.pressure.full_scale_pa)
+    return FirmwareLvdtBoard(name, options)
 
 
 def open_sim_boards(
@@ -379,12 +347,13 @@ def open_sim_boards(
     try:
         for i, name in enumerate(names):
             boards[name].close()
-            link = None if device_dir is None else Path(device_dir) / links[name]
-            clock_ppm = float(rng.uniform(-drift, drift))
-            eeprom_name = name if config.named_boards else None
-            boards[name] = _firmware_board(
-                name, config, link, config.seed * 16 + i + 1, clock_ppm, eeprom_name
+            options = HarnessOptions(
+                link_path=None if device_dir is None else Path(device_dir) / links[name],
+                seed=config.seed * 16 + i + 1,
+                clock_ppm=float(rng.uniform(-drift, drift)),
+                eeprom_name=name if config.named_boards else None,
             )
+            boards[name] = _firmware_board(name, config, options)
     except Exception:
         for board in boards.values():
             board.close()
