@@ -10,8 +10,10 @@ plant, against the same rig on the Python emulators.
   every node used (/proc, over the sweep's measuring).
 - **Cam speed** (no ROS): the cam image in lockstep with the plant's DC motor, a host ramping its setpoint as
   the cam_motor node does (control/cam.py CamSpeed, 5 Hz/s at 20 Hz): the true speed's error over 3 s of
-  steady running at 1-6 Hz, and a sweep step's settling (ramp end to within 0.1 %) beside the settle time the
-  estimator predicted for the firmware sweep's dwells.
+  steady running at 1-6 Hz (rms of the instantaneous speed: mostly the once-per-revolution ripple of the cam's
+  load torque; and the largest period mean, which the ripple does not reach), and a sweep step's settling
+  (ramp end until the period-mean speed stays within 0.1 %) beside the settle time the estimator predicted
+  for the firmware sweep's dwells.
 - **Pressure**: the pressure_controller node (the host PID) against the firmware pressure board and against
   the emulator: holding 2.0 bar (target_zeta_a 0.33) and the step to 2.41 bar (0.30), the true operating
   pressure from /sim/ground_truth.
@@ -37,6 +39,8 @@ from bench.bench_graph_cpu import cpu_s
 UP_TIMEOUT_S = 240.0
 CAM_SPEEDS_HZ = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 CAM_STEPS_HZ = ((2.231, 2.478), (2.478, 2.726), (4.461, 4.957))  # sweep steps: lambda 0.9->1.0->1.1, 1.8->2.0
+CAM_STEADY_S = 3.0  # steady running measured per speed [s]
+CAM_SETTLE_REL = 1e-3  # a step has settled when the period-mean speed stays within this of the target
 PRESSURE_HOLD_S, PRESSURE_STEP_S = 20.0, 25.0
 ZETA_2_BAR, ZETA_2_41_BAR = 0.33, 0.30
 
@@ -107,6 +111,14 @@ def _graph(run_dir: Path, firmware: bool, only: tuple[str, ...] = ()) -> Any:
     return graph
 
 
+def _curve_rows(out: Path) -> list[dict[str, str]]:
+    """A sweep's curve.csv rows in the order bench_sweep.summarise lists its errors (by window end)."""
+    import csv
+
+    with open(out / "curve.csv") as f:
+        return sorted(csv.DictReader(f), key=lambda r: float(r["t_end_s"]))
+
+
 def _cpu_cores(pids: dict[str, int], before: dict[str, float], wall_s: float) -> dict[str, float]:
     out = {}
     for name, pid in pids.items():
@@ -115,12 +127,15 @@ def _cpu_cores(pids: dict[str, int], before: dict[str, float], wall_s: float) ->
     return out
 
 
-def _firmware_sweep(tmp: Path) -> dict[str, Any]:
-    """The default sweep on the all-firmware graph, with its real-time factor, lost samples and cores."""
+def _graph_sweep(tmp: Path, firmware: bool) -> dict[str, Any]:
+    """The default sweep on the all-firmware graph (or the emulators'), with its real-time factor, lost
+    samples, cores and the machine's load average before and after."""
     from airdamper_rig.bringup.ament import resolve_executable
 
     os.environ.update(ROS_DOMAIN_ID=_domain(), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    graph = _graph(tmp / "graph", firmware=True)
+    name = "firmware" if firmware else "emulator"
+    load_before = os.getloadavg()
+    graph = _graph(tmp / f"{name}_graph", firmware=firmware)
     try:
         plant_pid = next(p.pid for p in graph.processes if p.name == "sim_plant")
         harnesses = {
@@ -130,7 +145,7 @@ def _firmware_sweep(tmp: Path) -> dict[str, Any]:
         pids = {**harnesses, **nodes}
         with Monitor() as monitor:
             airdamper = resolve_executable("airdamper")
-            out = tmp / "sweep"
+            out = tmp / f"{name}_sweep"
             before = {n: cpu_s(p) for n, p in pids.items()}
             start = time.monotonic()
             proc = subprocess.run(
@@ -143,6 +158,10 @@ def _firmware_sweep(tmp: Path) -> dict[str, Any]:
     finally:
         graph.stop()
     result = bench_sweep.summarise(out, proc.returncode, wall_s, proc.stderr)
+    if "errors" in result:
+        rel_stds = [float(r["mt1_std"]) / float(r["mt1"]) for r in _curve_rows(out)]
+        result["z"] = [e / s for e, s in zip(result["errors"], rel_stds, strict=True)]
+        result["max_abs_z"] = max(abs(z) for z in result["z"])
     harness_cores = sum(v for k, v in cores.items() if k in {*harnesses})
     result.update(
         rtf_min=round(min(rtf[2:]), 3) if len(rtf) > 2 else math.nan,
@@ -151,12 +170,10 @@ def _firmware_sweep(tmp: Path) -> dict[str, Any]:
         cores=cores,
         harness_cores=round(harness_cores, 3),
         total_cores=round(sum(cores.values()), 3),
+        load_average_before=[round(v, 2) for v in load_before],
+        load_average_after=[round(v, 2) for v in os.getloadavg()],
     )
     return result
-
-
-def _emulator_sweep(tmp: Path) -> dict[str, Any]:
-    return bench_sweep._sweep([], tmp / "emulator_sweep")
 
 
 def _ramped_run(
@@ -175,6 +192,24 @@ def _ramped_run(
     return truth
 
 
+def _speed_error(t: np.ndarray, w: np.ndarray, hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """(instantaneous, period-mean) relative error of the true cam speed ``w`` [rad/s] against ``hz``: the
+    period mean (centred, one cam period) cancels the ripple at the cam frequency and its harmonics that
+    the cam's load torque leaves, as the estimator's cam_track does."""
+    from airdamper_rig.estimation.cam_track import centred_means
+
+    relative = w / (2 * math.pi * hz) - 1.0
+    return relative, centred_means(t, relative, 1.0 / hz)
+
+
+def _settled_after(t: np.ndarray, error: np.ndarray, from_s: float, tolerance: float) -> float:
+    """Seconds after ``from_s`` from which ``error`` stays within ``tolerance`` (NaN: never)."""
+    off = np.flatnonzero(np.abs(error) > tolerance)
+    if not off.size:
+        return float(t[0] - from_s)
+    return float(t[off[-1] + 1] - from_s) if off[-1] + 1 < t.size else math.nan
+
+
 def _cam() -> dict[str, Any]:
     from airdamper_rig.control.cam import CamMotorConfig, CamSpeed
     from airdamper_rig.devices.protocol_client import ProtocolClient
@@ -191,20 +226,33 @@ def _cam() -> dict[str, Any]:
         try:
             for hz in CAM_SPEEDS_HZ:
                 _ramped_run(rig, host, speed, hz, 3.0)  # ramp and settle
-                t, w = np.array(_ramped_run(rig, host, speed, hz, 3.0)).T
-                error = w / (2 * math.pi * hz) - 1.0
+                t, w = np.array(_ramped_run(rig, host, speed, hz, CAM_STEADY_S)).T
+                error, period_mean = _speed_error(t, w, hz)
+                inside = (t >= t[0] + 0.5 / hz) & (t <= t[-1] - 0.5 / hz)
                 steady.append(
-                    {"hz": hz, "rms": float(np.sqrt(np.mean(error**2))), "mean": float(error.mean())}
+                    {
+                        "hz": hz,
+                        "rms": float(np.sqrt(np.mean(error**2))),
+                        "mean": float(error.mean()),
+                        "period_mean_max": float(np.max(np.abs(period_mean[inside]))),
+                    }
                 )
             for start_hz, end_hz in CAM_STEPS_HZ:
                 _ramped_run(rig, host, speed, start_hz, 3.0)
                 t0 = rig.t_s
                 t, w = np.array(_ramped_run(rig, host, speed, end_hz, 2.0)).T
                 ramp_end = t0 + abs(end_hz - start_hz) / speed.ramp.rate_per_s
-                off = np.flatnonzero(np.abs(w / (2 * math.pi * end_hz) - 1.0) > 1e-3)
-                settled = t[off[-1] + 1] if off.size and off[-1] + 1 < t.size else math.nan
+                error, period_mean = _speed_error(t, w, end_hz)
+                inside = t <= t[-1] - 0.5 / end_hz
                 steps.append(
-                    {"from_hz": start_hz, "to_hz": end_hz, "settle_after_ramp_s": settled - ramp_end}
+                    {
+                        "from_hz": start_hz,
+                        "to_hz": end_hz,
+                        "settle_after_ramp_s": _settled_after(
+                            t[inside], period_mean[inside], ramp_end, CAM_SETTLE_REL
+                        ),
+                        "peak_error": float(np.max(np.abs(error[t >= ramp_end]))),
+                    }
                 )
         finally:
             host.close()
@@ -264,35 +312,46 @@ def _sweep_lines(fw: dict[str, Any], emu: dict[str, Any]) -> list[str]:
         return [
             f"sweep failed: firmware {fw.get('error', '')[-300:]}; emulators {emu.get('error', '')[-300:]}"
         ]
-    rows = [
-        f"| {name} | {r['points']} | {100 * r['max_abs_error']:.3f} % | {r['plant_time_s']:.1f} | "
-        f"{r['wall_time_s']} |"
-        for name, r in (("all firmware", fw), ("emulators", emu))
-    ]
+
+    def row(name: str, r: dict[str, Any]) -> str:
+        return (
+            f"| {name} | {r['points']} | {100 * r['max_abs_error']:.3f} % | {r['max_abs_z']:.1f} | "
+            f"{r['plant_time_s']:.1f} | {r['plant_time_s'] / emu['plant_time_s']:.3f} | "
+            f"{r['rtf_median']} / {r['rtf_min']} | {sum(r['sequence_gaps'].values())} | "
+            f"{r['harness_cores']} | {r['total_cores']} | {r['wall_time_s']} | "
+            f"{' / '.join(f'{v:g}' for v in r['load_average_before'])} |"
+        )
+
     return [
-        "| sweep (17 points) | points | max error vs physical theory | plant time [s] | wall [s] |",
-        "|---|---|---|---|---|",
-        *rows,
+        "| default sweep (17 points) | points | max error vs physical theory (goal <= 0.2 %) | largest "
+        "error / own std | plant time [s] | ratio to the emulators (goal <= 1.10) | real-time factor "
+        "median / min (goal >= 1) | lost samples (goal 0) | harness cores (goal <= 1.0) | all cores | wall "
+        "[s] | load average before (1/5/15 min) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        row("all firmware", fw),
+        row("emulators", emu),
         "",
-        f"Plant time firmware / emulators: {fw['plant_time_s'] / emu['plant_time_s']:.3f}. During the "
-        f"firmware sweep: achieved real-time factor median {fw['rtf_median']}, min {fw['rtf_min']}; "
-        f"sequence gaps {fw['sequence_gaps']}; the harnesses {fw['harness_cores']} core, everything "
-        f"{fw['total_cores']} core ({fw['cores']}).",
+        f"Cores per process during the firmware sweep: {fw['cores']}.",
     ]
 
 
 def _cam_lines(cam: dict[str, Any], predicted_s: float) -> list[str]:
     steady = cam["steady"]
     steps = ", ".join(
-        f"{s['from_hz']:g} -> {s['to_hz']:g} Hz: {1e3 * s['settle_after_ramp_s']:.0f} ms"
+        f"{s['from_hz']:g} -> {s['to_hz']:g} Hz: {1e3 * s['settle_after_ramp_s']:.0f} ms "
+        f"(peak {100 * s['peak_error']:.1f} %)"
         for s in cam["steps"]
     )
     return [
         "| cam [Hz] | " + " | ".join(f"{r['hz']:g}" for r in steady) + " |",
         "|---|" + "---|" * len(steady),
         "| true speed error rms | " + " | ".join(f"{100 * r['rms']:.3f} %" for r in steady) + " |",
+        "| largest period-mean error | "
+        + " | ".join(f"{100 * r['period_mean_max']:.4f} %" for r in steady)
+        + " |",
         "",
-        f"Sweep steps, ramp end to within 0.1 %: {steps}; the estimator's predicted settle (median over the "
+        f"Sweep steps, ramp end until the period-mean speed stays within 0.1 %: {steps}; the estimator's "
+        f"predicted settle (median over the "
         f"firmware sweep's dwells): {predicted_s:.2f} s.",
     ]
 
@@ -336,8 +395,8 @@ def run() -> dict[str, Any]:
     result: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="bench_firmware_rig_") as tmp_name:
         tmp = Path(tmp_name)
-        result["firmware_sweep"] = _firmware_sweep(tmp)
-        result["emulator_sweep"] = _emulator_sweep(tmp)
+        result["firmware_sweep"] = _graph_sweep(tmp, firmware=True)
+        result["emulator_sweep"] = _graph_sweep(tmp, firmware=False)
         result["cam"] = _cam()
         result["pressure"] = []
         for fw in (True, False):
