@@ -287,6 +287,11 @@ def test_an_all_firmware_rig_runs_every_board_as_its_image(tmp_path: Path) -> No
         assert rig.rig.cam.bridge_duty > 0.1 and isinstance(rig.rig.valve, FirmwarePressureBoard)
         _, w = rig.truth_of("cam_speed", after_s=2.0)
         assert np.mean(w) == pytest.approx(4 * math.pi, rel=2e-3)
-        assert rig.rig.board_counters() == []  # every board runs its own clock
+        # every image's counter is known exactly, as an emulator's: the pairs the host's clock mapping gets
+        counters = dict(rig.rig.board_counters())
+        assert set(counters) == {board.port for board in rig.rig.boards.values()}
+        for board in rig.rig.boards.values():
+            assert counters[board.port] == board.counter_us(rig.rig.t_s)
+            assert abs(counters[board.port] - 1e6 * rig.rig.t_s) < 1e6 * 0.2  # booted within 0.2 s
     finally:
         rig.close()

@@ -82,6 +82,10 @@ def test_lvdt_firmware_in_lockstep_samples_the_plant_on_its_own_clock(tmp_path: 
             # device time -> plant time through the board's crystal (off by its drawn drift)
             base = board.firmware.timebase()
             t_plant = (base["timer1_start_cycle"] + 16 * t_us) / base["cycles_per_s"]
+            # the exact (counter, plant time) pairs the rig publishes for the host's clock mapping
+            counters = np.array([board.counter_us(t) for t in t_plant[::100]], dtype=float)
+            assert np.all(np.abs(counters - t_us[::100] % 2**32) <= 1.0)
+            assert (board.port, board.counter_us(rig.t_s)) in rig.board_counters()
             # a cubic spline of the truth samples: linear interpolation alone would err by ~0.3 LSB at 2.5 Hz
             truth = CubicSpline(t_truth, [t.positions[index] for t in truths])(t_plant)
             error = np.array([s.counts for s in samples]) * LSB_M - truth

@@ -85,3 +85,12 @@ class SupplyBoard(Protocol):
 
     def set_supply_low(self, low: bool) -> None:
         """The supply dips below the brown-out level (held in reset) or is back (the board boots)."""
+
+
+@runtime_checkable
+class CountedBoard(Protocol):
+    """A board whose device-time counter the simulation knows exactly (a firmware image in lockstep)."""
+
+    def counter_us(self, t_s: float) -> int | None:
+        """Its counter [us, wrapped as the protocol carries it] at plant time ``t_s``; None while it has none
+        (booting, held in reset)."""

@@ -3,7 +3,11 @@
 ``sim_plant`` with ``firmware_boards: all`` (or a list) swaps the emulators for the board firmware in lockstep
 harnesses (firmware/sim/). To the rig each is a board like any (sim/boards.py); the harness's AVR time is
 plant time times the board's crystal error (``clock_ppm``), and the host drivers map its device time like
-any board's.
+any board's. As for the emulators, the sim plant publishes exact (counter, plant time) pairs of each image
+(``counter_us``: from the AVR cycle its Timer1 started at, reported with every run), so a node's clock
+mapping does not have to converge from the arrival times (at its 1000 ppm slope limit that took the first
+6-10 s of every firmware graph, its stamps running 1e-3 slow meanwhile: the sweep's first points then
+reported their frequency 1e-3 low).
 
 - **LVDT** (:class:`FirmwareLvdtBoard`): the rig samples it on a grid (``LVDT_GRID_HZ``) with the LVDT sensor
   model; the board turns each position into the conditioner's voltage and, at the next ``service``, sends
@@ -30,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from airdamper_rig.devices.firmware import FirmwareBoard, parse_fields
+from airdamper_rig.devices.protocol import DEVICE_TIME_MODULUS_US
 from airdamper_rig.model.plant import ANGLE, OMEGA
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 from airdamper_rig.sim.boards import SimBoard
@@ -47,6 +52,7 @@ TRANSDUCER_SPAN_V = 4.0  # ... 4.5 V at its full scale
 FIRMWARE_SIM_BOARDS = BOARD_NAMES
 BOARD_GROUPS = {"all": BOARD_NAMES, "lvdt": ("lvdt_base", "lvdt_sprung")}
 POINTS_PER_LINE = 200
+AVR_CYCLES_PER_DEVICE_US = 16.0  # the firmware's device time: Timer1 at F_CPU / 8 in 0.5 us ticks (16 MHz)
 TWO_PI = 2.0 * math.pi
 
 
@@ -141,6 +147,7 @@ class _LockstepHarness:
         self.runs = 0
         self.outputs: dict[str, float] = {}  # the model's report at the end of the last run
         self._running = False
+        self._cycles_per_s = self.firmware.timebase()["cycles_per_s"]  # AVR cycles per plant second
 
     @property
     def port(self) -> str:
@@ -173,6 +180,16 @@ class _LockstepHarness:
 
     def close(self) -> None:
         self.firmware.close()
+
+    def counter_us(self, t_s: float) -> int | None:
+        """The image's device-time counter [us, wrapped as the protocol carries it] at plant time ``t_s``:
+        exact, from the AVR cycle at which its Timer1 started (the last run's ``t1_cycle``) and the crystal's
+        cycles per plant second. None before the first run and while Timer1 does not run (booting, reset)."""
+        start_cycle = self.outputs.get("t1_cycle", -1.0)
+        if start_cycle < 0:
+            return None
+        counter = round((t_s * self._cycles_per_s - start_cycle) / AVR_CYCLES_PER_DEVICE_US)
+        return counter % DEVICE_TIME_MODULUS_US if counter >= 0 else None
 
     def start_run(self, t_s: float, lines: list[str] | None = None) -> None:
         """Send ``lines`` (points) and ``RUN t_s`` in one write; the AVR runs while the caller goes on."""

@@ -68,6 +68,7 @@ from airdamper_rig.model.sensors import (
 from airdamper_rig.parameters import ParameterSpec, ParameterTable, replace_paths
 from airdamper_rig.sim.boards import (
     CamSimBoard,
+    CountedBoard,
     LockstepBoard,
     LvdtSimBoard,
     PressureSimBoard,
@@ -463,14 +464,19 @@ class SimRig:
         )
 
     def board_counters(self) -> list[tuple[str, int]]:
-        """(port, counter [us] wrapped as the protocol carries it) of every emulated board at plant time
-        now: exact pairs of device and plant time, so that stamping does not depend on a node reading each
-        chunk before its /clock (DeferredClockMapper.add_reference). Firmware boards run their own clock."""
-        return [
-            (board.port, board.clock.counter_us(self.t_s) % DEVICE_TIME_MODULUS_US)
-            for board in self.boards.values()
-            if isinstance(board, BoardEmulator) and board.port
-        ]
+        """(port, counter [us] wrapped as the protocol carries it) of every board at plant time now whose
+        counter the simulation knows (the emulators; the firmware images from their harness's Timer1 origin):
+        exact pairs of device and plant time, so that stamping does not depend on a node reading each chunk
+        before its /clock (DeferredClockMapper.add_reference)."""
+        pairs = []
+        for board in self.boards.values():
+            if not board.port:
+                continue
+            if isinstance(board, BoardEmulator):
+                pairs.append((board.port, board.clock.counter_us(self.t_s) % DEVICE_TIME_MODULUS_US))
+            elif isinstance(board, CountedBoard) and (counter := board.counter_us(self.t_s)) is not None:
+                pairs.append((board.port, counter))
+        return pairs
 
     def step(self, dt_s: float) -> list[GroundTruth]:
         """Read commands, advance ``dt_s`` of plant time (rounded to the quantum), emit every sample due,

@@ -685,8 +685,10 @@ int harness_main(int argc, char **argv, const board_model_t *model) {
                 s->running = 0;
                 char out[512] = "";
                 if (s->h.model->report) s->h.model->report(&s->h, out, sizeof out);
-                reply(s, "DONE %.9f %zu %d %s", harness_time_s(&s->h, avr->cycle), s->out_lines,
-                      host_listening(s), out);
+                /* t1_cycle: the firmware's device-time origin while Timer1 runs (-1: stopped, in reset) */
+                long long t1 = (s->tccr1b & 7u) ? (long long)s->h.timer1_start_cycle : -1;
+                reply(s, "DONE %.9f %zu %d %s t1_cycle=%lld", harness_time_s(&s->h, avr->cycle), s->out_lines,
+                      host_listening(s), out, t1);
             }
             pump_control(s);
             if (!s->running && !s->quit) wait_for_io(s, 0.01);
