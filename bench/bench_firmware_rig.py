@@ -17,6 +17,9 @@ plant, against the same rig on the Python emulators.
 - **Pressure**: the pressure_controller node (the host PID) against the firmware pressure board and against
   the emulator: holding 2.0 bar (target_zeta_a 0.33) and the step to 2.41 bar (0.30), the true operating
   pressure from /sim/ground_truth.
+- **Tune**: `airdamper tune --sim --firmware` and `--sim` with test_tune_sim's experiment (TUNE_ARGS) on the
+  nominal rig: wall time, the identified natural frequency, the chosen pressure, the tuned peak measured
+  against predicted (too long for a test: about 6 min at real-time factor 2).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import math
 import os
 import random
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -42,6 +46,10 @@ CAM_STEPS_HZ = ((2.231, 2.478), (2.478, 2.726), (4.461, 4.957))  # sweep steps: 
 CAM_STEADY_S = 3.0  # steady running measured per speed [s]
 CAM_SETTLE_REL = 1e-3  # a step has settled when the period-mean speed stays within this of the target
 PRESSURE_HOLD_S, PRESSURE_STEP_S = 20.0, 25.0
+TUNE_ARGS = (  # test_tune_sim's experiment, on the nominal rig
+    "--criterion", "hinf", "--identify-pa", "200000", "--lambda", "0.6,0.8,0.95,1.05,1.15,1.25,1.4,1.6,1.9",
+    "--verify-points", "3", "--no-record", "--real-time-factor", "2",
+)  # fmt: skip
 ZETA_2_BAR, ZETA_2_41_BAR = 0.33, 0.30
 
 
@@ -307,6 +315,52 @@ def _pressure_step(tmp: Path, firmware: bool) -> dict[str, Any]:
     }
 
 
+def _tune(tmp: Path, firmware: bool) -> dict[str, Any]:
+    """`airdamper tune --sim [--firmware]` (TUNE_ARGS): its wall time and what tune.json says."""
+    os.environ.update(ROS_DOMAIN_ID=_domain(), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    out = tmp / f"tune_{'firmware' if firmware else 'emulator'}"
+    cmd = [str(Path(sys.executable).parent / "airdamper"), "tune", "--sim", *TUNE_ARGS, "--out", str(out)]
+    start = time.monotonic()
+    proc = subprocess.run(
+        cmd + ["--firmware"] * firmware, capture_output=True, text=True, timeout=1800, env=dict(os.environ)
+    )
+    return {"board": "firmware" if firmware else "emulator", "exit_code": proc.returncode,
+            **tune_summary(out), "wall_s": round(time.monotonic() - start, 1)}  # fmt: skip
+
+
+def tune_summary(out: Path) -> dict[str, Any]:
+    """The figures of a tune run folder's tune.json (empty without one)."""
+    import json
+
+    if not (out / "tune.json").is_file():
+        return {}
+    summary = json.loads((out / "tune.json").read_text())
+    tuned = summary["tuned"]
+    return {
+        "pressure_pa": summary["pressure_pa"],
+        "natural_frequency_hz": summary["identified"]["natural_frequency_hz"]["value"],
+        "predicted_peak_mt1": tuned["predicted_peak"]["mt1"],
+        "measured_peak_mt1": tuned["measured_peak"]["mt1"],
+    }
+
+
+def _tune_lines(results: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        "| tune (test_tune_sim's experiment, nominal rig, RTF 2) | exit | wall [s] | f1 identified [Hz] | "
+        "chosen pressure [Pa] | tuned peak measured / predicted |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        if "pressure_pa" not in r:
+            lines.append(f"| {r['board']} | {r['exit_code']} | {r['wall_s']} | failed | | |")
+            continue
+        lines.append(
+            f"| {r['board']} | {r['exit_code']} | {r['wall_s']} | {r['natural_frequency_hz']:.4f} | "
+            f"{r['pressure_pa']:.6g} | {r['measured_peak_mt1']:.4f} / {r['predicted_peak_mt1']:.4f} |"
+        )
+    return lines
+
+
 def _sweep_lines(fw: dict[str, Any], emu: dict[str, Any]) -> list[str]:
     if "points" not in fw or "points" not in emu:
         return [
@@ -384,6 +438,8 @@ def _markdown(result: dict[str, Any]) -> str:
         *_cam_lines(result["cam"], fw.get("settle_predicted_median_s", math.nan)),
         "",
         *_pressure_lines(result["pressure"]),
+        "",
+        *_tune_lines(result.get("tune", [])),
     ]
     return "\n".join(lines) + "\n"
 
@@ -404,6 +460,7 @@ def run() -> dict[str, Any]:
                 result["pressure"].append(_pressure_step(tmp, fw))
             except (RuntimeError, TimeoutError) as exc:
                 result["pressure"].append({"board": "firmware" if fw else "emulator", "error": str(exc)})
+        result["tune"] = [_tune(tmp, firmware=fw) for fw in (True, False)]
     result["markdown"] = _markdown(result)
     return result
 
