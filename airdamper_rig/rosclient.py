@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from airdamper_rig.contract import Qos
 from airdamper_rig.net.guard import refuse_off_profile
 from airdamper_rig.net.isolation import ensure_dds_isolation
 
@@ -77,9 +78,23 @@ class RosClient:
         self.context.try_shutdown()
 
     def subscribe(
-        self, topic: str, msg_type: type[T], callback: Callable[[T], None], qos: QoSProfile | int = 100
+        self,
+        topic: str,
+        msg_type: type[T],
+        callback: Callable[[T], None],
+        qos: Qos | QoSProfile | int = 100,
     ) -> Subscription:
-        return self.node.create_subscription(msg_type, topic, callback, qos)
+        """Call ``callback`` on the spin thread for each message (``qos``: the contract's, an rclpy profile,
+        or a depth)."""
+        from airdamper_rig.nodes.common import qos_profile
+
+        profile = qos_profile(qos) if isinstance(qos, Qos) else qos
+        return self.node.create_subscription(msg_type, topic, callback, profile)
+
+    def publishers_of(self, topic: str) -> list[tuple[str, bytes]]:
+        """(node name, endpoint gid) of every publisher of ``topic`` that discovery knows."""
+        infos = self.node.get_publishers_info_by_topic(topic)
+        return [(info.node_name, bytes(info.endpoint_gid)) for info in infos]
 
     def subscribe_polled(
         self,

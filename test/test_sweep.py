@@ -72,11 +72,9 @@ class _ClientLosingRequests:
 
 
 def test_a_frequency_request_lost_with_a_dying_cam_node_is_sent_again(tmp_path: Path) -> None:
-    from argparse import Namespace
+    from airdamper_rig.experiment.sweep import Sweep, SweepSettings
 
-    from airdamper_rig.cli.sweep import Sweep
-
-    sweep = Sweep(Namespace(), [1.0], tmp_path)
+    sweep = Sweep(SweepSettings(), [1.0], tmp_path)
     client = _ClientLosingRequests(lost=2)
     sweep._command_frequency(client, 2.5)
     assert [c[:2] for c in client.calls] == [("/cam_motor", {"excitation_hz": 2.5})] * 3
@@ -84,11 +82,9 @@ def test_a_frequency_request_lost_with_a_dying_cam_node_is_sent_again(tmp_path: 
 
 
 def test_a_frequency_request_unanswered_for_its_whole_budget_gives_up(tmp_path: Path) -> None:
-    from argparse import Namespace
+    from airdamper_rig.experiment.sweep import Sweep, SweepSettings
 
-    from airdamper_rig.cli.sweep import Sweep
-
-    sweep = Sweep(Namespace(), [1.0], tmp_path)
+    sweep = Sweep(SweepSettings(), [1.0], tmp_path)
     with pytest.raises(TimeoutError):
         never_answers = _ClientLosingRequests(lost=10**6)
         sweep._set_retrying(never_answers, "/cam_motor", "excitation_hz", 2.5, "", total_s=0.0)
@@ -193,7 +189,7 @@ def test_a_node_killed_mid_point_gets_that_point_measured_again(ros_domain: int,
 def test_hardware_no_damper_sweep_needs_the_operator_or_yes() -> None:
     import io
 
-    from airdamper_rig.cli.sweep import confirm_damper
+    from airdamper_rig.experiment.operator import confirm_damper
 
     confirm_damper(False, assume_yes=True)  # --yes: the operator did it beforehand
     with pytest.raises(ValueError, match=r"unhooked from the sprung mass.*--yes"):

@@ -14,7 +14,6 @@ import argparse
 import json
 import math
 import shutil
-import signal
 import sys
 import time
 from pathlib import Path
@@ -53,6 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from airdamper_rig.cli.net import apply_net_arguments
+    from airdamper_rig.cli.sigterm import stop_on_sigterm
     from airdamper_rig.estimation.campaign_plan import load_campaign
 
     apply_net_arguments(args)
@@ -69,12 +69,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if not (out / "campaign.yaml").exists():
         shutil.copyfile(args.file, out / "campaign.yaml")
-    signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops like Ctrl-C: what is finished is kept
+    stop_on_sigterm()  # what is finished is kept
     return CampaignRun(args, campaign, out, state).execute()
-
-
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
 
 
 class CampaignRun:
@@ -114,7 +110,7 @@ class CampaignRun:
             return
         graph = None
         if self.args.sim:
-            from airdamper_rig.cli.sweep import start_sim_graph
+            from airdamper_rig.experiment.sim_graph import start_sim_graph
 
             rig = "without the damper" if todo[0].no_damper else "with the damper"
             print(f"rig {number} ({rig}; params: {', '.join(todo[0].params) or 'default'})", file=sys.stderr)
@@ -134,7 +130,7 @@ class CampaignRun:
     def _check_rig(self, spec: SweepSpec) -> None:
         """Hardware: the running graph's geometry must be the one the sweep's parameter files give; the
         operator is asked to change the rig (and restart the graph with them) until it is."""
-        from airdamper_rig.cli.sweep import ask_operator
+        from airdamper_rig.experiment.operator import ask_operator
 
         expected = expected_geometry(spec.params)
         while True:
@@ -165,9 +161,9 @@ class CampaignRun:
         return [f"{n} {a[n]:g} (wanted {b[n]:g})" for n in a if not math.isclose(a[n], b[n], rel_tol=1e-9)]
 
     def _sweep(self, spec: SweepSpec, graph: Any) -> None:
-        from airdamper_rig.cli import sweep
+        from airdamper_rig.cli.sweep import parse_settings
         from airdamper_rig.estimation.campaign_plan import sweep_argv
-        from airdamper_rig.estimation.sweep_plan import target_rel_std_for
+        from airdamper_rig.experiment.sweep import Sweep
 
         folder = self.out / spec.folder
         if folder.exists():  # an interrupted attempt: kept beside, measured anew
@@ -180,14 +176,11 @@ class CampaignRun:
             str(self.args.settle_timeout),
         ]
         extra += ["--sim"] * self.args.sim + ["--no-record"] * self.args.no_record + ["--yes"] * self.args.yes
-        parser = argparse.ArgumentParser()
-        sweep.add_arguments(parser)
-        args = parser.parse_args(sweep_argv(spec, folder, self._target_zeta_a(spec), extra))
-        if args.max_error is not None:
-            args.target_rel_std = target_rel_std_for(args.max_error, len(spec.lambdas))
+        argv = sweep_argv(spec, folder, self._target_zeta_a(spec), extra)
+        settings = parse_settings(argv, len(spec.lambdas))
         print(f"\n== {spec.label}: {spec.setting()}, {len(spec.lambdas)} points -> {folder}", file=sys.stderr)
         started = time.monotonic()
-        runner = sweep.Sweep(args, spec.lambdas, folder, graph=graph)
+        runner = Sweep(settings, spec.lambdas, folder, graph=graph)
         status = runner.execute()
         if status == 130:
             raise KeyboardInterrupt

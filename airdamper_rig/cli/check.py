@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 import time
@@ -37,15 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
     from airdamper_rig.cli.rig_access import SimRig
+    from airdamper_rig.cli.sigterm import stop_on_sigterm
     from airdamper_rig.commissioning.session import SessionError
 
-    signal.signal(signal.SIGTERM, _interrupt)
+    stop_on_sigterm()
     sim = None
     try:
         if args.sim:

@@ -14,7 +14,6 @@ import argparse
 import json
 import math
 import shutil
-import signal
 import sys
 import time
 from pathlib import Path
@@ -41,11 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
+    from airdamper_rig.cli.sigterm import stop_on_sigterm
     from airdamper_rig.commissioning.pipeline import CommissionState
     from airdamper_rig.runfolder import utc_now, write_run_json
 
@@ -62,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         print(f"airdamper commission: {exc}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, _interrupt)
+    stop_on_sigterm()
     started, status = utc_now(), 1
     commission = Commission(args, folder, state)
     try:

@@ -8,7 +8,7 @@ the pressure in the controller's window that minimises the predicted peak (hinf)
 (lambda1) -> commanded through the pressure controller as the nominal-terms target_zeta_a whose inversion is
 that pressure -> a short verification sweep around the predicted peak -> tune.json and tune.png (plus
 fit.json, fit.png and one run folder per sweep) in the output folder. Every sweep is `airdamper sweep`'s
-(cli/sweep.py). On the real rig the controller is left at the tuned setting.
+(experiment/sweep.py). On the real rig the controller is left at the tuned setting.
 """
 
 from __future__ import annotations
@@ -16,14 +16,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
-from airdamper_rig.cli import sweep
+from airdamper_rig.estimation.sweep_plan import DEFAULT_LAMBDAS, parse_lambdas
+from airdamper_rig.experiment.sim_graph import start_sim_graph
+from airdamper_rig.experiment.sweep import Sweep, SweepSettings
 from airdamper_rig.runfolder import calibration_in_effect, utc_now, write_run_json
+
+if TYPE_CHECKING:
+    from airdamper_rig.bringup.graph import Graph
 
 DEFAULT_IDENTIFY_PA = (2.0e5, 3.5e5)
 START_PA = DEFAULT_IDENTIFY_PA[0]  # the starting setting of an identification that finds the rig
@@ -87,6 +91,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from airdamper_rig.cli.sigterm import stop_on_sigterm
     from airdamper_rig.cli.up import check_firmware_argument
 
     try:
@@ -95,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(firmware_error)
         auto = args.identify_pa is None and args.lambdas is None
         pressures = _pressures(args.identify_pa or ",".join(f"{p:g}" for p in DEFAULT_IDENTIFY_PA))
-        lambdas = sweep.parse_lambdas(args.lambdas or ",".join(str(v) for v in sweep.DEFAULT_LAMBDAS))
+        lambdas = parse_lambdas(args.lambdas or ",".join(str(v) for v in DEFAULT_LAMBDAS))
         if args.verify_points < 1 or not (math.isfinite(args.verify_span) and 0 < args.verify_span < 0.5):
             raise ValueError("--verify-points must be >= 1 and --verify-span in (0, 0.5)")
     except ValueError as exc:
@@ -107,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"airdamper tune: cannot create the run folder {out}: {exc.strerror}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, sweep._interrupt)
+    stop_on_sigterm()
     return Tune(args, [] if auto else pressures, [] if auto else lambdas, out).execute()
 
 
@@ -139,14 +144,14 @@ class Tune:
         pressures: list[float],
         lambdas: list[float],
         out: Path,
-        graph: Any = None,
+        graph: Graph | None = None,
     ) -> None:
         """``graph``: a graph already up (`airdamper commission`'s), used and left running."""
         self.args, self.pressures, self.lambdas, self.out = args, pressures, lambdas, out
-        self.graph: Any = graph
+        self.graph = graph
         self._owns_graph = graph is None
         self.started = utc_now()
-        self.last_sweep: Any = None  # the newest sweep.Sweep: the parameters and boards it saw
+        self.last_sweep: Sweep | None = None  # the newest sweep: the parameters and boards it saw
         self.finding: dict[str, Any] = {}  # how the rig was found (auto mode): scans and plan, for tune.json
         self.scans: list[Path] = []  # the coarse scans' run folders (auto mode)
         self.phases: dict[str, float] = {}  # phase -> wall seconds, in order
@@ -185,7 +190,7 @@ class Tune:
     def _execute(self) -> int:
         try:
             if self.args.sim and self.graph is None:
-                self.graph = sweep.start_sim_graph(
+                self.graph = start_sim_graph(
                     self.out,
                     self.args.params,
                     self.args.real_time_factor,
@@ -351,22 +356,21 @@ class Tune:
 
         target = commanded_zeta_a(nominal, pressure_pa, *window) if zeta_a is None else zeta_a
         folder = self.out / name
-        folder.mkdir(parents=True, exist_ok=True)  # sweep.run() would; Sweep itself expects the folder
-        argv = [
-            "--zeta-a", repr(target), "--out", str(folder), "--lambda", ",".join(repr(v) for v in lambdas),
-            "--point-timeout", str(self.args.point_timeout),
-            "--settle-timeout", str(self.args.settle_timeout),
-            "--target-rel-std", repr(target_rel_std or self.args.target_rel_std),
-        ]  # fmt: skip
-        argv += ["--sim"] * self.args.sim + ["--firmware"] * self.args.firmware
-        argv += ["--no-record"] * self.args.no_record
-        parser = argparse.ArgumentParser()
-        sweep.add_arguments(parser)
+        folder.mkdir(parents=True, exist_ok=True)  # `airdamper sweep` would; Sweep itself expects the folder
+        settings = SweepSettings(
+            zeta_a=target,
+            sim=self.args.sim,
+            firmware=self.args.firmware,
+            record=not self.args.no_record,
+            target_rel_std=target_rel_std or self.args.target_rel_std,
+            point_timeout_s=self.args.point_timeout,
+            settle_timeout_s=self.args.settle_timeout,
+        )
         print(
             f"{name}: sweep at {pressure_pa:.6g} Pa (target_zeta_a {target:.6g} in nominal terms)",
             file=sys.stderr,
         )
-        self.last_sweep = sweep.Sweep(parser.parse_args(argv), lambdas, folder, graph=self.graph)
+        self.last_sweep = Sweep(settings, lambdas, folder, graph=self.graph)
         status = self.last_sweep.execute()
         if status == 130:
             raise KeyboardInterrupt
