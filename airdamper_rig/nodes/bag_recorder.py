@@ -15,21 +15,23 @@ from __future__ import annotations
 import contextlib
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
 from rclpy.clock import Clock, ClockType, ROSClock
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
 from airdamper_rig.bag.writer import STORAGES, BagWriter
+from airdamper_rig.contract import CLOCK
 from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, matching_qos, spin
-from airdamper_rig.nodes.rclpy_adapter import detach_clock_subscription, raw_subscription
+from airdamper_rig.nodes.rclpy_adapter import clock_tick_qos, raw_subscription, set_sim_time, take_over_clock
 
 
 def default_output() -> str:
@@ -132,19 +134,15 @@ class BagRecorder(Node):
         self.get_logger().info(f"recording to {self.writer.path} ({storage})")
         self.discover()
 
-    def _drain_clock_source(self) -> Any:
-        """With sim time, read /clock in the drain instead of rclpy's per-message /clock callback.
-
-        rclpy's TimeSource subscribes /clock with one executor wake-up per message (50/s at real-time
-        factor 1, more when the sim runs faster). Its subscription is replaced by an rcl subscription the
-        drain takes from, handing the newest /clock to the same TimeSource (so the node clock is sim time
-        as before, updated every drain)."""
-        if not detach_clock_subscription(self):
+    def _drain_clock_source(self) -> Callable[[], Any] | None:
+        """With sim time, /clock is taken over (rclpy_adapter.take_over_clock) and read in the drain: the
+        newest tick of a raw subscription sets the node clock every drain (sim time as before), instead of
+        one executor wake-up per /clock message through rclpy's TimeSource."""
+        if take_over_clock(self) is None:
             return None
-        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-        handle = raw_subscription(self, ClockMsg, "/clock", qos)
+        handle = raw_subscription(self, ClockMsg, CLOCK.name, clock_tick_qos())
         self.handles.append(handle)
-        return lambda: handle.take_message(ClockMsg, False)
+        return lambda: handle.take_message(ClockMsg, True)
 
     def discover(self) -> None:
         """Subscribe to every wanted topic that has a publisher and is not recorded yet."""
@@ -193,7 +191,7 @@ class BagRecorder(Node):
             while (got := self.clock_take()) is not None:
                 latest = got[0]
             if latest is not None:
-                self._time_source.clock_callback(latest)
+                set_sim_time(self.clock, latest)
         if self.clock.ros_time_is_active:
             high = self.clock.now().nanoseconds
             if high == 0:  # sim time before the first /clock: held, stamped with the first clock value

@@ -37,14 +37,20 @@ from rclpy.clock import Clock, ClockType, ROSClock
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
-from rclpy.time import Time
 
 from airdamper_rig.bag.types import message_class
 from airdamper_rig.contract import CLOCK
 from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, matching_qos, spin
-from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, Taken, detach_clock_subscription, on_this_clock_ns
+from airdamper_rig.nodes.rclpy_adapter import (
+    RawWaitSet,
+    Taken,
+    clock_tick_qos,
+    on_this_clock_ns,
+    set_clock_ns,
+    take_over_clock,
+)
 from airdamper_rig.view import params as fgparams
 from airdamper_rig.view.schemas import (
     SchemaError,
@@ -395,7 +401,7 @@ class FoxgloveBridge(Node):
         executor subscription was most of the bridge's idle CPU). Each batch's newest tick (the subscription
         keeps only that one) gives the sim time and its offset from the tick's receipt; the node clock is set
         to it once per ``time_period_s``, before the time broadcast (a set costs about 60 us here)."""
-        if not isinstance(self.get_clock(), ROSClock) or not detach_clock_subscription(self):
+        if take_over_clock(self) is None:
             return
 
         def on_clock(taken: Taken) -> None:
@@ -405,8 +411,7 @@ class FoxgloveBridge(Node):
                 self._sim_stamp_ns = stamp
                 self._sim_offset_ns = stamp - on_this_clock_ns(received_ns, time.time_ns())
 
-        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.forwarder.add("node clock", CLOCK.name, message_class(CLOCK.type), qos, on_clock)
+        self.forwarder.add("node clock", CLOCK.name, message_class(CLOCK.type), clock_tick_qos(), on_clock)
 
     def _tick(self) -> None:
         """Every ``time_period_s`` on the forwarding thread: the node clock set from /clock (on the
@@ -414,7 +419,7 @@ class FoxgloveBridge(Node):
         clock = self.get_clock()
         stamp = self._sim_stamp_ns
         if isinstance(clock, ROSClock) and stamp is not None and stamp != self._set_stamp_ns:
-            clock.set_ros_time_override(Time(nanoseconds=stamp, clock_type=ClockType.ROS_TIME))
+            set_clock_ns(clock, stamp)
             self._set_stamp_ns = stamp
         now = clock.now().nanoseconds
         if now > 0:

@@ -55,13 +55,34 @@ def _nothing() -> None:
     """The task that ends a StoppableSpin's wait."""
 
 
-def detach_clock_subscription(node: Node) -> bool:
+def take_over_clock(node: Node) -> ROSClock | None:
+    """The one way a sim-time node reads /clock itself instead of through rclpy's TimeSource.
+
+    rclpy's TimeSource subscribes /clock on the node's executor: at the sim's 50 Hz (more when the sim runs
+    faster) that is one executor wake-up, a wait-set rebuild over every entity of the node, per tick, most
+    of what an otherwise idle sim-time node spends. This removes that subscription and returns the node's
+    ROSClock; the caller reads /clock where it already waits or polls (a :class:`RawWaitSet` or a raw
+    subscription with :func:`clock_tick_qos`) and sets the clock from the ticks (:func:`set_sim_time`, or
+    :func:`set_clock_ns`). None (nothing changed) when the node is not on sim time.
+    """
+    clock = node.get_clock()
+    if not (isinstance(clock, ROSClock) and clock.ros_time_is_active):
+        return None
+    _detach_clock_subscription(node)  # False on another rclpy: its TimeSource sets the clock as well
+    return clock
+
+
+def clock_tick_qos(depth: int = 1) -> QoSProfile:
+    """The QoS of a taken-over /clock subscription: best effort, the newest ``depth`` ticks (1: only the
+    newest matters; a reader that reports every tick keeps a burst's)."""
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def _detach_clock_subscription(node: Node) -> bool:
     """Remove the /clock subscription of the node's TimeSource; True when there was one to remove.
 
-    rclpy 7.1.6's TimeSource keeps it in the private ``_clock_sub`` and runs it on the node's executor, whose
-    per-message cost at the sim's 50 Hz /clock is most of what an otherwise idle node spends. A node that
-    reads /clock cheaper elsewhere sets its ROSClock itself (``set_ros_time_override``, public) after this.
-    False (nothing changed) when the node is not on sim time or the attribute is missing (another rclpy).
+    rclpy 7.1.6's TimeSource keeps it in the private ``_clock_sub``. False (nothing changed) when the node
+    is not on sim time or the attribute is missing (another rclpy).
     """
     source = getattr(node, "_time_source", None)
     sub = getattr(source, "_clock_sub", None)
@@ -219,8 +240,7 @@ class ClockReader:
         self._on_board_clock = on_board_clock
         self._stop = threading.Event()
         self._waitset = RawWaitSet(node)
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)  # every tick of a burst
-        self._waitset.subscribe("clock", CLOCK.name, ClockMsg, qos)
+        self._waitset.subscribe("clock", CLOCK.name, ClockMsg, clock_tick_qos(10))  # every tick of a burst
         if on_board_clock is not None:
             qos = QoSProfile(depth=SIM_BOARD_CLOCK.qos.depth, reliability=ReliabilityPolicy.BEST_EFFORT)
             self._waitset.subscribe("board_clock", SIM_BOARD_CLOCK.name, TimeReference, qos)
@@ -233,11 +253,8 @@ class ClockReader:
         cls, node: Node, on_tick: ClockTick | None = None, on_board_clock: BoardClock | None = None
     ) -> ClockReader | None:
         """Move the node's /clock off its executor; None (nothing changed) when it is not on sim time."""
-        clock = node.get_clock()
-        if not (isinstance(clock, ROSClock) and clock.ros_time_is_active):
-            return None
-        detach_clock_subscription(node)  # False on another rclpy: its TimeSource sets the clock as well
-        return cls(node, clock, on_tick, on_board_clock)
+        clock = take_over_clock(node)
+        return None if clock is None else cls(node, clock, on_tick, on_board_clock)
 
     def stop(self) -> None:
         """End the thread and wait for it (thread-safe; also run at the context's shutdown, so that no
@@ -283,5 +300,10 @@ def set_sim_time(clock: ROSClock, tick: bytes) -> int | None:
     none (the clock is not changed)."""
     t_ns = cdr_time_ns(tick)
     if t_ns is not None:
-        clock.set_ros_time_override(Time(nanoseconds=t_ns, clock_type=ClockType.ROS_TIME))
+        set_clock_ns(clock, t_ns)
     return t_ns
+
+
+def set_clock_ns(clock: ROSClock, t_ns: int) -> None:
+    """Set a taken-over ROSClock to ``t_ns`` [ns] of sim time (public ``set_ros_time_override``)."""
+    clock.set_ros_time_override(Time(nanoseconds=t_ns, clock_type=ClockType.ROS_TIME))

@@ -12,7 +12,6 @@ handing each poll's messages to the feeder (estimation.feeder.InputFeeder). With
 from __future__ import annotations
 
 import time
-from typing import cast
 
 from rclpy.clock import Clock, ClockType, ROSClock
 from rclpy.node import Node
@@ -52,7 +51,7 @@ from airdamper_rig.nodes.common import (
     qos_profile,
     spin,
 )
-from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, detach_clock_subscription, set_sim_time
+from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, clock_tick_qos, set_sim_time, take_over_clock
 from airdamper_rig.nodes.transmissibility_msgs import curve_to_msg, point_to_msg
 
 MESSAGE_CLASSES = {JOINT_STATE: JointState, FLUID_PRESSURE: FluidPressure, FLOAT64: Float64}
@@ -109,10 +108,10 @@ class TransmissibilityEstimator(Node):
     def _drain_clock(self) -> ROSClock | None:
         """With sim time, /clock is taken by the poll (the newest tick sets the node clock, which only
         stamps /diagnostics and runs its timer) instead of by rclpy's TimeSource on the executor."""
-        if not detach_clock_subscription(self):
-            return None
-        self.waitset.subscribe("clock", CLOCK.name, ClockMsg, qos_profile(Qos(1, reliable=False)))
-        return cast(ROSClock, self.get_clock())
+        clock = take_over_clock(self)
+        if clock is not None:
+            self.waitset.subscribe("clock", CLOCK.name, ClockMsg, clock_tick_qos())
+        return clock
 
     def _feed(self) -> None:
         """Hand every message since the last poll to the pipeline (operating points taken first)."""
