@@ -21,16 +21,22 @@ from typing import Any, cast
 
 from rclpy.clock import Clock, ClockType, ROSClock
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from airdamper_rig.bag.errors import BagError
+from airdamper_rig.bag.recorder_config import RECORDER_PARAMETERS, RecorderConfig
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
-from airdamper_rig.bag.writer import STORAGES, BagWriter
+from airdamper_rig.bag.writer import BagWriter
 from airdamper_rig.contract import CLOCK
-from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, matching_qos, spin
+from airdamper_rig.nodes.common import (
+    Diagnostics,
+    declare_parameters,
+    guard_parameter_sets,
+    matching_qos,
+    spin,
+)
 from airdamper_rig.nodes.rclpy_adapter import clock_tick_qos, raw_subscription, set_sim_time, take_over_clock
 
 
@@ -39,84 +45,24 @@ def default_output() -> str:
 
 
 class BagRecorder(Node):
-    """Node ``bag_recorder``: the parameters of contract C4 plus flush/discovery periods and queue depth."""
+    """Node ``bag_recorder``: records topics to a rosbag2 bag; its parameters are ``RECORDER_PARAMETERS``
+    (bag/recorder_config.py)."""
 
     def __init__(self) -> None:
         super().__init__("bag_recorder")
         guard_parameter_sets(self)
-        output = declare(
-            self, "output", "", "bag directory to create (default rosbag2_<date>)", read_only=True
-        )
-        topics = declare(
-            self,
-            "topics",
-            Parameter.Type.STRING_ARRAY,
-            "topics to record (empty + all_topics = every topic)",
-            read_only=True,
-        )
-        self.all_topics = declare(
-            self, "all_topics", False, "record every topic in the graph", read_only=True
-        )
-        storage = declare(self, "storage", "mcap", "storage plugin: mcap | sqlite3", read_only=True)
-        max_size = declare(
-            self,
-            "max_bag_size_bytes",
-            0,
-            "split the bag at this file size [bytes], 0 = no split",
-            minimum=0,
-            maximum=2**62,
-            read_only=True,
-        )
-        max_duration = declare(
-            self,
-            "max_bag_duration_s",
-            0.0,
-            "split the bag at this duration [s], 0 = no split",
-            minimum=0.0,
-            maximum=1e9,
-            read_only=True,
-        )
-        flush_s = declare(
-            self,
-            "flush_period_s",
-            0.5,
-            "wall-clock period of making the bag readable on disk [s]",
-            minimum=0.05,
-            maximum=10.0,
-            read_only=True,
-        )
-        discovery_s = declare(
-            self,
-            "discovery_period_s",
-            0.5,
-            "wall-clock period of looking for new topics [s]",
-            minimum=0.05,
-            maximum=10.0,
-            read_only=True,
-        )
-        drain_s = declare(
-            self,
-            "drain_period_s",
-            0.02,
-            "wall-clock period of taking the queued messages of every subscription [s]",
-            minimum=0.001,
-            maximum=1.0,
-            read_only=True,
-        )
-        self.queue_depth = declare(
-            self, "queue_depth", 2000, "subscription queue depth [messages]", minimum=1, maximum=1_000_000,
-            read_only=True,
-        )  # fmt: skip
-        if storage not in STORAGES:
-            raise ValueError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
-        self.topics = [self.resolve_topic_name(t) for t in (topics or [])]
-        if not self.topics and not self.all_topics:
+        config = declare_parameters(self, RECORDER_PARAMETERS, RecorderConfig())
+        if not config.records_something():
             raise ValueError("nothing to record: give topics or set all_topics to true")
+        self.all_topics, self.queue_depth = config.all_topics, config.queue_depth
+        self.topics = [self.resolve_topic_name(t) for t in config.topics]
         try:
             self.writer = BagWriter(
-                Path(output or default_output()), storage=storage, max_bag_size_bytes=max_size,
-                max_bag_duration_s=max_duration,
-            )  # fmt: skip
+                Path(config.output or default_output()),
+                storage=config.storage,
+                max_bag_size_bytes=config.max_bag_size_bytes,
+                max_bag_duration_s=config.max_bag_duration_s,
+            )
         except (BagError, OSError) as exc:
             raise ValueError(str(exc)) from None
         self.clock = cast(ROSClock, self.get_clock())  # the node clock: ROS time (sim time when active)
@@ -127,11 +73,11 @@ class BagRecorder(Node):
         self.subscriptions_by_topic: dict[str, Any] = {}
         self.diagnostics = Diagnostics(self, hardware_id=str(self.writer.path))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(discovery_s, self.discover, clock=steady)
-        self.create_timer(drain_s, self.drain, clock=steady)
-        self.create_timer(flush_s, self.flush, clock=steady)
+        self.create_timer(config.discovery_period_s, self.discover, clock=steady)
+        self.create_timer(config.drain_period_s, self.drain, clock=steady)
+        self.create_timer(config.flush_period_s, self.flush, clock=steady)
         self.clock_take = self._drain_clock_source()
-        self.get_logger().info(f"recording to {self.writer.path} ({storage})")
+        self.get_logger().info(f"recording to {self.writer.path} ({config.storage})")
         self.discover()
 
     def _drain_clock_source(self) -> Callable[[], Any] | None:

@@ -85,6 +85,10 @@ def declare(
     descriptor = ParameterDescriptor(
         description=description, read_only=read_only, additional_constraints=constraints
     )
+    if isinstance(default, list | tuple) and not default:
+        # an empty default names no element type: a string array, the one list a ParameterValue holds
+        value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor).value
+        return [] if value is None else value
     if minimum is not None and maximum is not None:
         if isinstance(default, bool):
             pass

@@ -42,7 +42,13 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from airdamper_rig.bag.types import message_class
 from airdamper_rig.contract import CLOCK
-from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, matching_qos, spin
+from airdamper_rig.nodes.common import (
+    Diagnostics,
+    declare_parameters,
+    guard_parameter_sets,
+    matching_qos,
+    spin,
+)
 from airdamper_rig.nodes.rclpy_adapter import (
     RawWaitSet,
     Taken,
@@ -52,6 +58,7 @@ from airdamper_rig.nodes.rclpy_adapter import (
     take_over_clock,
 )
 from airdamper_rig.view import params as fgparams
+from airdamper_rig.view.bridge_config import BRIDGE_PARAMETERS, BridgeConfig
 from airdamper_rig.view.schemas import (
     SchemaError,
     cdr_stamp_ns,
@@ -206,42 +213,9 @@ class FoxgloveBridge(Node):
     def __init__(self) -> None:
         super().__init__("foxglove_bridge")
         guard_parameter_sets(self)
-        address = declare(self, "address", "127.0.0.1", "address the WebSocket server binds", read_only=True)
-        port = declare(
-            self, "port", 8765, "WebSocket port (0 = any free port)", minimum=0, maximum=65535, read_only=True
-        )
-        topics = declare(
-            self,
-            "topics",
-            "",
-            "comma-separated topics to offer (empty = every topic)",
-            read_only=True,
-        )  # a string: a typed but empty string array would be uninitialized, and break get_parameters
-        discovery_s = declare(
-            self, "discovery_period_s", 1.0, "wall-clock period of looking for new topics and services [s]",
-            minimum=0.1, maximum=60.0, read_only=True,
-        )  # fmt: skip
-        time_s = declare(
-            self, "time_period_s", 0.1, "wall-clock period of broadcasting the node clock [s]",
-            minimum=0.01, maximum=10.0, read_only=True,
-        )  # fmt: skip
-        batch_s = declare(
-            self, "batch_period_s", 0.05, "forward in batches, one per period [s] (0 = each message at once)",
-            minimum=0.0, maximum=1.0, read_only=True,
-        )  # fmt: skip
-        self.call_timeout_s = declare(
-            self, "call_timeout_s", 5.0, "timeout of one parameter or service call into the graph [s]",
-            minimum=0.1, maximum=120.0, read_only=True,
-        )  # fmt: skip
-        self.queue_depth = declare(
-            self, "queue_depth", 100, "depth of each forwarding subscription [messages]",
-            minimum=1, maximum=100_000, read_only=True,
-        )  # fmt: skip
-        backlog = declare(
-            self, "client_backlog_messages", 1024, "messages queued per client before the oldest is dropped",
-            minimum=16, maximum=1_000_000, read_only=True,
-        )  # fmt: skip
-        self.topics = {self.resolve_topic_name(t.strip()) for t in topics.split(",") if t.strip()}
+        config = declare_parameters(self, BRIDGE_PARAMETERS, BridgeConfig())
+        self.call_timeout_s, self.queue_depth = config.call_timeout_s, config.queue_depth
+        self.topics = {self.resolve_topic_name(t) for t in config.offered_topics()}
         self.channels: dict[str, TopicChannel] = {}
         self.service_entries: dict[str, ServiceEntry] = {}
         self.skipped: set[str] = set()  # topics/services whose type has no installed definition
@@ -252,27 +226,31 @@ class FoxgloveBridge(Node):
         try:
             self.server = foxglove.start_server(
                 name="airdamper_rig",
-                host=address,
-                port=port,
+                host=config.address,
+                port=config.port,
                 capabilities=[Capability.Parameters, Capability.Services, Capability.Time],
                 server_listener=self.listener,
                 supported_encodings=["cdr"],
                 context=self.context_fg,
-                message_backlog_size=backlog,
+                message_backlog_size=config.client_backlog_messages,
             )
         except RuntimeError as exc:
-            raise ValueError(f"cannot start the WebSocket server on {address}:{port}: {exc}") from None
-        self.url = f"ws://{address}:{self.server.port}"
+            raise ValueError(
+                f"cannot start the WebSocket server on {config.address}:{config.port}: {exc}"
+            ) from None
+        self.url = f"ws://{config.address}:{self.server.port}"
         self.get_logger().info(f"Foxglove WebSocket server on {self.url}")
         self.diagnostics = Diagnostics(self, hardware_id=self.url)
         self._subscribers_lock = threading.Lock()
         self._sim_stamp_ns: int | None = None  # the newest /clock tick (take-over), and the one last set
         self._set_stamp_ns: int | None = None
         self._sim_offset_ns: int | None = None  # sim time minus system time at that tick's receipt
-        self.forwarder = Forwarder(self, self._tick, time_s, batch_s)
+        self.forwarder = Forwarder(self, self._tick, config.time_period_s, config.batch_period_s)
         self.take_over_clock()
         self.create_subscription(ParameterEvent, "/parameter_events", self._on_parameter_event, 100)
-        self.create_timer(discovery_s, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(
+            config.discovery_period_s, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
         self.discover()
 
     # -- threads ---------------------------------------------------------------------------------------------

@@ -10,11 +10,23 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TypeVar
 
+from rclpy.publisher import Publisher
 from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
+from airdamper_rig.contract import (
+    DAMPER_GAS_TEMPERATURE,
+    DAMPER_K,
+    DAMPER_PRESSURE,
+    DAMPER_PRESSURE_FILTERED,
+    DAMPER_PRESSURE_SETPOINT,
+    DAMPER_VALVE_COMMAND,
+    DAMPER_ZETA_A,
+    Topic,
+)
 from airdamper_rig.control.pressure_loop import (
     PRESSURE_CONTROLLER_PARAMETERS,
     LoopState,
@@ -33,9 +45,16 @@ from airdamper_rig.devices.protocol import Command, DeviceFrame, PressureSample,
 from airdamper_rig.model.damper import PressureScaling
 from airdamper_rig.model.thermal import warm_operating_point
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import DeclaredParameters, declare_parameters, declare_rig_geometry, spin
+from airdamper_rig.nodes.common import (
+    DeclaredParameters,
+    declare_parameters,
+    declare_rig_geometry,
+    qos_profile,
+    spin,
+)
 from airdamper_rig.nodes.serialized import PatchedMessage
 
+T = TypeVar("T")
 DETACHED_MESSAGE = "damper detached: no pressure control, valve closed"
 
 
@@ -60,13 +79,17 @@ class PressureController(BoardNode):
         self._last_stamp_s: float | None = None
         self._last_frame_steady = time.monotonic()
         self._reported_state = self.loop.state
-        self.pub_pressure = self.create_publisher(FluidPressure, "/damper/pressure", 10)
-        self.pub_filtered = self.create_publisher(FluidPressure, "/damper/pressure_filtered", 10)
-        self.pub_setpoint = self.create_publisher(FluidPressure, "/damper/pressure_setpoint", 10)
-        self.pub_valve = self.create_publisher(Float64, "/damper/valve_command", 10)
-        self.pub_zeta = self.create_publisher(Float64, "/damper/zeta_a", 10)
-        self.pub_k = self.create_publisher(Float64, "/damper/k", 10)
-        self.pub_gas = self.create_publisher(Float64, "/damper/gas_temperature", 10)
+
+        def publisher(msg_type: type[T], topic: Topic) -> Publisher:  # on the contract's name and QoS
+            return self.create_publisher(msg_type, topic.name, qos_profile(topic.qos))
+
+        self.pub_pressure = publisher(FluidPressure, DAMPER_PRESSURE)
+        self.pub_filtered = publisher(FluidPressure, DAMPER_PRESSURE_FILTERED)
+        self.pub_setpoint = publisher(FluidPressure, DAMPER_PRESSURE_SETPOINT)
+        self.pub_valve = publisher(Float64, DAMPER_VALVE_COMMAND)
+        self.pub_zeta = publisher(Float64, DAMPER_ZETA_A)
+        self.pub_k = publisher(Float64, DAMPER_K)
+        self.pub_gas = publisher(Float64, DAMPER_GAS_TEMPERATURE)
         # one message per topic kept serialized, patched per frame: no message conversion per sample
         self._pressure_msgs = [PatchedMessage(FluidPressure(), ["fluid_pressure"]) for _ in range(3)]
         self._zeta_msg, self._k_msg, self._valve_msg, self._gas_msg = (
