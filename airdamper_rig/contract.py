@@ -2,7 +2,7 @@
 lists, diagnostic levels and stamp conversions.
 
 Nodes, the CLI, bring-up, bag replay, the foreign client and the tests take every name from here; the nodes
-turn a :class:`Qos` into an rclpy profile (``nodes.common.qos_profile``). README "Topics" documents it.
+turn a :class:`Qos` into an rclpy profile (``nodes.qos.qos_profile``). README "Topics" documents it.
 """
 
 from __future__ import annotations

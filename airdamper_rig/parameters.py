@@ -5,7 +5,8 @@ config field(s) it sets (dotted paths into nested dataclasses). A :class:`Parame
 one config dataclass and lives next to it (e.g. ``model.plant.PLANT_PARAMETERS`` beside ``PlantConfig``).
 Defaults are read from a config instance, so each default lives in the dataclass only; ``build`` writes
 values back through ``dataclasses.replace``, so the dataclass's own validation decides what is acceptable.
-A node declares a table with one call, ``nodes.common.declare_parameters``, and gets the typed config back.
+A node declares a table with one call, ``nodes.node_parameters.declare_parameters``, and gets the typed config
+back.
 """
 
 from __future__ import annotations

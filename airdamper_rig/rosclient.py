@@ -86,7 +86,7 @@ class RosClient:
     ) -> Subscription:
         """Call ``callback`` on the spin thread for each message (``qos``: the contract's, an rclpy profile,
         or a depth)."""
-        from airdamper_rig.nodes.common import qos_profile
+        from airdamper_rig.nodes.qos import qos_profile
 
         profile = qos_profile(qos) if isinstance(qos, Qos) else qos
         return self.node.create_subscription(msg_type, topic, callback, profile)

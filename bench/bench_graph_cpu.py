@@ -52,7 +52,11 @@ CATEGORIES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
     ("/clock: TimeSource + tick clock", (("", "rclpy/time_source.py"), ("", "nodes/rclpy_adapter.py"))),
     (
         "diagnostics",
-        (("publish", "nodes/common.py"), ("set", "nodes/common.py"), ("health", "nodes/board_node")),
+        (
+            ("publish", "nodes/diagnostics.py"),
+            ("set", "nodes/diagnostics.py"),
+            ("health", "nodes/board_node"),
+        ),
     ),
     ("parameter services/events", (("", "rclpy/parameter_service.py"), ("_set_parameters", "rclpy/node.py"))),
     ("publish (rclpy -> DDS)", (("publish", "rclpy/publisher.py"),)),

@@ -27,7 +27,7 @@ ADAPTER = "nodes.rclpy_adapter"
 
 @dataclass
 class Module:
-    name: str  # dotted, without the package prefix ("nodes.common")
+    name: str  # dotted, without the package prefix ("nodes.qos")
     path: Path
     imports: set[str] = field(default_factory=set)  # package modules it imports (dotted, no prefix)
     rclpy_lines: list[int] = field(default_factory=list)

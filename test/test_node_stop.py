@@ -1,7 +1,7 @@
 """A node process stops cleanly on SIGINT even when a second SIGINT lands while it closes.
 
 rclpy's handler ends the spin at once and Python's handler for the same signal runs later; before
-nodes.common ignored SIGINT during the cleanup, that late KeyboardInterrupt cut a driver's join short:
+nodes.executors ignored SIGINT during the cleanup, that late KeyboardInterrupt cut a driver's join short:
 the actuator was not stopped, the node not destroyed, and a traceback was printed (seen in `up`'s stop).
 """
 
@@ -17,7 +17,7 @@ import pytest
 NODE = """
 import sys, time
 from rclpy.node import Node
-from airdamper_rig.nodes.common import spin
+from airdamper_rig.nodes.executors import spin
 
 class SlowToClose(Node):
     def __init__(self):
@@ -65,7 +65,7 @@ def test_a_second_sigint_during_close_neither_interrupts_it_nor_prints_a_traceba
 TWO_NODES = """
 import sys, time
 from rclpy.node import Node
-from airdamper_rig.nodes.common import spin_nodes
+from airdamper_rig.nodes.executors import spin_nodes
 
 class Ticker(Node):
     def __init__(self, name, period_s, action):

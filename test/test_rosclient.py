@@ -1,5 +1,5 @@
 """Stopping a spin from another thread (nodes.rclpy_adapter.StoppableSpin), as RosClient and
-`up --one-process` (nodes.common.NodeExecutors) do, and RosClient closing mid-callback."""
+`up --one-process` (nodes.executors.NodeExecutors) do, and RosClient closing mid-callback."""
 
 from __future__ import annotations
 

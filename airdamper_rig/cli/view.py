@@ -55,7 +55,7 @@ class RosFeed:
         from rclpy.clock import Clock, ClockType
 
         from airdamper_rig.bag.types import message_class
-        from airdamper_rig.nodes.common import qos_profile
+        from airdamper_rig.nodes.qos import qos_profile
 
         self.client, self.state = client, state
         self._lock = threading.Lock()

@@ -30,13 +30,10 @@ from airdamper_rig.bag.recorder_config import RECORDER_PARAMETERS, RecorderConfi
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
 from airdamper_rig.bag.writer import BagWriter
 from airdamper_rig.contract import CLOCK
-from airdamper_rig.nodes.common import (
-    Diagnostics,
-    declare_parameters,
-    guard_parameter_sets,
-    matching_qos,
-    spin,
-)
+from airdamper_rig.nodes.diagnostics import Diagnostics
+from airdamper_rig.nodes.executors import spin
+from airdamper_rig.nodes.node_parameters import declare_parameters, guard_parameter_sets
+from airdamper_rig.nodes.qos import matching_qos
 from airdamper_rig.nodes.rclpy_adapter import clock_tick_qos, raw_subscription, set_sim_time, take_over_clock
 
 
@@ -176,7 +173,7 @@ class BagRecorder(Node):
             raise SystemExit(1) from None
 
     def close(self) -> None:
-        """Finish the bag (called on SIGINT/SIGTERM by common.spin)."""
+        """Finish the bag (called on SIGINT/SIGTERM by executors.spin)."""
         if self.writer.failure:
             return
         with contextlib.suppress(Exception):  # the context may be gone after SIGINT: keep what was taken

@@ -18,7 +18,8 @@ from airdamper_rig.devices.clock_mapping import ClockMapper, DeferredClockMapper
 from airdamper_rig.devices.driver import BoardDriver, DriverStats
 from airdamper_rig.devices.link import BOARD_LINK_PARAMETERS, BoardLinkConfig, LinkMonitor
 from airdamper_rig.devices.protocol import Command, DeviceFrame, Stop
-from airdamper_rig.nodes.common import DeclaredParameters, Diagnostics, guard_parameter_sets
+from airdamper_rig.nodes.diagnostics import Diagnostics
+from airdamper_rig.nodes.node_parameters import DeclaredParameters, guard_parameter_sets
 from airdamper_rig.nodes.rclpy_adapter import ClockReader
 
 STEADY = ClockType.STEADY_TIME

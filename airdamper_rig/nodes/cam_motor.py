@@ -18,7 +18,9 @@ from airdamper_rig.control.cam_supervision import StallMonitor
 from airdamper_rig.devices.driver import DriverStats
 from airdamper_rig.devices.protocol import CamSample, Command, DeviceFrame, SetRate, SetSpeed, Stop
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import DeclaredParameters, qos_profile, spin
+from airdamper_rig.nodes.executors import spin
+from airdamper_rig.nodes.node_parameters import DeclaredParameters
+from airdamper_rig.nodes.qos import qos_profile
 from airdamper_rig.nodes.serialized import PatchedMessage
 
 

@@ -1,6 +1,6 @@
 """Every node of the graph in one process, each on its own executor thread: rclpy's equivalent of rclcpp's
 component_container_isolated (`airdamper up --one-process`; bringup/graph.py starts it as
-``python -m airdamper_rig.nodes.container``; nodes.common.NodeExecutors).
+``python -m airdamper_rig.nodes.container``; nodes.executors.NodeExecutors).
 
 Usage: ``container NAME=EXECUTABLE ... --ros-args --params-file FILE ...``. Each ``NAME=EXECUTABLE`` builds
 the node class of that executable renamed to NAME (``__node:=NAME``, the same remap the multi-process graph
@@ -18,7 +18,7 @@ from functools import partial
 from rclpy.node import Node
 
 from airdamper_rig.nodes.cam_motor import CamMotor
-from airdamper_rig.nodes.common import spin_nodes
+from airdamper_rig.nodes.executors import spin_nodes
 from airdamper_rig.nodes.lvdt_publisher import LvdtPublisher
 from airdamper_rig.nodes.pressure_controller import PressureController
 from airdamper_rig.nodes.sim_plant import SimPlant

@@ -42,13 +42,10 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from airdamper_rig.bag.types import message_class
 from airdamper_rig.contract import CLOCK
-from airdamper_rig.nodes.common import (
-    Diagnostics,
-    declare_parameters,
-    guard_parameter_sets,
-    matching_qos,
-    spin,
-)
+from airdamper_rig.nodes.diagnostics import Diagnostics
+from airdamper_rig.nodes.executors import spin
+from airdamper_rig.nodes.node_parameters import declare_parameters, guard_parameter_sets
+from airdamper_rig.nodes.qos import matching_qos
 from airdamper_rig.nodes.rclpy_adapter import (
     RawWaitSet,
     Taken,
@@ -577,7 +574,7 @@ class FoxgloveBridge(Node):
             self.server.publish_parameter_values(updates)
 
     def close(self) -> None:
-        """Stop forwarding and the server (called on SIGINT/SIGTERM by common.spin)."""
+        """Stop forwarding and the server (called on SIGINT/SIGTERM by executors.spin)."""
         self.forwarder.stop()
         self.server.stop()
 

@@ -14,7 +14,9 @@ from airdamper_rig.devices.calibration import (
 )
 from airdamper_rig.devices.protocol import Command, DeviceFrame, LvdtSample, SetRate
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import DeclaredParameters, declare_parameters, qos_profile, spin
+from airdamper_rig.nodes.executors import spin
+from airdamper_rig.nodes.node_parameters import DeclaredParameters, declare_parameters
+from airdamper_rig.nodes.qos import qos_profile
 from airdamper_rig.nodes.serialized import PatchedMessage
 
 

@@ -45,13 +45,9 @@ from airdamper_rig.devices.protocol import Command, DeviceFrame, PressureSample,
 from airdamper_rig.model.damper import PressureScaling
 from airdamper_rig.model.thermal import warm_operating_point
 from airdamper_rig.nodes.board_node import BoardNode
-from airdamper_rig.nodes.common import (
-    DeclaredParameters,
-    declare_parameters,
-    declare_rig_geometry,
-    qos_profile,
-    spin,
-)
+from airdamper_rig.nodes.executors import spin
+from airdamper_rig.nodes.node_parameters import DeclaredParameters, declare_parameters, declare_rig_geometry
+from airdamper_rig.nodes.qos import qos_profile
 from airdamper_rig.nodes.serialized import PatchedMessage
 
 T = TypeVar("T")

@@ -18,15 +18,15 @@ from sensor_msgs.msg import JointState, TimeReference
 from airdamper_rig.contract import CLOCK, GROUND_TRUTH_NAMES, SIM_BOARD_CLOCK, SIM_GROUND_TRUTH, stamp_parts
 from airdamper_rig.devices import firmware
 from airdamper_rig.devices.firmware import FirmwareUnavailableError
-from airdamper_rig.nodes.common import (
+from airdamper_rig.nodes.diagnostics import Diagnostics
+from airdamper_rig.nodes.executors import spin
+from airdamper_rig.nodes.node_parameters import (
     DeclaredParameters,
-    Diagnostics,
     declare_parameters,
     declare_rig_geometry,
     guard_parameter_sets,
-    qos_profile,
-    spin,
 )
+from airdamper_rig.nodes.qos import qos_profile
 from airdamper_rig.nodes.rclpy_adapter import RCLError
 from airdamper_rig.sim.boards import SimBoard
 from airdamper_rig.sim.firmware_boards import (

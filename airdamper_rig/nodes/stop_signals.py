@@ -3,9 +3,9 @@
 A node process spends its first 0.3-2 s importing rclpy, numpy and its node module before ``rclpy.init``
 installs rclpy's SIGINT/SIGTERM handlers. A SIGTERM then killed it (exit -15) and a SIGINT printed a
 KeyboardInterrupt traceback. The entry points (nodes/entry.py) call :func:`catch_stop_signals` first;
-``nodes.common.spin_nodes`` checks :func:`stop_requested` after ``rclpy.init`` and after building its nodes,
-and then closes them and returns 0. rclpy chains to these handlers while its own are installed and puts them
-back at shutdown, so a signal during the cleanup is only remembered too.
+``nodes.executors.spin_nodes`` checks :func:`stop_requested` after ``rclpy.init`` and after building its
+nodes, and then closes them and returns 0. rclpy chains to these handlers while its own are installed and
+puts them back at shutdown, so a signal during the cleanup is only remembered too.
 """
 
 from __future__ import annotations

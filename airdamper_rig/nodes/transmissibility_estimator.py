@@ -42,15 +42,15 @@ from airdamper_rig.estimation.feeder import (
     StreamSettings,
 )
 from airdamper_rig.estimation.pipeline import ESTIMATOR_PARAMETERS, EstimatorConfig, TransmissibilityPipeline
-from airdamper_rig.nodes.common import (
+from airdamper_rig.nodes.diagnostics import Diagnostics
+from airdamper_rig.nodes.executors import spin
+from airdamper_rig.nodes.node_parameters import (
     DeclaredParameters,
-    Diagnostics,
     declare_parameters,
     declare_rig_geometry,
     guard_parameter_sets,
-    qos_profile,
-    spin,
 )
+from airdamper_rig.nodes.qos import qos_profile
 from airdamper_rig.nodes.rclpy_adapter import RawWaitSet, clock_tick_qos, set_sim_time, take_over_clock
 from airdamper_rig.nodes.transmissibility_msgs import curve_to_msg, point_to_msg
 
@@ -120,7 +120,7 @@ class TransmissibilityEstimator(Node):
         self.inputs.feed({key: self.waitset.take(key) for key in INPUTS})
 
     def close(self) -> None:
-        """Destroy the raw subscriptions (called by common.spin before the node is destroyed)."""
+        """Destroy the raw subscriptions (called by executors.spin before the node is destroyed)."""
         self.waitset.destroy()
 
     def _clear_curve(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
