@@ -149,7 +149,7 @@ def _template(topic: str) -> tuple[str, bytearray, int]:
     from sensor_msgs.msg import FluidPressure, JointState
     from std_msgs.msg import Float64
 
-    from airdamper_rig.bag.cdr import joint_state_layout
+    from airdamper_rig.cdr import joint_state_layout
 
     if topic == "/sim/ground_truth":
         msg: Any = JointState(name=["base", "sprung_mass", "p_chamber", "p_tank", "p_op", "cam"])

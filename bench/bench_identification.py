@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
+from airdamper_rig.estimation.identification import PARAMETERS, fit_curves, rig_parameters, synthetic_curve
 from airdamper_rig.model import optima
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.identification import PARAMETERS, fit_curves, rig_parameters, synthetic_curve
 from airdamper_rig.model.tuning import plan_tuning, predict
 
 NOMINAL = RigGeometry()

@@ -74,7 +74,7 @@ class StampPoller:
         self._thread.start()
 
     def _run(self) -> None:
-        from airdamper_rig.bag.cdr import decode_joint_states
+        from airdamper_rig.cdr import decode_joint_states
 
         try:
             while not self._stop.is_set():

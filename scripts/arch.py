@@ -5,7 +5,11 @@
 - private rclpy attributes outside the adapter module nodes/rclpy_adapter.py, in modules that import rclpy:
   ``obj._name`` on another object, or ``self._name`` where ``_name`` is one of rclpy's own private attributes
   (read from the installed rclpy's source) that the module does not define itself, or an import of a
-  private rclpy module.
+  private rclpy module;
+- imports up the layer order (:data:`LAYERS`, written down here only): a module imports from its own layer
+  or a lower one; a top-level package or module in no layer counts too;
+- docs/architecture.md's layer table, between its ``make arch`` markers, is the one this script renders from
+  :data:`LAYERS` (``--write-docs`` writes it).
 
 Prints each finding and the counts; exits 1 when any count is above zero (``--report`` always exits 0).
 """
@@ -23,6 +27,29 @@ from pathlib import Path
 PACKAGE = "airdamper_rig"
 RCLPY_ALLOWED = ("nodes.", "bringup.", "cli.", "rosclient")
 ADAPTER = "nodes.rclpy_adapter"
+
+# The layers, top to bottom: (top-level packages and modules of airdamper_rig, what they hold). A module may
+# import from its own layer and the ones below it, never from one above.
+LAYERS: tuple[tuple[tuple[str, ...], str], ...] = (
+    (("cli/",), "the airdamper command: options parsed, calls made (rclpy, lazily)"),
+    (("experiment/",), "the sweep engine on a live graph, through rosclient"),
+    (("bringup/", "rosclient.py"), "the graph started and supervised; a foreign client (rclpy, lazily)"),
+    (("nodes/",), "one thin rclpy node per executable: declare, subscribe, publish, delegate (rclpy)"),
+    (
+        ("bag/", "sim/", "view/", "commissioning/", "report/", "runfolder.py"),
+        "bags and replay, the sim loop, the live views, commissioning, figures, run folders",
+    ),
+    (("estimation/",), "the Mt1 pipeline, its inputs, dwell policy, sweep plans, identification fits"),
+    (("control/", "devices/"), "PID, pressure loop and its safety; serial protocol, driver, emulators"),
+    (("model/",), "physics: damper, FRFs, optima, plant ODE, sensors"),
+    (
+        ("contract.py", "parameters.py", "cdr.py", "net/"),
+        "names, types, QoS, stamps; parameter tables; CDR; DDS setup",
+    ),
+)
+DOC = Path("docs") / "architecture.md"
+DOC_BEGIN = "<!-- make arch: layers (scripts/arch.py --write-docs) -->"
+DOC_END = "<!-- /make arch -->"
 
 
 @dataclass
@@ -151,11 +178,70 @@ def import_cycles(modules: dict[str, Module]) -> list[list[str]]:
     return cycles
 
 
+def layer_of(name: str) -> int | None:
+    """The index in :data:`LAYERS` (0 = top) of a module's top-level package or module; None outside."""
+    top = name.split(".")[0]
+    return next(
+        (
+            i
+            for i, (members, _) in enumerate(LAYERS)
+            if top in {m.rstrip("/").removesuffix(".py") for m in members}
+        ),
+        None,
+    )
+
+
+def imports_up(modules: dict[str, Module]) -> tuple[list[tuple[str, str]], list[str]]:
+    """(importer, imported) pairs that go up the layer order, and the modules in no layer."""
+    up = []
+    unplaced = sorted(m for m in modules if m != "__init__" and layer_of(m) is None)
+    for module in modules.values():
+        here = layer_of(module.name)
+        for target in sorted(module.imports):
+            there = layer_of(target)
+            if here is not None and there is not None and there < here:
+                up.append((module.name, target))
+    return up, unplaced
+
+
+def layer_table() -> str:
+    """The layer table of docs/architecture.md, rendered from :data:`LAYERS`."""
+    lines = ["| layer (top to bottom) | holds |", "|---|---|"]
+    for members, holds in LAYERS:
+        lines.append(f"| {'  '.join(f'`{m}`' for m in members)} | {holds} |")
+    return "\n".join(lines)
+
+
+def docs_problem(root: Path) -> str:
+    """'' when the doc's layer table is the rendered one (or the root has no such doc), else what is wrong."""
+    path = root / DOC
+    if not path.is_file():
+        return ""
+    text = path.read_text(encoding="utf-8")
+    if DOC_BEGIN not in text or DOC_END not in text:
+        return f"{DOC} has no layer table between {DOC_BEGIN!r} and {DOC_END!r}"
+    inside = text.split(DOC_BEGIN, 1)[1].split(DOC_END, 1)[0].strip()
+    if inside != layer_table():
+        return f"{DOC}'s layer table differs from scripts/arch.py LAYERS (run scripts/arch.py --write-docs)"
+    return ""
+
+
+def write_docs(root: Path) -> None:
+    path = root / DOC
+    text = path.read_text(encoding="utf-8")
+    head, rest = text.split(DOC_BEGIN, 1)
+    tail = rest.split(DOC_END, 1)[1]
+    path.write_text(f"{head}{DOC_BEGIN}\n{layer_table()}\n{DOC_END}{tail}", encoding="utf-8")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, default=Path(__file__).resolve().parents[1])
     parser.add_argument("--report", action="store_true", help="print the counts, exit 0 whatever they are")
+    parser.add_argument("--write-docs", action="store_true", help="write docs/architecture.md's layer table")
     args = parser.parse_args(argv)
+    if args.write_docs:
+        write_docs(args.root)
     modules = _modules(args.root)
     rclpy_private = rclpy_private_names()
     if not rclpy_private:
@@ -182,12 +268,23 @@ def main(argv: list[str] | None = None) -> int:
     for name, uses in sorted(private.items()):
         for line, what in uses:
             print(f"private attribute outside {ADAPTER}: {name}:{line} {what}")
+    up, unplaced = imports_up(modules)
+    for importer, imported in up:
+        print(f"import up the layer order: {importer} -> {imported}")
+    for name in unplaced:
+        print(f"module in no layer (scripts/arch.py LAYERS): {name}")
+    doc = docs_problem(args.root)
+    if doc:
+        print(doc)
     n_private = sum(len(uses) for uses in private.values())
     print(
         f"import cycles: {len(cycles)}; modules importing rclpy outside the allowed layers: "
-        f"{len(rclpy_outside)}; private-attribute uses outside the adapter (in rclpy modules): {n_private}"
+        f"{len(rclpy_outside)}; private-attribute uses outside the adapter (in rclpy modules): {n_private}; "
+        f"imports up the layer order: {len(up)}; modules in no layer: {len(unplaced)}; "
+        f"layer table of docs/architecture.md: {'differs' if doc else 'as LAYERS'}"
     )
-    return 0 if args.report or not (cycles or rclpy_outside or n_private) else 1
+    broken = cycles or rclpy_outside or n_private or up or unplaced or doc
+    return 0 if args.report or not broken else 1
 
 
 if __name__ == "__main__":

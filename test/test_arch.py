@@ -75,3 +75,39 @@ def test_a_lazy_import_circle_rclpy_in_a_pure_layer_and_a_private_rclpy_attribut
     assert "rclpy imported outside nodes/, bringup/, cli/, rosclient.py: model.plant (line 2)" in out
     assert "nodes.recorder:5 self._time_source" in out
     assert "import cycles: 1; modules importing rclpy outside the allowed layers: 1;" in out
+
+
+def test_an_import_up_the_layer_order_and_a_package_in_no_layer_are_found(
+    arch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = write(
+        tmp_path,
+        {
+            "__init__.py": "",
+            "estimation/__init__.py": "",
+            "estimation/sinefit.py": "Z95 = 1.96\n",
+            "model/__init__.py": "",
+            "model/fit.py": "def f():\n    from airdamper_rig.estimation.sinefit import Z95\n",
+            "gadgets/__init__.py": "",
+        },
+    )
+    assert arch.main(["--root", str(root)]) == 1
+    out = capsys.readouterr().out
+    assert "import up the layer order: model.fit -> estimation.sinefit" in out
+    assert "module in no layer (scripts/arch.py LAYERS): gadgets" in out
+    assert "imports up the layer order: 1; modules in no layer: 1;" in out
+
+
+def test_the_layer_table_of_the_doc_is_checked_and_written(
+    arch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = write(tmp_path, {"__init__.py": "", "contract.py": "NAMES = ()\n"})
+    doc = root / "docs" / "architecture.md"
+    doc.parent.mkdir()
+    doc.write_text(f"# A\n\n{arch.DOC_BEGIN}\n| stale |\n{arch.DOC_END}\n\nafter\n")
+    assert arch.main(["--root", str(root)]) == 1
+    assert "layer table differs from scripts/arch.py LAYERS" in capsys.readouterr().out
+    assert arch.main(["--root", str(root), "--write-docs"]) == 0
+    text = doc.read_text()
+    assert arch.layer_table() in text and text.startswith("# A\n") and text.endswith("after\n")
+    assert "| `cli/` |" in arch.layer_table()

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
-from airdamper_rig.bag.cdr import CdrError, decode_joint_states, encode_joint_states, joint_state_layout
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.play import PlayOptions, bag_time_ns, schedule
 from airdamper_rig.bag.reader import bag_info, format_info
@@ -25,6 +24,7 @@ from airdamper_rig.bag.replay import load_streams, recorded_points, replay_bag, 
 from airdamper_rig.bag.synthetic import qos, write_sweep_bag
 from airdamper_rig.bag.types import message_definition, typestore
 from airdamper_rig.bag.writer import BagWriter
+from airdamper_rig.cdr import CdrError, decode_joint_states, encode_joint_states, joint_state_layout
 from airdamper_rig.estimation.pipeline import EstimatorConfig
 
 AIRDAMPER = [sys.executable, "-m", "airdamper_rig.cli.main"]

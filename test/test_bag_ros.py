@@ -17,9 +17,9 @@ import pytest
 from conftest import VENV_BIN, wait_until
 from rosbags.rosbag2 import Reader
 
-from airdamper_rig.bag.cdr import decode_joint_states, encode_joint_states
 from airdamper_rig.bag.synthetic import qos
 from airdamper_rig.bag.types import typestore
+from airdamper_rig.cdr import decode_joint_states, encode_joint_states
 
 pytestmark = pytest.mark.integration
 JS = "sensor_msgs/msg/JointState"
@@ -220,8 +220,8 @@ def test_recorder_on_a_full_disk_exits_with_one_error_line_and_a_readable_bag(pr
     """A real 1 MiB tmpfs (mounted here, unmounted at the end) filled by the recorder process."""
     import re
 
-    from airdamper_rig.bag.cdr import encode_joint_states as encode
-    from airdamper_rig.bag.cdr import joint_state_layout
+    from airdamper_rig.cdr import encode_joint_states as encode
+    from airdamper_rig.cdr import joint_state_layout
 
     if os.geteuid() != 0:
         pytest.skip("mounting a tmpfs needs root")

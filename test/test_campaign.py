@@ -47,7 +47,7 @@ def test_the_paper_campaign_is_three_sweeps_on_three_rigs() -> None:
 
 
 def test_case_ii_geometry_gives_k_0_2_at_zeta_a_0_2_within_reach() -> None:
-    """The design equations, written out here (PHYSICS.md): k_a = 2 n p s^2 / v_t, c_a = 2 s^2 / c_r."""
+    """The design equations, written out here (docs/physics.md): k_a = 2 n p s^2 / v_t, c_a = 2 s^2 / c_r."""
     base = geometry_from_params_file(REPO / "config" / "rig.yaml")
     case2 = yaml.safe_load((REPO / "config" / "campaigns" / "paper_case2.yaml").read_text())["/**"]
     g = base.replace(**case2["ros__parameters"])

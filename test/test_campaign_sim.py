@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from airdamper_rig.bag.cdr import decode_float64
 from airdamper_rig.bag.reader import open_bag
+from airdamper_rig.cdr import decode_float64
 from airdamper_rig.estimation.dwell import read_dwells_csv
 from airdamper_rig.estimation.frf_files import read_frf_uff
 from airdamper_rig.model.damper import zeta_a_at_pressure

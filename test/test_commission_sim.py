@@ -21,9 +21,9 @@ import yaml
 from conftest import VENV_BIN
 
 from airdamper_rig.estimation.curve import read_curve_csv
+from airdamper_rig.estimation.identification import rig_frf
 from airdamper_rig.model import optima
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.identification import rig_frf
 from airdamper_rig.model.sensors import LvdtSensor, LvdtSensorConfig
 from airdamper_rig.model.tuning import predict
 

@@ -1,4 +1,4 @@
-"""Identification of the rig from measured curves (model/identification.py): accuracy on rigs that differ
+"""Identification of the rig from measured curves (estimation/identification.py): accuracy on rigs that differ
 from nominal, 95 % interval coverage by Monte Carlo, identifiability checks and bad input."""
 
 from __future__ import annotations
@@ -8,9 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from airdamper_rig.model import damper
-from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.identification import (
+from airdamper_rig.estimation.identification import (
     DEFAULT_FREE,
     JOINT_FREE,
     PARAMETERS,
@@ -24,6 +22,8 @@ from airdamper_rig.model.identification import (
     rig_parameters,
     synthetic_curve,
 )
+from airdamper_rig.model import damper
+from airdamper_rig.model.geometry import RigGeometry
 
 NOMINAL = RigGeometry()
 SWEEP_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.4, 1.6, 1.8, 2.0)

@@ -14,8 +14,8 @@ import pytest
 from test_identification import FREQUENCIES_HZ, NOMINAL, RIGS, truth
 
 from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
+from airdamper_rig.estimation.identification import synthetic_curve
 from airdamper_rig.model import damper
-from airdamper_rig.model.identification import synthetic_curve
 
 AIRDAMPER = str(Path(sys.executable).parent / "airdamper")
 RIG = RIGS["... and a 2.7 mm capillary"]

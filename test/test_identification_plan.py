@@ -1,4 +1,4 @@
-"""Identification that finds the rig (model/identification_plan.py): from a coarse scan at the starting
+"""Identification that finds the rig (estimation/identification_plan.py): from a coarse scan at the starting
 pressure, over rigs drawn from wide ranges (spring, structural damping, capillary), the plan puts at least one
 sweep's true resonance inside the cam's range, the tuned pressure's true peak is within 1 % of the best
 reachable one, and a rig whose resonance is beyond the cam at every pressure is told so in one line."""
@@ -10,10 +10,8 @@ import itertools
 import numpy as np
 import pytest
 
-from airdamper_rig.model import optima
-from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.identification import fit_curves, peak_frequency_hz, synthetic_curve
-from airdamper_rig.model.identification_plan import (
+from airdamper_rig.estimation.identification import fit_curves, peak_frequency_hz, synthetic_curve
+from airdamper_rig.estimation.identification_plan import (
     COARSE_LOW_RATIO,
     NextScan,
     Scan,
@@ -23,6 +21,8 @@ from airdamper_rig.model.identification_plan import (
     locate_response,
     plan_identification,
 )
+from airdamper_rig.model import optima
+from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.tuning import plan_tuning, predict
 
 NOMINAL = RigGeometry()

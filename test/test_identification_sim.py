@@ -13,8 +13,8 @@ import pytest
 import yaml
 from conftest import VENV_BIN, wait_until
 
+from airdamper_rig.estimation.identification import rig_parameters
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.identification import rig_parameters
 
 pytestmark = [pytest.mark.integration, pytest.mark.graph]
 

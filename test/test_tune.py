@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from test_identification import FREQUENCIES_HZ, NOMINAL, STIFF
 
+from airdamper_rig.estimation.identification import fit_curves, synthetic_curve
 from airdamper_rig.model import damper, optima
-from airdamper_rig.model.identification import fit_curves, synthetic_curve
 from airdamper_rig.model.tuning import (
     commanded_zeta_a,
     measured_peak,

@@ -3,7 +3,7 @@
 Each MCAP chunk is followed by message index records: (log time, offset) of every message of a channel in
 that chunk. With those, a chunk's messages of a topic are a set of offsets into the decompressed chunk, so
 their record lengths, timestamps and payload bytes come out as numpy arrays (equal-length payloads as an
-(n, L) byte matrix, which :func:`airdamper_rig.bag.cdr.decode_joint_state_rows` decodes in one go).
+(n, L) byte matrix, which :func:`airdamper_rig.cdr.decode_joint_state_rows` decodes in one go).
 Anything else (no message indexes, sqlite3 storage) returns None: callers then use the generic reader.
 """
 

@@ -3,7 +3,7 @@
 Needs ``/lvdt/base`` and ``/lvdt/sprung`` (sensor_msgs/JointState, sample time in header.stamp); uses
 ``/cam/joint_state`` (velocity [rad/s] -> excitation frequency), ``/damper/pressure`` (FluidPressure),
 ``/damper/zeta_a`` and ``/damper/k`` (Float64) when present. Samples are decoded in bulk
-(:mod:`airdamper_rig.bag.cdr`), kept and stamped by the live node's rules (:mod:`airdamper_rig.estimation.
+(:mod:`airdamper_rig.cdr`), kept and stamped by the live node's rules (:mod:`airdamper_rig.estimation.
 feeder`) and fed in bag (arrival) order in slices of ``FEED_PERIOD_S`` of bag time, polling after each
 slice, as the live node sees them arrive. Every dwell (a stretch at one
 frequency) leaves a record; replay_bag writes them to dwells.csv beside curve.csv, with the reason for
@@ -22,10 +22,10 @@ from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64MultiArray as Float64MultiArray
 
 from airdamper_rig import contract
-from airdamper_rig.bag.cdr import CdrError, JointStateColumns, decode_joint_state_rows, decode_joint_states
 from airdamper_rig.bag.errors import BagError
 from airdamper_rig.bag.fastread import NotIndexedError, Payloads, read_mcap_topics
 from airdamper_rig.bag.reader import Bag, open_bag
+from airdamper_rig.cdr import CdrError, JointStateColumns, decode_joint_state_rows, decode_joint_states
 from airdamper_rig.estimation.curve import TransmissibilityPoint, write_curve_csv
 from airdamper_rig.estimation.dwell import DwellRecord, write_dwells_csv
 from airdamper_rig.estimation.feeder import (

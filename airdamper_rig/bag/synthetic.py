@@ -13,8 +13,8 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-from airdamper_rig.bag.cdr import encode_joint_states
 from airdamper_rig.bag.types import typestore
+from airdamper_rig.cdr import encode_joint_states
 from airdamper_rig.estimation.synthetic import Record, sdof_step_record
 
 INFINITE = QosTime(sec=9223372036, nsec=854775807)

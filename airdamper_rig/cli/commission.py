@@ -289,8 +289,8 @@ class Commission:
 
         from airdamper_rig.commissioning.pipeline import verification
         from airdamper_rig.estimation.curve import read_curve_csv
+        from airdamper_rig.estimation.identification import rig_frf
         from airdamper_rig.model.geometry import RigGeometry
-        from airdamper_rig.model.identification import rig_frf
 
         summary = json.loads((self.folder / "tune.json").read_text())
         identified = RigGeometry.from_mapping(summary["identified"]["geometry"])

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from airdamper_rig.estimation.identification import FitResult, MeasuredCurve
     from airdamper_rig.model.geometry import RigGeometry
-    from airdamper_rig.model.identification import FitResult, MeasuredCurve
 
 LABELS = {
     "natural_frequency_hz": "f1 [Hz]",
@@ -59,7 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from airdamper_rig.model.identification import IdentificationError, fit_curves, fit_curves_from_scatter
+    from airdamper_rig.estimation.identification import (
+        IdentificationError,
+        fit_curves,
+        fit_curves_from_scatter,
+    )
 
     try:
         geometry = _nominal_geometry(args.params)
@@ -109,7 +113,7 @@ def load_curves_and_stds(
     came with stds (ours do; an analyser's FRF usually not). ValueError when some do and some do not."""
     from airdamper_rig.estimation.curve import read_curve_csv
     from airdamper_rig.estimation.frf_files import read_frf_uff
-    from airdamper_rig.model.identification import ASSUMED_REL_STD, curve_from_rows
+    from airdamper_rig.estimation.identification import ASSUMED_REL_STD, curve_from_rows
 
     tables: list[tuple[list[dict[str, float]], str]] = []
     for path in paths:

@@ -1,14 +1,14 @@
 """`airdamper tune --criterion hinf|lambda1`: the paper's job done on the real plant.
 
-Without --identify-pa and --lambda, tune first finds the rig (model/identification_plan.py): a coarse scan
-at the starting pressure up to the cam's limit, a preliminary fit, and identification pressures at which
-the resonance lies inside the cam's range, each swept around its resonance. With them, the identification
-sweeps are at the --identify-pa pressures over the --lambda list. Then: joint fit of the identified rig ->
-the pressure in the controller's window that minimises the predicted peak (hinf) or Mt1 at lambda = 1
-(lambda1) -> commanded through the pressure controller as the nominal-terms target_zeta_a whose inversion is
-that pressure -> a short verification sweep around the predicted peak -> tune.json and tune.png (plus
-fit.json, fit.png and one run folder per sweep) in the output folder. Every sweep is `airdamper sweep`'s
-(experiment/sweep.py). On the real rig the controller is left at the tuned setting.
+Without --identify-pa and --lambda, tune first finds the rig (estimation/identification_plan.py): a coarse
+scan at the starting pressure up to the cam's limit, a preliminary fit, and identification pressures at
+which the resonance lies inside the cam's range, each swept around its resonance. With them, the
+identification sweeps are at the --identify-pa pressures over the --lambda list. Then: joint fit of the
+identified rig -> the pressure in the controller's window that minimises the predicted peak (hinf) or Mt1 at
+lambda = 1 (lambda1) -> commanded through the pressure controller as the nominal-terms target_zeta_a whose
+inversion is that pressure -> a short verification sweep around the predicted peak -> tune.json and tune.png
+(plus fit.json, fit.png and one run folder per sweep) in the output folder. Every sweep is `airdamper
+sweep`'s (experiment/sweep.py). On the real rig the controller is left at the tuned setting.
 """
 
 from __future__ import annotations
@@ -212,8 +212,8 @@ class Tune:
     def _tune(self) -> int:
         from airdamper_rig.cli.fit import load_curves
         from airdamper_rig.cli.fit import write_outputs as write_fit
+        from airdamper_rig.estimation.identification import IdentificationError, fit_curves
         from airdamper_rig.model import tuning
-        from airdamper_rig.model.identification import IdentificationError, fit_curves
 
         nominal, window, max_hz = self._controller()
         self._phase("controller parameters")
@@ -265,7 +265,7 @@ class Tune:
         self, nominal: Any, window: tuple[float, float], free: list[str] | None
     ) -> list[tuple[float, list[float]]]:
         """The --identify-pa x --lambda sweeps, refused (PlanError) before measuring when they cannot work."""
-        from airdamper_rig.model.identification import IdentificationError, check_experiment
+        from airdamper_rig.estimation.identification import IdentificationError, check_experiment
 
         outside = [p for p in self.pressures if not window[0] <= p <= window[1]]
         if outside:
@@ -285,11 +285,11 @@ class Tune:
     def _find_the_rig(
         self, nominal: Any, window: tuple[float, float], max_hz: float
     ) -> tuple[list[tuple[float, list[float]]], Any]:
-        """Coarse scans, preliminary fits and the identification plan (model/identification_plan.py): the
+        """Coarse scans, preliminary fits and the identification plan (estimation/identification_plan.py): the
         sweeps (pressure, nominal lambdas) and the first scan's curve (the starting setting's)."""
         from airdamper_rig.cli.fit import load_curves
-        from airdamper_rig.model import identification_plan as planning
-        from airdamper_rig.model.identification import IdentificationError, fit_curves
+        from airdamper_rig.estimation import identification_plan as planning
+        from airdamper_rig.estimation.identification import IdentificationError, fit_curves
 
         f1 = nominal.natural_frequency_hz
         top = max_hz * (1.0 - 1e-9) if math.isfinite(max_hz) else 2.0 * f1

@@ -89,8 +89,8 @@ class RosFeed:
         return on_message
 
     def flush(self) -> None:
-        """Decode what was buffered (in bulk, airdamper_rig.bag.cdr) into the state."""
-        from airdamper_rig.bag.cdr import (
+        """Decode what was buffered (in bulk, airdamper_rig.cdr) into the state."""
+        from airdamper_rig.cdr import (
             CdrError,
             decode_float64,
             decode_joint_states,

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from airdamper_rig.bag.cdr import (
+from airdamper_rig.cdr import (
     CdrError,
     JointStateColumns,
     decode_float64,

@@ -1,6 +1,6 @@
 """Tune the damper on the identified rig (pure, no ROS).
 
-From the identified geometry (model.identification.identified_geometry) predict Mt1(lambda) at every
+From the identified geometry (estimation.identification.identified_geometry) predict Mt1(lambda) at every
 reachable pressure, choose the pressure that minimises the peak (``hinf``) or Mt1 at lambda = 1 of the
 identified rig's own natural frequency (``lambda1``), and express it in the terms the pressure controller
 speaks: its ``target_zeta_a`` is inverted with the NOMINAL geometry, so the target that makes the controller

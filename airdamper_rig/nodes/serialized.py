@@ -18,7 +18,7 @@ from typing import Any
 from rclpy.publisher import Publisher
 from rclpy.serialization import deserialize_message, serialize_message
 
-from airdamper_rig.bag.cdr import CDR_LE
+from airdamper_rig.cdr import CDR_LE
 from airdamper_rig.contract import stamp_parts
 
 STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: int32 sec, uint32 nanosec

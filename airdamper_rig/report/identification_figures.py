@@ -15,10 +15,10 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from airdamper_rig.estimation.identification import FitResult, MeasuredCurve, rig_frf
 from airdamper_rig.estimation.sinefit import Z95
 from airdamper_rig.model.frf import magnitude_and_phase_deg
 from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.identification import FitResult, MeasuredCurve, rig_frf
 from airdamper_rig.model.tuning import OperatingPrediction, TuningPlan
 
 DPI = 110

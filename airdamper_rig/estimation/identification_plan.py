@@ -24,13 +24,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from airdamper_rig.model.geometry import RigGeometry
-from airdamper_rig.model.identification import (
+from airdamper_rig.estimation.identification import (
     JOINT_PRESSURE_RATIO,
     IdentificationError,
     MeasuredCurve,
     peak_frequency_hz,
 )
+from airdamper_rig.model.geometry import RigGeometry
 
 COARSE_POINTS = 8
 COARSE_LOW_RATIO = 0.5  # the coarse scan starts at this fraction of the nominal natural frequency
