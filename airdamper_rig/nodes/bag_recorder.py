@@ -26,6 +26,7 @@ from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from airdamper_rig.bag.errors import BagError
+from airdamper_rig.bag.receive_stamps import StampWindow
 from airdamper_rig.bag.recorder_config import RECORDER_PARAMETERS, RecorderConfig
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
 from airdamper_rig.bag.writer import BagWriter
@@ -123,12 +124,11 @@ class BagRecorder(Node):
     def drain(self) -> None:
         """Move every queued message of every subscription into the writer's pending batch.
 
-        Stamps: the DDS receive time (system clock); with sim time, that receive time carried over to
-        sim time (sim now - system now + receive time), kept within the sim time span since the last drain.
+        Stamps: the DDS receive time, carried over to sim time with sim time (bag/receive_stamps.py).
         """
         pending = self.writer.pending
         channel, stamp, payload = pending.channels.append, pending.stamps_ns.append, pending.payloads.append
-        shift, low, high = 0, 0, 2**63 - 1
+        window = StampWindow()
         if self.clock_take is not None:
             latest = None
             while (got := self.clock_take()) is not None:
@@ -142,16 +142,17 @@ class BagRecorder(Node):
                     while (got := take()) is not None:
                         self.early.append((cid, got[0]))
                 return
-            shift, low = high - time.time_ns(), max(self.last_sim_ns, high - 10**9)
+            window = StampWindow.on_sim_time(high, time.time_ns(), self.last_sim_ns)
             self.last_sim_ns = high
             for cid, early in self.early:
                 channel(cid), stamp(high), payload(early)
             self.early.clear()
+        log_time = window.stamp
         for cid, take in self.takes:
             while (got := take()) is not None:
                 channel(cid)
                 payload(got[0])
-                stamp(min(max((got[1]["received_timestamp"] or time.time_ns()) + shift, low), high))
+                stamp(log_time(got[1]["received_timestamp"] or time.time_ns()))
 
     def flush(self) -> None:
         self.drain()
