@@ -1,14 +1,14 @@
 """`airdamper tune --criterion hinf|lambda1`: the paper's job done on the real plant.
 
-Without --identify-pa and --lambda, tune first finds the rig (model/identification_plan.py): a coarse scan
-at the starting pressure up to the cam's limit, a preliminary fit, and identification pressures at which
-the resonance lies inside the cam's range, each swept around its resonance. With them, the identification
-sweeps are at the --identify-pa pressures over the --lambda list. Then: joint fit of the identified rig ->
-the pressure in the controller's window that minimises the predicted peak (hinf) or Mt1 at lambda = 1
-(lambda1) -> commanded through the pressure controller as the nominal-terms target_zeta_a whose inversion is
-that pressure -> a short verification sweep around the predicted peak -> tune.json and tune.png (plus
-fit.json, fit.png and one run folder per sweep) in the output folder. Every sweep is `airdamper sweep`'s
-(cli/sweep.py). On the real rig the controller is left at the tuned setting.
+Without --identify-pa and --lambda, tune first finds the rig (estimation/identification_plan.py): a coarse
+scan at the starting pressure up to the cam's limit, a preliminary fit, and identification pressures at
+which the resonance lies inside the cam's range, each swept around its resonance. With them, the
+identification sweeps are at the --identify-pa pressures over the --lambda list. Then: joint fit of the
+identified rig -> the pressure in the controller's window that minimises the predicted peak (hinf) or Mt1 at
+lambda = 1 (lambda1) -> commanded through the pressure controller as the nominal-terms target_zeta_a whose
+inversion is that pressure -> a short verification sweep around the predicted peak -> tune.json and tune.png
+(plus fit.json, fit.png and one run folder per sweep) in the output folder. Every sweep is `airdamper
+sweep`'s (experiment/sweep.py). On the real rig the controller is left at the tuned setting.
 """
 
 from __future__ import annotations
@@ -16,14 +16,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
-from airdamper_rig.cli import sweep
+from airdamper_rig.estimation.sweep_plan import DEFAULT_LAMBDAS, parse_lambdas
+from airdamper_rig.experiment.sim_graph import start_sim_graph
+from airdamper_rig.experiment.sweep import Sweep, SweepSettings
 from airdamper_rig.runfolder import calibration_in_effect, utc_now, write_run_json
+
+if TYPE_CHECKING:
+    from airdamper_rig.bringup.graph import Graph
 
 DEFAULT_IDENTIFY_PA = (2.0e5, 3.5e5)
 START_PA = DEFAULT_IDENTIFY_PA[0]  # the starting setting of an identification that finds the rig
@@ -87,6 +91,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from airdamper_rig.cli.sigterm import stop_on_sigterm
     from airdamper_rig.cli.up import check_firmware_argument
 
     try:
@@ -95,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(firmware_error)
         auto = args.identify_pa is None and args.lambdas is None
         pressures = _pressures(args.identify_pa or ",".join(f"{p:g}" for p in DEFAULT_IDENTIFY_PA))
-        lambdas = sweep.parse_lambdas(args.lambdas or ",".join(str(v) for v in sweep.DEFAULT_LAMBDAS))
+        lambdas = parse_lambdas(args.lambdas or ",".join(str(v) for v in DEFAULT_LAMBDAS))
         if args.verify_points < 1 or not (math.isfinite(args.verify_span) and 0 < args.verify_span < 0.5):
             raise ValueError("--verify-points must be >= 1 and --verify-span in (0, 0.5)")
     except ValueError as exc:
@@ -107,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"airdamper tune: cannot create the run folder {out}: {exc.strerror}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, sweep._interrupt)
+    stop_on_sigterm()
     return Tune(args, [] if auto else pressures, [] if auto else lambdas, out).execute()
 
 
@@ -139,14 +144,14 @@ class Tune:
         pressures: list[float],
         lambdas: list[float],
         out: Path,
-        graph: Any = None,
+        graph: Graph | None = None,
     ) -> None:
         """``graph``: a graph already up (`airdamper commission`'s), used and left running."""
         self.args, self.pressures, self.lambdas, self.out = args, pressures, lambdas, out
-        self.graph: Any = graph
+        self.graph = graph
         self._owns_graph = graph is None
         self.started = utc_now()
-        self.last_sweep: Any = None  # the newest sweep.Sweep: the parameters and boards it saw
+        self.last_sweep: Sweep | None = None  # the newest sweep: the parameters and boards it saw
         self.finding: dict[str, Any] = {}  # how the rig was found (auto mode): scans and plan, for tune.json
         self.scans: list[Path] = []  # the coarse scans' run folders (auto mode)
         self.phases: dict[str, float] = {}  # phase -> wall seconds, in order
@@ -185,7 +190,7 @@ class Tune:
     def _execute(self) -> int:
         try:
             if self.args.sim and self.graph is None:
-                self.graph = sweep.start_sim_graph(
+                self.graph = start_sim_graph(
                     self.out,
                     self.args.params,
                     self.args.real_time_factor,
@@ -207,8 +212,8 @@ class Tune:
     def _tune(self) -> int:
         from airdamper_rig.cli.fit import load_curves
         from airdamper_rig.cli.fit import write_outputs as write_fit
+        from airdamper_rig.estimation.identification import IdentificationError, fit_curves
         from airdamper_rig.model import tuning
-        from airdamper_rig.model.identification import IdentificationError, fit_curves
 
         nominal, window, max_hz = self._controller()
         self._phase("controller parameters")
@@ -260,7 +265,7 @@ class Tune:
         self, nominal: Any, window: tuple[float, float], free: list[str] | None
     ) -> list[tuple[float, list[float]]]:
         """The --identify-pa x --lambda sweeps, refused (PlanError) before measuring when they cannot work."""
-        from airdamper_rig.model.identification import IdentificationError, check_experiment
+        from airdamper_rig.estimation.identification import IdentificationError, check_experiment
 
         outside = [p for p in self.pressures if not window[0] <= p <= window[1]]
         if outside:
@@ -280,11 +285,11 @@ class Tune:
     def _find_the_rig(
         self, nominal: Any, window: tuple[float, float], max_hz: float
     ) -> tuple[list[tuple[float, list[float]]], Any]:
-        """Coarse scans, preliminary fits and the identification plan (model/identification_plan.py): the
+        """Coarse scans, preliminary fits and the identification plan (estimation/identification_plan.py): the
         sweeps (pressure, nominal lambdas) and the first scan's curve (the starting setting's)."""
         from airdamper_rig.cli.fit import load_curves
-        from airdamper_rig.model import identification_plan as planning
-        from airdamper_rig.model.identification import IdentificationError, fit_curves
+        from airdamper_rig.estimation import identification_plan as planning
+        from airdamper_rig.estimation.identification import IdentificationError, fit_curves
 
         f1 = nominal.natural_frequency_hz
         top = max_hz * (1.0 - 1e-9) if math.isfinite(max_hz) else 2.0 * f1
@@ -351,22 +356,21 @@ class Tune:
 
         target = commanded_zeta_a(nominal, pressure_pa, *window) if zeta_a is None else zeta_a
         folder = self.out / name
-        folder.mkdir(parents=True, exist_ok=True)  # sweep.run() would; Sweep itself expects the folder
-        argv = [
-            "--zeta-a", repr(target), "--out", str(folder), "--lambda", ",".join(repr(v) for v in lambdas),
-            "--point-timeout", str(self.args.point_timeout),
-            "--settle-timeout", str(self.args.settle_timeout),
-            "--target-rel-std", repr(target_rel_std or self.args.target_rel_std),
-        ]  # fmt: skip
-        argv += ["--sim"] * self.args.sim + ["--firmware"] * self.args.firmware
-        argv += ["--no-record"] * self.args.no_record
-        parser = argparse.ArgumentParser()
-        sweep.add_arguments(parser)
+        folder.mkdir(parents=True, exist_ok=True)  # `airdamper sweep` would; Sweep itself expects the folder
+        settings = SweepSettings(
+            zeta_a=target,
+            sim=self.args.sim,
+            firmware=self.args.firmware,
+            record=not self.args.no_record,
+            target_rel_std=target_rel_std or self.args.target_rel_std,
+            point_timeout_s=self.args.point_timeout,
+            settle_timeout_s=self.args.settle_timeout,
+        )
         print(
             f"{name}: sweep at {pressure_pa:.6g} Pa (target_zeta_a {target:.6g} in nominal terms)",
             file=sys.stderr,
         )
-        self.last_sweep = sweep.Sweep(parser.parse_args(argv), lambdas, folder, graph=self.graph)
+        self.last_sweep = Sweep(settings, lambdas, folder, graph=self.graph)
         status = self.last_sweep.execute()
         if status == 130:
             raise KeyboardInterrupt

@@ -55,7 +55,7 @@ class RosFeed:
         from rclpy.clock import Clock, ClockType
 
         from airdamper_rig.bag.types import message_class
-        from airdamper_rig.nodes.common import qos_profile
+        from airdamper_rig.nodes.qos import qos_profile
 
         self.client, self.state = client, state
         self._lock = threading.Lock()
@@ -89,8 +89,8 @@ class RosFeed:
         return on_message
 
     def flush(self) -> None:
-        """Decode what was buffered (in bulk, airdamper_rig.bag.cdr) into the state."""
-        from airdamper_rig.bag.cdr import (
+        """Decode what was buffered (in bulk, airdamper_rig.cdr) into the state."""
+        from airdamper_rig.cdr import (
             CdrError,
             decode_float64,
             decode_joint_states,
