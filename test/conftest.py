@@ -40,6 +40,13 @@ __all__ = [
 VENV_BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
+SIM_REAL_TIME_FACTOR = 3.0
+"""The plant's speed in sim tests whose assertions are all in plant time or on the measurement (points,
+stamps, fits, board dialogues in device time; no wall-clock bound). The pacer never bursts: a plant that
+falls behind is rebased, and it holds while a host does not read its board (sim/pacing.py, sim/stepping.py),
+so on a saturated machine it runs as fast as the machine lets it, with no sample lost on a board link; on a
+free one 3x is what a graph keeps up with beside the suite's other lane (docs/performance.md, bench_graph:
+5x alone, 3x at load 7)."""
 
 
 DOMAIN_IDS = (*range(1, 102), *range(215, 233))

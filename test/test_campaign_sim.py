@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SIM_REAL_TIME_FACTOR
 
 from airdamper_rig.bag.cdr import decode_float64
 from airdamper_rig.bag.reader import open_bag
@@ -26,7 +27,7 @@ from airdamper_rig.model.geometry import DEFAULT_GEOMETRY
 VENV_BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
 FOLDERS = ("01-case-i-no-damper", "02-case-ii-k-0-2-zeta-a-0-2", "03-case-iii-k-0-4-zeta-a-0-33")
-RTF = "3"  # the graph keeps up at 3-5x on the shared 2-core machine (docs/performance.md)
+RTF = str(SIM_REAL_TIME_FACTOR)  # every assertion is in plant time or on the measurement
 
 
 def campaign(out: Path, *extra: str) -> list[str]:

@@ -1,5 +1,5 @@
-"""`airdamper commission --sim --yes` end to end, once (the sim at twice real time; every assertion is on
-plant-time results): a rig presented under shuffled anonymous pty names with unnamed LVDT boards, LVDT gain
+"""`airdamper commission --sim --yes` end to end, once (the sim at SIM_REAL_TIME_FACTOR; every assertion is
+on plant-time results): a rig presented under shuffled anonymous pty names with unnamed LVDT boards, LVDT gain
 and offset errors of a few percent and a transducer offset of tens of kPa that only the sim knows, and a
 stiffer spring with a narrower capillary than nominal (the symptom rig: it resonates above the cam at the
 starting pressure, so tune must find it). The run must end with every node on the right board,
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import VENV_BIN
+from conftest import SIM_REAL_TIME_FACTOR, VENV_BIN
 
 from airdamper_rig.estimation.curve import read_curve_csv
 from airdamper_rig.model import optima
@@ -75,7 +75,7 @@ def test_commission_finds_calibrates_identifies_and_tunes_an_anonymous_rig(
     folder = tmp_path / "commission"
     command = [
         str(VENV_BIN / "airdamper"), "commission", str(folder), "--sim", "--yes", "--params", str(truth_file),
-        "--real-time-factor", "2", "--no-record", "--verify-points", "3",
+        "--real-time-factor", str(SIM_REAL_TIME_FACTOR), "--no-record", "--verify-points", "3",
     ]  # fmt: skip
     done = subprocess.run(command, capture_output=True, text=True, timeout=2300)
     assert done.returncode == 0, f"seed {seed}\n" + done.stdout[-4000:] + done.stderr[-8000:]

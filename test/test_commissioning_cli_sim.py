@@ -18,6 +18,7 @@ import pytest
 import yaml
 from conftest import (
     CONFIG,
+    SIM_REAL_TIME_FACTOR,
     VENV_BIN,
     NodeProcesses,
     diagnostic_level,
@@ -38,7 +39,8 @@ BOARDS = {"cam_motor": "cam_motor", "lvdt_base": "lvdt_base", "lvdt_sprung": "lv
 
 
 class Rig:
-    """sim_plant running at twice real time in its own ROS domain; its board links in ``devices``."""
+    """sim_plant at SIM_REAL_TIME_FACTOR (the verbs talk to the boards in device time) in its own ROS domain;
+    its board links in ``devices``."""
 
     def __init__(self, folder: Path, devices: Path, process: subprocess.Popen) -> None:
         self.folder, self.devices, self.process = folder, devices, process
@@ -75,7 +77,7 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
         log = open(folder / "sim_plant.log", "wb")  # noqa: SIM115 - closed below
         process = subprocess.Popen(
             [str(VENV_BIN / "sim_plant"), "--ros-args", "-p", f"device_dir:={devices}",
-             "-p", "real_time_factor:=2.0", "-p", "seed:=5"],
+             "-p", f"real_time_factor:={SIM_REAL_TIME_FACTOR}", "-p", "seed:=5"],
             stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy(), start_new_session=True,
         )  # fmt: skip
         try:
@@ -242,7 +244,7 @@ def test_a_stale_or_foreign_calibration_is_a_warn_on_diagnostics(rig: Rig) -> No
     try:
         for node in sections:
             nodes.start("lvdt_publisher", "--ros-args", "--params-file", str(CONFIG / "rig.yaml"),
-                        "--params-file", str(CONFIG / "sim.yaml"),  # sim time: the plant runs at 2x
+                        "--params-file", str(CONFIG / "sim.yaml"),  # sim time: the plant runs faster
                         "--params-file", str(params), "-r", f"__node:={node}", name=node)  # fmt: skip
         with RosClient("test_diagnostics") as client:
             client.subscribe("/diagnostics", DiagnosticArray, on_diagnostics)

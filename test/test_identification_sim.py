@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import VENV_BIN, wait_until
+from conftest import SIM_REAL_TIME_FACTOR, VENV_BIN, wait_until
 
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.identification import rig_parameters
@@ -64,9 +64,9 @@ def test_sweep_then_fit_identifies_a_rig_that_differs_from_nominal(ros_domain: i
     params = plant_params_file(tmp_path, **TRUE_PLANT)
     sweep = [str(VENV_BIN / "airdamper"), "sweep", "--sim", "--params", str(params), "--lambda", LAMBDAS]
     # Identification precision (the default sweep stops at 2e-3). At 3e-4 zeta1's std is 1.9 % against its
-    # 5 % goal (2.6 sigma); at 1.5e-4 it is 1.0 %, and at twice real time the sweep takes 80 s
+    # 5 % goal (2.6 sigma); at 1.5e-4 it is 1.0 %, and the sweep is about 160 s of plant time
     # (measured 2026-12-15: 10 sweeps at 3e-4, zeta1 within 2.7 %; 4 at 1.5e-4, within 1.3 %)
-    sweep += ["--target-rel-std", "1.5e-4", "--real-time-factor", "2"]
+    sweep += ["--target-rel-std", "1.5e-4", "--real-time-factor", str(SIM_REAL_TIME_FACTOR)]
     proc = subprocess.run(
         [*sweep, "--no-record", "--out", str(out)], capture_output=True, text=True, timeout=1100
     )

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import SIM_REAL_TIME_FACTOR
 
 from airdamper_rig.estimation.dwell import read_dwells_csv
 from airdamper_rig.estimation.sweep_plan import physical_mt1
@@ -110,7 +111,7 @@ def test_sim_sweep_within_one_percent_of_physical_theory(ros_domain: int, tmp_pa
             "--zeta-a",
             "0.30",
             "--real-time-factor",
-            "2",  # not a timing test: the sim at twice real time (the graph keeps up, bench_graph)
+            str(SIM_REAL_TIME_FACTOR),  # not a timing test: timing.json is in plant time
             "--out",
             str(out),
         ],
@@ -167,7 +168,10 @@ def _node_pid(executable: str, run_dir: Path) -> int | None:
 @pytest.mark.timeout(900)
 def test_a_node_killed_mid_point_gets_that_point_measured_again(ros_domain: int, tmp_path: Path) -> None:
     out = tmp_path / "run"
+    # twice real time, not SIM_REAL_TIME_FACTOR: the kill must land inside the first point (about 4 s of
+    # plant time), after the test has seen the point start and found the node's pid on a loaded machine
     cmd = [str(VENV_BIN / "airdamper"), "sweep", "--sim", "--lambda", "0.9,1.2", "--zeta-a", "0.33"]
+    cmd += ["--real-time-factor", "2"]
     proc = subprocess.Popen(
         [*cmd, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )

@@ -8,7 +8,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import VENV_BIN
+from conftest import SIM_REAL_TIME_FACTOR, VENV_BIN
 from test_identification_sim import plant_params_file
 
 from airdamper_rig.model import optima
@@ -39,7 +39,7 @@ def test_tune_sim_chooses_a_pressure_within_half_a_percent_of_the_best(
             str(VENV_BIN / "airdamper"), "tune", "--sim", "--criterion", "hinf", "--params", str(params),
             "--identify-pa", "200000", "--lambda", "0.6,0.8,0.95,1.05,1.15,1.25,1.4,1.6,1.9",
             "--verify-points", "3", "--no-record", "--out", str(out),
-            "--real-time-factor", "2",  # not a timing test: the sim at twice real time (as test_sweep)
+            "--real-time-factor", str(SIM_REAL_TIME_FACTOR),  # not a timing test: plant time throughout
         ],
         capture_output=True, text=True, timeout=1400,
     )  # fmt: skip
