@@ -1,6 +1,11 @@
 """Issue 31 end to end: `airdamper campaign config/campaigns/paper.yaml --sim`, interrupted after its first
 sweep and resumed, on the whole graph against the simulated plant at a higher real-time factor (every
-assertion is in plant time or on the measurement). The no-damper sweep's bag shows the valve never opened."""
+assertion is in plant time or on the measurement). The no-damper sweep's bag shows the valve never opened.
+
+The test runs paper.yaml's three experiments as they are (rigs, settings, precision, paper tables) on
+PEAK_LAMBDAS, 10 of its 17 frequency ratios: every one around the three peaks and lambda = 1 (what the
+tables read), fewer on the flanks. paper.yaml itself, all 51 points, is bench_campaign's (`make bench`: the
+4-minute and 0.2 % goals); test_campaign checks its plan."""
 
 from __future__ import annotations
 
@@ -28,12 +33,33 @@ VENV_BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
 FOLDERS = ("01-case-i-no-damper", "02-case-ii-k-0-2-zeta-a-0-2", "03-case-iii-k-0-4-zeta-a-0-33")
 RTF = str(SIM_REAL_TIME_FACTOR)  # every assertion is in plant time or on the measurement
+PAPER = REPO / "config/campaigns/paper.yaml"
+# paper.yaml's lambdas from 0.9 to 1.15 all kept: the peaks (at about 0.98, 1.02 and 1.09), lambda = 1, and
+# the span of peak_of's Monte Carlo (from two points below the first point above the peak to the one after
+# it) as in paper.yaml; of the flanks 0.6, 0.8, 1.3 and 1.6 (the 2.0 point alone took 5-9 s of plant time)
+PEAK_LAMBDAS = [0.6, 0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.3, 1.6]
+PLANT_S_PER_POINT = 200.0 / 51  # the bound of the whole paper campaign: 51 points in under 200 s of plant
 
 
-def campaign(out: Path, *extra: str) -> list[str]:
+def peak_campaign(folder: Path) -> Path:
+    """paper.yaml on PEAK_LAMBDAS, its parameter files made absolute: the same sweeps, tables, max_error."""
+    import yaml
+
+    doc = yaml.safe_load(PAPER.read_text())
+    assert set(PEAK_LAMBDAS) < set(doc["lambda"])
+    doc["lambda"] = PEAK_LAMBDAS
+    for sweep in doc["sweeps"]:
+        if "params" in sweep:
+            sweep["params"] = str(PAPER.parent / sweep["params"])
+    path = folder / "paper_peaks.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def campaign(file: Path, out: Path, *extra: str) -> list[str]:
     return [
-        str(VENV_BIN / "airdamper"), "campaign", str(REPO / "config/campaigns/paper.yaml"), "--sim",
-        "--real-time-factor", RTF, "--out", str(out), *extra,
+        str(VENV_BIN / "airdamper"), "campaign", str(file), "--sim", "--real-time-factor", RTF,
+        "--out", str(out), *extra,
     ]  # fmt: skip
 
 
@@ -61,7 +87,9 @@ def test_paper_campaign_interrupted_and_resumed_gives_the_paper_table(
     ros_domain: int, tmp_path: Path
 ) -> None:
     out = tmp_path / "paper"
-    first = subprocess.Popen(campaign(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    file = peak_campaign(tmp_path)
+    points = 3 * len(PEAK_LAMBDAS)
+    first = subprocess.Popen(campaign(file, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
     stderr = first.stderr
     assert stderr is not None
@@ -82,7 +110,7 @@ def test_paper_campaign_interrupted_and_resumed_gives_the_paper_table(
     assert list(finished) == ["case (i): no damper"]
     kept = (out / "01-case-i-no-damper" / "curve.csv").read_bytes()
 
-    proc = subprocess.run(campaign(out), capture_output=True, text=True, timeout=1200)
+    proc = subprocess.run(campaign(file, out), capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-6000:]
     assert (out / "01-case-i-no-damper" / "curve.csv").read_bytes() == kept  # resumed, not re-measured
     assert "rig 1 " not in proc.stderr and "rig 2 " in proc.stderr and "rig 3 " in proc.stderr
@@ -91,10 +119,10 @@ def test_paper_campaign_interrupted_and_resumed_gives_the_paper_table(
     # plant time per point from each frequency's arrival (at a high real-time factor on a loaded machine the
     # sweep's own wall-time reactions cost plant time too: the 4-minute goal is bench_campaign's, at RTF 1)
     dwells = [d for f in FOLDERS for d in read_dwells_csv(out / f / "dwells.csv") if d.point]
-    assert len(dwells) == 51 and sum(d.time_to_point_s for d in dwells) < 200.0
+    assert len(dwells) == points and sum(d.time_to_point_s for d in dwells) < PLANT_S_PER_POINT * points
     with (out / "campaign.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 51 and (out / "campaign.png").is_file()
+    assert len(rows) == points and (out / "campaign.png").is_file()
     errors = np.array([float(r["error_rel"]) for r in rows])
     rel_std = np.array([float(r["mt1_std"]) / float(r["mt1"]) for r in rows])
     assert np.all(np.abs(errors) < 4.0 * rel_std + 5e-4), np.max(np.abs(errors) / rel_std)
@@ -123,10 +151,10 @@ def test_paper_campaign_interrupted_and_resumed_gives_the_paper_table(
     assert "damper detached: no pressure control, valve closed" in controller_messages(no_damper / "bag")
     for folder in FOLDERS:
         (frf,) = read_frf_uff(out / folder / "frf.uff")
-        assert len(frf.rows) == 17 and "mt1_std" in frf.companions
+        assert len(frf.rows) == len(PEAK_LAMBDAS) and "mt1_std" in frf.companions
         assert (out / folder / "frf.csv").is_file()
 
-    again = subprocess.run(campaign(out), capture_output=True, text=True, timeout=300)
+    again = subprocess.run(campaign(file, out), capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "starting the simulated graph" not in again.stderr  # nothing left to do
 
 
