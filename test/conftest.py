@@ -27,6 +27,7 @@ from typing import Any
 
 import pytest
 from suite_summary import pytest_runtest_logreport, pytest_sessionstart, pytest_terminal_summary
+from unit_lane import mark_long_tests
 
 from airdamper_rig.devices.emulators import BoardEmulator
 from airdamper_rig.rosclient import RosClient
@@ -40,6 +41,13 @@ __all__ = [
 VENV_BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
+SIM_REAL_TIME_FACTOR = 3.0
+"""The plant's speed in sim tests whose assertions are all in plant time or on the measurement (points,
+stamps, fits, board dialogues in device time; no wall-clock bound). The pacer never bursts: a plant that
+falls behind is rebased, and it holds while a host does not read its board (sim/pacing.py, sim/stepping.py),
+so on a saturated machine it runs as fast as the machine lets it, with no sample lost on a board link; on a
+free one 3x is what a graph keeps up with beside the suite's other lane (docs/performance.md, bench_graph:
+5x alone, 3x at load 7)."""
 
 
 DOMAIN_IDS = (*range(1, 102), *range(215, 233))
@@ -187,7 +195,9 @@ def uses_own_module_fixture(item: pytest.Item) -> bool:
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """``graph`` tests: also ``integration`` (before ``-m`` selects), in their lane, and first (the longest
-    units start first; their order within a module is kept: module-scoped graphs rely on it)."""
+    units start first; their order within a module is kept: module-scoped graphs rely on it). The long pure
+    tests: ``slow``, left out of `make unit` (test/unit_lane.py)."""
+    mark_long_tests(items)
     for item in items:
         module = item.module.__name__ if item.module else ""
         if item.get_closest_marker("graph") is not None:

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import SIM_REAL_TIME_FACTOR
 
 from airdamper_rig.estimation.dwell import read_dwells_csv
 from airdamper_rig.estimation.sweep_plan import physical_mt1
@@ -72,11 +73,9 @@ class _ClientLosingRequests:
 
 
 def test_a_frequency_request_lost_with_a_dying_cam_node_is_sent_again(tmp_path: Path) -> None:
-    from argparse import Namespace
+    from airdamper_rig.experiment.sweep import Sweep, SweepSettings
 
-    from airdamper_rig.cli.sweep import Sweep
-
-    sweep = Sweep(Namespace(), [1.0], tmp_path)
+    sweep = Sweep(SweepSettings(), [1.0], tmp_path)
     client = _ClientLosingRequests(lost=2)
     sweep._command_frequency(client, 2.5)
     assert [c[:2] for c in client.calls] == [("/cam_motor", {"excitation_hz": 2.5})] * 3
@@ -84,11 +83,9 @@ def test_a_frequency_request_lost_with_a_dying_cam_node_is_sent_again(tmp_path: 
 
 
 def test_a_frequency_request_unanswered_for_its_whole_budget_gives_up(tmp_path: Path) -> None:
-    from argparse import Namespace
+    from airdamper_rig.experiment.sweep import Sweep, SweepSettings
 
-    from airdamper_rig.cli.sweep import Sweep
-
-    sweep = Sweep(Namespace(), [1.0], tmp_path)
+    sweep = Sweep(SweepSettings(), [1.0], tmp_path)
     with pytest.raises(TimeoutError):
         never_answers = _ClientLosingRequests(lost=10**6)
         sweep._set_retrying(never_answers, "/cam_motor", "excitation_hz", 2.5, "", total_s=0.0)
@@ -110,7 +107,7 @@ def test_sim_sweep_within_one_percent_of_physical_theory(ros_domain: int, tmp_pa
             "--zeta-a",
             "0.30",
             "--real-time-factor",
-            "2",  # not a timing test: the sim at twice real time (the graph keeps up, bench_graph)
+            str(SIM_REAL_TIME_FACTOR),  # not a timing test: timing.json is in plant time
             "--out",
             str(out),
         ],
@@ -167,7 +164,10 @@ def _node_pid(executable: str, run_dir: Path) -> int | None:
 @pytest.mark.timeout(900)
 def test_a_node_killed_mid_point_gets_that_point_measured_again(ros_domain: int, tmp_path: Path) -> None:
     out = tmp_path / "run"
+    # twice real time, not SIM_REAL_TIME_FACTOR: the kill must land inside the first point (about 4 s of
+    # plant time), after the test has seen the point start and found the node's pid on a loaded machine
     cmd = [str(VENV_BIN / "airdamper"), "sweep", "--sim", "--lambda", "0.9,1.2", "--zeta-a", "0.33"]
+    cmd += ["--real-time-factor", "2"]
     proc = subprocess.Popen(
         [*cmd, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -193,7 +193,7 @@ def test_a_node_killed_mid_point_gets_that_point_measured_again(ros_domain: int,
 def test_hardware_no_damper_sweep_needs_the_operator_or_yes() -> None:
     import io
 
-    from airdamper_rig.cli.sweep import confirm_damper
+    from airdamper_rig.experiment.operator import confirm_damper
 
     confirm_damper(False, assume_yes=True)  # --yes: the operator did it beforehand
     with pytest.raises(ValueError, match=r"unhooked from the sprung mass.*--yes"):

@@ -15,21 +15,27 @@ from __future__ import annotations
 import contextlib
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
 from rclpy.clock import Clock, ClockType, ROSClock
 from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from airdamper_rig.bag.errors import BagError
+from airdamper_rig.bag.receive_stamps import StampWindow
+from airdamper_rig.bag.recorder_config import RECORDER_PARAMETERS, RecorderConfig
 from airdamper_rig.bag.types import message_class, message_definition, qos_record
-from airdamper_rig.bag.writer import STORAGES, BagWriter
-from airdamper_rig.nodes.common import Diagnostics, declare, guard_parameter_sets, matching_qos, spin
-from airdamper_rig.nodes.rclpy_adapter import detach_clock_subscription, raw_subscription
+from airdamper_rig.bag.writer import BagWriter
+from airdamper_rig.contract import CLOCK
+from airdamper_rig.nodes.diagnostics import Diagnostics
+from airdamper_rig.nodes.executors import spin
+from airdamper_rig.nodes.node_parameters import declare_parameters, guard_parameter_sets
+from airdamper_rig.nodes.qos import matching_qos
+from airdamper_rig.nodes.rclpy_adapter import clock_tick_qos, raw_subscription, set_sim_time, take_over_clock
 
 
 def default_output() -> str:
@@ -37,84 +43,24 @@ def default_output() -> str:
 
 
 class BagRecorder(Node):
-    """Node ``bag_recorder``: the parameters of contract C4 plus flush/discovery periods and queue depth."""
+    """Node ``bag_recorder``: records topics to a rosbag2 bag; its parameters are ``RECORDER_PARAMETERS``
+    (bag/recorder_config.py)."""
 
     def __init__(self) -> None:
         super().__init__("bag_recorder")
         guard_parameter_sets(self)
-        output = declare(
-            self, "output", "", "bag directory to create (default rosbag2_<date>)", read_only=True
-        )
-        topics = declare(
-            self,
-            "topics",
-            Parameter.Type.STRING_ARRAY,
-            "topics to record (empty + all_topics = every topic)",
-            read_only=True,
-        )
-        self.all_topics = declare(
-            self, "all_topics", False, "record every topic in the graph", read_only=True
-        )
-        storage = declare(self, "storage", "mcap", "storage plugin: mcap | sqlite3", read_only=True)
-        max_size = declare(
-            self,
-            "max_bag_size_bytes",
-            0,
-            "split the bag at this file size [bytes], 0 = no split",
-            minimum=0,
-            maximum=2**62,
-            read_only=True,
-        )
-        max_duration = declare(
-            self,
-            "max_bag_duration_s",
-            0.0,
-            "split the bag at this duration [s], 0 = no split",
-            minimum=0.0,
-            maximum=1e9,
-            read_only=True,
-        )
-        flush_s = declare(
-            self,
-            "flush_period_s",
-            0.5,
-            "wall-clock period of making the bag readable on disk [s]",
-            minimum=0.05,
-            maximum=10.0,
-            read_only=True,
-        )
-        discovery_s = declare(
-            self,
-            "discovery_period_s",
-            0.5,
-            "wall-clock period of looking for new topics [s]",
-            minimum=0.05,
-            maximum=10.0,
-            read_only=True,
-        )
-        drain_s = declare(
-            self,
-            "drain_period_s",
-            0.02,
-            "wall-clock period of taking the queued messages of every subscription [s]",
-            minimum=0.001,
-            maximum=1.0,
-            read_only=True,
-        )
-        self.queue_depth = declare(
-            self, "queue_depth", 2000, "subscription queue depth [messages]", minimum=1, maximum=1_000_000,
-            read_only=True,
-        )  # fmt: skip
-        if storage not in STORAGES:
-            raise ValueError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
-        self.topics = [self.resolve_topic_name(t) for t in (topics or [])]
-        if not self.topics and not self.all_topics:
+        config = declare_parameters(self, RECORDER_PARAMETERS, RecorderConfig())
+        if not config.records_something():
             raise ValueError("nothing to record: give topics or set all_topics to true")
+        self.all_topics, self.queue_depth = config.all_topics, config.queue_depth
+        self.topics = [self.resolve_topic_name(t) for t in config.topics]
         try:
             self.writer = BagWriter(
-                Path(output or default_output()), storage=storage, max_bag_size_bytes=max_size,
-                max_bag_duration_s=max_duration,
-            )  # fmt: skip
+                Path(config.output or default_output()),
+                storage=config.storage,
+                max_bag_size_bytes=config.max_bag_size_bytes,
+                max_bag_duration_s=config.max_bag_duration_s,
+            )
         except (BagError, OSError) as exc:
             raise ValueError(str(exc)) from None
         self.clock = cast(ROSClock, self.get_clock())  # the node clock: ROS time (sim time when active)
@@ -125,26 +71,22 @@ class BagRecorder(Node):
         self.subscriptions_by_topic: dict[str, Any] = {}
         self.diagnostics = Diagnostics(self, hardware_id=str(self.writer.path))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(discovery_s, self.discover, clock=steady)
-        self.create_timer(drain_s, self.drain, clock=steady)
-        self.create_timer(flush_s, self.flush, clock=steady)
+        self.create_timer(config.discovery_period_s, self.discover, clock=steady)
+        self.create_timer(config.drain_period_s, self.drain, clock=steady)
+        self.create_timer(config.flush_period_s, self.flush, clock=steady)
         self.clock_take = self._drain_clock_source()
-        self.get_logger().info(f"recording to {self.writer.path} ({storage})")
+        self.get_logger().info(f"recording to {self.writer.path} ({config.storage})")
         self.discover()
 
-    def _drain_clock_source(self) -> Any:
-        """With sim time, read /clock in the drain instead of rclpy's per-message /clock callback.
-
-        rclpy's TimeSource subscribes /clock with one executor wake-up per message (50/s at real-time
-        factor 1, more when the sim runs faster). Its subscription is replaced by an rcl subscription the
-        drain takes from, handing the newest /clock to the same TimeSource (so the node clock is sim time
-        as before, updated every drain)."""
-        if not detach_clock_subscription(self):
+    def _drain_clock_source(self) -> Callable[[], Any] | None:
+        """With sim time, /clock is taken over (rclpy_adapter.take_over_clock) and read in the drain: the
+        newest tick of a raw subscription sets the node clock every drain (sim time as before), instead of
+        one executor wake-up per /clock message through rclpy's TimeSource."""
+        if take_over_clock(self) is None:
             return None
-        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-        handle = raw_subscription(self, ClockMsg, "/clock", qos)
+        handle = raw_subscription(self, ClockMsg, CLOCK.name, clock_tick_qos())
         self.handles.append(handle)
-        return lambda: handle.take_message(ClockMsg, False)
+        return lambda: handle.take_message(ClockMsg, True)
 
     def discover(self) -> None:
         """Subscribe to every wanted topic that has a publisher and is not recorded yet."""
@@ -182,18 +124,17 @@ class BagRecorder(Node):
     def drain(self) -> None:
         """Move every queued message of every subscription into the writer's pending batch.
 
-        Stamps: the DDS receive time (system clock); with sim time, that receive time carried over to
-        sim time (sim now - system now + receive time), kept within the sim time span since the last drain.
+        Stamps: the DDS receive time, carried over to sim time with sim time (bag/receive_stamps.py).
         """
         pending = self.writer.pending
         channel, stamp, payload = pending.channels.append, pending.stamps_ns.append, pending.payloads.append
-        shift, low, high = 0, 0, 2**63 - 1
+        window = StampWindow()
         if self.clock_take is not None:
             latest = None
             while (got := self.clock_take()) is not None:
                 latest = got[0]
             if latest is not None:
-                self._time_source.clock_callback(latest)
+                set_sim_time(self.clock, latest)
         if self.clock.ros_time_is_active:
             high = self.clock.now().nanoseconds
             if high == 0:  # sim time before the first /clock: held, stamped with the first clock value
@@ -201,16 +142,17 @@ class BagRecorder(Node):
                     while (got := take()) is not None:
                         self.early.append((cid, got[0]))
                 return
-            shift, low = high - time.time_ns(), max(self.last_sim_ns, high - 10**9)
+            window = StampWindow.on_sim_time(high, time.time_ns(), self.last_sim_ns)
             self.last_sim_ns = high
             for cid, early in self.early:
                 channel(cid), stamp(high), payload(early)
             self.early.clear()
+        log_time = window.stamp
         for cid, take in self.takes:
             while (got := take()) is not None:
                 channel(cid)
                 payload(got[0])
-                stamp(min(max((got[1]["received_timestamp"] or time.time_ns()) + shift, low), high))
+                stamp(log_time(got[1]["received_timestamp"] or time.time_ns()))
 
     def flush(self) -> None:
         self.drain()
@@ -232,7 +174,7 @@ class BagRecorder(Node):
             raise SystemExit(1) from None
 
     def close(self) -> None:
-        """Finish the bag (called on SIGINT/SIGTERM by common.spin)."""
+        """Finish the bag (called on SIGINT/SIGTERM by executors.spin)."""
         if self.writer.failure:
             return
         with contextlib.suppress(Exception):  # the context may be gone after SIGINT: keep what was taken
