@@ -42,6 +42,7 @@ class Rig:
     seed: int = 0
     valve_stuck: bool = False
     silent: bool = False
+    report_applied: bool = False  # the board reports the opening it applied (as the real board does)
     limits: SafetyLimits = LIMITS
     t_s: float = 0.0
     truth: list[float] = field(default_factory=list)
@@ -74,7 +75,8 @@ class Rig:
                 self._apply(0.0)
         else:
             self._silent_since = None
-            self._apply(self.loop.on_reading(self.t_s, reading).valve_command)
+            applied = self.applied if self.report_applied else None
+            self._apply(self.loop.on_reading(self.t_s, reading, applied=applied).valve_command)
         self.states.append(self.loop.state)
 
     def _apply(self, command: float) -> None:
@@ -246,6 +248,31 @@ def test_silence_holds_and_control_resumes_when_readings_return() -> None:
     rig.run(5.0)
     assert rig.loop.state is LoopState.CONTROL
     assert rig.loop.faults == 0
+
+
+@pytest.mark.parametrize("setpoint_pa", [2.0e5, 1.5e5, 4.0e5])
+def test_a_step_interrupted_by_holds_resumes_and_settles_at_its_setpoint(setpoint_pa: float) -> None:
+    """A loaded host: the watchdog closes the valve for a while every 1.5 s of a step (0.6 s without a
+    reading, 0.1 s past the timeout). Each hold resumes what the loop was doing: the step reaches its
+    setpoint and is reported (with its holds in its time), the loop delay measured from the board's applied
+    valve stays the board's, and nothing faults."""
+    rig = Rig(TARGET_PA, report_applied=True).run(20.0)
+    rig.loop.take_settled_steps()
+    rig.loop.set_setpoint(setpoint_pa)
+    holds = 0
+    for _ in range(12):
+        rig.silent = True
+        rig.run(0.6)
+        holds += rig.loop.state is LoopState.HOLD
+        rig.silent = False
+        rig.run(0.9)
+    rig.run(40.0)
+    assert holds == 12 and rig.loop.faults == 0, rig.loop.fault_reason
+    assert rig.loop.state is LoopState.CONTROL
+    assert abs(np.mean(rig.truth[-300:]) - setpoint_pa) < 0.005 * setpoint_pa
+    (step,) = rig.loop.take_settled_steps()
+    assert step.to_pa == setpoint_pa and step.limit_s <= step.settled_s < 30.0
+    assert rig.loop.delay.seconds < 0.05  # the board applies a command at the next period here
 
 
 def test_inactive_loop_commands_nothing_and_the_observer_knows_the_valve_is_closed() -> None:

@@ -234,6 +234,8 @@ class PressureLoop:
         self._moved_pa = 0.0  # how far the pressure certainly moved since the previous reading
         self._last_stamp_s: float | None = None
         self._held_command: float | None = None  # the command before a hold (the valve may have kept it)
+        self._hold_stamp_s = math.nan  # when the hold closed the valve [s of sample time]
+        self._interval_had_hold = False  # the valve changed mid-interval: it teaches no conductance
         self._state_before_hold = LoopState.WAITING
         self._fill_valve_s = 0.0
         self._settled: list[StepRecord] = []
@@ -298,7 +300,7 @@ class PressureLoop:
         applying (None if it does not), the valve's state since the previous reading."""
         if self.state is LoopState.HOLD:
             self.state = self._state_before_hold
-        opening = self._opening_since_last(applied)
+        opening = self._opening_since_last(stamp_s, applied)
         elapsed, dt = self._advance_time(stamp_s, applied)
         self.last_reading_pa = reading_pa
         filtered = self.filter.update(reading_pa, dt)
@@ -310,14 +312,21 @@ class PressureLoop:
         return LoopStep(self.valve_command, filtered)
 
     def on_silence(self, silent_s: float, timeout_s: float) -> float | None:
-        """Watchdog: no reading for ``silent_s`` [s, steady]; returns 0 (close) when a hold starts."""
+        """Watchdog: no reading for ``silent_s`` [s of the time the tank moves in: steady on hardware, plant
+        time on sim time]; returns 0 (close) when a hold starts. The hold keeps what the loop was doing: the
+        next reading resumes it (the transfer, or the holding PID with its integral; a gap of more than
+        ``MAX_GAP_S`` starts a new transfer), towards the same setpoint, and the step in progress goes on
+        (its settle time includes the hold). The closing command is recorded, untimed: the board's report
+        of it comes only when the readings return, and an older closed command must not be timed by it."""
         if silent_s <= timeout_s or self.state is LoopState.HOLD:
             return None
         self._held_command = self.valve_command
         self._state_before_hold = self.state
         self.state = LoopState.HOLD
         self.valve_command = 0.0
-        self.steps.abandon()
+        if self._last_stamp_s is not None:
+            self._hold_stamp_s = self._last_stamp_s + silent_s
+            self.delay.sent(self._hold_stamp_s, 0.0, timed=False)
         return 0.0
 
     def reset_fault(self) -> str:
@@ -337,11 +346,19 @@ class PressureLoop:
         return ""
 
     # ---- internals --------------------------------------------------------------------------------------
-    def _opening_since_last(self, applied: float | None) -> float:
-        """The valve's opening since the previous reading: as the board reports it, else as commanded."""
-        if applied is not None and math.isfinite(applied):
-            return max(-1.0, min(1.0, applied))
-        return 0.0 if self._held_command is not None else self.valve_command
+    def _opening_since_last(self, stamp_s: float, applied: float | None) -> float:
+        """The valve's mean opening since the previous reading: as the board reports it, else as commanded.
+        An interval the watchdog's hold cut in two had the command before the hold until the hold, then
+        what the board reports (else closed): the time-weighted mean (the flow is linear in the opening)."""
+        self._interval_had_hold = self._held_command is not None
+        after = max(-1.0, min(1.0, applied)) if applied is not None and math.isfinite(applied) else None
+        if self._held_command is None:
+            return self.valve_command if after is None else after
+        last = self._last_stamp_s
+        if last is None or not stamp_s > last or not math.isfinite(self._hold_stamp_s):
+            return 0.0 if after is None else after
+        before = min(max((self._hold_stamp_s - last) / (stamp_s - last), 0.0), 1.0)
+        return before * self._held_command + (1.0 - before) * (0.0 if after is None else after)
 
     def _advance_time(self, stamp_s: float, applied: float | None) -> tuple[float, float]:
         """(seconds since the previous reading, the same or 0 after a gap), growing the safety observer over
@@ -428,7 +445,12 @@ class PressureLoop:
         """Feed the conductance learner while the valve is well open (the nominal valve's pressure change
         over the interval, a unit heat exchange's, the air counted at ``scale``); when a stretch ends, the
         gas observer gets the air its count missed at the scale the stretch taught."""
-        if abs(opening) < LEARN_OPENING or self.state is not LoopState.CONTROL or elapsed_s > MAX_GAP_S:
+        if (
+            abs(opening) < LEARN_OPENING
+            or self.state is not LoopState.CONTROL
+            or elapsed_s > MAX_GAP_S
+            or self._interval_had_hold
+        ):
             self._close_stretch()
             return
         relaxation = self.gas.relaxation

@@ -117,9 +117,12 @@ class LoopDelay:
         """The distinct commands sent at or after ``since_s`` [s] (the valve may still apply any of them)."""
         return tuple(dict.fromkeys(c for t, c, _ in self._sent if t >= since_s))
 
-    def sent(self, stamp_s: float, command: float) -> None:
+    def sent(self, stamp_s: float, command: float, timed: bool = True) -> None:
+        """A command sent at ``stamp_s`` [s]; ``timed`` False: it is never used to measure the delay (the
+        watchdog's close: its applied report can only come with the reading that ends the silence)."""
         last = self._sent[-1][1] if self._sent else math.nan
-        self._sent.append((stamp_s, command, not abs(command - last) < DISTINCT_COMMAND))
+        distinct = timed and not abs(command - last) < DISTINCT_COMMAND
+        self._sent.append((stamp_s, command, distinct))
 
     def applied(self, stamp_s: float, applied: float) -> None:
         changed = not abs(applied - self._applied) < APPLIED_RESOLUTION

@@ -15,6 +15,7 @@ from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
+from airdamper_rig.control.frame_silence import FrameSilence
 from airdamper_rig.control.pressure_loop import (
     PRESSURE_CONTROLLER_PARAMETERS,
     LoopState,
@@ -57,8 +58,8 @@ class PressureController(BoardNode):
         self.calibration_record = declare_parameters(self, CALIBRATION_RECORD_PARAMETERS, CalibrationRecord())
         self.plan = self.config.plan(self.geometry)
         self.loop = PressureLoop(self.config, self.plan.pressure_pa)
-        self._last_stamp_s: float | None = None
-        self._last_frame_steady = time.monotonic()
+        self._silence = FrameSilence(self.sim_time)  # plant time on sim time, steady clock on hardware
+        self._silence.frame(time.monotonic(), None)
         self._reported_state = self.loop.state
         self.pub_pressure = self.create_publisher(FluidPressure, "/damper/pressure", 10)
         self.pub_filtered = self.create_publisher(FluidPressure, "/damper/pressure_filtered", 10)
@@ -88,8 +89,7 @@ class PressureController(BoardNode):
     def on_frame(self, frame: DeviceFrame, stamp_s: float) -> None:
         if not isinstance(frame, PressureSample):
             return
-        self._last_frame_steady = time.monotonic()
-        self._last_stamp_s = stamp_s
+        self._silence.frame(time.monotonic(), self._last_tick_s)
         pressure_pa = self.transducer.to_pa(frame.counts)
         step = self.loop.on_reading(stamp_s, pressure_pa, actuate=self.active, applied=frame.valve_command)
         if self.active:
@@ -121,12 +121,10 @@ class PressureController(BoardNode):
         self._gas_msg.publish_if_heard(self.pub_gas, None, ratio * self.loop.valve.temperature_k)
 
     def _silent_s(self) -> float:
-        """Seconds without a pressure frame: steady clock, or plant time when that runs faster (sim)."""
-        silent = time.monotonic() - self._last_frame_steady
-        now = self.ros_time_s()
-        if now is not None and self._last_stamp_s is not None:
-            silent = max(silent, now - self._last_stamp_s)
-        return silent
+        """Seconds without a handled pressure frame (control/frame_silence.py): steady clock on hardware;
+        on sim time the plant time since then (the newest /clock tick, not extrapolated: a stalled plant
+        moves no air), so neither a starved plant nor the controller's own unread backlog is silence."""
+        return self._silence.silent_s(time.monotonic(), self._last_tick_s)
 
     def _watchdog(self) -> None:
         if not self.active:
