@@ -29,6 +29,7 @@ MAX_PA = 6.0e5
 LIMITS = SafetyLimits(pressure_max_pa=MAX_PA)
 CONFIG = replace(PressureControllerConfig.for_rig(GEOM), limits=LIMITS)  # the defaults (config/rig.yaml)
 ALLOWED_PA = 1.02 * MAX_PA  # the goal: never above pressure_max_pa + 2 %
+BOARD_WATCHDOG_S = 1.04  # firmware/common/main.c: 1 s, checked at every 32.8 ms timer wrap
 
 
 @dataclass
@@ -43,6 +44,7 @@ class Rig:
     valve_stuck: bool = False
     silent: bool = False
     report_applied: bool = False  # the board reports the opening it applied (as the real board does)
+    host_died_s: float = math.inf  # the loop runs no more from here; the board's watchdog then closes
     limits: SafetyLimits = LIMITS
     t_s: float = 0.0
     truth: list[float] = field(default_factory=list)
@@ -68,6 +70,11 @@ class Rig:
         self.t_s += PERIOD_S
         (row,) = self.plant.advance(self.t_s, inputs, [self.t_s])
         self.truth.append(0.5 * (row[PT1] + row[PT2]))
+        if self.t_s >= self.host_died_s:  # the board keeps the last opening for its watchdog
+            if self.t_s - self.host_died_s >= BOARD_WATCHDOG_S:
+                self.applied = 0.0
+            self.states.append(self.loop.state)
+            return
         reading = self.sensor.measure(row[PT1])
         if self.silent or reading is None:
             self._silent_since = self.t_s if self._silent_since is None else self._silent_since
@@ -168,6 +175,40 @@ def test_failure_during_a_full_fill_to_the_limit_never_over_pressurises(
     assert rig.applied <= 0.0
 
 
+@pytest.mark.parametrize("conductance_scale", [1.0, 2.0])
+@pytest.mark.parametrize(("setpoint_pa", "p0_pa"), [(MAX_PA, 4.0e5), (0.98 * MAX_PA, 2.0e5), (5.0e5, 3.5e5)])
+def test_a_host_that_dies_at_any_moment_of_a_fill_leaves_the_tank_below_the_limit(
+    conductance_scale: float, setpoint_pa: float, p0_pa: float
+) -> None:
+    """The board keeps the last opening for its watchdog after the host dies: each fill is planned at an
+    opening the headroom survives for that long (issue 27 x 28), wherever in the fill the host dies."""
+    fill = Rig(setpoint_pa, p0_pa=p0_pa, conductance_scale=conductance_scale).run(30.0)
+    # the fill still lands (at the limit: a sensor tolerance below it, where the observer stops filling)
+    assert abs(fill.truth[-1] - setpoint_pa) <= LIMITS.tolerance_pa
+    reached = next(i for i, p in enumerate(fill.truth) if p > setpoint_pa - LIMITS.tolerance_pa)
+    peaks = []
+    for died_s in np.linspace(0.2, reached * PERIOD_S + 1.0, 12):
+        rig = Rig(setpoint_pa, p0_pa=p0_pa, conductance_scale=conductance_scale, host_died_s=died_s)
+        rig.run(died_s + BOARD_WATCHDOG_S + 1.0)
+        peaks.append(rig.peak_pa)
+    assert max(peaks) <= MAX_PA, [round(p) for p in peaks]
+
+
+def test_a_frozen_reading_that_dithers_by_a_count_during_a_fill_is_a_fault_at_once() -> None:
+    """The firmware board's frozen voltage still dithers by a count: no reading repeats for long, but the
+    readings do not follow the rise the fill certainly makes."""
+    rig = Rig(3.5e5, p0_pa=2.0e5)
+    while rig.truth[-1:] == [] or rig.truth[-1] < 2.3e5:
+        rig.step()
+    t_fail, frozen, dither = rig.t_s, rig.truth[-1], 1.0e6 / 1024  # a 10-bit count of a 10 bar span
+    counts = np.random.default_rng(5)
+    rig.sensor.measure = lambda _p: frozen + dither * int(counts.integers(0, 2))  # type: ignore[assignment]
+    rig.run(3.0)
+    assert rig.seconds_until(LoopState.FAULT, t_fail) <= 0.5
+    assert "frozen" in rig.loop.fault_reason
+    assert rig.applied == 0.0
+
+
 def test_frozen_reading_at_steady_state_is_a_fault_within_3_s() -> None:
     rig = settled_rig()
     t_fail = rig.t_s
@@ -198,7 +239,7 @@ def test_valve_stuck_closed_is_a_fault_when_the_pressure_does_not_follow() -> No
     rig.loop.set_setpoint(3.2e5)
     rig.run(10.0)
     assert rig.seconds_until(LoopState.FAULT, t_fail) <= 3.0
-    assert "below the" in rig.loop.fault_reason
+    assert "valve stuck" in rig.loop.fault_reason  # the reading did not follow the fill
 
 
 def test_valve_stuck_open_is_a_fault_when_the_pressure_rises_against_the_command() -> None:

@@ -48,6 +48,7 @@ from airdamper_rig.control.pressure_steps import (
 from airdamper_rig.control.valve_transfer import (
     ConductanceScale,
     full_opening_transfer,
+    plant_gain_pa_s,
     pressure_rate_pa_s,
 )
 from airdamper_rig.model.damper import PressureTarget, plan_pressure_target
@@ -57,6 +58,7 @@ from airdamper_rig.parameters import ParameterSpec, ParameterTable, ParameterVal
 MAX_GAP_S = 1.0  # a gap in the sample stamps longer than this restarts the filter and the PID history
 LEARN_OPENING = 0.1  # the valve teaches its conductance while open at least this far
 SETPOINT_BAND = 0.02  # within this fraction of the setpoint the fill budget refills
+SURVIVAL_STDS = 3.0  # the survivable fill takes the pressure and the fill conductance this many stds high
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -520,17 +522,40 @@ class PressureLoop:
     def _plant_state(self, filtered_pa: float) -> PlantState:
         fast = self.estimate.value if math.isfinite(self.estimate.value) else filtered_pa
         variance = self.estimate.variance
+        std = math.sqrt(variance) if math.isfinite(variance) else 0.0
+        gas_k, cooling = self.gas.temperature_k(fast), self.gas.cooling_rate_pa_s(fast)
         return PlantState(
             fast_pa=fast,
-            fast_std_pa=math.sqrt(variance) if math.isfinite(variance) else 0.0,
+            fast_std_pa=std,
             filtered_pa=filtered_pa,
-            gas_k=self.gas.temperature_k(fast),
-            cooling_pa_s=self.gas.cooling_rate_pa_s(fast),
+            gas_k=gas_k,
+            cooling_pa_s=cooling,
             fill_scale=self.conductance.scale(1.0),
             vent_scale=self.conductance.scale(-1.0),
             fill_scale_std=self.conductance.std(1.0),
             vent_scale_std=self.conductance.std(-1.0),
+            fill_limit=self.survivable_fill(max(fast, filtered_pa) + SURVIVAL_STDS * std, gas_k, cooling),
         )
+
+    def survivable_fill(self, pressure_pa: float, gas_k: float, cooling_pa_s: float) -> float:
+        """The widest fill opening [0, 1] the headroom from ``pressure_pa`` to ``pressure_max_pa`` survives
+        if the host dies now: the board keeps it for its watchdog (``board_watchdog_s``) after the last
+        command, and the pressure is a loop delay ahead of the reading. The valve's rate at the learned
+        conductance plus ``SURVIVAL_STDS`` stds (within the safety range), at this pressure (a fill slows
+        as the pressure rises), the gas warming towards the wall counted too. 1 with the watchdog off."""
+        exposure_s = self.limits.board_watchdog_s
+        if exposure_s <= 0.0:
+            return 1.0
+        exposure_s += self.delay.seconds + 1.0 / self.config.sample_rate_hz
+        scale = min(
+            self.conductance.scale(1.0) * (1.0 + SURVIVAL_STDS * self.conductance.std(1.0)),
+            self.limits.conductance_high_scale,
+        )
+        rate = plant_gain_pa_s(self.valve, pressure_pa, 1.0, scale, gas_k)
+        headroom = self.limits.pressure_max_pa - pressure_pa - max(cooling_pa_s, 0.0) * exposure_s
+        if rate <= 0.0:
+            return 1.0
+        return min(1.0, max(0.0, headroom / (rate * exposure_s)))
 
     def _decide(self, reading_pa: float, filtered_pa: float, dt: float) -> float:
         limit = self.limits.pressure_max_pa

@@ -13,6 +13,7 @@ limit, so a failed transducer cannot drive the tank past ``pressure_max_pa``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from airdamper_rig.model.geometry import (
@@ -144,6 +145,7 @@ class SafetyLimits:
     frozen_s: float = 1.5  # a reading that does not change at all for this long is frozen (0: off)
     frozen_change_pa: float = 2.0e3  # ... or while the valve certainly moved the pressure this much (0: off)
     max_fill_valve_s: float = 30.0  # integral of the fill command without reaching the setpoint (0: off)
+    board_watchdog_s: float = 1.04  # the board keeps the last opening this long after the host dies (0: off)
 
     def __post_init__(self) -> None:
         check_positive("pressure_max_pa", self.pressure_max_pa)
@@ -159,6 +161,7 @@ class SafetyLimits:
             "frozen_s",
             "frozen_change_pa",
             "max_fill_valve_s",
+            "board_watchdog_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -233,6 +236,15 @@ SAFETY_PARAMETERS = ParameterTable(
             1e4,
             read_only=True,
         ),
+        ParameterSpec(
+            "board_watchdog_s",
+            "the pressure board closes the valve this long after the last command [s] (firmware: 1 s, "
+            "checked every 32.8 ms): a fill is never opened wider than the headroom to pressure_max_pa "
+            "survives for this long plus the loop delay (0: off)",
+            0.0,
+            600.0,
+            read_only=True,
+        ),
     ]
 )
 """The parameters of :class:`SafetyLimits` (read-only hardware and safety constants)."""
@@ -264,7 +276,9 @@ class TankPressureBounds:
 
     def predict(self, dt_s: float, commands: tuple[float, ...]) -> float:
         """Grow the interval over ``dt_s`` [s] during which the valve held any of ``commands``; return how
-        far [Pa] the true pressure certainly moved (the slowest valve rate beyond the drift, 0 if unsure)."""
+        far [Pa] the true pressure certainly moved, signed (+ up): the slowest valve rate beyond the drift
+        when every one of ``commands`` moves it the same way (a transfer's openings change at every reading,
+        its direction does not), else 0."""
         if not self.seeded or dt_s <= 0.0:
             return 0.0
         span = self.limits.conductance_range
@@ -276,10 +290,7 @@ class TankPressureBounds:
             high = [self.valve.pressure_rate_bounds_pa_s(self.high_pa, c, span) for c in commands]
             self.low_pa = max(0.0, self.low_pa + (min(r[0] for r in low) - drift) * h)
             self.high_pa += (max(r[1] for r in high) + drift) * h
-            if len(commands) == 1:
-                slow, fast = low[0]
-                certain = min(abs(slow), abs(fast)) if slow * fast > 0.0 else 0.0
-                moved += max(0.0, certain - drift) * h
+            moved += _certain_rate_pa_s(low, drift) * h
             remaining -= h
         return moved
 
@@ -299,32 +310,72 @@ class TankPressureBounds:
         return self.seeded and self.high_pa < self.limits.pressure_max_pa
 
 
+def _certain_rate_pa_s(rates: list[tuple[float, float]], drift_pa_s: float) -> float:
+    """The dp/dt [Pa/s] certain under every command whose (slowest, fastest) rates are ``rates``, beyond
+    the drift: signed, 0 unless every command moves the pressure the same way."""
+    certain = [min(abs(slow), abs(fast)) if slow * fast > 0.0 else 0.0 for slow, fast in rates]
+    directions = {math.copysign(1.0, slow) for slow, _ in rates}
+    if not certain or min(certain) <= drift_pa_s or len(directions) != 1:
+        return 0.0
+    return directions.pop() * (min(certain) - drift_pa_s)
+
+
+FROZEN_STRETCH = 2.0  # a frozen reading is judged over the latest certain movement of this x frozen_change_pa
+FROZEN_MAX_READINGS = 200  # ... covered by at most this many readings (a slower movement is not judged so)
+
+
 class FrozenReading:
-    """Flags a reading that has not changed at all for ``frozen_s`` of sample time, or while the pressure
-    certainly moved by ``frozen_change_pa`` (a healthy transducer changes by at least a count)."""
+    """Flags a frozen transducer. Either the reading has not changed at all for ``frozen_s`` of sample time,
+    or it did not follow the movement the valve certainly made: over the latest stretch in which every
+    command certainly moved the pressure one way by ``FROZEN_STRETCH`` x ``frozen_change_pa`` (the slowest
+    the valve can, see :meth:`TankPressureBounds.predict`) the readings spread over less than half of it. A
+    frozen voltage that dithers by an ADC count is caught so, against the transfer's own movement; a healthy
+    transducer follows that movement to within its noise, and its noise and ripple only widen the spread."""
 
     def __init__(self, frozen_s: float, frozen_change_pa: float) -> None:
         self.frozen_s = frozen_s
         self.frozen_change_pa = frozen_change_pa
         self._value: float | None = None
         self._since_s = 0.0
-        self._moved_pa = 0.0
+        self._direction = 0.0
+        self._moved_pa = 0.0  # |certain movement| since the direction began
+        self._stretch: deque[tuple[float, float]] = deque(maxlen=FROZEN_MAX_READINGS)  # (moved, reading)
 
     def reset(self) -> None:
         self._value = None
+        self._restart(0.0)
+
+    def _restart(self, direction: float) -> None:
+        self._direction, self._moved_pa = direction, 0.0
+        self._stretch.clear()
 
     def update(self, stamp_s: float, reading_pa: float, moved_pa: float) -> str:
-        """Account for a reading after the pressure certainly moved ``moved_pa``: why it is frozen, or ''."""
+        """Account for a reading after the pressure certainly moved ``moved_pa`` (signed): why it is frozen,
+        or ''."""
         if reading_pa != self._value:
-            self._value, self._since_s, self._moved_pa = reading_pa, stamp_s, 0.0
-            return ""
-        self._moved_pa += moved_pa
+            self._value, self._since_s = reading_pa, stamp_s
         constant_s = stamp_s - self._since_s
-        if self.frozen_change_pa > 0.0 and self._moved_pa >= self.frozen_change_pa:
-            return (
-                f"transducer reading frozen at {reading_pa:.6g} Pa while the valve moved the pressure by at "
-                f"least {self._moved_pa:.3g} Pa"
-            )
         if self.frozen_s > 0.0 and constant_s >= self.frozen_s:
             return f"transducer reading frozen at {reading_pa:.6g} Pa for {constant_s:.1f} s"
-        return ""
+        if self.frozen_change_pa <= 0.0:
+            return ""
+        direction = math.copysign(1.0, moved_pa) if moved_pa != 0.0 else 0.0
+        if direction == 0.0 or direction != self._direction:
+            self._restart(direction)  # no certain movement, or it turned: start again from this reading
+        self._moved_pa += abs(moved_pa)
+        stretch, length = self._stretch, FROZEN_STRETCH * self.frozen_change_pa
+        stretch.append((self._moved_pa, reading_pa))
+        while len(stretch) > 2 and self._moved_pa - stretch[1][0] >= length:
+            stretch.popleft()  # the shortest latest stretch that covers the length
+        covered = self._moved_pa - stretch[0][0]
+        if direction == 0.0 or covered < length:
+            return ""
+        readings = [r for _, r in stretch]
+        spread = max(readings) - min(readings)
+        if spread >= 0.5 * covered:
+            return ""
+        return (
+            f"transducer reading frozen at {reading_pa:.6g} Pa, or the valve stuck or supply lost: the "
+            f"readings spread over {spread:.3g} Pa while a working valve moved the pressure by at least "
+            f"{covered:.3g} Pa"
+        )

@@ -201,6 +201,8 @@ class PlantState:
     vent_scale: float
     fill_scale_std: float = 0.0  # ... and their stds (relative)
     vent_scale_std: float = 0.0
+    fill_limit: float = 1.0  # the widest fill opening allowed now (the headroom to the limit, see
+    # PressureLoop.survivable_fill)
 
 
 class ValveDrive:
@@ -291,13 +293,13 @@ class ValveDrive:
 
     def _hold(self, setpoint_pa: float, state: PlantState, dt_s: float) -> tuple[float, float]:
         self.pid.output_min = -self.gain(state, -1.0) + state.cooling_pa_s
-        self.pid.output_max = self.gain(state, 1.0) + state.cooling_pa_s
+        self.pid.output_max = self.gain(state, 1.0) * state.fill_limit + state.cooling_pa_s
         self._gap_pa *= math.exp(-dt_s / HOLD_REFERENCE_S)
         rate = self.pid.update(setpoint_pa - self._gap_pa, state.filtered_pa, dt_s) - state.cooling_pa_s
         return self._open(state, rate), rate
 
     def _open(self, state: PlantState, rate_pa_s: float) -> float:
-        """The opening that gives ``rate_pa_s`` of valve flow here, within [-1, 1]."""
+        """The opening that gives ``rate_pa_s`` of valve flow here, within [-1, ``state.fill_limit``]."""
         if rate_pa_s == 0.0:
             return 0.0
-        return max(-1.0, min(1.0, rate_pa_s / self.gain(state, rate_pa_s)))
+        return max(-1.0, min(state.fill_limit, rate_pa_s / self.gain(state, rate_pa_s)))
