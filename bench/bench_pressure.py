@@ -275,15 +275,9 @@ def graph_sweep(start_pa: float, target_pa: float, out: Path) -> dict[str, Any]:
     )
     zeta = float(zeta_a_at_pressure(DEFAULT_GEOMETRY, target_pa))
     cmd = _airdamper("sweep", "--sim", "--params", str(params), "--zeta-a", repr(zeta), "--out", str(out))
-    started = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=1800)
-    result: dict[str, Any] = {
-        "wall_time_s": round(time.perf_counter() - started, 1),
-        "exit_code": proc.returncode,
-    }
     timing = out / "timing.json"
-    if not timing.is_file():
-        result["error"] = proc.stderr[-2000:]
+    result = _timed_run(cmd, timing, timeout_s=1800)
+    if "error" in result:
         return result
     result.update(json.loads(timing.read_text()))
     from airdamper_rig.estimation.curve import read_curve_csv
@@ -298,21 +292,29 @@ def graph_sweep(start_pa: float, target_pa: float, out: Path) -> dict[str, Any]:
     return result
 
 
+def _timed_run(cmd: list[str], product: Path, timeout_s: float) -> dict[str, Any]:
+    """Run ``cmd`` from the repository: its wall time [s] and exit code, and its stderr's tail as
+    ``error`` when it did not write ``product``."""
+    started = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=timeout_s, cwd=REPO)
+    result: dict[str, Any] = {
+        "wall_time_s": round(time.perf_counter() - started, 1),
+        "exit_code": proc.returncode,
+    }
+    if not product.is_file():
+        result["error"] = proc.stderr[-2000:]
+    return result
+
+
 def demo_identify(out: Path) -> dict[str, Any]:
     """`make demo-identify`'s command (the Makefile's line) into ``out``: wall time and tune.json."""
     cmd = _airdamper(
         "tune", "--sim", "--criterion", "hinf", "--params", str(REPO / "config" / "sim_stiff_rig.yaml"),
         "--identify-pa", "120000,350000", "--out", str(out),
     )  # fmt: skip
-    started = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=3600, cwd=REPO)
-    result: dict[str, Any] = {
-        "wall_time_s": round(time.perf_counter() - started, 1),
-        "exit_code": proc.returncode,
-    }
     summary = out / "tune.json"
-    if not summary.is_file():
-        result["error"] = proc.stderr[-2000:]
+    result = _timed_run(cmd, summary, timeout_s=3600)
+    if "error" in result:
         return result
     tune = json.loads(summary.read_text())
     result.update(
@@ -350,64 +352,80 @@ def run() -> dict[str, Any]:
     return result
 
 
+def _table(intro: str, columns: list[str], rows: list[str]) -> list[str]:
+    """A markdown table under its one-paragraph ``intro``: the header of ``columns``, then ``rows``."""
+    return [intro, "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns), *rows]
+
+
 def _step_rows(result: dict[str, Any]) -> list[str]:
-    lines = [
-        "Steps (the loop on the plant ODE, plant time; limit = the plant's full-opening transfer + the "
-        "loop's sample and delay; goal: within +-0.5 % in <= 1.5x the limit, overshoot <= 0.5 % of the "
-        "step):",
-        "",
-        "| rigs | steps | ratio median / p95 / max | overshoot max | within goals | faults |",
-        "|---|---|---|---|---|---|",
-    ]
+    rows = []
     for name, s in result["step_stats"].items():
         ratios = f"{s['ratio_median']:.2f} / {s['ratio_p95']:.2f} / {s['ratio_max']:.2f}"
-        lines.append(
+        rows.append(
             f"| {name} | {s['steps']} | {ratios} | {100 * s['overshoot_max']:.2f} % | "
             f"{s['within_goals']}/{s['steps']} | {s['faults']} |"
         )
-    return lines
+    return _table(
+        "Steps (the loop on the plant ODE, plant time; limit = the plant's full-opening transfer + the "
+        "loop's sample and delay; goal: within +-0.5 % in <= 1.5x the limit, overshoot <= 0.5 % of the "
+        "step):",
+        ["rigs", "steps", "ratio median / p95 / max", "overshoot max", "within goals", "faults"],
+        rows,
+    )
 
 
 def _relaxation_rows(result: dict[str, Any]) -> list[str]:
-    lines = [
-        "Points measured while the tank gas relaxes (17-point sweeps from the moment the pressure landed; "
-        "theory at each point's reported operating point; in brackets: at the pressure alone, the gas "
-        "taken at the wall temperature):",
-        "",
-        "| case | points | first point after the change [plant s] | 95 % coverage | bias (+- se) | "
-        "largest gas excess |",
-        "|---|---|---|---|---|---|",
-    ]
+    rows = []
     for name, r in result["relaxation"].items():
         coverage = f"{100 * r['coverage_95']:.1f} % ({100 * r['coverage_95_at_wall_temperature']:.1f} %)"
         bias = f"{r['bias']:+.1e} +- {r['bias_se']:.0e} ({r['bias_at_wall_temperature']:+.1e})"
-        lines.append(
+        rows.append(
             f"| {name} | {r['points']} | {r['first_point_s']:.1f} | {coverage} | {bias} | "
             f"{100 * r['max_gas_excess']:.1f} % |"
         )
-    return lines
+    return _table(
+        "Points measured while the tank gas relaxes (17-point sweeps from the moment the pressure landed; "
+        "theory at each point's reported operating point; in brackets: at the pressure alone, the gas "
+        "taken at the wall temperature):",
+        [
+            "case",
+            "points",
+            "first point after the change [plant s]",
+            "95 % coverage",
+            "bias (+- se)",
+            "largest gas excess",
+        ],
+        rows,
+    )
 
 
 def _graph_rows(result: dict[str, Any]) -> list[str]:
-    lines = [
-        "The graph (`airdamper sweep --sim`, real time): from the target change to the first valid point "
-        "(goals: <= 30 s for 2.0 -> 2.41 bar, <= 45 s for 1.2 -> 3.5 bar):",
-        "",
-        "| change | landed [s] | valve-limited [s] | first point [s] | its limit [s] | ratio | points, max "
-        "error, max abs z | wall [s] |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    rows = []
     for name, g in result["graph"].items():
         if "first_point_s" not in g:
-            lines.append(f"| {name} | failed (exit {g['exit_code']}) | | | | | | {g['wall_time_s']} |")
+            rows.append(f"| {name} | failed (exit {g['exit_code']}) | | | | | | {g['wall_time_s']} |")
             continue
         times = f"{g['pressure_landed_s']:.2f} | {g['valve_limited_s']:.2f} | {g['first_point_s']:.2f}"
         accuracy = f"{g['points']}, {100 * g['max_abs_error']:.3f} %, {g['max_abs_z']:.1f}"
-        lines.append(
+        rows.append(
             f"| {name} | {times} | {g['first_point_limit_s']:.2f} | {g['ratio']:.2f} | {accuracy} | "
             f"{g['wall_time_s']} |"
         )
-    return lines
+    return _table(
+        "The graph (`airdamper sweep --sim`, real time): from the target change to the first valid point "
+        "(goals: <= 30 s for 2.0 -> 2.41 bar, <= 45 s for 1.2 -> 3.5 bar):",
+        [
+            "change",
+            "landed [s]",
+            "valve-limited [s]",
+            "first point [s]",
+            "its limit [s]",
+            "ratio",
+            "points, max error, max abs z",
+            "wall [s]",
+        ],
+        rows,
+    )
 
 
 def _demo_rows(result: dict[str, Any]) -> list[str]:
