@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from airdamper_rig.control.pressure_safety import ValveModel
-from airdamper_rig.control.valve_transfer import full_opening_transfer
+from airdamper_rig.control.valve_transfer import full_opening_transfer, plant_gain_pa_s
 from airdamper_rig.model.damper import pressure_for_zeta_a, zeta_a_at_pressure
 from airdamper_rig.model.geometry import RigGeometry
 
@@ -57,6 +57,7 @@ class StepRig:
         )
         self.params = ros_probe.parameter_client("/pressure_controller")
         assert self.params.wait_for_services(20.0)
+        self.last_step = (0.0, 0.0, 0.0)  # plant time of the last change [s], from and to [Pa]
 
     def now_s(self) -> float:
         return stamp_s(self.clock[-1].clock)
@@ -68,6 +69,18 @@ class StepRig:
                 names = list(msg.name)
                 out.append((stamp_s(msg.header.stamp), msg.position[names.index(name)]))
         return out
+
+    def loop_delays_s(self, after_s: float) -> list[float]:
+        """The loop delays [plant s] the controller reported on /diagnostics since plant time ``after_s``."""
+        return [
+            float(kv.value)
+            for d in list(self.diags)
+            if stamp_s(d.header.stamp) >= after_s
+            for s in d.status
+            if s.name.endswith("pressure_controller")
+            for kv in s.values
+            if kv.key == "loop_delay_s"
+        ]
 
     def step(self, zeta_a: float, duration_s: float) -> tuple[float, float, float]:
         """Set target_zeta_a; after ``duration_s`` of plant time: (seconds until the true operating pressure
@@ -87,6 +100,7 @@ class StepRig:
         settled = (max(outside) - t0) if outside else 0.0
         overshoot = max(0.0, max((p - p_to) * math.copysign(1.0, p_to - p_from) for _, p in trace))
         valve_s = full_opening_transfer(ValveModel.for_rig(GEOMETRY), p_from, p_to).time_s
+        self.last_step = (t0, p_from, p_to)
         return settled, overshoot / abs(p_to - p_from), valve_s
 
     def controller_levels(self) -> list[int]:
@@ -103,13 +117,21 @@ def test_steps_land_fast_and_flat_and_the_gas_temperature_is_observed(
 ) -> None:
     rig = StepRig(processes, ros_probe, tmp_path)
     results = {}
+    valve = ValveModel.for_rig(GEOMETRY)
     for p_to in (2.41e5, 3.5e5, 1.2e5):  # the campaign's change, a big fill, a long vent near atmosphere
         zeta_a = float(zeta_a_at_pressure(GEOMETRY, p_to))
         settled, overshoot, valve_s = rig.step(zeta_a, 12.0)
-        results[p_to] = (settled, overshoot, valve_s)
-        # the graph adds its loop delay (DDS, the node, the sim's pacing) to the valve-limited time
-        assert settled <= 1.5 * valve_s + 0.5, results
-        assert overshoot <= 0.01, results
+        t0, p_from, _ = rig.last_step
+        delays = rig.loop_delays_s(t0) or [0.0]
+        results[p_to] = (settled, overshoot, valve_s, max(delays))
+        # in plant time, the graph adds its loop delay (DDS, the node, the sim's pacing: the controller
+        # measures it from the board's applied valve) to the valve-limited time: the first command acts a
+        # delay late and the landing's time constant is at least two delays; a loaded host lengthens it
+        assert settled <= 1.5 * valve_s + 0.2 + 4.0 * max(delays), results
+        # the landing plans with the delay it measured: what a full opening moves in the delay's growth
+        # during the step (a loaded host) may come on top of the 1 % of the step
+        surprise_pa = plant_gain_pa_s(valve, p_to, p_to - p_from, 1.0, WALL_K) * (max(delays) - min(delays))
+        assert overshoot <= 0.01 + surprise_pa / abs(p_to - p_from), results
     assert 2 not in rig.controller_levels(), rig.processes.log("pressure_controller")
     log = rig.processes.log("pressure_controller")
     assert log.count("pressure step") >= 3 and "valve-limited" in log, log
@@ -121,4 +143,4 @@ def test_steps_land_fast_and_flat_and_the_gas_temperature_is_observed(
     )
     assert tanks_k < 0.9 * WALL_K  # still far from the wall
     assert abs(rig.gas[-1].data - tanks_k) < 1.0, (rig.gas[-1].data, tanks_k)
-    print(f"steps (settled s, overshoot, valve-limited s): {results}")
+    print(f"steps (settled s, overshoot, valve-limited s, largest loop delay s): {results}")
