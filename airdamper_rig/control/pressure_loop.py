@@ -548,7 +548,7 @@ class PressureLoop:
             return 1.0
         exposure_s += self.delay.seconds + 1.0 / self.config.sample_rate_hz
         scale = min(
-            self.conductance.scale(1.0) * (1.0 + SURVIVAL_STDS * self.conductance.std(1.0)),
+            self.conductance.scale(1.0) + SURVIVAL_STDS * self.conductance.std(1.0),
             self.limits.conductance_high_scale,
         )
         rate = plant_gain_pa_s(self.valve, pressure_pa, 1.0, scale, gas_k)
