@@ -176,22 +176,34 @@ def test_failure_during_a_full_fill_to_the_limit_never_over_pressurises(
 
 
 @pytest.mark.parametrize("conductance_scale", [1.0, 2.0])
-@pytest.mark.parametrize(("setpoint_pa", "p0_pa"), [(MAX_PA, 4.0e5), (0.98 * MAX_PA, 2.0e5), (5.0e5, 3.5e5)])
+@pytest.mark.parametrize(
+    ("setpoint_pa", "p0_pa", "limit_pa"),
+    [
+        (MAX_PA, 4.0e5, MAX_PA),
+        (0.98 * MAX_PA, 2.0e5, MAX_PA),
+        (5.0e5, 3.5e5, MAX_PA),
+        (3.47e5, 2.98e5, 4.0e5),  # test_firmware_safety_sim's fill: it peaked at 4.31 bar on the firmware
+    ],
+)
 def test_a_host_that_dies_at_any_moment_of_a_fill_leaves_the_tank_below_the_limit(
-    conductance_scale: float, setpoint_pa: float, p0_pa: float
+    conductance_scale: float, setpoint_pa: float, p0_pa: float, limit_pa: float
 ) -> None:
     """The board keeps the last opening for its watchdog after the host dies: each fill is planned at an
-    opening the headroom survives for that long (issue 27 x 28), wherever in the fill the host dies."""
-    fill = Rig(setpoint_pa, p0_pa=p0_pa, conductance_scale=conductance_scale).run(30.0)
+    opening the headroom survives for that long (issue 27 x 28), wherever in the fill the host dies. (Before,
+    a full-opening fill left the tank at up to 675 kPa with a 600 kPa limit, 425 kPa with a 400 kPa one.)"""
+    limits = replace(LIMITS, pressure_max_pa=limit_pa)
+    fill = Rig(setpoint_pa, p0_pa=p0_pa, conductance_scale=conductance_scale, limits=limits).run(30.0)
     # the fill still lands (at the limit: a sensor tolerance below it, where the observer stops filling)
     assert abs(fill.truth[-1] - setpoint_pa) <= LIMITS.tolerance_pa
     reached = next(i for i, p in enumerate(fill.truth) if p > setpoint_pa - LIMITS.tolerance_pa)
     peaks = []
     for died_s in np.linspace(0.2, reached * PERIOD_S + 1.0, 12):
-        rig = Rig(setpoint_pa, p0_pa=p0_pa, conductance_scale=conductance_scale, host_died_s=died_s)
+        rig = Rig(
+            setpoint_pa, p0_pa=p0_pa, conductance_scale=conductance_scale, limits=limits, host_died_s=died_s
+        )
         rig.run(died_s + BOARD_WATCHDOG_S + 1.0)
         peaks.append(rig.peak_pa)
-    assert max(peaks) <= MAX_PA, [round(p) for p in peaks]
+    assert max(peaks) <= limit_pa, [round(p) for p in peaks]
 
 
 def test_a_frozen_reading_that_dithers_by_a_count_during_a_fill_is_a_fault_at_once() -> None:
