@@ -14,6 +14,9 @@ from conftest import wait_until
 from test_firmware import built
 from test_safety_sim import ALLOWED_PA, ERROR_WITHIN_S, SafetyRig, stamp_s
 
+from airdamper_rig.model.damper import zeta_a_at_pressure
+from airdamper_rig.model.geometry import RigGeometry
+
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 WATCHDOG_S = 1.04  # firmware/common/main.c: 1 s without a command, checked at every 32.8 ms timer wrap
 
@@ -46,12 +49,13 @@ def test_on_firmware_boards_a_failed_transducer_never_over_pressurises_the_tank(
     rig.set(rig.sim_params, "fault_pressure_sensor", "")
     assert rig.reset_fault().success
 
-    # frozen mid-fill: the frozen voltage reads a count or two apart, so no reading repeats for long; the
-    # set-membership observer sees the valve fill a tank whose reading does not follow
+    # frozen as a fast fill starts: the frozen voltage reads a count or two apart, so no reading repeats for
+    # long; the readings do not follow the rise the fill certainly makes. (At rest a frozen reading that
+    # dithers as a healthy one does cannot be told: the fill must still run when it freezes. A valve-limited
+    # fill of 0.8 bar towards the limit, its openings capped by the headroom, lasts about 1.5 s.)
     assert wait_until(lambda: rig.controller_level() == 0, 30.0), rig.controller_status()[-1:]
-    rig.set(rig.controller_params, "target_zeta_a", 0.25)  # 3.47 bar: a long fill
-    t_start = rig.now_s()
-    assert wait_until(lambda: rig.now_s() > t_start + 1.5, 60.0)
+    rig.set(rig.controller_params, "target_zeta_a", float(zeta_a_at_pressure(RigGeometry(), 3.8e5)))
+    assert wait_until(lambda: valve_opening(rig.truth[-1]) > 0.3, 60.0), rig.controller_status()[-1:]
     t_fail = rig.now_s()
     rig.set(rig.sim_params, "fault_pressure_sensor", "stuck")
     assert wait_until(lambda: rig.now_s() > t_fail + 8.0, 60.0)
