@@ -295,11 +295,18 @@ class PressureLoop:
         return settled
 
     def on_reading(
-        self, stamp_s: float, reading_pa: float, actuate: bool = True, applied: float | None = None
+        self,
+        stamp_s: float,
+        reading_pa: float,
+        actuate: bool = True,
+        applied: float | None = None,
+        stale: bool = False,
     ) -> LoopStep:
         """One transducer reading at ``stamp_s`` [s]; ``actuate`` False while the node may not drive the
         valve (the command is then 0 and the observer knows it). ``applied``: the opening the board reports
-        applying (None if it does not), the valve's state since the previous reading."""
+        applying (None if it does not), the valve's state since the previous reading. ``stale``: the reading
+        is older than the watchdog's timeout (the controller lags its board): it never fills on it (the
+        tank may be far ahead); venting stays allowed, and everything else goes on."""
         if self.state is LoopState.HOLD:
             self.state = self._state_before_hold
         opening = self._opening_since_last(stamp_s, applied)
@@ -310,6 +317,8 @@ class PressureLoop:
             self._check(stamp_s, reading_pa, dt)
             self._observe(stamp_s, reading_pa, elapsed, opening, applied)
         self.valve_command = self._decide(reading_pa, filtered, dt) if actuate else 0.0
+        if stale and self.valve_command > 0.0:
+            self.valve_command = 0.0
         self.delay.sent(stamp_s, self.valve_command)
         return LoopStep(self.valve_command, filtered)
 

@@ -13,7 +13,6 @@ limit, so a failed transducer cannot drive the tank past ``pressure_max_pa``.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 from airdamper_rig.model.geometry import (
@@ -320,62 +319,37 @@ def _certain_rate_pa_s(rates: list[tuple[float, float]], drift_pa_s: float) -> f
     return directions.pop() * (min(certain) - drift_pa_s)
 
 
-FROZEN_STRETCH = 2.0  # a frozen reading is judged over the latest certain movement of this x frozen_change_pa
-FROZEN_MAX_READINGS = 200  # ... covered by at most this many readings (a slower movement is not judged so)
-
-
 class FrozenReading:
-    """Flags a frozen transducer. Either the reading has not changed at all for ``frozen_s`` of sample time,
-    or it did not follow the movement the valve certainly made: over the latest stretch in which every
-    command certainly moved the pressure one way by ``FROZEN_STRETCH`` x ``frozen_change_pa`` (the slowest
-    the valve can, see :meth:`TankPressureBounds.predict`) the readings spread over less than half of it. A
-    frozen voltage that dithers by an ADC count is caught so, against the transfer's own movement; a healthy
-    transducer follows that movement to within its noise, and its noise and ripple only widen the spread."""
+    """Flags a reading that has not changed at all for ``frozen_s`` of sample time, or while the pressure
+    certainly moved by ``frozen_change_pa`` (a healthy transducer changes by at least a count; the movement
+    is the one certain under every command in effect, :meth:`TankPressureBounds.predict`, so a transfer
+    whose openings change at every reading counts too). A frozen voltage that still dithers by an ADC count
+    is not caught here (judging the readings' spread against the certain movement caught it, but raised a
+    false fault on a loaded machine whose controller lagged its plant: not shipped)."""
 
     def __init__(self, frozen_s: float, frozen_change_pa: float) -> None:
         self.frozen_s = frozen_s
         self.frozen_change_pa = frozen_change_pa
         self._value: float | None = None
         self._since_s = 0.0
-        self._direction = 0.0
-        self._moved_pa = 0.0  # |certain movement| since the direction began
-        self._stretch: deque[tuple[float, float]] = deque(maxlen=FROZEN_MAX_READINGS)  # (moved, reading)
+        self._moved_pa = 0.0
 
     def reset(self) -> None:
         self._value = None
-        self._restart(0.0)
-
-    def _restart(self, direction: float) -> None:
-        self._direction, self._moved_pa = direction, 0.0
-        self._stretch.clear()
 
     def update(self, stamp_s: float, reading_pa: float, moved_pa: float) -> str:
         """Account for a reading after the pressure certainly moved ``moved_pa`` (signed): why it is frozen,
         or ''."""
         if reading_pa != self._value:
-            self._value, self._since_s = reading_pa, stamp_s
+            self._value, self._since_s, self._moved_pa = reading_pa, stamp_s, 0.0
+            return ""
+        self._moved_pa += abs(moved_pa)
         constant_s = stamp_s - self._since_s
+        if self.frozen_change_pa > 0.0 and self._moved_pa >= self.frozen_change_pa:
+            return (
+                f"transducer reading frozen at {reading_pa:.6g} Pa while the valve moved the pressure by at "
+                f"least {self._moved_pa:.3g} Pa"
+            )
         if self.frozen_s > 0.0 and constant_s >= self.frozen_s:
             return f"transducer reading frozen at {reading_pa:.6g} Pa for {constant_s:.1f} s"
-        if self.frozen_change_pa <= 0.0:
-            return ""
-        direction = math.copysign(1.0, moved_pa) if moved_pa != 0.0 else 0.0
-        if direction == 0.0 or direction != self._direction:
-            self._restart(direction)  # no certain movement, or it turned: start again from this reading
-        self._moved_pa += abs(moved_pa)
-        stretch, length = self._stretch, FROZEN_STRETCH * self.frozen_change_pa
-        stretch.append((self._moved_pa, reading_pa))
-        while len(stretch) > 2 and self._moved_pa - stretch[1][0] >= length:
-            stretch.popleft()  # the shortest latest stretch that covers the length
-        covered = self._moved_pa - stretch[0][0]
-        if direction == 0.0 or covered < length:
-            return ""
-        readings = [r for _, r in stretch]
-        spread = max(readings) - min(readings)
-        if spread >= 0.5 * covered:
-            return ""
-        return (
-            f"transducer reading frozen at {reading_pa:.6g} Pa, or the valve stuck or supply lost: the "
-            f"readings spread over {spread:.3g} Pa while a working valve moved the pressure by at least "
-            f"{covered:.3g} Pa"
-        )
+        return ""

@@ -89,9 +89,14 @@ class PressureController(BoardNode):
     def on_frame(self, frame: DeviceFrame, stamp_s: float) -> None:
         if not isinstance(frame, PressureSample):
             return
+        now_s = self._last_tick_s if self.sim_time else time.time()
         self._silence.frame(time.monotonic(), self._last_tick_s)
+        # a frame older than the timeout (a controller lagging its board): no fill on it, the tank is ahead
+        stale = now_s is not None and now_s - stamp_s > self.config.pressure_timeout_s
         pressure_pa = self.transducer.to_pa(frame.counts)
-        step = self.loop.on_reading(stamp_s, pressure_pa, actuate=self.active, applied=frame.valve_command)
+        step = self.loop.on_reading(
+            stamp_s, pressure_pa, actuate=self.active, applied=frame.valve_command, stale=stale
+        )
         if self.active:
             self._command(step.valve_command)
         self._log_transition()
