@@ -3,7 +3,11 @@
 ``sim_plant`` with ``firmware_boards: all`` (or a list) swaps the emulators for the board firmware in lockstep
 harnesses (firmware/sim/). To the rig each is a board like any (sim/boards.py); the harness's AVR time is
 plant time times the board's crystal error (``clock_ppm``), and the host drivers map its device time like
-any board's.
+any board's. As for the emulators, the sim plant publishes exact (counter, plant time) pairs of each image
+(``counter_us``: from the AVR cycle its Timer1 started at, reported with every run), so a node's clock
+mapping does not have to converge from the arrival times (at its 1000 ppm slope limit that took the first
+6-10 s of every firmware graph, its stamps running 1e-3 slow meanwhile: the sweep's first points then
+reported their frequency 1e-3 low).
 
 - **LVDT** (:class:`FirmwareLvdtBoard`): the rig samples it on a grid (``LVDT_GRID_HZ``) with the LVDT sensor
   model; the board turns each position into the conditioner's voltage and, at the next ``service``, sends
@@ -30,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from airdamper_rig.devices.firmware import FirmwareBoard, parse_fields
+from airdamper_rig.devices.protocol import DEVICE_TIME_MODULUS_US
 from airdamper_rig.model.plant import ANGLE, OMEGA
 from airdamper_rig.parameters import ParameterSpec, ParameterTable
 from airdamper_rig.sim.boards import SimBoard
@@ -47,6 +52,7 @@ TRANSDUCER_SPAN_V = 4.0  # ... 4.5 V at its full scale
 FIRMWARE_SIM_BOARDS = BOARD_NAMES
 BOARD_GROUPS = {"all": BOARD_NAMES, "lvdt": ("lvdt_base", "lvdt_sprung")}
 POINTS_PER_LINE = 200
+AVR_CYCLES_PER_DEVICE_US = 16.0  # the firmware's device time: Timer1 at F_CPU / 8 in 0.5 us ticks (16 MHz)
 TWO_PI = 2.0 * math.pi
 
 
@@ -108,28 +114,32 @@ def unwrap_angle(angle_rad: float, previous_rad: float, predicted_step_rad: floa
     return angle_rad + TWO_PI * round((predicted - angle_rad) / TWO_PI)
 
 
+@dataclass(frozen=True)
+class HarnessOptions:
+    """How one image's lockstep harness is started: ``link_path`` the host's end of its serial link (None: a
+    private one), ``seed`` of its noise, ``clock_ppm`` its crystal's error, ``eeprom_name`` the IDN name
+    written to its EEPROM ('' = the board's name; None = none, so the board names its kind)."""
+
+    link_path: str | Path | None = None
+    seed: int = 1
+    clock_ppm: float = 0.0
+    eeprom_name: str | None = ""
+
+
 class _LockstepHarness:
     """One image in a lockstep harness: its runs (``RUN`` ... ``DONE``), faults and supply."""
 
-    def __init__(
-        self,
-        kind: str,
-        name: str,
-        link_path: str | Path | None,
-        seed: int,
-        clock_ppm: float,
-        eeprom_name: str | None = "",
-    ):
-        """``eeprom_name``: the IDN name written to the board's EEPROM ('' = ``name``; None = none, so the
-        board names its kind)."""
+    board_kind = ""  # the image (devices/firmware.py FirmwareBoard kind)
+
+    def __init__(self, name: str, options: HarnessOptions = HarnessOptions()) -> None:
         self.name = name
         self.firmware = FirmwareBoard(
-            kind,
-            link_path=link_path,
+            self.board_kind,
+            link_path=options.link_path,
             lockstep=True,
-            name=name if eeprom_name == "" else eeprom_name,
-            seed=seed,
-            clock_ppm=clock_ppm,
+            name=name if options.eeprom_name == "" else options.eeprom_name,
+            seed=options.seed,
+            clock_ppm=options.clock_ppm,
         )
         self.buffer_output = False  # nothing to hold: the harness writes the firmware's UART bytes
         self.backlog_lines = 0
@@ -137,6 +147,7 @@ class _LockstepHarness:
         self.runs = 0
         self.outputs: dict[str, float] = {}  # the model's report at the end of the last run
         self._running = False
+        self._cycles_per_s = self.firmware.timebase()["cycles_per_s"]  # AVR cycles per plant second
 
     @property
     def port(self) -> str:
@@ -169,6 +180,16 @@ class _LockstepHarness:
 
     def close(self) -> None:
         self.firmware.close()
+
+    def counter_us(self, t_s: float) -> int | None:
+        """The image's device-time counter [us, wrapped as the protocol carries it] at plant time ``t_s``:
+        exact, from the AVR cycle at which its Timer1 started (the last run's ``t1_cycle``) and the crystal's
+        cycles per plant second. None before the first run and while Timer1 does not run (booting, reset)."""
+        start_cycle = self.outputs.get("t1_cycle", -1.0)
+        if start_cycle < 0:
+            return None
+        counter = round((t_s * self._cycles_per_s - start_cycle) / AVR_CYCLES_PER_DEVICE_US)
+        return counter % DEVICE_TIME_MODULUS_US if counter >= 0 else None
 
     def start_run(self, t_s: float, lines: list[str] | None = None) -> None:
         """Send ``lines`` (points) and ``RUN t_s`` in one write; the AVR runs while the caller goes on."""
@@ -203,16 +224,9 @@ class FirmwareLvdtBoard(_LockstepHarness):
     board_kind = "lvdt"
 
     def __init__(
-        self,
-        name: str,
-        *,
-        link_path: str | Path | None = None,
-        seed: int = 1,
-        clock_ppm: float = 0.0,
-        grid_hz: float = LVDT_GRID_HZ,
-        eeprom_name: str | None = "",
+        self, name: str, options: HarnessOptions = HarnessOptions(), *, grid_hz: float = LVDT_GRID_HZ
     ) -> None:
-        super().__init__("lvdt", name, link_path, seed, clock_ppm, eeprom_name)
+        super().__init__(name, options)
         self.sample_rate_hz = float(grid_hz)  # what the rig schedules: the input grid, not the board's rate
         self.firmware.command("SIG 0 TABLE")
         self._pending: list[tuple[float, float]] = []
@@ -249,16 +263,8 @@ class FirmwareCamBoard(_LockstepHarness):
     board_kind = "cam_motor"
     lockstep_period_s = CAM_LOCKSTEP_S
 
-    def __init__(
-        self,
-        name: str,
-        *,
-        link_path: str | Path | None = None,
-        seed: int = 1,
-        clock_ppm: float = 0.0,
-        eeprom_name: str | None = "",
-    ) -> None:
-        super().__init__("cam_motor", name, link_path, seed, clock_ppm, eeprom_name)
+    def __init__(self, name: str, options: HarnessOptions = HarnessOptions()) -> None:
+        super().__init__(name, options)
         self.sample_rate_hz = CAM_PATH_HZ
         self.commanded_speed_hz = 0.0  # the firmware's speed loop drives the bridge instead
         self._lines: list[str] = []
@@ -300,16 +306,9 @@ class FirmwarePressureBoard(_LockstepHarness):
     lockstep_period_s = PRESSURE_LOCKSTEP_S
 
     def __init__(
-        self,
-        name: str,
-        *,
-        full_scale_pa: float,
-        link_path: str | Path | None = None,
-        seed: int = 1,
-        clock_ppm: float = 0.0,
-        eeprom_name: str | None = "",
+        self, name: str, options: HarnessOptions = HarnessOptions(), *, full_scale_pa: float
     ) -> None:
-        super().__init__("pressure", name, link_path, seed, clock_ppm, eeprom_name)
+        super().__init__(name, options)
         self.sample_rate_hz = PRESSURE_GRID_HZ
         self.full_scale_pa = full_scale_pa
         self.firmware.command("SIG 0 TABLE")
@@ -343,27 +342,13 @@ class FirmwarePressureBoard(_LockstepHarness):
         self.finish()
 
 
-def _firmware_board(
-    name: str, config: SimConfig, link_path: Path | None, seed: int, clock_ppm: float, eeprom_name: str | None
-) -> SimBoard:
-    """``eeprom_name``: as :class:`_LockstepHarness`'s (None: an unnamed board)."""
+def _firmware_board(name: str, config: SimConfig, options: HarnessOptions) -> SimBoard:
+    """The rig board ``name`` as its image in a lockstep harness."""
     if name == "cam_motor":
-        return FirmwareCamBoard(
-            name, link_path=link_path, seed=seed, clock_ppm=clock_ppm, eeprom_name=eeprom_name
-        )
+        return FirmwareCamBoard(name, options)
     if name == "pressure":
-        full_scale = config.pressure.full_scale_pa
-        return FirmwarePressureBoard(
-            name,
-            full_scale_pa=full_scale,
-            link_path=link_path,
-            seed=seed,
-            clock_ppm=clock_ppm,
-            eeprom_name=eeprom_name,
-        )
-    return FirmwareLvdtBoard(
-        name, link_path=link_path, seed=seed, clock_ppm=clock_ppm, eeprom_name=eeprom_name
-    )
+        return FirmwarePressureBoard(name, options, full_scale_pa=config.pressure.full_scale_pa)
+    return FirmwareLvdtBoard(name, options)
 
 
 def open_sim_boards(
@@ -379,12 +364,13 @@ def open_sim_boards(
     try:
         for i, name in enumerate(names):
             boards[name].close()
-            link = None if device_dir is None else Path(device_dir) / links[name]
-            clock_ppm = float(rng.uniform(-drift, drift))
-            eeprom_name = name if config.named_boards else None
-            boards[name] = _firmware_board(
-                name, config, link, config.seed * 16 + i + 1, clock_ppm, eeprom_name
+            options = HarnessOptions(
+                link_path=None if device_dir is None else Path(device_dir) / links[name],
+                seed=config.seed * 16 + i + 1,
+                clock_ppm=float(rng.uniform(-drift, drift)),
+                eeprom_name=name if config.named_boards else None,
             )
+            boards[name] = _firmware_board(name, config, options)
     except Exception:
         for board in boards.values():
             board.close()
