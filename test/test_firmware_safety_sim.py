@@ -51,9 +51,9 @@ def test_on_firmware_boards_a_failed_transducer_never_over_pressurises_the_tank(
     assert rig.reset_fault().success
 
     # frozen as a fast fill starts: the frozen voltage reads a count or two apart, so no reading repeats for
-    # long; the readings do not follow the rise the fill certainly makes. (At rest a frozen reading that
-    # dithers as a healthy one does cannot be told: the fill must still run when it freezes. A valve-limited
-    # fill of 0.8 bar towards the limit, its openings capped by the headroom, lasts about 1.5 s.)
+    # long; the set-membership observer sees the valve fill a tank whose reading does not follow. (At rest a
+    # frozen reading that dithers as a healthy one does cannot be told: the fill must still run when it
+    # freezes. A valve-limited fill of 0.8 bar towards the limit, its openings capped, lasts about 1.5 s.)
     assert wait_until(lambda: rig.controller_level() == 0, 30.0), rig.controller_status()[-1:]
     rig.set(rig.controller_params, "target_zeta_a", float(zeta_a_at_pressure(RigGeometry(), 3.8e5)))
     assert wait_until(lambda: valve_opening(rig.truth[-1]) > 0.3, 60.0), rig.controller_status()[-1:]
