@@ -14,6 +14,9 @@ from conftest import wait_until
 from test_firmware import built
 from test_safety_sim import ALLOWED_PA, ERROR_WITHIN_S, SafetyRig, stamp_s
 
+from airdamper_rig.model.damper import zeta_a_at_pressure
+from airdamper_rig.model.geometry import RigGeometry
+
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 WATCHDOG_S = 1.04  # firmware/common/main.c: 1 s without a command, checked at every 32.8 ms timer wrap
 
@@ -24,8 +27,9 @@ def valve_opening(msg) -> float:
 
 @pytest.mark.xfail(
     strict=False,
-    reason="known defect, not every run (issue 27 x 28): with valve-limited fills the frozen transducer is "
-    "not always flagged within 3 s on the firmware board (its reading dithers by a count)",
+    reason="issue 27 x 28: the frozen transducer was not always flagged within 3 s on the firmware board "
+    "(its reading dithers by a count). The fix (FrozenReading judged against the fill's certain rise) "
+    "passes the pure tests; the mark goes when this test has passed N of N on the firmware rig",
 )
 def test_on_firmware_boards_a_failed_transducer_never_over_pressurises_the_tank(
     processes, ros_probe, tmp_path: Path
@@ -46,12 +50,13 @@ def test_on_firmware_boards_a_failed_transducer_never_over_pressurises_the_tank(
     rig.set(rig.sim_params, "fault_pressure_sensor", "")
     assert rig.reset_fault().success
 
-    # frozen mid-fill: the frozen voltage reads a count or two apart, so no reading repeats for long; the
-    # set-membership observer sees the valve fill a tank whose reading does not follow
+    # frozen as a fast fill starts: the frozen voltage reads a count or two apart, so no reading repeats for
+    # long; the set-membership observer sees the valve fill a tank whose reading does not follow. (At rest a
+    # frozen reading that dithers as a healthy one does cannot be told: the fill must still run when it
+    # freezes. A valve-limited fill of 0.8 bar towards the limit, its openings capped, lasts about 1.5 s.)
     assert wait_until(lambda: rig.controller_level() == 0, 30.0), rig.controller_status()[-1:]
-    rig.set(rig.controller_params, "target_zeta_a", 0.25)  # 3.47 bar: a long fill
-    t_start = rig.now_s()
-    assert wait_until(lambda: rig.now_s() > t_start + 1.5, 60.0)
+    rig.set(rig.controller_params, "target_zeta_a", float(zeta_a_at_pressure(RigGeometry(), 3.8e5)))
+    assert wait_until(lambda: valve_opening(rig.truth[-1]) > 0.3, 60.0), rig.controller_status()[-1:]
     t_fail = rig.now_s()
     rig.set(rig.sim_params, "fault_pressure_sensor", "stuck")
     assert wait_until(lambda: rig.now_s() > t_fail + 8.0, 60.0)
@@ -65,10 +70,10 @@ def test_on_firmware_boards_a_failed_transducer_never_over_pressurises_the_tank(
 
 @pytest.mark.xfail(
     strict=False,
-    reason="known defect, not every run (issue 27 x 28): a valve-limited fill near the limit runs at "
-    "full opening, and a host killed then leaves it open for the board's 1-s watchdog: the tank "
-    "overshoots to about 4.3 bar (allowed 4.08). The transfer must be planned at an opening that "
-    "survives the host's death.",
+    reason="issue 27 x 28: a full-opening fill near the limit, the host killed, the board's 1-s watchdog: "
+    "the tank overshot to 4.31 bar (allowed 4.08). The fix (fills capped at the opening the headroom "
+    "survives, PressureLoop.survivable_fill) passes the pure tests (425 -> < 400 kPa on this fill); the "
+    "mark goes when this test has passed N of N on the firmware rig",
 )
 def test_on_firmware_boards_a_host_killed_in_a_fill_near_the_limit_never_over_pressurises_the_tank(
     processes, ros_probe, tmp_path: Path

@@ -48,6 +48,7 @@ from airdamper_rig.control.pressure_steps import (
 from airdamper_rig.control.valve_transfer import (
     ConductanceScale,
     full_opening_transfer,
+    plant_gain_pa_s,
     pressure_rate_pa_s,
 )
 from airdamper_rig.model.damper import PressureTarget, plan_pressure_target
@@ -57,6 +58,7 @@ from airdamper_rig.parameters import ParameterSpec, ParameterTable, ParameterVal
 MAX_GAP_S = 1.0  # a gap in the sample stamps longer than this restarts the filter and the PID history
 LEARN_OPENING = 0.1  # the valve teaches its conductance while open at least this far
 SETPOINT_BAND = 0.02  # within this fraction of the setpoint the fill budget refills
+SURVIVAL_STDS = 3.0  # the survivable fill takes the pressure and the fill conductance this many stds high
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -234,6 +236,8 @@ class PressureLoop:
         self._moved_pa = 0.0  # how far the pressure certainly moved since the previous reading
         self._last_stamp_s: float | None = None
         self._held_command: float | None = None  # the command before a hold (the valve may have kept it)
+        self._hold_stamp_s = math.nan  # when the hold closed the valve [s of sample time]
+        self._interval_had_hold = False  # the valve changed mid-interval: it teaches no conductance
         self._state_before_hold = LoopState.WAITING
         self._fill_valve_s = 0.0
         self._settled: list[StepRecord] = []
@@ -291,14 +295,21 @@ class PressureLoop:
         return settled
 
     def on_reading(
-        self, stamp_s: float, reading_pa: float, actuate: bool = True, applied: float | None = None
+        self,
+        stamp_s: float,
+        reading_pa: float,
+        actuate: bool = True,
+        applied: float | None = None,
+        stale: bool = False,
     ) -> LoopStep:
         """One transducer reading at ``stamp_s`` [s]; ``actuate`` False while the node may not drive the
         valve (the command is then 0 and the observer knows it). ``applied``: the opening the board reports
-        applying (None if it does not), the valve's state since the previous reading."""
+        applying (None if it does not), the valve's state since the previous reading. ``stale``: the reading
+        is older than the watchdog's timeout (the controller lags its board): it never fills on it (the
+        tank may be far ahead); venting stays allowed, and everything else goes on."""
         if self.state is LoopState.HOLD:
             self.state = self._state_before_hold
-        opening = self._opening_since_last(applied)
+        opening = self._opening_since_last(stamp_s, applied)
         elapsed, dt = self._advance_time(stamp_s, applied)
         self.last_reading_pa = reading_pa
         filtered = self.filter.update(reading_pa, dt)
@@ -306,18 +317,27 @@ class PressureLoop:
             self._check(stamp_s, reading_pa, dt)
             self._observe(stamp_s, reading_pa, elapsed, opening, applied)
         self.valve_command = self._decide(reading_pa, filtered, dt) if actuate else 0.0
+        if stale and self.valve_command > 0.0:
+            self.valve_command = 0.0
         self.delay.sent(stamp_s, self.valve_command)
         return LoopStep(self.valve_command, filtered)
 
     def on_silence(self, silent_s: float, timeout_s: float) -> float | None:
-        """Watchdog: no reading for ``silent_s`` [s, steady]; returns 0 (close) when a hold starts."""
+        """Watchdog: no reading for ``silent_s`` [s of the time the tank moves in: steady on hardware, plant
+        time on sim time]; returns 0 (close) when a hold starts. The hold keeps what the loop was doing: the
+        next reading resumes it (the transfer, or the holding PID with its integral; a gap of more than
+        ``MAX_GAP_S`` starts a new transfer), towards the same setpoint, and the step in progress goes on
+        (its settle time includes the hold). The closing command is recorded, untimed: the board's report
+        of it comes only when the readings return, and an older closed command must not be timed by it."""
         if silent_s <= timeout_s or self.state is LoopState.HOLD:
             return None
         self._held_command = self.valve_command
         self._state_before_hold = self.state
         self.state = LoopState.HOLD
         self.valve_command = 0.0
-        self.steps.abandon()
+        if self._last_stamp_s is not None:
+            self._hold_stamp_s = self._last_stamp_s + silent_s
+            self.delay.sent(self._hold_stamp_s, 0.0, timed=False)
         return 0.0
 
     def reset_fault(self) -> str:
@@ -337,11 +357,19 @@ class PressureLoop:
         return ""
 
     # ---- internals --------------------------------------------------------------------------------------
-    def _opening_since_last(self, applied: float | None) -> float:
-        """The valve's opening since the previous reading: as the board reports it, else as commanded."""
-        if applied is not None and math.isfinite(applied):
-            return max(-1.0, min(1.0, applied))
-        return 0.0 if self._held_command is not None else self.valve_command
+    def _opening_since_last(self, stamp_s: float, applied: float | None) -> float:
+        """The valve's mean opening since the previous reading: as the board reports it, else as commanded.
+        An interval the watchdog's hold cut in two had the command before the hold until the hold, then
+        what the board reports (else closed): the time-weighted mean (the flow is linear in the opening)."""
+        self._interval_had_hold = self._held_command is not None
+        after = max(-1.0, min(1.0, applied)) if applied is not None and math.isfinite(applied) else None
+        if self._held_command is None:
+            return self.valve_command if after is None else after
+        last = self._last_stamp_s
+        if last is None or not stamp_s > last or not math.isfinite(self._hold_stamp_s):
+            return 0.0 if after is None else after
+        before = min(max((self._hold_stamp_s - last) / (stamp_s - last), 0.0), 1.0)
+        return before * self._held_command + (1.0 - before) * (0.0 if after is None else after)
 
     def _advance_time(self, stamp_s: float, applied: float | None) -> tuple[float, float]:
         """(seconds since the previous reading, the same or 0 after a gap), growing the safety observer over
@@ -428,7 +456,12 @@ class PressureLoop:
         """Feed the conductance learner while the valve is well open (the nominal valve's pressure change
         over the interval, a unit heat exchange's, the air counted at ``scale``); when a stretch ends, the
         gas observer gets the air its count missed at the scale the stretch taught."""
-        if abs(opening) < LEARN_OPENING or self.state is not LoopState.CONTROL or elapsed_s > MAX_GAP_S:
+        if (
+            abs(opening) < LEARN_OPENING
+            or self.state is not LoopState.CONTROL
+            or elapsed_s > MAX_GAP_S
+            or self._interval_had_hold
+        ):
             self._close_stretch()
             return
         relaxation = self.gas.relaxation
@@ -498,17 +531,40 @@ class PressureLoop:
     def _plant_state(self, filtered_pa: float) -> PlantState:
         fast = self.estimate.value if math.isfinite(self.estimate.value) else filtered_pa
         variance = self.estimate.variance
+        std = math.sqrt(variance) if math.isfinite(variance) else 0.0
+        gas_k, cooling = self.gas.temperature_k(fast), self.gas.cooling_rate_pa_s(fast)
         return PlantState(
             fast_pa=fast,
-            fast_std_pa=math.sqrt(variance) if math.isfinite(variance) else 0.0,
+            fast_std_pa=std,
             filtered_pa=filtered_pa,
-            gas_k=self.gas.temperature_k(fast),
-            cooling_pa_s=self.gas.cooling_rate_pa_s(fast),
+            gas_k=gas_k,
+            cooling_pa_s=cooling,
             fill_scale=self.conductance.scale(1.0),
             vent_scale=self.conductance.scale(-1.0),
             fill_scale_std=self.conductance.std(1.0),
             vent_scale_std=self.conductance.std(-1.0),
+            fill_limit=self.survivable_fill(max(fast, filtered_pa) + SURVIVAL_STDS * std, gas_k, cooling),
         )
+
+    def survivable_fill(self, pressure_pa: float, gas_k: float, cooling_pa_s: float) -> float:
+        """The widest fill opening [0, 1] the headroom from ``pressure_pa`` to ``pressure_max_pa`` survives
+        if the host dies now: the board keeps it for its watchdog (``board_watchdog_s``) after the last
+        command, and the pressure is a loop delay ahead of the reading. The valve's rate at the learned
+        conductance plus ``SURVIVAL_STDS`` stds (within the safety range), at this pressure (a fill slows
+        as the pressure rises), the gas warming towards the wall counted too. 1 with the watchdog off."""
+        exposure_s = self.limits.board_watchdog_s
+        if exposure_s <= 0.0:
+            return 1.0
+        exposure_s += self.delay.seconds + 1.0 / self.config.sample_rate_hz
+        scale = min(
+            self.conductance.scale(1.0) + SURVIVAL_STDS * self.conductance.std(1.0),
+            self.limits.conductance_high_scale,
+        )
+        rate = plant_gain_pa_s(self.valve, pressure_pa, 1.0, scale, gas_k)
+        headroom = self.limits.pressure_max_pa - pressure_pa - max(cooling_pa_s, 0.0) * exposure_s
+        if rate <= 0.0:
+            return 1.0
+        return min(1.0, max(0.0, headroom / (rate * exposure_s)))
 
     def _decide(self, reading_pa: float, filtered_pa: float, dt: float) -> float:
         limit = self.limits.pressure_max_pa
