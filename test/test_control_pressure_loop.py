@@ -29,6 +29,7 @@ MAX_PA = 6.0e5
 LIMITS = SafetyLimits(pressure_max_pa=MAX_PA)
 CONFIG = replace(PressureControllerConfig.for_rig(GEOM), limits=LIMITS)  # the defaults (config/rig.yaml)
 ALLOWED_PA = 1.02 * MAX_PA  # the goal: never above pressure_max_pa + 2 %
+BOARD_WATCHDOG_S = 1.04  # firmware/common/main.c: 1 s, checked at every 32.8 ms timer wrap
 
 
 @dataclass
@@ -42,6 +43,8 @@ class Rig:
     seed: int = 0
     valve_stuck: bool = False
     silent: bool = False
+    report_applied: bool = False  # the board reports the opening it applied (as the real board does)
+    host_died_s: float = math.inf  # the loop runs no more from here; the board's watchdog then closes
     limits: SafetyLimits = LIMITS
     t_s: float = 0.0
     truth: list[float] = field(default_factory=list)
@@ -67,6 +70,11 @@ class Rig:
         self.t_s += PERIOD_S
         (row,) = self.plant.advance(self.t_s, inputs, [self.t_s])
         self.truth.append(0.5 * (row[PT1] + row[PT2]))
+        if self.t_s >= self.host_died_s:  # the board keeps the last opening for its watchdog
+            if self.t_s - self.host_died_s >= BOARD_WATCHDOG_S:
+                self.applied = 0.0
+            self.states.append(self.loop.state)
+            return
         reading = self.sensor.measure(row[PT1])
         if self.silent or reading is None:
             self._silent_since = self.t_s if self._silent_since is None else self._silent_since
@@ -74,7 +82,8 @@ class Rig:
                 self._apply(0.0)
         else:
             self._silent_since = None
-            self._apply(self.loop.on_reading(self.t_s, reading).valve_command)
+            applied = self.applied if self.report_applied else None
+            self._apply(self.loop.on_reading(self.t_s, reading, applied=applied).valve_command)
         self.states.append(self.loop.state)
 
     def _apply(self, command: float) -> None:
@@ -166,6 +175,37 @@ def test_failure_during_a_full_fill_to_the_limit_never_over_pressurises(
     assert rig.applied <= 0.0
 
 
+@pytest.mark.parametrize("conductance_scale", [1.0, 2.0])
+@pytest.mark.parametrize(
+    ("setpoint_pa", "p0_pa", "limit_pa"),
+    [
+        (MAX_PA, 4.0e5, MAX_PA),
+        (0.98 * MAX_PA, 2.0e5, MAX_PA),
+        (5.0e5, 3.5e5, MAX_PA),
+        (3.47e5, 2.98e5, 4.0e5),  # test_firmware_safety_sim's fill: it peaked at 4.31 bar on the firmware
+    ],
+)
+def test_a_host_that_dies_at_any_moment_of_a_fill_leaves_the_tank_below_the_limit(
+    conductance_scale: float, setpoint_pa: float, p0_pa: float, limit_pa: float
+) -> None:
+    """The board keeps the last opening for its watchdog after the host dies: each fill is planned at an
+    opening the headroom survives for that long (issue 27 x 28), wherever in the fill the host dies. (Before,
+    a full-opening fill left the tank at up to 675 kPa with a 600 kPa limit, 425 kPa with a 400 kPa one.)"""
+    limits = replace(LIMITS, pressure_max_pa=limit_pa)
+    fill = Rig(setpoint_pa, p0_pa=p0_pa, conductance_scale=conductance_scale, limits=limits).run(30.0)
+    # the fill still lands (at the limit: a sensor tolerance below it, where the observer stops filling)
+    assert abs(fill.truth[-1] - setpoint_pa) <= LIMITS.tolerance_pa
+    reached = next(i for i, p in enumerate(fill.truth) if p > setpoint_pa - LIMITS.tolerance_pa)
+    peaks = []
+    for died_s in np.linspace(0.2, reached * PERIOD_S + 1.0, 12):
+        rig = Rig(
+            setpoint_pa, p0_pa=p0_pa, conductance_scale=conductance_scale, limits=limits, host_died_s=died_s
+        )
+        rig.run(died_s + BOARD_WATCHDOG_S + 1.0)
+        peaks.append(rig.peak_pa)
+    assert max(peaks) <= limit_pa, [round(p) for p in peaks]
+
+
 def test_frozen_reading_at_steady_state_is_a_fault_within_3_s() -> None:
     rig = settled_rig()
     t_fail = rig.t_s
@@ -246,6 +286,46 @@ def test_silence_holds_and_control_resumes_when_readings_return() -> None:
     rig.run(5.0)
     assert rig.loop.state is LoopState.CONTROL
     assert rig.loop.faults == 0
+
+
+@pytest.mark.parametrize("setpoint_pa", [2.0e5, 1.5e5, 4.0e5])
+def test_a_step_interrupted_by_holds_resumes_and_settles_at_its_setpoint(setpoint_pa: float) -> None:
+    """A loaded host: the watchdog closes the valve for a while every 1.5 s of a step (0.6 s without a
+    reading, 0.1 s past the timeout). Each hold resumes what the loop was doing: the step reaches its
+    setpoint and is reported (with its holds in its time), the loop delay measured from the board's applied
+    valve stays the board's, and nothing faults."""
+    rig = Rig(TARGET_PA, report_applied=True).run(20.0)
+    rig.loop.take_settled_steps()
+    rig.loop.set_setpoint(setpoint_pa)
+    holds = 0
+    for _ in range(12):
+        rig.silent = True
+        rig.run(0.6)
+        holds += rig.loop.state is LoopState.HOLD
+        rig.silent = False
+        rig.run(0.9)
+    rig.run(40.0)
+    assert holds == 12 and rig.loop.faults == 0, rig.loop.fault_reason
+    assert rig.loop.state is LoopState.CONTROL
+    assert abs(np.mean(rig.truth[-300:]) - setpoint_pa) < 0.005 * setpoint_pa
+    (step,) = rig.loop.take_settled_steps()
+    assert step.to_pa == setpoint_pa and step.limit_s <= step.settled_s < 30.0
+    assert rig.loop.delay.seconds < 0.05  # the board applies a command at the next period here
+
+
+def test_stale_readings_never_fill_but_still_vent_and_control_resumes_when_fresh() -> None:
+    """A controller that lags its board (its readings older than the timeout) must not fill on them: the tank
+    may be far ahead of what they say. Venting above the limit stays allowed; fresh readings resume."""
+    rig = settled_rig()
+    rig.loop.set_setpoint(3.5e5)  # a fill the loop wants to make at full opening
+    t, p = rig.t_s, rig.truth[-1]
+    for k in range(1, 100):
+        assert rig.loop.on_reading(t + k * PERIOD_S, p, stale=True).valve_command <= 0.0
+    over = rig.loop.on_reading(t + 100 * PERIOD_S, 1.001 * MAX_PA, stale=True)
+    assert over.valve_command == -1.0  # vented (a jump the observer cannot explain is a fault: it vents too)
+    fresh = Rig(3.5e5, p0_pa=2.0e5)
+    fresh.run(2.0)
+    assert max(fresh.truth) > 2.2e5  # the same loop fills on fresh readings
 
 
 def test_inactive_loop_commands_nothing_and_the_observer_knows_the_valve_is_closed() -> None:
