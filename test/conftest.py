@@ -205,14 +205,15 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.xdist_group(graph_lane(module)))
         elif uses_own_module_fixture(item):
             item.add_marker(pytest.mark.xdist_group(f"module-{module}"))
-        if item.get_closest_marker("integration") is not None:
+        if item.get_closest_marker("integration") is not None and INTEGRATION_RERUNS:
             # known load defect (issue 26): on a saturated 2-core machine the pressure loop can miss frames
             # and a graph test fail that passes alone; the summary shows every rerun ('R'): it stays visible
             item.add_marker(pytest.mark.flaky(reruns=INTEGRATION_RERUNS, reruns_delay=2))
     items.sort(key=lambda item: item.get_closest_marker("graph") is None)
 
 
-INTEGRATION_RERUNS = 2  # process tests only; pure tests never rerun
+# process tests only; pure tests never rerun. AIRDAMPER_TEST_RERUNS=0 counts N of N (no second chance)
+INTEGRATION_RERUNS = int(os.environ.get("AIRDAMPER_TEST_RERUNS", "2"))
 _graphs_in_session = False  # set at collection (each xdist worker collects): only then are pure tests niced
 
 

@@ -25,12 +25,6 @@ def valve_opening(msg) -> float:
     return msg.position[list(msg.name).index("valve_opening")]
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 27 x 28: the frozen transducer was not always flagged within 3 s on the firmware board "
-    "(its reading dithers by a count). The fix (FrozenReading judged against the fill's certain rise) "
-    "passes the pure tests; the mark goes when this test has passed N of N on the firmware rig",
-)
 def test_on_firmware_boards_a_failed_transducer_never_over_pressurises_the_tank(
     processes, ros_probe, tmp_path: Path
 ) -> None:
@@ -68,13 +62,6 @@ def test_on_firmware_boards_a_failed_transducer_never_over_pressurises_the_tank(
     print(f"ERROR after [sim s]: {latency}")
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 27 x 28: a full-opening fill near the limit, the host killed, the board's 1-s watchdog: "
-    "the tank overshot to 4.31 bar (allowed 4.08). The fix (fills capped at the opening the headroom "
-    "survives, PressureLoop.survivable_fill) passes the pure tests (425 -> < 400 kPa on this fill); the "
-    "mark goes when this test has passed N of N on the firmware rig",
-)
 def test_on_firmware_boards_a_host_killed_in_a_fill_near_the_limit_never_over_pressurises_the_tank(
     processes, ros_probe, tmp_path: Path
 ) -> None:

@@ -88,7 +88,9 @@ class SafetyRig:
         assert result.successful, result.reason
 
     def controller_level(self) -> int:
-        return diagnostic_level(self.controller_status()[-1])
+        """The controller's latest diagnostic level; STALE (3) before its first status arrives."""
+        status = self.controller_status()
+        return diagnostic_level(status[-1]) if status else 3
 
     def controller_status(self) -> list:
         return [s for d in list(self.diags) for s in d.status if s.name.endswith("pressure_controller")]
