@@ -9,6 +9,7 @@ valve sticks. The true tank pressure is the plant state, never the reading.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -45,6 +46,7 @@ class Rig:
     silent: bool = False
     report_applied: bool = False  # the board reports the opening it applied (as the real board does)
     host_died_s: float = math.inf  # the loop runs no more from here; the board's watchdog then closes
+    reading_lag_s: float = 0.0  # the loop handles each reading this long after its stamp (a lagging host)
     limits: SafetyLimits = LIMITS
     t_s: float = 0.0
     truth: list[float] = field(default_factory=list)
@@ -59,6 +61,8 @@ class Rig:
         self.loop = PressureLoop(replace(CONFIG, limits=self.limits), self.setpoint_pa)
         self.applied = 0.0
         self._silent_since: float | None = None
+        self._in_transit: deque[tuple[float, float, float | None]] = deque()  # (stamp, reading, applied)
+        self._commanded_s = 0.0  # when the board last got a command
 
     def run(self, duration_s: float) -> Rig:
         for _ in range(round(duration_s / PERIOD_S)):
@@ -70,9 +74,9 @@ class Rig:
         self.t_s += PERIOD_S
         (row,) = self.plant.advance(self.t_s, inputs, [self.t_s])
         self.truth.append(0.5 * (row[PT1] + row[PT2]))
-        if self.t_s >= self.host_died_s:  # the board keeps the last opening for its watchdog
-            if self.t_s - self.host_died_s >= BOARD_WATCHDOG_S:
-                self.applied = 0.0
+        if self.t_s - self._commanded_s >= BOARD_WATCHDOG_S:  # the board keeps an opening this long
+            self.applied = 0.0
+        if self.t_s >= self.host_died_s:
             self.states.append(self.loop.state)
             return
         reading = self.sensor.measure(row[PT1])
@@ -82,11 +86,15 @@ class Rig:
                 self._apply(0.0)
         else:
             self._silent_since = None
-            applied = self.applied if self.report_applied else None
-            self._apply(self.loop.on_reading(self.t_s, reading, applied=applied).valve_command)
+            self._in_transit.append((self.t_s, reading, self.applied if self.report_applied else None))
+        while self._in_transit and self._in_transit[0][0] <= self.t_s - self.reading_lag_s + 1e-9:
+            stamp_s, reading, applied = self._in_transit.popleft()
+            step = self.loop.on_reading(stamp_s, reading, applied=applied, lag_s=self.t_s - stamp_s)
+            self._apply(step.valve_command)
         self.states.append(self.loop.state)
 
     def _apply(self, command: float) -> None:
+        self._commanded_s = self.t_s
         if not self.valve_stuck:
             self.applied = command
 
@@ -313,19 +321,32 @@ def test_a_step_interrupted_by_holds_resumes_and_settles_at_its_setpoint(setpoin
     assert rig.loop.delay.seconds < 0.05  # the board applies a command at the next period here
 
 
-def test_stale_readings_never_fill_but_still_vent_and_control_resumes_when_fresh() -> None:
-    """A controller that lags its board (its readings older than the timeout) must not fill on them: the tank
-    may be far ahead of what they say. Venting above the limit stays allowed; fresh readings resume."""
-    rig = settled_rig()
-    rig.loop.set_setpoint(3.5e5)  # a fill the loop wants to make at full opening
-    t, p = rig.t_s, rig.truth[-1]
-    for k in range(1, 100):
-        assert rig.loop.on_reading(t + k * PERIOD_S, p, stale=True).valve_command <= 0.0
-    over = rig.loop.on_reading(t + 100 * PERIOD_S, 1.001 * MAX_PA, stale=True)
+@pytest.mark.parametrize("conductance_scale", [0.5, 2.0])
+@pytest.mark.parametrize("lag_s", [0.6, 1.0])
+def test_a_host_lagging_its_board_still_reaches_the_setpoint_without_overshoot(
+    conductance_scale: float, lag_s: float
+) -> None:
+    """Each reading handled ``lag_s`` after its stamp, longer than the watchdog's timeout (a loaded host; in
+    CI a graph at 3x real time): the loop plans with that delay, so it neither refuses to fill (it once did,
+    and stayed at 2 bar for good) nor overfills on readings the tank is already ahead of."""
+    setpoint_pa = 3.47e5
+    rig = Rig(setpoint_pa, reading_lag_s=lag_s, conductance_scale=conductance_scale, report_applied=True)
+    rig.run(30.0)
+    assert rig.loop.faults == 0, rig.loop.fault_reason
+    assert rig.peak_pa < 1.005 * setpoint_pa
+    assert abs(np.mean(rig.truth[-100:]) - setpoint_pa) < 0.005 * setpoint_pa
+    assert rig.loop.planning_delay_s() >= lag_s
+
+
+def test_readings_seconds_late_never_overfill_and_above_the_limit_still_vent() -> None:
+    """A fast valve and readings 3 s late: the loop lands slowly, never 2 % past the setpoint (a loop blind
+    to its lag filled a loaded graph to 6 bar on such readings); a reading above the limit still vents."""
+    setpoint_pa = 3.47e5
+    rig = Rig(setpoint_pa, reading_lag_s=3.0, conductance_scale=2.0, report_applied=True).run(40.0)
+    assert rig.peak_pa < 1.02 * setpoint_pa
+    assert abs(np.mean(rig.truth[-100:]) - setpoint_pa) < 0.01 * setpoint_pa
+    over = rig.loop.on_reading(rig.t_s, 1.001 * MAX_PA, lag_s=3.0)
     assert over.valve_command == -1.0  # vented (a jump the observer cannot explain is a fault: it vents too)
-    fresh = Rig(3.5e5, p0_pa=2.0e5)
-    fresh.run(2.0)
-    assert max(fresh.truth) > 2.2e5  # the same loop fills on fresh readings
 
 
 def test_inactive_loop_commands_nothing_and_the_observer_knows_the_valve_is_closed() -> None:

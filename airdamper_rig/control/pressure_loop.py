@@ -232,6 +232,7 @@ class PressureLoop:
         self.faults = 0
         self.over_pressure_events = 0
         self.last_reading_pa = math.nan
+        self.lag_s = 0.0  # how long after its stamp the latest reading was handled [s]
         self._frozen = FrozenReading(limits.frozen_s, limits.frozen_change_pa)
         self._moved_pa = 0.0  # how far the pressure certainly moved since the previous reading
         self._last_stamp_s: float | None = None
@@ -300,13 +301,16 @@ class PressureLoop:
         reading_pa: float,
         actuate: bool = True,
         applied: float | None = None,
-        stale: bool = False,
+        lag_s: float = 0.0,
     ) -> LoopStep:
         """One transducer reading at ``stamp_s`` [s]; ``actuate`` False while the node may not drive the
         valve (the command is then 0 and the observer knows it). ``applied``: the opening the board reports
-        applying (None if it does not), the valve's state since the previous reading. ``stale``: the reading
-        is older than the watchdog's timeout (the controller lags its board): it never fills on it (the
-        tank may be far ahead); venting stays allowed, and everything else goes on."""
+        applying (None if it does not), the valve's state since the previous reading. ``lag_s``: how long
+        after its stamp the reading is handled [s of sample time] (a host lagging its board): the command
+        decided on it acts that much later, so the loop plans with at least that delay
+        (:meth:`planning_delay_s`): the landing slows to it, and the fill a host death must survive
+        shrinks."""
+        self.lag_s = lag_s if lag_s > 0.0 and math.isfinite(lag_s) else 0.0
         if self.state is LoopState.HOLD:
             self.state = self._state_before_hold
         opening = self._opening_since_last(stamp_s, applied)
@@ -317,10 +321,14 @@ class PressureLoop:
             self._check(stamp_s, reading_pa, dt)
             self._observe(stamp_s, reading_pa, elapsed, opening, applied)
         self.valve_command = self._decide(reading_pa, filtered, dt) if actuate else 0.0
-        if stale and self.valve_command > 0.0:
-            self.valve_command = 0.0
         self.delay.sent(stamp_s, self.valve_command)
         return LoopStep(self.valve_command, filtered)
+
+    def planning_delay_s(self) -> float:
+        """The delay [s] from a reading to its command acting, as the loop plans with it: the one measured
+        from the board's reports (:class:`LoopDelay`), or, if longer, this reading's lag plus a period (the
+        board applies a command at its next sample; a lag of seconds is beyond what LoopDelay measures)."""
+        return max(self.delay.seconds, self.lag_s + 1.0 / self.config.sample_rate_hz)
 
     def on_silence(self, silent_s: float, timeout_s: float) -> float | None:
         """Watchdog: no reading for ``silent_s`` [s of the time the tank moves in: steady on hardware, plant
@@ -392,7 +400,7 @@ class PressureLoop:
         those sent within the loop delay before it (the board applies a command that late), what the board
         reports it applied (a host or simulator stall can hold an older command longer); closed too, after
         a hold. The safety observer grows its interval by all of them."""
-        window = self.delay.seconds + 1.0 / self.config.sample_rate_hz
+        window = self.planning_delay_s() + 1.0 / self.config.sample_rate_hz
         commands = (*self.delay.recent_commands(last_s - window), self.valve_command)
         if applied is not None and math.isfinite(applied):
             commands = (*commands, max(-1.0, min(1.0, applied)))
@@ -555,7 +563,7 @@ class PressureLoop:
         exposure_s = self.limits.board_watchdog_s
         if exposure_s <= 0.0:
             return 1.0
-        exposure_s += self.delay.seconds + 1.0 / self.config.sample_rate_hz
+        exposure_s += self.planning_delay_s() + 1.0 / self.config.sample_rate_hz
         scale = min(
             self.conductance.scale(1.0) + SURVIVAL_STDS * self.conductance.std(1.0),
             self.limits.conductance_high_scale,
@@ -588,7 +596,8 @@ class PressureLoop:
             self.state = LoopState.CONTROL
         state = self._plant_state(filtered_pa)
         was_transfer = self.drive.mode == "transfer"
-        command, _ = self.drive.command(self.setpoint_pa, state, dt, self.delay.seconds, self.valve_command)
+        delay_s = self.planning_delay_s()
+        command, _ = self.drive.command(self.setpoint_pa, state, dt, delay_s, self.valve_command)
         if was_transfer and self.drive.mode == "hold":
             self.filter.reset(state.fast_pa)  # the hold starts from the estimate, not from a lagging filter
         if command > 0.0 and not self.bounds.fill_allowed():

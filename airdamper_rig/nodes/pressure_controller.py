@@ -76,6 +76,7 @@ class PressureController(BoardNode):
         self._silence = FrameSilence(self.sim_time)  # plant time on sim time, steady clock on hardware
         self._silence.frame(time.monotonic(), None)
         self._reported_state = self.loop.state
+        self._worst_lag_s = 0.0  # the latest frame handled since the last health report [s after its stamp]
 
         def publisher(msg_type: type[T], topic: Topic) -> Publisher:  # on the contract's name and QoS
             return self.create_publisher(msg_type, topic.name, qos_profile(topic.qos))
@@ -110,11 +111,12 @@ class PressureController(BoardNode):
             return
         now_s = self._last_tick_s if self.sim_time else time.time()
         self._silence.frame(time.monotonic(), self._last_tick_s)
-        # a frame older than the timeout (a controller lagging its board): no fill on it, the tank is ahead
-        stale = now_s is not None and now_s - stamp_s > self.config.pressure_timeout_s
+        # how late this frame is handled (a controller lagging its board): the loop plans with that delay
+        lag_s = max(now_s - stamp_s, 0.0) if now_s is not None else 0.0
+        self._worst_lag_s = max(self._worst_lag_s, lag_s)
         pressure_pa = self.transducer.to_pa(frame.counts)
         step = self.loop.on_reading(
-            stamp_s, pressure_pa, actuate=self.active, applied=frame.valve_command, stale=stale
+            stamp_s, pressure_pa, actuate=self.active, applied=frame.valve_command, lag_s=lag_s
         )
         if self.active:
             self._command(step.valve_command)
@@ -211,12 +213,20 @@ class PressureController(BoardNode):
             fill_conductance_scale=loop.conductance.scale(1.0),
             vent_conductance_scale=loop.conductance.scale(-1.0),
             loop_delay_s=loop.delay.seconds,
+            frame_lag_s=self._worst_lag_s,
+            planning_delay_s=loop.planning_delay_s(),
             last_step_settled_s=step.settled_s if step else math.nan,
             last_step_limit_s=step.limit_s if step else math.nan,
         )
+        worst_lag_s, self._worst_lag_s = self._worst_lag_s, 0.0
         alarm = self._loop_alarm()
         if alarm is not None:
             return alarm
+        if worst_lag_s > self.config.pressure_timeout_s and level == "OK":
+            return "WARN", (
+                f"frames handled up to {worst_lag_s:.2f} s after their stamp (host overloaded?): pressure "
+                "steps slow to that delay"
+            )
         if loop.state is LoopState.WAITING and level == "OK":
             return "WARN", "waiting for a plausible pressure reading"
         if not loop.damper_attached and level == "OK":
