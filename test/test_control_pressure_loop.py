@@ -224,6 +224,20 @@ def test_frozen_reading_at_steady_state_is_a_fault_within_3_s() -> None:
     assert rig.applied == 0.0
 
 
+def test_readings_that_stop_and_return_at_the_same_count_are_not_a_frozen_transducer() -> None:
+    """A 3 s gap (a loaded graph's start-up) whose last and first readings round to the same ADC count:
+    nothing says the transducer froze (this once latched a false fault and no sweep could fill)."""
+    rig = settled_rig()
+    t, p = rig.t_s, rig.loop.last_reading_pa
+    assert rig.loop.on_silence(3.0, TIMEOUT_S) == 0.0
+    for k in range(5):  # the same count again, then more of it: still less than frozen_s of readings
+        rig.loop.on_reading(t + 3.0 + k * PERIOD_S, p)
+    assert rig.loop.faults == 0, rig.loop.fault_reason
+    for k in range(5, 400):  # ... but a count that stays for 4 s of readings coming is frozen
+        rig.loop.on_reading(t + 3.0 + k * PERIOD_S, p)
+    assert "frozen" in rig.loop.fault_reason
+
+
 def test_frozen_reading_then_a_higher_setpoint_is_caught_by_the_observer() -> None:
     # the frozen-value check off: the observer alone must catch it
     rig = settled_rig(limits=SafetyLimits(pressure_max_pa=MAX_PA, frozen_s=0.0, frozen_change_pa=0.0))

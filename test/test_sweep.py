@@ -29,6 +29,26 @@ from airdamper_rig.model.geometry import RigGeometry
 VENV_BIN = Path(sys.executable).parent
 
 
+def test_the_sweep_sees_a_latched_pressure_fault_on_diagnostics_and_its_clearing() -> None:
+    """A latched fault never settles: the sweep stops on it with the controller's reason (it once waited its
+    whole settle timeout, then said only that the pressure did not settle)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from airdamper_rig.experiment.observer import SweepObserver
+
+    def status(name: str, state: str, message: str) -> DiagnosticArray:
+        values = [KeyValue(key="state", value=state)]
+        return DiagnosticArray(status=[DiagnosticStatus(name=name, message=message, values=values)])
+
+    observer = SweepObserver()
+    observer.on_diagnostics(status("/rig/pressure_controller", "fault", "pressure fault: frozen"))
+    assert observer.pressure_fault == "pressure fault: frozen"
+    observer.on_diagnostics(status("/rig/lvdt_base", "fault", "not ours"))
+    assert observer.pressure_fault == "pressure fault: frozen"
+    observer.on_diagnostics(status("/rig/pressure_controller", "control", "streaming"))
+    assert observer.pressure_fault == ""
+
+
 def test_sweep_refuses_bad_arguments_without_traceback(tmp_path: Path) -> None:
     proc = subprocess.run(
         [str(VENV_BIN / "airdamper"), "sweep", "--lambda", "x", "--out", str(tmp_path)],

@@ -233,7 +233,7 @@ class PressureLoop:
         self.over_pressure_events = 0
         self.last_reading_pa = math.nan
         self.lag_s = 0.0  # how long after its stamp the latest reading was handled [s]
-        self._frozen = FrozenReading(limits.frozen_s, limits.frozen_change_pa)
+        self._frozen = FrozenReading(limits.frozen_s, limits.frozen_change_pa, MAX_GAP_S)
         self._moved_pa = 0.0  # how far the pressure certainly moved since the previous reading
         self._last_stamp_s: float | None = None
         self._held_command: float | None = None  # the command before a hold (the valve may have kept it)

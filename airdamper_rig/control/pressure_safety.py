@@ -325,13 +325,18 @@ class FrozenReading:
     is the one certain under every command in effect, :meth:`TankPressureBounds.predict`, so a transfer
     whose openings change at every reading counts too). A frozen voltage that still dithers by an ADC count
     is not caught here (judging the readings' spread against the certain movement caught it, but raised a
-    false fault on a loaded machine whose controller lagged its plant: not shipped)."""
+    false fault on a loaded machine whose controller lagged its plant: not shipped). Only readings that keep
+    coming are judged: a stamp gap longer than ``max_gap_s`` starts the stretch again (two readings seconds
+    apart that round to the same ADC count say nothing of the transducer; a loaded graph's start-up gap once
+    latched a false fault so)."""
 
-    def __init__(self, frozen_s: float, frozen_change_pa: float) -> None:
+    def __init__(self, frozen_s: float, frozen_change_pa: float, max_gap_s: float = math.inf) -> None:
         self.frozen_s = frozen_s
         self.frozen_change_pa = frozen_change_pa
+        self.max_gap_s = max_gap_s
         self._value: float | None = None
         self._since_s = 0.0
+        self._last_s = -math.inf
         self._moved_pa = 0.0
 
     def reset(self) -> None:
@@ -340,7 +345,9 @@ class FrozenReading:
     def update(self, stamp_s: float, reading_pa: float, moved_pa: float) -> str:
         """Account for a reading after the pressure certainly moved ``moved_pa`` (signed): why it is frozen,
         or ''."""
-        if reading_pa != self._value:
+        gap = not stamp_s - self._last_s <= self.max_gap_s
+        self._last_s = stamp_s
+        if reading_pa != self._value or gap:
             self._value, self._since_s, self._moved_pa = reading_pa, stamp_s, 0.0
             return ""
         self._moved_pa += abs(moved_pa)

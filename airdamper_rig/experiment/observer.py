@@ -33,6 +33,7 @@ class SweepObserver:
     arrived: threading.Event = field(default_factory=threading.Event)
     starts: NodeStarts = field(default_factory=NodeStarts)
     boards: dict[str, dict[str, str]] = field(default_factory=dict)  # node -> its board's IDN (diagnostics)
+    pressure_fault: str = ""  # the pressure controller's latched fault, as its diagnostics say ('' = none)
 
     def expect_setpoint(self, setpoint_pa: float) -> None:
         """From now on, settle only on this setpoint and on pressure samples received after this call."""
@@ -59,8 +60,13 @@ class SweepObserver:
         self.arrived.set()
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
-        """Keep each hardware node's board identity (the board_idn value of its status)."""
+        """Keep each hardware node's board identity (the board_idn value of its status), and the pressure
+        controller's latched fault (its status while its loop is in state ``fault``)."""
         self.boards.update(board_identities(msg.status))
+        for status in msg.status:
+            if status.name.rsplit("/", 1)[-1] == "pressure_controller":
+                state = next((kv.value for kv in status.values if kv.key == "state"), "")
+                self.pressure_fault = status.message if state == "fault" else ""
 
     def pressure_settled(self, window_s: float, rel_tol: float) -> bool:
         """True when all pressure samples of the last window_s (stamp time) are within rel_tol of setpoint."""

@@ -310,6 +310,8 @@ class Sweep:
         deadline = time.monotonic() + timeout_s
         while not self.observer.pressure_settled(window_s=LANDED_WINDOW_S, rel_tol=LANDED_BAND):
             self._check_graph()
+            if self.observer.pressure_fault:  # latched: no waiting makes it settle
+                raise RuntimeError(f"the pressure controller latched a fault: {self.observer.pressure_fault}")
             last_pa, setpoint_pa = self.observer.last_pressure_pa(), self.observer.setpoint_pa
             if time.monotonic() > deadline:
                 raise TimeoutError(
