@@ -302,7 +302,7 @@ def test_stream_boards_write_once_per_period_the_pressure_board_every_step(
     sprung.send(SetRate(250.0))
     sim.step(0.01)  # a step whose frames wait, yet the board answers the command at once
     assert (sim.boards["lvdt_sprung"].queued_lines > 0) == bool(period_s)
-    assert sim.host_backlog_lines() == 0  # frames held for their write are not a host that lags
+    assert sim.host_backlog_lines() <= 3  # frames held for their write are no lagging host (a step's are)
     assert Ack("RATE") in sprung.parser.feed(drain(sprung.serial, 0.05))
     sprung.close()
     sim.close()
@@ -389,6 +389,26 @@ def test_fault_values_are_validated() -> None:
     assert Faults(serial_garbage="all").serial_garbage == "all"
 
 
+def test_backlog_counts_the_frames_left_in_the_tty_not_only_the_refused(rig: SimRig, tmp_path: Path) -> None:
+    """0.24 s of LVDT frames (120 at the boards' boot rate of 500 Hz) fit in the tty's 4 KiB: none is
+    refused, yet the host has not read them. Counting only refused frames let a starved controller lag its
+    plant by seconds (stop 33's CI)."""
+    base = host(tmp_path, "lvdt_base")
+    base.send(Ping())
+    rig.step(0.02)
+    base.read()
+    rig.service()
+    assert rig.host_backlog_lines() <= 5
+    for _ in range(12):
+        rig.step(0.02)
+    assert rig.boards["lvdt_base"].queued_lines == 0  # every frame went into the tty
+    assert 110 <= rig.host_backlog_lines() <= 130
+    base.read()
+    rig.service()
+    assert rig.host_backlog_lines() <= 5
+    base.close()
+
+
 def test_backlog_counts_only_for_a_connected_host(rig: SimRig, tmp_path: Path) -> None:
     base = host(tmp_path, "lvdt_base")
     for _ in range(50):
@@ -398,9 +418,10 @@ def test_backlog_counts_only_for_a_connected_host(rig: SimRig, tmp_path: Path) -
     for _ in range(50):
         rig.step(0.02)
     assert rig.host_backlog_lines() > 100  # connected and not reading: the plant loop must hold
-    base.read()
-    rig.service()
-    assert rig.host_backlog_lines() < 100
+    for _ in range(20):  # a host that reads catches up: the tty, then what it refused
+        base.read()
+        rig.service()
+    assert rig.host_backlog_lines() <= 5
     base.close()
 
 

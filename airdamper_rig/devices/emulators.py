@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import math
 import os
 import random
+import struct
 import termios
 import time
 import tty
@@ -114,6 +116,13 @@ class _Pty:
             tmp.symlink_to(self.slave_path)
             os.replace(tmp, link_path)
 
+    def unread_bytes(self) -> int:
+        """Bytes written to the board side that no host has read yet (the slave tty's input queue)."""
+        try:
+            return int(struct.unpack("i", fcntl.ioctl(self.slave, termios.FIONREAD, b"\0\0\0\0"))[0])
+        except OSError:
+            return 0
+
     def close(self) -> None:
         if self.link_path is not None:
             with contextlib.suppress(OSError):
@@ -169,6 +178,7 @@ class BoardEmulator:
         self.buffer_output = False
         self._reply_queued = False
         self._refused_lines = 0  # left in the backlog by the last write
+        self._bytes_sent = 0  # of the lines_sent: their mean length converts the tty's unread bytes to lines
 
     # ---- public API --------------------------------------------------------------------------------------
     @property
@@ -179,8 +189,15 @@ class BoardEmulator:
 
     @property
     def backlog_lines(self) -> int:
-        """Frames the last write could not get out: what a connected host has left unread."""
-        return min(self._refused_lines, len(self._backlog))
+        """Frames a connected host has left unread: those waiting in the tty (its input queue, at the mean
+        line length) and those the last write could not get out. The tty alone holds 4 KiB, about 100 frames,
+        seconds of plant time at 3x real time: counting only the refused ones let a starved host lag its
+        plant by seconds before the plant held."""
+        refused = min(self._refused_lines, len(self._backlog))
+        if self._pty is None or not self.lines_sent:
+            return refused
+        mean_line_bytes = max(self._bytes_sent / self.lines_sent, 1.0)
+        return refused + int(self._pty.unread_bytes() / mean_line_bytes)
 
     @property
     def queued_lines(self) -> int:
@@ -308,6 +325,7 @@ class BoardEmulator:
             junk = bytes(self._rng.randrange(256) for _ in range(length))
             line = junk + line if self._rng.random() < 0.5 else junk + b"\n" + line
         self._backlog.append(line)
+        self._bytes_sent += len(line)
         while len(self._backlog) > MAX_BACKLOG_LINES:
             self._backlog.popleft()
             self.lines_lost += 1

@@ -35,7 +35,7 @@ class SimRunConfig:
     real_time_factor: float = 1.0
     publish_clock: bool = True
     clock_rate_hz: float = 50.0  # 100 Hz cost 7-10 % more CPU, no accuracy (docs/performance.md)
-    max_backlog_lines: int = 500
+    max_backlog_lines: int = 50  # 0.5 s of the pressure board, 0.2 s of an LVDT at 250 Hz
     device_dir: str = ""
 
     def __post_init__(self) -> None:
