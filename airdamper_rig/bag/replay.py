@@ -235,8 +235,9 @@ def run_pipeline(
 
 
 def recorded_points(bag: Path | str) -> list[dict[str, float]]:
-    """The live estimator's points recorded on /transmissibility/point (contract C3: ``layout.dim[0].label``
-    = comma-joined columns, ``data`` in that order), in recording order; [] when the topic is absent."""
+    """The live estimator's points recorded on /transmissibility/point (nodes/transmissibility_msgs.py's
+    encoding: ``layout.dim[0].label`` = comma-joined columns, ``data`` in that order), in recording order;
+    [] when the topic is absent."""
     from airdamper_rig.bag.types import typestore
 
     rows = []

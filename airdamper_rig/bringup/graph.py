@@ -1,4 +1,4 @@
-"""The node graph (contract C5): which nodes, with which parameter files, started and supervised together.
+"""The node graph: which nodes, with which parameter files, started and supervised together.
 
 ``graph_nodes()`` is the single source for ``airdamper up`` and ``launch/rig.launch.py``. ``Graph`` starts
 each node as its own process (own process group), keeps per-node logs in ``run_dir/logs/<node>.log``,

@@ -313,7 +313,7 @@ def latest_base_time(
 
 
 class TransmissibilityPipeline:
-    """Turns base/sprung displacement streams into transmissibility points and dwell records (contract C2).
+    """Turns base/sprung displacement streams into transmissibility points and dwell records.
 
     ``geometry`` gives the physical model (zeta1, Nt, and k, zeta_a from the pressure when they are not
     received): with it the settle time is predicted from the poles at the measured operating point;

@@ -1,4 +1,4 @@
-"""Encoding of transmissibility points on std_msgs/Float64MultiArray (contract C3).
+"""Encoding of transmissibility points on std_msgs/Float64MultiArray.
 
 - ``/transmissibility/point``: one point; ``layout.dim[0]`` label = comma-joined CURVE_COLUMNS, size = number
   of columns; ``data`` = the values in that order.

@@ -1,4 +1,4 @@
-"""The simulated rig: plant ODE + sensor models + the four boards (contract C1), no rclpy.
+"""The simulated rig: plant ODE + sensor models + the four boards, no rclpy.
 
 The boards are emulated (devices/emulators.py) or the real firmware in lockstep harnesses
 (sim/firmware_boards.py); the rig uses only what sim/boards.py says every board has. Each ``step(dt_s)``
