@@ -196,6 +196,35 @@ def test_stop_all_kills_a_child_that_ignores_sigint(tmp_path: Path) -> None:
     assert any("did not stop within 1 s" in r for r in reports)
 
 
+# a node executable's first instants: the interpreter and its imports, then nodes/entry.py's first call
+LATE_CATCHER = (
+    "import time\n"
+    "time.sleep(0.5)  # the start-up before any node code runs (0.1 s quiet, more under load)\n"
+    "from airdamper_rig.nodes.stop_signals import catch_stop_signals, stop_requested\n"
+    "catch_stop_signals()\n"
+    "print('stop requested', stop_requested(), flush=True)\n"
+    "raise SystemExit(0 if stop_requested() else 3)\n"
+)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_before_the_node_catches_it_waits_for_its_handler(tmp_path: Path, sig: int) -> None:
+    """A node executable is started with the stop signals blocked, so one sent in its first instants is
+    handled by the node (exit 0) instead of killing it (exit -15, an empty log; once 1 run in a few hundred
+    of test_clean_stop's 'while starting'). Any other child keeps the default and dies of it."""
+    node = _child(tmp_path, "node", LATE_CATCHER, node_executable=True)
+    other = _child(tmp_path, "other", LATE_CATCHER)
+    for p in (node, other):
+        p.start()
+    time.sleep(0.2)
+    for p in (node, other):
+        os.kill(p.pid, sig)
+    assert node.proc is not None and other.proc is not None
+    assert node.proc.wait(30) == 0
+    assert wait_until(lambda: "stop requested True" in _log_lines(node), 10)
+    assert other.proc.wait(30) in (-sig, 1)  # killed by SIGTERM; SIGINT's KeyboardInterrupt exits 1
+
+
 def test_supervisor_restarts_with_backoff_then_gives_up(tmp_path: Path) -> None:
     reports: list[str] = []
     p = _child(tmp_path, "beta")

@@ -261,14 +261,27 @@ class Graph:
             log = self.logs_dir / "graph.log"
             self.processes.append(
                 ManagedProcess(
-                    "graph", argv, env, log, echo=echo, echo_lock=self._lock, nodes=[n.name for n in hosted]
+                    "graph",
+                    argv,
+                    env,
+                    log,
+                    echo=echo,
+                    echo_lock=self._lock,
+                    nodes=[n.name for n in hosted],
+                    node_executable=True,
                 )
             )
         for spec in [n for n in self.nodes if n not in hosted]:
             argv, env = node_command(spec, self.params_files)
             self.processes.append(
                 ManagedProcess(
-                    spec.name, argv, env, self.logs_dir / f"{spec.name}.log", echo=echo, echo_lock=self._lock
+                    spec.name,
+                    argv,
+                    env,
+                    self.logs_dir / f"{spec.name}.log",
+                    echo=echo,
+                    echo_lock=self._lock,
+                    node_executable=True,
                 )
             )
         self._base_argv = {p.name: list(p.argv) for p in self.processes}

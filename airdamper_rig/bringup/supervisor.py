@@ -34,6 +34,15 @@ def _die_with_parent() -> None:
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
+def _node_child() -> None:
+    """preexec_fn of a node executable: as :func:`_die_with_parent`, with SIGINT and SIGTERM blocked (the
+    mask survives exec) until the node catches them (nodes/stop_signals.catch_stop_signals unblocks them). A
+    stop in the interpreter's first 0.1 s (more under load), before any of the node's code runs, is then
+    delivered to the node's handler instead of killing it (exit -15, an empty log)."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, (signal.SIGINT, signal.SIGTERM))
+    _die_with_parent()
+
+
 @dataclass(frozen=True)
 class RestartPolicy:
     """At most ``limit`` restarts; delay ``initial_backoff_s`` doubling up to ``max_backoff_s``; the count
@@ -67,9 +76,13 @@ class ManagedProcess:
         echo_stream: IO[str] | None = None,
         echo_lock: threading.Lock | None = None,
         nodes: Sequence[str] = (),
+        node_executable: bool = False,
     ) -> None:
+        """``node_executable``: the child is one of the package's executables (nodes/entry.py), which
+        unblocks the stop signals it starts with blocked (:func:`_node_child`)."""
         self.name = name
         self.nodes = tuple(nodes) or (name,)
+        self.node_executable = node_executable
         self.argv = list(argv)
         self.env = env
         self.log_path = log_path
@@ -95,12 +108,17 @@ class ManagedProcess:
             stderr=subprocess.STDOUT,
             env=self.env,
             start_new_session=True,
-            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+            preexec_fn=self._child_setup(),
         )
         self.started_at = time.monotonic()
         self.starts += 1
         self._reader = threading.Thread(target=self._pump, args=(self.proc,), daemon=True)
         self._reader.start()
+
+    def _child_setup(self) -> Callable[[], None] | None:
+        if not sys.platform.startswith("linux"):
+            return None
+        return _node_child if self.node_executable else _die_with_parent
 
     def _pump(self, proc: subprocess.Popen[bytes]) -> None:
         assert proc.stdout is not None

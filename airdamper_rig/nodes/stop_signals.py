@@ -22,9 +22,12 @@ def _remember(signum: int, _frame: FrameType | None) -> None:
 
 
 def catch_stop_signals() -> None:
-    """Remember SIGINT and SIGTERM instead of dying of them (until rclpy installs its own handlers)."""
+    """Remember SIGINT and SIGTERM instead of dying of them (until rclpy installs its own handlers), then
+    unblock them: the graph's supervisor starts its nodes with them blocked (bringup/supervisor.py), so one
+    sent before this call is pending, and is remembered now."""
     for sig in STOP_SIGNALS:
         signal.signal(sig, _remember)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
 
 
 def stop_requested() -> bool:
