@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from airdamper_rig.nodes.stop_signals import STOP_SIGNALS
+
 Reporter = Callable[[str], None]
 ROS_LOG_NODE = re.compile(rb"^\[[A-Z]+\] \[[0-9.]+\] \[([A-Za-z0-9_./]+)\]")
 """The logger (node) name of an rclpy console log line ``[INFO] [<stamp>] [<node>]: ...``."""
@@ -39,7 +41,7 @@ def _node_child() -> None:
     mask survives exec) until the node catches them (nodes/stop_signals.catch_stop_signals unblocks them). A
     stop in the interpreter's first 0.1 s (more under load), before any of the node's code runs, is then
     delivered to the node's handler instead of killing it (exit -15, an empty log)."""
-    signal.pthread_sigmask(signal.SIG_BLOCK, (signal.SIGINT, signal.SIGTERM))
+    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
     _die_with_parent()
 
 
