@@ -18,6 +18,7 @@ LAYERS = (
     ("pure", "pure layers (no ROS process)"),
 )
 SLOWEST = 10
+CACHE_KEY = "airdamper/test_seconds"
 
 
 def layer_of(keywords: Any) -> str:
@@ -88,6 +89,9 @@ def pytest_runtest_logreport(report: pytest.TestReport) -> None:
 def pytest_terminal_summary(terminalreporter: Any) -> None:
     if not _clock.seconds:
         return
+    cache = getattr(terminalreporter.config, "cache", None)
+    if cache is not None:
+        cache.set(CACHE_KEY, {node: round(seconds, 2) for node, seconds in _clock.seconds.items()})
     terminalreporter.write_sep("=", "where the time went")
     for line in _clock.lines():
         terminalreporter.write_line(line)

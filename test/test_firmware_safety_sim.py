@@ -19,6 +19,8 @@ from airdamper_rig.model.geometry import RigGeometry
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 WATCHDOG_S = 1.04  # firmware/common/main.c: 1 s without a command, checked at every 32.8 ms timer wrap
+PROBE_CLOCK_LAG_S = 0.1  # the kill's sim time is the test's newest /clock, which trails the plant's by up to
+# this on a loaded machine; the watchdog's own 1.0-1.04 s is checked exactly in test_firmware_lockstep.py
 
 
 def valve_opening(msg) -> float:
@@ -37,11 +39,15 @@ def test_on_firmware_boards_a_failed_transducer_never_over_pressurises_the_tank(
     t_fail = rig.now_s()
     rig.set(rig.sim_params, "fault_pressure_sensor", "zero")
     assert wait_until(lambda: rig.now_s() > t_fail + 6.0, 60.0)
-    latency = {"zero": rig.first_error_after(t_fail, "plausible minimum")}
+    # the board averages its ADC over a frame: a frame that straddles the failure reads between the tank
+    # and 0 Pa, and the set-membership observer may latch on it one frame before the plausibility check
+    latency = {"zero": rig.first_error_after(t_fail, "pressure fault")}
     assert latency["zero"] <= ERROR_WITHIN_S, rig.controller_status()[-1:]
     assert rig.peak_tank_after(t_fail) <= ALLOWED_PA
     assert valve_opening(rig.truth[-1]) == 0.0  # the firmware's PWM is off
     rig.set(rig.sim_params, "fault_pressure_sensor", "")
+    t_repaired = rig.now_s()
+    assert wait_until(lambda: rig.repaired(t_repaired), 60.0), rig.controller_status()[-1:]
     assert rig.reset_fault().success
 
     # frozen as a fast fill starts: the frozen voltage reads a count or two apart, so no reading repeats for
@@ -58,6 +64,8 @@ def test_on_firmware_boards_a_failed_transducer_never_over_pressurises_the_tank(
     assert latency["stuck"] <= ERROR_WITHIN_S, rig.controller_status()[-1:]
     assert rig.peak_tank_after(t_fail) <= ALLOWED_PA
     rig.set(rig.sim_params, "fault_pressure_sensor", "")
+    t_repaired = rig.now_s()
+    assert wait_until(lambda: rig.repaired(t_repaired), 60.0), rig.controller_status()[-1:]
     assert rig.reset_fault().success
     print(f"ERROR after [sim s]: {latency}")
 
@@ -79,6 +87,6 @@ def test_on_firmware_boards_a_host_killed_in_a_fill_near_the_limit_never_over_pr
     opening = [valve_opening(m) for m in list(rig.truth) if stamp_s(m.header.stamp) >= t_kill]
     t_closed = next(t for t, v in zip(closed, opening, strict=True) if v == 0.0)
     # the board's own watchdog closes the valve within 1 s of device time after the last command
-    assert t_closed - t_kill < WATCHDOG_S
+    assert t_closed - t_kill < WATCHDOG_S + PROBE_CLOCK_LAG_S
     assert all(v == 0.0 for t, v in zip(closed, opening, strict=True) if t > t_closed)
     assert rig.peak_tank_after(t_kill) <= ALLOWED_PA

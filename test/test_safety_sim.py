@@ -24,7 +24,15 @@ pytestmark = [pytest.mark.integration, pytest.mark.graph]
 MAX_PA = 4.0e5  # pressure_max_pa of this test
 ALLOWED_PA = 1.02 * MAX_PA  # the goal: never above pressure_max_pa + 2 %
 ERROR_WITHIN_S = 3.0
-TOPICS = ("/clock", "/sim/ground_truth", "/diagnostics", "/damper/valve_command", "/damper/pressure_filtered")
+TOPICS = (
+    "/clock",
+    "/sim/ground_truth",
+    "/diagnostics",
+    "/damper/valve_command",
+    "/damper/pressure_filtered",
+    "/damper/pressure",
+)
+PLAUSIBLE_PA = 0.5e5  # a repaired transducer reads the tank's 1-4 bar abs, far above the plausible minimum
 
 
 def stamp_s(stamp) -> float:
@@ -61,6 +69,7 @@ class SafetyRig:
         self.diags = ros_probe.collect(f"/{tag}/diagnostics", DiagnosticArray)
         self.valve = ros_probe.collect(f"/{tag}/damper/valve_command", Float64)
         self.filtered = ros_probe.collect(f"/{tag}/damper/pressure_filtered", FluidPressure)
+        self.measured = ros_probe.collect(f"/{tag}/damper/pressure", FluidPressure)
         processes.start("sim_plant", *args, name="sim_plant")
         assert wait_until(lambda: (devices / "pressure").exists(), 60.0), processes.log("sim_plant")
         processes.start("pressure_controller", *args, name="pressure_controller")
@@ -111,6 +120,13 @@ class SafetyRig:
     def tank_at(self, t_s: float) -> float:
         """True tank pressure [Pa abs] of the first ground-truth sample at or after sim time ``t_s``."""
         return next(self.tank_pa(m) for m in list(self.truth) if stamp_s(m.header.stamp) >= t_s)
+
+    def repaired(self, t_s: float) -> bool:
+        """Whether the controller has published a plausible reading stamped at or after sim time ``t_s``:
+        the repaired transducer's frames have reached it (on firmware boards they travel a serial link)."""
+        return any(
+            stamp_s(m.header.stamp) >= t_s and m.fluid_pressure > PLAUSIBLE_PA for m in list(self.measured)
+        )
 
     def reset_fault(self) -> Trigger.Response:
         client = self.probe.node.create_client(Trigger, "/pressure_controller/reset_fault")
