@@ -20,6 +20,9 @@ $(STAMP): requirements.lock setup.py setup.cfg package.xml
 	$(PY) -m pip install --quiet --disable-pip-version-check --use-pep517 --no-deps --no-build-isolation -e .
 	# compile the plant's numba code once (cached in airdamper_rig/model/__pycache__), not in the first node
 	$(PY) -c "import airdamper_rig.model.plant"
+	# and the package's bytecode: with PYTHONDONTWRITEBYTECODE set (as on CI's machines) every node process
+	# would compile it again (0.05-0.3 s of CPU per process start)
+	$(PY) -m compileall -q airdamper_rig
 	touch $(STAMP)
 
 # Debian packages of sysdeps.txt (toolchains, simulators, browsers the tests drive); apt-get when root.

@@ -49,7 +49,8 @@ SMALL_STEPS = (
 )
 DRAWN_RIGS = 40
 PERIOD_S = 0.01
-RELAXATION_SEEDS = 24
+RELAXATION_SEEDS = {0.5e-3: 120, 1.5e-3: 24}  # sweeps per case, by stroke: at 0.5 mm the estimator's own
+# goals are the test, and 120 x 17 points put a coverage of 95 % within +-0.5 points (one std)
 
 
 # ---- steps ----------------------------------------------------------------------------------------------
@@ -215,32 +216,45 @@ def _point_errors(measured: Any, geometry: Any) -> dict[str, float]:
     }
 
 
-def relaxation() -> dict[str, Any]:
+def _relaxation_points(case: tuple[float, float, float, int]) -> tuple[float, list[dict[str, float]]]:
+    """One seed of a relaxation case (p0, p1, stroke, seed): (first point's time, each point's errors)."""
     from airdamper_rig.model.geometry import DEFAULT_GEOMETRY
 
+    first, points = relaxation_sweep(*case)
+    return first, [_point_errors(m, DEFAULT_GEOMETRY) for m in points]
+
+
+def relaxation() -> dict[str, Any]:
+    from concurrent.futures import ProcessPoolExecutor
+
     out: dict[str, Any] = {}
-    for name, p0, p1, stroke in RELAXATION_CASES:
-        start = time.process_time()
-        firsts, rows = [], []
-        for seed in range(RELAXATION_SEEDS):
-            first, points = relaxation_sweep(p0, p1, stroke, seed)
-            firsts.append(first)
-            rows += [_point_errors(m, DEFAULT_GEOMETRY) for m in points]
-        e = np.array([r["error"] for r in rows])
-        z = np.array([r["z"] for r in rows])
-        out[name] = {
-            "sweeps": RELAXATION_SEEDS,
-            "points": len(rows),
-            "first_point_s": float(np.mean(firsts)),
-            "coverage_95": float(np.mean(np.abs(z) <= 1.96)),
-            "bias": float(e.mean()),
-            "bias_se": float(e.std() / math.sqrt(e.size)),
-            "max_abs_z": float(np.max(np.abs(z))),
-            "coverage_95_at_wall_temperature": float(np.mean(np.abs([r["z_at_wall"] for r in rows]) <= 1.96)),
-            "bias_at_wall_temperature": float(np.mean([r["error_at_wall"] for r in rows])),
-            "max_gas_excess": float(np.max(np.abs([r["gas_excess"] for r in rows]))),
-            "cpu_s": round(time.process_time() - start, 1),
-        }
+    with ProcessPoolExecutor(os.cpu_count()) as pool:  # plant time: the sweeps are independent
+        for name, p0, p1, stroke in RELAXATION_CASES:
+            start = time.perf_counter()
+            seeds = RELAXATION_SEEDS[stroke]
+            runs = list(pool.map(_relaxation_points, [(p0, p1, stroke, seed) for seed in range(seeds)]))
+            firsts = [first for first, _ in runs]
+            rows = [row for _, points in runs for row in points]
+            e = np.array([r["error"] for r in rows])
+            z = np.array([r["z"] for r in rows])
+            covered = float(np.mean(np.abs(z) <= 1.96))
+            out[name] = {
+                "sweeps": seeds,
+                "points": len(rows),
+                "first_point_s": float(np.mean(firsts)),
+                "coverage_95": covered,
+                "coverage_95_se": math.sqrt(covered * (1.0 - covered) / len(rows)),
+                "rms_z": float(np.sqrt(np.mean(z**2))),
+                "bias": float(e.mean()),
+                "bias_se": float(e.std() / math.sqrt(e.size)),
+                "max_abs_z": float(np.max(np.abs(z))),
+                "coverage_95_at_wall_temperature": float(
+                    np.mean(np.abs([r["z_at_wall"] for r in rows]) <= 1.96)
+                ),
+                "bias_at_wall_temperature": float(np.mean([r["error_at_wall"] for r in rows])),
+                "max_gas_excess": float(np.max(np.abs([r["gas_excess"] for r in rows]))),
+                "wall_s": round(time.perf_counter() - start, 1),
+            }
     return out
 
 
@@ -377,11 +391,14 @@ def _step_rows(result: dict[str, Any]) -> list[str]:
 def _relaxation_rows(result: dict[str, Any]) -> list[str]:
     rows = []
     for name, r in result["relaxation"].items():
-        coverage = f"{100 * r['coverage_95']:.1f} % ({100 * r['coverage_95_at_wall_temperature']:.1f} %)"
+        coverage = (
+            f"{100 * r['coverage_95']:.1f} +- {100 * r['coverage_95_se']:.1f} % "
+            f"({100 * r['coverage_95_at_wall_temperature']:.1f} %)"
+        )
         bias = f"{r['bias']:+.1e} +- {r['bias_se']:.0e} ({r['bias_at_wall_temperature']:+.1e})"
         rows.append(
             f"| {name} | {r['points']} | {r['first_point_s']:.1f} | {coverage} | {bias} | "
-            f"{100 * r['max_gas_excess']:.1f} % |"
+            f"{r['rms_z']:.3f} | {100 * r['max_gas_excess']:.1f} % |"
         )
     return _table(
         "Points measured while the tank gas relaxes (17-point sweeps from the moment the pressure landed; "
@@ -391,8 +408,9 @@ def _relaxation_rows(result: dict[str, Any]) -> list[str]:
             "case",
             "points",
             "first point after the change [plant s]",
-            "95 % coverage",
+            "95 % coverage (+- se)",
             "bias (+- se)",
+            "rms z",
             "largest gas excess",
         ],
         rows,
