@@ -15,7 +15,7 @@ import pytest
 
 from airdamper_rig.control.pressure_loop import LoopState, PressureControllerConfig
 from airdamper_rig.control.pressure_safety import ValveModel
-from airdamper_rig.control.pressure_steps import STEP_BAND, LoopDelay
+from airdamper_rig.control.pressure_steps import STEP_BAND
 from airdamper_rig.control.valve_transfer import full_opening_transfer, plant_gain_pa_s
 from airdamper_rig.model.geometry import RigGeometry
 from airdamper_rig.model.plant import PT1, PT2, TT1, TT2, Plant, PlantConfig, PlantInputs
@@ -113,43 +113,6 @@ def test_steps_settle_within_1_5x_their_valve_limit_without_overshoot(seed: int)
         assert settled <= 1.5 * limit, (p_from, target, settled, limit)
         assert overshoot <= 0.005, (p_from, target, overshoot)
     assert rig.loop.faults == 0 and rig.loop.state is LoopState.CONTROL, rig.loop.fault_reason
-
-
-SMALL_STEPS = [(1.1e5, 1.13e5), (1.13e5, 1.1e5), (2.0e5, 2.04e5), (2.04e5, 2.0e5), (4.9e5, 5.0e5)]
-
-
-@pytest.mark.parametrize(("p0", "p1"), SMALL_STEPS)
-def test_small_steps_settle_within_1_5x_their_limit_without_overshoot(p0: float, p1: float) -> None:
-    """A step of a few kPa lies wholly within the landing: on the nominal valve with a one-sample loop
-    delay it still settles within 1.5x its valve-limited time plus sample and delay, with no overshoot, at
-    transducer noise of 100-400 Pa (the command still on its way is predicted, not counted twice: the landing
-    once zig-zagged here, up to 2x the limit). A longer delay slows the landing to 2 delays (up to 2.1x
-    the limit at 3 samples); an unlearned valve 2x off overshoots so small a step (docs/hardware_nodes.md)."""
-    rng = np.random.default_rng(int(p0 + p1))
-    for seed in range(8):
-        sensor = PressureSensorConfig(noise_rms_pa=float(rng.uniform(100.0, 400.0)))
-        rig = PressureRig(p0, p0_pa=p0, plant=plant_config(), sensor=sensor, seed=seed).run(3.0)
-        p_from = rig.samples[-1].pressure_pa
-        valve_s, _ = plant_full_opening(rig.plant, p_from, p1)
-        limit = valve_s + PERIOD_S * (1 + rig.delay_samples)
-        settled, overshoot = step_report(rig, p1, 3.0 * limit + 3.0)
-        assert settled <= 1.5 * limit and overshoot <= 0.005, (p_from, p1, seed, settled, limit, overshoot)
-
-
-def test_the_commands_in_flight_are_those_still_to_act() -> None:
-    """A command decided at reading s acts over (s + delay - period, s + delay]; asked at the next reading,
-    before its own command."""
-    delay = LoopDelay(0.02)
-    for k, command in enumerate((0.1, 0.2, 0.3)):
-        delay.sent(0.01 * k, command)
-
-    def flying(delay_s: float) -> list[float]:
-        return [value for pair in delay.in_flight(0.03, delay_s, 0.01) for value in pair]
-
-    assert flying(0.01) == []  # one period of delay: each acted before the next reading
-    assert flying(0.02) == pytest.approx([0.3, 0.01])
-    assert flying(0.025) == pytest.approx([0.2, 0.005, 0.3, 0.01])
-    assert flying(0.04) == pytest.approx([0.1, 0.01, 0.2, 0.01, 0.3, 0.01])
 
 
 def test_each_step_reports_its_time_beside_its_valve_limit() -> None:

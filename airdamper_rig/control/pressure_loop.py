@@ -320,7 +320,7 @@ class PressureLoop:
         if self.state is not LoopState.FAULT:
             self._check(stamp_s, reading_pa, dt)
             self._observe(stamp_s, reading_pa, elapsed, opening, applied)
-        self.valve_command = self._decide(stamp_s, reading_pa, filtered, dt) if actuate else 0.0
+        self.valve_command = self._decide(reading_pa, filtered, dt) if actuate else 0.0
         self.delay.sent(stamp_s, self.valve_command)
         return LoopStep(self.valve_command, filtered)
 
@@ -574,7 +574,7 @@ class PressureLoop:
             return 1.0
         return min(1.0, max(0.0, headroom / (rate * exposure_s)))
 
-    def _decide(self, stamp_s: float, reading_pa: float, filtered_pa: float, dt: float) -> float:
+    def _decide(self, reading_pa: float, filtered_pa: float, dt: float) -> float:
         limit = self.limits.pressure_max_pa
         if self.state is LoopState.FAULT:
             return -1.0 if reading_pa > limit else 0.0
@@ -597,8 +597,7 @@ class PressureLoop:
         state = self._plant_state(filtered_pa)
         was_transfer = self.drive.mode == "transfer"
         delay_s = self.planning_delay_s()
-        in_flight = self.delay.in_flight(stamp_s, delay_s, 1.0 / self.config.sample_rate_hz)
-        command, _ = self.drive.command(self.setpoint_pa, state, dt, delay_s, in_flight)
+        command, _ = self.drive.command(self.setpoint_pa, state, dt, delay_s, self.valve_command)
         if was_transfer and self.drive.mode == "hold":
             self.filter.reset(state.fast_pa)  # the hold starts from the estimate, not from a lagging filter
         if command > 0.0 and not self.bounds.fill_allowed():

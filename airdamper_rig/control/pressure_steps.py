@@ -9,10 +9,9 @@ stamps, SI units). :mod:`.pressure_loop` wraps it in the safety rules.
   this pressure, gas temperature and direction (a vent near atmospheric pressure is slow): the loop's gain
   follows the plant's. Far from the setpoint that is the full opening (the valve-limited transfer); within
   K tau it lands on a first-order approach of time constant tau = max(``landing_time_s``, 2 x the loop delay),
-  the error e taken where the pressure will be once the command acts (the commands still on their way,
-  :meth:`LoopDelay.in_flight`, over the delay measured from the board's applied valve), and towards a
-  point two stds short of the setpoint: the estimate's std and that of what the commands still on their way
-  will do (the learned conductance's std). The transducer's noise cannot tell the
+  the error e taken where the pressure will be once the command acts (the delay measured from the board's
+  applied valve), and towards a point two stds short of the setpoint: the estimate's std and that of what the
+  commands still on their way will do (the learned conductance's std). The transducer's noise cannot tell the
   last few tens of pascals in a fraction of a second; the hold closes them without crossing.
 - **Hold**, once the estimate stayed within ``HOLD_BAND`` of the setpoint for 3 tau: a PID on the low-passed
   pressure (blind to the tank ripple at the excitation) whose gains ``kp``, ``ki``, ``kd`` are valve command
@@ -25,7 +24,6 @@ stamps, SI units). :mod:`.pressure_loop` wraps it in the safety rules.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -40,7 +38,6 @@ HOLD_REFERENCE_S = 2.0  # the hold's reference moves from the landing to the set
 REENTER_BAND = 0.01  # relative error of the filtered pressure that starts a transfer again
 STEP_BAND = 5e-3  # a step is settled within this fraction of its setpoint ...
 STEP_CONFIRM_S = 1.0  # ... once it stayed there this long
-SENT_MEMORY = 1000  # commands kept: 10 s at 100 Hz
 DELAY_MEMORY = 20  # the loop delay is the largest of this many recent measurements
 DISTINCT_COMMAND = 5e-3  # a command that differs this much from the previous one can be timed
 APPLIED_RESOLUTION = 1.5e-3  # the board reports the applied valve in permille
@@ -51,10 +48,6 @@ MODEL_REL_STD = 0.02  # the valve's flow law is this uncertain (relative), its c
 NOISE_MEMORY_S = 5.0  # the reading noise is averaged over about this long
 INITIAL_NOISE_PA = 1.0e3  # assumed reading noise until two readings came [Pa rms]
 MIN_NOISE_PA = 1.0
-STAMP_TOLERANCE_S = 1e-6  # stamps this close are one instant (sums of sample periods round)
-
-InFlight = tuple[tuple[float, float], ...]
-"""The commands sent whose action is still to come: (opening, seconds of it after now), oldest first."""
 
 
 class PressureEstimate:
@@ -112,8 +105,7 @@ class LoopDelay:
 
     def __init__(self, default_s: float) -> None:
         self.default_s = default_s
-        # (stamp, command, distinct): enough for the commands in flight behind a host lagging seconds
-        self._sent: deque[tuple[float, float, bool]] = deque(maxlen=SENT_MEMORY)
+        self._sent: deque[tuple[float, float, bool]] = deque(maxlen=200)  # (stamp, command, distinct)
         self._measured: deque[float] = deque(maxlen=DELAY_MEMORY)
         self._applied = math.nan
 
@@ -121,22 +113,9 @@ class LoopDelay:
     def seconds(self) -> float:
         return max(self._measured) if self._measured else self.default_s
 
-    def in_flight(self, now_s: float, delay_s: float, period_s: float) -> InFlight:
-        """(command, seconds of its action still to come after ``now_s``) of the commands sent so far: a
-        command decided on the reading at s acts over (s + delay - period, s + delay], until the next one
-        (the board applies it at its next sample). With a delay of one period nothing is in flight."""
-        flying: list[tuple[float, float]] = []
-        for sent_s, command, _ in reversed(self._sent):
-            end_s = sent_s + delay_s
-            if end_s <= now_s + STAMP_TOLERANCE_S:
-                break
-            flying.append((command, end_s - max(now_s, end_s - period_s)))
-        return tuple(reversed(flying))
-
     def recent_commands(self, since_s: float) -> tuple[float, ...]:
         """The distinct commands sent at or after ``since_s`` [s] (the valve may still apply any of them)."""
-        recent = itertools.takewhile(lambda sent: sent[0] >= since_s, reversed(self._sent))
-        return tuple(dict.fromkeys(c for _, c, _ in reversed(list(recent))))
+        return tuple(dict.fromkeys(c for t, c, _ in self._sent if t >= since_s))
 
     def sent(self, stamp_s: float, command: float, timed: bool = True) -> None:
         """A command sent at ``stamp_s`` [s]; ``timed`` False: it is never used to measure the delay (the
@@ -272,28 +251,17 @@ class ValveDrive:
         return math.copysign(self.gain(state, command), command) * abs(command) + state.cooling_pa_s
 
     def command(
-        self,
-        setpoint_pa: float,
-        state: PlantState,
-        dt_s: float,
-        delay_s: float,
-        in_flight: InFlight,
+        self, setpoint_pa: float, state: PlantState, dt_s: float, delay_s: float, last_command: float
     ) -> tuple[float, float]:
-        """(opening, the valve's pressure rate it asks for [Pa/s]) for this reading; ``in_flight``: the
-        commands sent whose action is still to come, with its seconds (:meth:`LoopDelay.in_flight`)."""
+        """(opening, the valve's pressure rate it asks for [Pa/s]) for this reading."""
         if self.mode == "hold" and abs(setpoint_pa - state.filtered_pa) > REENTER_BAND * setpoint_pa:
             self.start_transfer()
         if self.mode == "transfer":
-            return self._transfer(setpoint_pa, state, dt_s, delay_s, in_flight)
+            return self._transfer(setpoint_pa, state, dt_s, delay_s, last_command)
         return self._hold(setpoint_pa, state, dt_s)
 
     def _transfer(
-        self,
-        setpoint_pa: float,
-        state: PlantState,
-        dt_s: float,
-        delay_s: float,
-        in_flight: InFlight,
+        self, setpoint_pa: float, state: PlantState, dt_s: float, delay_s: float, last_command: float
     ) -> tuple[float, float]:
         tau = self.landing_time(delay_s)
         if self._direction == 0.0:
@@ -302,11 +270,9 @@ class ValveDrive:
                 self._enter_hold(setpoint_pa - state.fast_pa)
                 return self._hold(setpoint_pa, state, dt_s)
             self._direction = 1.0 if setpoint_pa > state.fast_pa else -1.0
-        coming = sum(self.rate_of(state, c) * s for c, s in in_flight)  # the commands on their way still do
-        valve_coming = coming - state.cooling_pa_s * sum(s for _, s in in_flight)
-        last = in_flight[-1][0] if in_flight else 0.0
-        scale_std = state.fill_scale_std if last > 0.0 else state.vent_scale_std
-        unsure = math.hypot(state.fast_std_pa, scale_std * valve_coming)
+        coming = self.rate_of(state, last_command) * delay_s  # what the commands on their way still do
+        scale_std = state.fill_scale_std if last_command > 0.0 else state.vent_scale_std
+        unsure = math.hypot(state.fast_std_pa, scale_std * (coming - state.cooling_pa_s * delay_s))
         aim = setpoint_pa - self._direction * SHORT_OF_SETPOINT * unsure
         ahead = state.fast_pa + coming
         rate = (aim - ahead) / tau - state.cooling_pa_s
