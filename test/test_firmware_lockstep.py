@@ -228,6 +228,24 @@ def test_the_pressure_firmware_reads_the_plant_tank_and_drives_its_valve(pressur
     assert np.ptp(tank) < 1e3  # the tank no longer fills (thermal drift only)
 
 
+def test_frames_a_host_left_in_the_tty_count_as_its_backlog(pressure_rig: HostRig) -> None:
+    """0.5 s of pressure frames (50 at 100 Hz) fit in the tty's 4 KiB, so the pty refuses none; the host has
+    still not read them, and the plant must hold on them (the harness once counted only refused bytes)."""
+    rig = pressure_rig
+    board = rig.rig.boards["pressure"]  # the image in its harness (the cam board here is an emulator)
+    rig.run(0.5)  # read as a node would: nothing left behind
+    assert board.backlog_lines <= 3
+    for i in range(50):  # the host stays connected (its keepalive) but reads nothing
+        if i % 20 == 0:
+            rig.hosts["pressure"].send(Ping())
+        rig.rig.step(0.01)
+    assert 40 <= board.backlog_lines <= 60
+    board.refresh()  # as a held plant asks it (no RUN, so no DONE): the harness's STATUS says the same
+    assert 40 <= board.backlog_lines <= 60 and board.host_connected
+    rig.run(0.05)  # reading again: caught up
+    assert board.backlog_lines <= 3
+
+
 def test_stop_brownout_and_a_failed_transducer_act_on_the_simulated_tank(pressure_rig: HostRig) -> None:
     rig = pressure_rig
     rig.send("pressure", SetValve(1.0))

@@ -204,6 +204,9 @@ class BoardEmulator:
         """Every frame not yet written: refused, or held for the sim's next write (``buffer_output``)."""
         return len(self._backlog)
 
+    def refresh(self) -> None:
+        """Nothing to do: the backlog and the host's presence are counted as they are asked for."""
+
     def service(self) -> None:
         """Non-blocking: answer pending host commands, apply the host-silence watchdog, flush the backlog."""
         if self._pty is None:

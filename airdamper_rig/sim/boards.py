@@ -38,6 +38,10 @@ class SimBoard(Protocol):
     def service(self) -> None:
         """Answer the host (non-blocking)."""
 
+    def refresh(self) -> None:
+        """While the plant holds: bring ``backlog_lines`` and ``host_connected`` up to date (a board that
+        counts them only as it runs would otherwise hold the plant for good once its host dies)."""
+
     def flush(self) -> None:
         """Write the frames held for the host."""
 

@@ -156,6 +156,14 @@ class _LockstepHarness:
     def service(self) -> None:
         """Nothing between runs: the harness answers the host itself while the AVR runs."""
 
+    def refresh(self) -> None:
+        """The host's backlog and presence now, from the harness's ``STATUS``: a held plant runs no ``RUN``,
+        whose ``DONE`` would otherwise be the only report (a killed host's unread frames held it for good)."""
+        self.finish()
+        status = self.firmware.status()
+        self.backlog_lines = int(status["backlog_lines"])
+        self.host_connected = status["host"] == 1.0
+
     def flush(self) -> None:
         """Nothing to write: the harness sends the firmware's own UART bytes."""
 

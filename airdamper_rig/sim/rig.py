@@ -449,6 +449,7 @@ class SimRig:
     def service(self) -> None:
         """Answer the hosts' commands and write every board's queued frames (while the plant is held)."""
         for board in self.boards.values():
+            board.refresh()
             board.service()
             board.flush()
 

@@ -13,6 +13,7 @@
 #include <stdarg.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/ioctl.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
@@ -47,6 +48,7 @@ typedef struct {
     size_t host_in_len;
     uint8_t *out;
     size_t out_len, out_cap, out_lines;
+    unsigned long line_bytes, lines; /* every line the firmware sent, and their bytes (for the mean) */
     double last_host_byte_wall;
     double garbage_probability;
     unsigned long tx_bytes, rx_bytes, tx_dropped, garbage_lines, resets;
@@ -209,8 +211,10 @@ static void uart_output_hook(struct avr_irq_t *irq, uint32_t value, void *param)
         return;
     }
     out_append(s, &byte, 1);
+    s->line_bytes++;
     if (byte != '\n') return;
     s->out_lines++;
+    s->lines++;
     if (s->garbage_probability > 0 && harness_uniform(&s->h) < s->garbage_probability) {
         uint8_t junk[24];
         size_t n = 1 + (size_t)(harness_uniform(&s->h) * sizeof junk);
@@ -390,6 +394,15 @@ static void setup_pty(sim_t *s) {
 
 static int host_listening(const sim_t *s) { return wall_s() - s->last_host_byte_wall < HOST_SILENT_S; }
 
+/* Lines the host has left unread: those still queued here (the pty refused them) and those in the tty's
+   input queue (FIONREAD on the slave, at the mean line length). Counting only the first let a starved host
+   lag its plant by the tty's 4 KiB, seconds of plant time, before the plant held. */
+static size_t backlog_lines(const sim_t *s) {
+    int unread = 0;
+    if (s->lines == 0 || ioctl(s->slave, FIONREAD, &unread) != 0 || unread <= 0) return s->out_lines;
+    return s->out_lines + (size_t)((double)unread * (double)s->lines / (double)s->line_bytes);
+}
+
 static void pump_pty(sim_t *s) {
     /* host -> board */
     while (s->host_in_len < sizeof s->host_in) {
@@ -489,7 +502,7 @@ static void command_status(sim_t *s) {
           "STATUS t_s=%.9f cycle=%llu tx_bytes=%lu rx_bytes=%lu tx_dropped=%lu backlog_lines=%zu host=%d "
           "rebases=%lu resets=%lu garbage_lines=%lu extrapolated=%lu cpu_load=%.4f held=%d muted=%d",
           harness_time_s(&s->h, s->h.avr->cycle), (unsigned long long)s->h.avr->cycle, s->tx_bytes,
-          s->rx_bytes, s->tx_dropped, s->out_lines, host_listening(s), s->rebases, s->resets, s->garbage_lines,
+          s->rx_bytes, s->tx_dropped, backlog_lines(s), host_listening(s), s->rebases, s->resets, s->garbage_lines,
           extrapolated, 1.0 - (double)s->sleep_cycles / (double)(s->h.avr->cycle ? s->h.avr->cycle : 1),
           s->reset_until_cycle != 0, s->muted);
 }
@@ -687,7 +700,7 @@ int harness_main(int argc, char **argv, const board_model_t *model) {
                 if (s->h.model->report) s->h.model->report(&s->h, out, sizeof out);
                 /* t1_cycle: the firmware's device-time origin while Timer1 runs (-1: stopped, in reset) */
                 long long t1 = (s->tccr1b & 7u) ? (long long)s->h.timer1_start_cycle : -1;
-                reply(s, "DONE %.9f %zu %d %s t1_cycle=%lld", harness_time_s(&s->h, avr->cycle), s->out_lines,
+                reply(s, "DONE %.9f %zu %d %s t1_cycle=%lld", harness_time_s(&s->h, avr->cycle), backlog_lines(s),
                       host_listening(s), out, t1);
             }
             pump_control(s);
