@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import serial
+from conftest import wait_until
 from hypothesis import settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
@@ -403,7 +404,10 @@ def test_backlog_counts_the_frames_left_in_the_tty_not_only_the_refused(rig: Sim
     for _ in range(12):
         rig.step(0.02)
     assert rig.boards["lvdt_base"].queued_lines == 0  # every frame went into the tty
-    assert 110 <= rig.host_backlog_lines() <= 130
+    # the kernel moves written bytes to the reader's queue asynchronously (the tty's flip buffer, a kworker):
+    # on a loaded machine FIONREAD read 59 of the 120 frames at once; the count must reach them all
+    assert wait_until(lambda: rig.host_backlog_lines() >= 110, 5.0), rig.host_backlog_lines()
+    assert rig.host_backlog_lines() <= 130
     base.read()
     rig.service()
     assert rig.host_backlog_lines() <= 5
