@@ -19,6 +19,7 @@ LAYERS = (
 )
 SLOWEST = 10
 CACHE_KEY = "airdamper/test_seconds"
+TIMELINE_KEY = "airdamper/test_timeline"  # nodeid -> [worker, start, stop] (s from the session's start)
 
 
 def layer_of(keywords: Any) -> str:
@@ -45,6 +46,8 @@ class SuiteClock:
     seconds: dict[str, float] = field(default_factory=dict)
     layers: dict[str, str] = field(default_factory=dict)
     failed: set[str] = field(default_factory=set)
+    timeline: dict[str, list[Any]] = field(default_factory=dict)
+    started_epoch: float = field(default_factory=time.time)
 
     def add(self, report: pytest.TestReport) -> None:
         node = report.nodeid
@@ -52,6 +55,12 @@ class SuiteClock:
         self.layers.setdefault(node, layer_of(report.keywords))
         if report.failed:
             self.failed.add(node)
+        gateway = getattr(getattr(report, "node", None), "gateway", None)
+        worker = getattr(gateway, "id", "main")
+        start, stop = getattr(report, "start", time.time()), getattr(report, "stop", time.time())
+        span = self.timeline.setdefault(node, [worker, start - self.started_epoch, 0.0])
+        span[2] = round(stop - self.started_epoch, 2)
+        span[1] = round(min(span[1], start - self.started_epoch), 2)
 
     def lines(self) -> list[str]:
         tallies = {name: LayerTally() for name, _ in LAYERS}
@@ -80,6 +89,7 @@ _clock = SuiteClock()
 
 def pytest_sessionstart(session: pytest.Session) -> None:
     _clock.started = time.monotonic()
+    _clock.started_epoch = time.time()
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
@@ -92,6 +102,7 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
     cache = getattr(terminalreporter.config, "cache", None)
     if cache is not None:
         cache.set(CACHE_KEY, {node: round(seconds, 2) for node, seconds in _clock.seconds.items()})
+        cache.set(TIMELINE_KEY, _clock.timeline)
     terminalreporter.write_sep("=", "where the time went")
     for line in _clock.lines():
         terminalreporter.write_line(line)
