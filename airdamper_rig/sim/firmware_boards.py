@@ -240,6 +240,10 @@ class FirmwareLvdtBoard(_LockstepHarness):
         self._pending: list[tuple[float, float]] = []
         self._last_t: float | None = None
 
+    def refresh(self) -> None:
+        """Nothing more: :meth:`service` runs the AVR at every call, held or not, and each run's ``DONE``
+        brings the backlog and the host's presence."""
+
     def emit(self, t_s: float, position_m: float) -> None:
         """The conditioner's output at plant time ``t_s`` (sent to the harness at the next ``service``)."""
         self._pending.append((t_s, conditioner_volts(position_m)))
