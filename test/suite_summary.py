@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 LAYERS = (
-    ("graph", "whole graphs (sim_plant and its nodes; serial on one worker)"),
+    ("graph", "whole graphs (sim_plant and its nodes; two lanes, one graph at a time in each)"),
     ("integration", "node processes (one node or a few, over DDS)"),
     ("pure", "pure layers (no ROS process)"),
 )
